@@ -1,0 +1,1 @@
+"""Control science and the headless controller process: robot, plant, admittance, strategies, loop, Zenoh node."""

@@ -1,0 +1,1 @@
+"""Data shared by every process: configs, message types, MCAP recording, ledger, export, metrics."""

@@ -1,0 +1,376 @@
+"""Validated configuration records shared by the controller, the console and the CLI.
+
+Every record is a frozen pydantic model that refuses unknown fields, NaN and infinity. Files
+(YAML or JSON) are read with :func:`load_model`, whose errors name the file and the field.
+Units are SI throughout: m, s, N, N/m, N·s/m, kg.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Literal, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+Vec3 = tuple[Finite, Finite, Finite]
+
+STRATEGY_NAMES = ("fla", "fha", "fva", "mpva")
+
+
+class ConfigError(ValueError):
+    """A configuration file or payload that does not validate; the message names file and field."""
+
+
+class Strict(BaseModel):
+    """Base of every config record: immutable, no unknown fields, no NaN/inf."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# --------------------------------------------------------------------------------------------
+# Control stack
+# --------------------------------------------------------------------------------------------
+
+
+class AdmittanceConfig(Strict):
+    """Virtual inertia and the constant rotational admittance (eq. 2); translational K/D come
+    from the strategy."""
+
+    mass: Positive = Field(4.0, description="K_m, translational virtual inertia [kg]")
+    rot_inertia: Positive = Field(0.5, description="rotational virtual inertia [kg m^2]")
+    rot_damping: Positive = Field(8.0, description="rotational damping [N m s/rad]")
+    rot_stiffness: Positive = Field(20.0, description="rotational stiffness [N m/rad]")
+    use_torques: bool = Field(
+        False, description="feed measured torques to the rotational admittance (paper: off)"
+    )
+    max_deviation: Positive = Field(
+        0.35, description="cap on |p_d - p_r| [m]; the admittance state is clipped there"
+    )
+
+
+class InterpretationConfig(Strict):
+    """Human interpretation (eq. 4): force deadband and the force normalization bounds."""
+
+    force_deadband: NonNegative = Field(
+        1.5, description="|f| below this [N] keeps the previous mode and gives f_n = 0"
+    )
+    f_min: NonNegative = Field(0.0, description="f_min of the normalized force [N]")
+    f_max: Positive = Field(25.0, description="f_max of the normalized force [N]")
+
+    @model_validator(mode="after")
+    def _bounds(self) -> InterpretationConfig:
+        if self.f_min >= self.f_max:
+            raise ValueError(f"f_min ({self.f_min}) must be below f_max ({self.f_max})")
+        return self
+
+
+class ClikConfig(Strict):
+    """Closed-loop inverse kinematics and the joint P+FF controller (section 2.A)."""
+
+    k_ik: Positive = Field(20.0, description="K_ik, CLIK pose-error gain [1/s]")
+    k_jc: Positive = Field(8.0, description="K_jc, joint position-error gain [1/s]")
+    damping: Positive = Field(0.04, description="damped pseudo-inverse lambda at singularity")
+    manipulability_threshold: Positive = Field(
+        0.02, description="below this manipulability the damping ramps in"
+    )
+    null_space_gain: NonNegative = Field(1.0, description="posture gain in the null space [1/s]")
+    joint_limit_margin: NonNegative = Field(0.05, description="margin kept from joint limits [rad]")
+
+
+class LoopConfig(Strict):
+    """The 100 Hz loop as a whole."""
+
+    rate_hz: Positive = Field(100.0, description="control and F/T rate [Hz]")
+    admittance: AdmittanceConfig = AdmittanceConfig()
+    interpretation: InterpretationConfig = InterpretationConfig()
+    clik: ClikConfig = ClikConfig()
+
+    @property
+    def dt(self) -> float:
+        """Loop period [s]."""
+        return 1.0 / self.rate_hz
+
+
+# --------------------------------------------------------------------------------------------
+# Strategies
+# --------------------------------------------------------------------------------------------
+
+
+class FixedGainsParams(Strict):
+    """Fixed admittance gains (FLA, FHA)."""
+
+    stiffness: Positive = Field(description="K_k per translational axis [N/m]")
+    damping: Positive = Field(description="K_d per translational axis [N s/m]")
+
+
+FLA_PARAMS = FixedGainsParams(stiffness=40.0, damping=50.0)
+FHA_PARAMS = FixedGainsParams(stiffness=400.0, damping=80.0)
+
+
+class StiffnessBounds(Strict):
+    """Stiffness range shared by the adaptive strategies."""
+
+    k_min: Positive = Field(20.0, description="lowest stiffness [N/m]")
+    k_max: Positive = Field(300.0, description="highest stiffness [N/m]")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> StiffnessBounds:
+        if self.k_min >= self.k_max:
+            raise ValueError(f"k_min ({self.k_min}) must be below k_max ({self.k_max})")
+        return self
+
+
+class FuzzyParams(StiffnessBounds):
+    """Mamdani fuzzy stiffness adaptation (FVA); ranges of the triangular input sets."""
+
+    error_range: Positive = Field(0.08, description="|error| at which 'High' peaks [m]")
+    force_range: Positive = Field(20.0, description="|force| at which 'High' peaks [N]")
+    resolution: int = Field(101, ge=11, le=2001, description="output universe samples")
+
+
+class MPVAParams(StiffnessBounds):
+    """Model predictive variable admittance (section 3.B, eqs. 5-11)."""
+
+    horizon: int = Field(20, ge=2, le=200, description="N_p, prediction steps")
+    q: Positive = Field(0.1, description="Q, tracking weight (on scaled error)")
+    q_n: Positive = Field(0.1, description="Q_n, terminal tracking weight (on scaled error)")
+    r_k: Positive = Field(0.01, description="R_k, stiffness-target weight (on scaled K)")
+    r_d: Positive = Field(0.01, description="R_d, damping-target weight (on scaled D)")
+    beta: Positive = Field(5.0, description="slack weight of the passivity constraint")
+    solve_every: int = Field(1, ge=1, le=100, description="loop ticks between two MPC solves")
+    block_size: int = Field(5, ge=1, le=50, description="move blocking: steps per gain block")
+    error_scale: Positive = Field(0.05, description="error scale for the cost [m]")
+    power_scale: Positive = Field(0.1, description="power scale of the slack [W]")
+    max_solve_time: Positive = Field(0.008, description="solves slower than this count late [s]")
+
+    @model_validator(mode="after")
+    def _blocks(self) -> MPVAParams:
+        if self.horizon % self.block_size:
+            raise ValueError(
+                f"horizon ({self.horizon}) must be a multiple of block_size ({self.block_size})"
+            )
+        return self
+
+
+class StrategyConfig(Strict):
+    """A strategy by name with its parameters (defaults: the paper's)."""
+
+    name: Literal["fla", "fha", "fva", "mpva"]
+    fixed: FixedGainsParams | None = None
+    fuzzy: FuzzyParams = FuzzyParams()
+    mpva: MPVAParams = MPVAParams()
+
+    @property
+    def fixed_gains(self) -> FixedGainsParams:
+        """Gains of FLA/FHA: the given ones or the paper's."""
+        if self.fixed is not None:
+            return self.fixed
+        return FHA_PARAMS if self.name == "fha" else FLA_PARAMS
+
+
+def strategy_config(name: str, **params: object) -> StrategyConfig:
+    """Validated strategy config; an unknown name lists the valid ones."""
+    key = name.strip().lower()
+    if key not in STRATEGY_NAMES:
+        raise ConfigError(f"unknown strategy {name!r}; valid strategies: {', '.join(STRATEGY_NAMES)}")
+    try:
+        return StrategyConfig(name=key, **params)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, f"strategy {key}")) from None
+
+
+# --------------------------------------------------------------------------------------------
+# Virtual subjects
+# --------------------------------------------------------------------------------------------
+
+
+class SubjectParams(Strict):
+    """A seeded virtual subject: the hand as a spring-damper to an intended trajectory."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")
+    seed: int = Field(ge=0)
+    hand_stiffness: float = Field(ge=20, le=800, allow_inf_nan=False, description="K_h [N/m]")
+    hand_damping: float = Field(ge=0, le=60, allow_inf_nan=False, description="D_h [N s/m]")
+    assist_lead: float = Field(
+        ge=0, le=2.0, allow_inf_nan=False, description="assist: intention leads the path by [s]"
+    )
+    resist_lag: float = Field(
+        ge=0, le=2.0, allow_inf_nan=False, description="resist: intention lags the path by [s]"
+    )
+    resist_hold: float = Field(
+        0.5, ge=0, le=1.0, allow_inf_nan=False,
+        description="resist: share of the path motion the hand holds back (0 none, 1 stands still)",
+    )
+    lateral_offset: Vec3 = Field((0.0, 0.0, 0.0), description="constant hand offset [m]")
+    noise_std: float = Field(0.3, ge=0, le=5, allow_inf_nan=False, description="force noise [N]")
+    bias: Vec3 = Field((0.0, 0.0, 0.0), description="F/T sensor bias [N]")
+    force_limit: float = Field(40.0, gt=0, le=150, allow_inf_nan=False, description="|f| cap [N]")
+    tremor_amplitude: float = Field(0.0, ge=0, le=10, allow_inf_nan=False, description="[N]")
+    tremor_frequency: float = Field(8.0, gt=0, le=20, allow_inf_nan=False, description="[Hz]")
+    reaction_time: float = Field(
+        0.15, ge=0, le=1.0, allow_inf_nan=False, description="minimum-jerk blend at mode change [s]"
+    )
+
+    @model_validator(mode="after")
+    def _bias(self) -> SubjectParams:
+        if max(abs(b) for b in self.bias) > 10:
+            raise ValueError("bias components must be within +-10 N")
+        if max(abs(o) for o in self.lateral_offset) > 0.2:
+            raise ValueError("lateral_offset components must be within +-0.2 m")
+        return self
+
+
+class SubjectSet(Strict):
+    """A file of named virtual subjects."""
+
+    subjects: list[SubjectParams] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _unique(self) -> SubjectSet:
+        names = [s.name for s in self.subjects]
+        dup = {n for n in names if names.count(n) > 1}
+        if dup:
+            raise ValueError(f"duplicate subject names: {sorted(dup)}")
+        return self
+
+    def get(self, name: str) -> SubjectParams:
+        """The subject called `name`; an unknown name lists the known ones."""
+        for s in self.subjects:
+            if s.name == name:
+                return s
+        raise ConfigError(
+            f"unknown subject {name!r}; known: {', '.join(s.name for s in self.subjects)}"
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# Protocols
+# --------------------------------------------------------------------------------------------
+
+
+class LinePath(Strict):
+    """A periodic straight line: start -> end -> start once per cycle, cosine time law."""
+
+    kind: Literal["line"] = "line"
+    start: Vec3
+    end: Vec3
+
+    @model_validator(mode="after")
+    def _length(self) -> LinePath:
+        if math.dist(self.start, self.end) < 0.02:
+            raise ValueError("line start and end must be at least 0.02 m apart")
+        return self
+
+
+class PointsPath(Strict):
+    """A closed periodic path through points in the robot base frame [m], one lap per cycle."""
+
+    kind: Literal["points"] = "points"
+    points: list[Vec3] = Field(min_length=8)
+    source: str = Field("", description="where the points came from (provenance)")
+
+
+class Workspace(Strict):
+    """Where a path may go: a shell around the shoulder and a floor [m, base frame]."""
+
+    center: Vec3 = (0.0, 0.0, 0.2755)
+    min_radius: NonNegative = 0.25
+    max_radius: Positive = 0.85
+    min_z: Finite = 0.05
+
+    def contains(self, p: tuple[float, float, float]) -> bool:
+        """Whether a point lies inside the workspace."""
+        r = math.dist(p, self.center)
+        return self.min_radius <= r <= self.max_radius and p[2] >= self.min_z
+
+
+class ProtocolConfig(Strict):
+    """A trial protocol: the path, its period and the cycle modes the subject is asked for."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")
+    description: str = ""
+    path: LinePath | PointsPath = Field(discriminator="kind")
+    period: float = Field(ge=2.0, le=120.0, allow_inf_nan=False, description="one cycle [s]")
+    cycles: list[Literal["assist", "resist"]] = Field(min_length=1, max_length=50)
+    settle: float = Field(
+        1.0, ge=0, le=10, allow_inf_nan=False, description="hold still before the first cycle [s]"
+    )
+    reference_mode: Literal["timed", "nearest"] = Field(
+        "timed",
+        description="timed: the reference runs on the clock; nearest: it is the path point "
+        "nearest to the end effector, advancing only forward",
+    )
+    workspace: Workspace = Workspace()
+
+    @model_validator(mode="after")
+    def _inside(self) -> ProtocolConfig:
+        pts = (
+            [self.path.start, self.path.end] if isinstance(self.path, LinePath) else self.path.points
+        )
+        for i, p in enumerate(pts):
+            if not self.workspace.contains(p):
+                raise ValueError(
+                    f"path point {i} {tuple(round(c, 3) for c in p)} lies outside the workspace "
+                    f"(radius {self.workspace.min_radius}-{self.workspace.max_radius} m "
+                    f"around {self.workspace.center}, z >= {self.workspace.min_z} m)"
+                )
+        return self
+
+    @property
+    def duration(self) -> float:
+        """Settling plus all cycles [s]."""
+        return self.settle + self.period * len(self.cycles)
+
+
+# --------------------------------------------------------------------------------------------
+# Loading
+# --------------------------------------------------------------------------------------------
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def format_validation_error(exc: ValidationError, source: str) -> str:
+    """One line per problem: `source: field 'a.b[2]': message`."""
+    lines = []
+    for err in exc.errors():
+        loc = ""
+        for part in err["loc"]:
+            loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
+        field = f"field '{loc}'" if loc else "value"
+        lines.append(f"{source}: {field}: {err['msg']}")
+    return "\n".join(lines)
+
+
+def parse_text(text: str, source: str) -> object:
+    """Parse YAML or JSON text; errors name the source."""
+    try:
+        return yaml.safe_load(text) if not source.endswith(".json") else json.loads(text)
+    except (yaml.YAMLError, json.JSONDecodeError) as exc:
+        raise ConfigError(f"{source}: not valid {'JSON' if source.endswith('.json') else 'YAML'}: {exc}") from None
+
+
+def load_model(model: type[M], path: str | Path) -> M:
+    """Read a YAML/JSON file into `model`; every error names the file and the field."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    raw = parse_text(text, str(path))
+    return validate_model(model, raw, str(path))
+
+
+def validate_model(model: type[M], raw: object, source: str) -> M:
+    """Validate an already parsed object; errors name the source and the field."""
+    try:
+        return model.model_validate(raw)
+    except ValidationError as exc:
+        raise ConfigError(format_validation_error(exc, source)) from None

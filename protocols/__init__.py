@@ -1,0 +1,1 @@
+"""Protocol files and their loaders: cycles, modes, paths, PNF path import."""

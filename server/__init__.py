@@ -1,0 +1,1 @@
+"""The console process: Zenoh client of the controller, trial manager, recorder wiring."""

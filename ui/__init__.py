@@ -1,0 +1,1 @@
+"""viser panels of the console: dashboard, scene, plots, subject view, NASA TLX form."""
