@@ -1,0 +1,69 @@
+"""The per-tick time series of a trial: column names, units and descriptions.
+
+One row per loop tick. The simulation writes it, the controller publishes it (as messages),
+the recorder stores it (MCAP), the exporter writes it (TSV + JSON sidecar) and the metrics read it.
+Vectors are split into `_x/_y/_z` columns; all frames are the robot base frame.
+"""
+
+from __future__ import annotations
+
+AXES = ("x", "y", "z")
+N_JOINTS = 7
+
+
+def _vec(prefix: str, unit: str, what: str) -> list[tuple[str, str, str]]:
+    return [(f"{prefix}_{a}", unit, f"{what}, {a}") for a in AXES]
+
+
+def _joints(prefix: str, unit: str, what: str) -> list[tuple[str, str, str]]:
+    return [(f"{prefix}{j + 1}", unit, f"{what}, joint {j + 1}") for j in range(N_JOINTS)]
+
+
+#: (name, unit, description) of every numeric column, in order.
+NUMERIC_COLUMNS: list[tuple[str, str, str]] = [
+    ("t", "s", "time since trial start"),
+    ("cycle", "1", "cycle index (-1 while settling)"),
+    *_joints("q", "rad", "measured joint position"),
+    *_joints("dq", "rad/s", "measured joint velocity"),
+    *_joints("dq_cmd", "rad/s", "commanded joint velocity"),
+    *_vec("p", "m", "end-effector position"),
+    *_vec("p_r", "m", "reference position"),
+    *_vec("v_r", "m/s", "reference velocity"),
+    *_vec("p_d", "m", "desired position (admittance output)"),
+    *_vec("v_d", "m/s", "desired velocity"),
+    *_vec("f", "N", "human force on the handle, tared, base frame"),
+    *_vec("f_raw", "N", "raw F/T force reading, sensor frame"),
+    *_vec("K", "N/m", "admittance stiffness"),
+    *_vec("D", "N s/m", "admittance damping"),
+    *_vec("Kdot", "N/(m s)", "stiffness rate dK/dt"),
+    *_vec("K_t", "N/m", "target stiffness, eq. 11"),
+    *_vec("f_n", "1", "normalized force magnitude"),
+    ("cos_theta", "1", "force direction relative to the reference velocity, eq. 4"),
+    ("assist", "1", "1 when interpreted as assistive, 0 resistive"),
+    ("error", "m", "tracking error |p_r - p|"),
+    ("p_in", "W", "input power (v_d - v_r) . f"),
+    ("p_store", "W", "storage power 1/2 x~' dK/dt x~"),
+    ("p_diss", "W", "dissipated power v~' K_d v~"),
+    ("p_out", "W", "output power p_store - p_diss"),
+    ("storage", "J", "storage function V, eq. 12"),
+    ("t_comp", "s", "time spent in the gain update"),
+    ("safety", "1", "1 while a safety hold is active"),
+]
+
+#: (name, description) of every text column.
+TEXT_COLUMNS: list[tuple[str, str]] = [
+    ("phase", "protocol phase asked of the subject: settle, assist, resist, hold"),
+]
+
+COLUMN_NAMES: list[str] = [c[0] for c in NUMERIC_COLUMNS] + [c[0] for c in TEXT_COLUMNS]
+UNITS: dict[str, str] = {c[0]: c[1] for c in NUMERIC_COLUMNS}
+
+
+def vector(prefix: str) -> list[str]:
+    """Column names of a 3-vector, e.g. vector('p_r') -> ['p_r_x', 'p_r_y', 'p_r_z']."""
+    return [f"{prefix}_{a}" for a in AXES]
+
+
+def joints(prefix: str) -> list[str]:
+    """Column names of a joint vector, e.g. joints('q') -> ['q1', ..., 'q7']."""
+    return [f"{prefix}{j + 1}" for j in range(N_JOINTS)]
