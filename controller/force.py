@@ -17,6 +17,9 @@ class ForceSource(ABC):
     def force(self, t: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Force at trial time t [s] for handle position p [m] and velocity v [m/s]."""
 
+    def begin_trial(self, p_start: np.ndarray) -> None:  # noqa: B027 - optional hook
+        """A trial starts with the end effector at p_start [m]; default: nothing to do."""
+
 
 class NoForce(ForceSource):
     """Nobody holds the handle (or a real hand does, seen only through the F/T sensor)."""
@@ -33,7 +36,9 @@ class SpringForce(ForceSource):
 
     name = "mouse"
 
-    def __init__(self, stiffness: float = 150.0, damping: float = 10.0, limit: float = 40.0) -> None:
+    def __init__(
+        self, stiffness: float = 150.0, damping: float = 10.0, limit: float = 40.0
+    ) -> None:
         self.stiffness = stiffness
         self.damping = damping
         self.limit = limit

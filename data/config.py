@@ -178,7 +178,9 @@ def strategy_config(name: str, **params: object) -> StrategyConfig:
     """Validated strategy config; an unknown name lists the valid ones."""
     key = name.strip().lower()
     if key not in STRATEGY_NAMES:
-        raise ConfigError(f"unknown strategy {name!r}; valid strategies: {', '.join(STRATEGY_NAMES)}")
+        raise ConfigError(
+            f"unknown strategy {name!r}; valid strategies: {', '.join(STRATEGY_NAMES)}"
+        )
     try:
         return StrategyConfig(name=key, **params)
     except ValidationError as exc:
@@ -202,10 +204,6 @@ class SubjectParams(Strict):
     )
     resist_lag: float = Field(
         ge=0, le=2.0, allow_inf_nan=False, description="resist: intention lags the path by [s]"
-    )
-    resist_hold: float = Field(
-        0.5, ge=0, le=1.0, allow_inf_nan=False,
-        description="resist: share of the path motion the hand holds back (0 none, 1 stands still)",
     )
     lateral_offset: Vec3 = Field((0.0, 0.0, 0.0), description="constant hand offset [m]")
     noise_std: float = Field(0.3, ge=0, le=5, allow_inf_nan=False, description="force noise [N]")
@@ -311,7 +309,9 @@ class ProtocolConfig(Strict):
     @model_validator(mode="after")
     def _inside(self) -> ProtocolConfig:
         pts = (
-            [self.path.start, self.path.end] if isinstance(self.path, LinePath) else self.path.points
+            [self.path.start, self.path.end]
+            if isinstance(self.path, LinePath)
+            else self.path.points
         )
         for i, p in enumerate(pts):
             if not self.workspace.contains(p):
@@ -352,7 +352,9 @@ def parse_text(text: str, source: str) -> object:
     try:
         return yaml.safe_load(text) if not source.endswith(".json") else json.loads(text)
     except (yaml.YAMLError, json.JSONDecodeError) as exc:
-        raise ConfigError(f"{source}: not valid {'JSON' if source.endswith('.json') else 'YAML'}: {exc}") from None
+        raise ConfigError(
+            f"{source}: not valid {'JSON' if source.endswith('.json') else 'YAML'}: {exc}"
+        ) from None
 
 
 def load_model(model: type[M], path: str | Path) -> M:

@@ -1,0 +1,94 @@
+"""Variable admittance (section 2.B, eqs. 2-3) and its passivity terms (eqs. 12-13).
+
+Per translational axis, with the deviation delta = p_d - p_r and the human's force f on the handle:
+    m * delta'' + D * delta' + K * delta = f
+which is eq. (2) with x~ = p_r - p_d = -delta and h = -f (the wrench on the human); every quadratic
+term (storage, powers) is the same in either sign. The rotation keeps constant gains and is driven
+by the measured torque only when `use_torques` is on (the paper assumes a rigid grasp: mu = 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from data.config import AdmittanceConfig
+
+
+@dataclass(frozen=True)
+class PowerTerms:
+    """Power balance of the admittance at one tick [W, J]: dV/dt = p_in + p_out."""
+
+    p_in: float
+    p_store: float
+    p_diss: float
+    p_out: float
+    storage: float
+
+
+def power_terms(
+    mass: float,
+    deviation: np.ndarray,
+    rate: np.ndarray,
+    force: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    stiffness_rate: np.ndarray,
+) -> PowerTerms:
+    """Input (v~'f), storage (1/2 x~' dK x~), dissipated (v~' D v~), output power and V (eq. 12)."""
+    p_in = float(np.dot(rate, force))
+    p_store = float(0.5 * np.sum(stiffness_rate * deviation**2))
+    p_diss = float(np.sum(damping * rate**2))
+    storage = float(0.5 * mass * np.dot(rate, rate) + 0.5 * np.sum(stiffness * deviation**2))
+    return PowerTerms(p_in, p_store, p_diss, p_store - p_diss, storage)
+
+
+class Admittance:
+    """The admittance state (translation and rotation) integrated at the loop rate."""
+
+    def __init__(self, config: AdmittanceConfig) -> None:
+        self.config = config
+        self.deviation = np.zeros(3)
+        self.rate = np.zeros(3)
+        self.rot_deviation = np.zeros(3)  # rotation vector of o_r^-1 * o_d [rad]
+        self.rot_rate = np.zeros(3)
+
+    def reset(self) -> None:
+        """At rest on the reference."""
+        self.deviation[:] = 0.0
+        self.rate[:] = 0.0
+        self.rot_deviation[:] = 0.0
+        self.rot_rate[:] = 0.0
+
+    def step(
+        self,
+        dt: float,
+        force: np.ndarray,
+        torque: np.ndarray,
+        stiffness: np.ndarray,
+        damping: np.ndarray,
+    ) -> np.ndarray:
+        """Integrate one tick (semi-implicit Euler); returns the deviation acceleration [m/s^2]."""
+        c = self.config
+        acc = (force - damping * self.rate - stiffness * self.deviation) / c.mass
+        self.rate = self.rate + dt * acc
+        self.deviation = self.deviation + dt * self.rate
+        n = float(np.linalg.norm(self.deviation))
+        if n > c.max_deviation:
+            # Hold the deviation on the cap and drop the outward part of its rate.
+            u = self.deviation / n
+            self.deviation = u * c.max_deviation
+            self.rate = self.rate - u * max(0.0, float(np.dot(self.rate, u)))
+        mu = torque if c.use_torques else np.zeros(3)
+        rot_acc = (mu - c.rot_damping * self.rot_rate - c.rot_stiffness * self.rot_deviation) / (
+            c.rot_inertia
+        )
+        self.rot_rate = self.rot_rate + dt * rot_acc
+        self.rot_deviation = self.rot_deviation + dt * self.rot_rate
+        return acc
+
+    def desired_orientation(self, reference: Rotation) -> Rotation:
+        """o_d = o_r * exp(rotation deviation)."""
+        return reference * Rotation.from_rotvec(self.rot_deviation)

@@ -1,0 +1,88 @@
+"""Closed-loop inverse kinematics and the joint P+FF controller (section 2.A).
+
+    dq_d = J^+ (v_d + K_ik x~) + (I - J^+ J) k_n (q_home - q_d),   q_d integrated,
+    dq_r = dq_d + K_jc (q_d - q),
+with a damped pseudo-inverse whose damping ramps in as the manipulability drops (Nakamura and
+Hanafusa), joint limits kept by clamping q_d with a margin, and joint speeds capped uniformly so
+the direction of motion is kept.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from data.config import ClikConfig
+
+
+class KinematicModel(Protocol):
+    """What the CLIK needs of a robot model (controller.kinematics.Kinematics provides it)."""
+
+    q_lower: np.ndarray
+    q_upper: np.ndarray
+    v_max: np.ndarray
+
+    def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+    def jacobian(self, q: np.ndarray) -> np.ndarray: ...
+
+
+def damped_pinv(J: np.ndarray, damping: float, threshold: float) -> np.ndarray:
+    """J^T (J J^T + lambda^2 I)^-1 with lambda growing as manipulability falls below threshold."""
+    JJt = J @ J.T
+    w = float(np.sqrt(max(np.linalg.det(JJt), 0.0)))
+    lam2 = 0.0 if w >= threshold else damping**2 * (1.0 - w / threshold) ** 2
+    return J.T @ np.linalg.solve(JJt + (lam2 + 1e-10) * np.eye(J.shape[0]), np.eye(J.shape[0]))
+
+
+def orientation_error(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Rotation vector taking R to R_d, in the base frame [rad]."""
+    return Rotation.from_matrix(R_d @ R.T).as_rotvec()
+
+
+class Clik:
+    """Integrates the desired joint configuration q_d and gives the joint velocity command."""
+
+    def __init__(self, model: KinematicModel, config: ClikConfig, q_home: np.ndarray) -> None:
+        self.model = model
+        self.config = config
+        self.q_home = np.asarray(q_home, dtype=float).copy()
+        self.q_d = self.q_home.copy()
+        margin = config.joint_limit_margin
+        self._lo = model.q_lower + margin
+        self._hi = model.q_upper - margin
+
+    def reset(self, q: np.ndarray) -> None:
+        """Start from the measured configuration q."""
+        self.q_d = np.clip(np.asarray(q, dtype=float), self._lo, self._hi)
+
+    def step(
+        self,
+        dt: float,
+        p_d: np.ndarray,
+        R_d: np.ndarray,
+        v_d: np.ndarray,
+        w_d: np.ndarray,
+        q: np.ndarray,
+    ) -> np.ndarray:
+        """One tick: update q_d toward the desired pose; returns the joint velocity command."""
+        c = self.config
+        p, R = self.model.fk(self.q_d)
+        twist = np.concatenate([v_d + c.k_ik * (p_d - p), w_d + c.k_ik * orientation_error(R_d, R)])
+        J = self.model.jacobian(self.q_d)
+        J_pinv = damped_pinv(J, c.damping, c.manipulability_threshold)
+        null = np.eye(J.shape[1]) - J_pinv @ J
+        dq_d = J_pinv @ twist + null @ (c.null_space_gain * (self.q_home - self.q_d))
+        dq_d = self._cap(dq_d)
+        q_next = self.q_d + dt * dq_d
+        clamped = np.clip(q_next, self._lo, self._hi)
+        dq_d = (clamped - self.q_d) / dt
+        self.q_d = clamped
+        return self._cap(dq_d + c.k_jc * (self.q_d - q))
+
+    def _cap(self, dq: np.ndarray) -> np.ndarray:
+        """Scale dq down uniformly so no joint exceeds its speed limit."""
+        ratio = float(np.max(np.abs(dq) / self.model.v_max))
+        return dq / ratio if ratio > 1.0 else dq

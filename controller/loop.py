@@ -1,0 +1,378 @@
+"""The 100 Hz control loop: plant -> interpretation -> adaptation -> admittance -> CLIK -> plant.
+
+One `tick()` reads the plant, interprets the human's force (eq. 4), asks the strategy for gains,
+integrates the admittance (eqs. 2-3), runs the CLIK and the joint controller (section 2.A) and
+commands joint velocities. The caller advances the plant (`plant.step(dt)`): a simulator
+integrates, a real driver returns at once. The loop runs without Zenoh or a browser.
+
+Trial states: idle (holding the current pose), running (the protocol clock runs, the strategy
+adapts), paused (reference frozen), done (all cycles over, holding at the path start), holding (a
+safety hold: the motion ramps to a high-damping stand-still). Outside `running` the gains stay
+frozen at their last values, so no stiffness change stores energy.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Literal
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from data.config import LoopConfig, ProtocolConfig
+from data.timeseries import AXES
+
+from .admittance import Admittance, power_terms
+from .clik import Clik, KinematicModel
+from .force import ForceSource, NoForce
+from .interpretation import Interpreter
+from .plant import Plant, PlantReading
+from .reference import ReferenceGenerator, ReferenceSample
+from .strategies.base import Gains, Interpretation, Observation, Strategy
+
+TrialState = Literal["idle", "running", "paused", "done", "holding"]
+
+TARE_SAMPLES = 20  # F/T readings averaged by a tare
+HOLD_STIFFNESS = 400.0  # N/m to the hold point
+HOLD_DAMPING = 2000.0  # N s/m reached by the end of the hold ramp
+HOLD_RAMP = 0.1  # s to ramp the damping up to HOLD_DAMPING
+
+
+def critical_damping(mass: float, stiffness: np.ndarray) -> np.ndarray:
+    """2 sqrt(m K) [N s/m]."""
+    return 2.0 * np.sqrt(mass * np.maximum(stiffness, 0.0))
+
+
+class ControlLoop:
+    """The control stack of the paper around one plant, one strategy and one protocol."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        kinematics: KinematicModel,
+        strategy: Strategy,
+        protocol: ProtocolConfig,
+        config: LoopConfig | None = None,
+        force_source: ForceSource | None = None,
+        q_home: np.ndarray | None = None,
+    ) -> None:
+        self.plant = plant
+        self.kinematics = kinematics
+        self.strategy = strategy
+        self.protocol = protocol
+        self.config = config or LoopConfig()
+        self.force_source: ForceSource = force_source or NoForce()
+        self.q_home = np.asarray(
+            q_home if q_home is not None else kinematics.q_home,
+            dtype=float,  # type: ignore[attr-defined]
+        )
+        self.dt = self.config.dt
+        self.mass = self.config.admittance.mass
+        self.admittance = Admittance(self.config.admittance)
+        self.interpreter = Interpreter(self.config.interpretation)
+        self.clik = Clik(kinematics, self.config.clik, self.q_home)
+        self.reference = ReferenceGenerator(protocol)
+        self.trial_state: TrialState = "idle"
+        self.hold_reason = ""
+        self.passive_only = False
+        self.t = 0.0
+        self.ticks = 0
+        self._tare = np.zeros(6)
+        self._tare_buffer: deque[np.ndarray] = deque(maxlen=TARE_SAMPLES)
+        self._tare_pending = False
+        self._reading: PlantReading | None = None
+        self._rebase_velocity = False
+
+    # ----------------------------------------------------------------------------------------
+    # Commands (call between ticks, from the loop's own thread)
+    # ----------------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Put the plant at home, tare on the next samples and idle there."""
+        reading = self.plant.reset(self.q_home)
+        self._reading = reading
+        self.clik.reset(reading.q)
+        self.admittance.reset()
+        self.interpreter.reset()
+        p, R = self.kinematics.fk(reading.q)
+        self._hold_point = p
+        self._R_ref = Rotation.from_matrix(R)
+        self.reference = ReferenceGenerator(self.protocol)
+        self.trial_state = "idle"
+        self.hold_reason = ""
+        self.t = 0.0
+        self._gains = self.strategy.reset(self._observation(reading, p, np.zeros(3)))
+        self._K_prev = self._gains.stiffness.copy()
+        self.tare()
+
+    def tare(self) -> None:
+        """Zero the F/T sensor on the average of the next TARE_SAMPLES readings (nobody touching)."""
+        self._tare_buffer.clear()
+        self._tare_pending = True
+
+    def start(self) -> None:
+        """Start the protocol from the current pose (idle or done only)."""
+        if self.trial_state not in ("idle", "done"):
+            raise RuntimeError(f"cannot start a trial while {self.trial_state}")
+        reading = self.plant.read()
+        p, _ = self.kinematics.fk(reading.q)
+        p_d = self._hold_point + self.admittance.deviation
+        self.reference = ReferenceGenerator(self.protocol)
+        self.reference.begin(p_d)
+        self.admittance.deviation = p_d - self.reference.timed(0.0)[0]
+        self.interpreter.reset()
+        self.force_source.begin_trial(p)
+        self._gains = self.strategy.reset(self._observation(reading, p, np.zeros(3)))
+        self._K_prev = self._gains.stiffness.copy()
+        self.t = 0.0
+        self.trial_state = "running"
+
+    def pause(self) -> None:
+        """Freeze the reference where it is; the arm stays compliant."""
+        if self.trial_state == "running":
+            self.trial_state = "paused"
+            self._rebase_velocity = True
+
+    def resume(self) -> None:
+        """Let the reference run again after a pause."""
+        if self.trial_state == "paused":
+            self.trial_state = "running"
+            self._rebase_velocity = True
+
+    def stop(self) -> None:
+        """End the trial where it is and hold there."""
+        if self.trial_state in ("running", "paused"):
+            self._freeze_reference()
+            self.trial_state = "done"
+
+    def hold(self, reason: str) -> None:
+        """Safety hold: freeze the reference and ramp to a high-damping stand-still (< 0.2 s)."""
+        if self.trial_state != "holding":
+            self._freeze_reference()
+            self._hold_since = self.t_wall()
+            self._hold_D0 = self._gains.damping.copy()
+            self.trial_state = "holding"
+        self.hold_reason = reason
+
+    def release(self) -> None:
+        """Leave a safety hold; the trial does not resume (it is over), the arm idles."""
+        if self.trial_state == "holding":
+            self.trial_state = "idle"
+            self.hold_reason = ""
+
+    def force_passive(self, on: bool) -> None:
+        """While on, stiffness is frozen (dK/dt = 0) and damping at least critical."""
+        self.passive_only = on
+
+    def set_strategy(self, strategy: Strategy) -> None:
+        """Swap the strategy (not while a trial runs)."""
+        self._require_not_running("change the strategy")
+        self.strategy.close()
+        self.strategy = strategy
+
+    def set_protocol(self, protocol: ProtocolConfig) -> None:
+        """Swap the protocol (not while a trial runs)."""
+        self._require_not_running("change the protocol")
+        self.protocol = protocol
+
+    def set_force_source(self, source: ForceSource) -> None:
+        """Who pushes the handle: a virtual subject, the mouse spring, or nobody."""
+        self.force_source = source
+
+    # ----------------------------------------------------------------------------------------
+    # The tick
+    # ----------------------------------------------------------------------------------------
+
+    def tick(self) -> dict[str, float | str]:
+        """One loop period; returns the time-series row of data/timeseries.py."""
+        dt = self.dt
+        reading = self.plant.read()
+        self._reading = reading
+        q, dq = reading.q, reading.dq
+        p, R = self.kinematics.fk(q)
+        J = self.kinematics.jacobian(q)
+        v_ee = J[:3] @ dq
+        raw = np.asarray(reading.wrench, dtype=float)
+        self._update_tare(raw)
+        wrench = raw - self._tare
+        force = R @ wrench[:3]
+        torque = R @ wrench[3:]
+
+        if self.trial_state == "running":
+            self.t += dt
+            if self.t >= self.reference.duration:
+                self._freeze_reference()
+                self.trial_state = "done"
+        ref = self._reference_sample(p)
+        interp = self.interpreter.interpret(force, ref.v_nearest)
+
+        t_comp = 0.0
+        if self.trial_state == "running":
+            obs = self._observation(reading, p, force, ref, interp)
+            t0 = time.perf_counter()
+            gains = self.strategy.update(obs)
+            t_comp = time.perf_counter() - t0
+            gains = self._sanitize(gains)
+        elif self.trial_state == "holding":
+            gains = self._hold_gains()
+        else:
+            gains = self._gains
+        if self.passive_only and self.trial_state != "holding":
+            K = self._K_prev.copy()
+            gains = Gains(K, np.maximum(gains.damping, critical_damping(self.mass, K)))
+        K_dot = (gains.stiffness - self._K_prev) / dt
+        adm = self.admittance
+        power = power_terms(
+            self.mass, adm.deviation, adm.rate, force, gains.stiffness, gains.damping, K_dot
+        )
+        adm.step(dt, force, torque, gains.stiffness, gains.damping)
+        self._gains = gains
+        self._K_prev = gains.stiffness.copy()
+
+        p_d = ref.p + adm.deviation
+        v_d = ref.v + adm.rate
+        R_d = adm.desired_orientation(self._R_ref).as_matrix()
+        w_d = self._R_ref.apply(adm.rot_rate)
+        dq_cmd = self.clik.step(dt, p_d, R_d, v_d, w_d, q)
+        self.plant.command(dq_cmd)
+        f_human = self.force_source.force(self.t, p, v_ee)
+        self.plant.apply_human_force(f_human)
+        self.ticks += 1
+
+        k_t = getattr(self.strategy, "last_target", None)
+        row: dict[str, float | str] = {"t": self.t, "cycle": float(ref.cycle)}
+        for name, vec in (("q", q), ("dq", dq), ("dq_cmd", dq_cmd)):
+            for j, value in enumerate(vec):
+                row[f"{name}{j + 1}"] = float(value)
+        vectors = {
+            "p": p,
+            "p_r": ref.p,
+            "v_r": ref.v,
+            "p_d": p_d,
+            "v_d": v_d,
+            "f": force,
+            "f_raw": raw[:3],
+            "K": gains.stiffness,
+            "D": gains.damping,
+            "Kdot": K_dot,
+            "K_t": k_t if k_t is not None else gains.stiffness,
+            "f_n": interp.force_norm,
+        }
+        for name, vec in vectors.items():
+            for a, value in zip(AXES, vec, strict=True):
+                row[f"{name}_{a}"] = float(value)
+        row.update(
+            cos_theta=interp.cos_theta,
+            assist=1.0 if interp.mode == "assist" else 0.0,
+            error=float(np.linalg.norm(ref.p - p)),
+            p_in=power.p_in,
+            p_store=power.p_store,
+            p_diss=power.p_diss,
+            p_out=power.p_out,
+            storage=power.storage,
+            t_comp=t_comp,
+            safety=1.0 if self.trial_state == "holding" else 0.0,
+            phase=ref.phase if self.trial_state in ("running", "paused") else self.trial_state,
+        )
+        return row
+
+    # ----------------------------------------------------------------------------------------
+
+    def t_wall(self) -> float:
+        """Monotonic loop time [s]: ticks times the period."""
+        return self.ticks * self.dt
+
+    @property
+    def reading(self) -> PlantReading | None:
+        """The plant sample of the last tick."""
+        return self._reading
+
+    @property
+    def gains(self) -> Gains:
+        """Gains applied at the last tick."""
+        return self._gains
+
+    def _require_not_running(self, what: str) -> None:
+        if self.trial_state in ("running", "paused"):
+            raise RuntimeError(f"cannot {what} while a trial is {self.trial_state}")
+
+    def _update_tare(self, raw: np.ndarray) -> None:
+        if not self._tare_pending:
+            return
+        self._tare_buffer.append(raw.copy())
+        if len(self._tare_buffer) >= TARE_SAMPLES:
+            self._tare = np.mean(self._tare_buffer, axis=0)
+            self._tare_pending = False
+
+    @property
+    def tare_pending(self) -> bool:
+        """Whether a tare is still collecting samples."""
+        return self._tare_pending
+
+    def _freeze_reference(self) -> None:
+        """Make the current desired position the hold point; keep v_d continuous."""
+        ref = self._last_ref
+        self._hold_point = ref.p + self.admittance.deviation
+        self.admittance.deviation = np.zeros(3)
+        self.admittance.rate = self.admittance.rate + ref.v
+
+    def _reference_sample(self, p: np.ndarray) -> ReferenceSample:
+        zero = np.zeros(3)
+        if self.trial_state in ("running", "paused"):
+            ref = self.reference.sample(self.t, p)
+            if self.trial_state == "paused":
+                ref = ReferenceSample(ref.p, zero, zero, ref.v_nearest, ref.cycle, ref.phase)
+            if self._rebase_velocity:
+                # Keep v_d continuous where a pause stops the reference or a resume restarts it.
+                self.admittance.rate = self.admittance.rate + self._last_ref.v - ref.v
+                self._rebase_velocity = False
+        else:
+            cycle = -1 if self.trial_state == "idle" else len(self.protocol.cycles)
+            ref = ReferenceSample(self._hold_point.copy(), zero, zero, zero, cycle, "hold")
+        self._last_ref = ref
+        return ref
+
+    def _observation(
+        self,
+        reading: PlantReading,
+        p: np.ndarray,
+        force: np.ndarray,
+        ref: ReferenceSample | None = None,
+        interp: Interpretation | None = None,
+    ) -> Observation:
+        if ref is None:
+            zero = np.zeros(3)
+            ref = ReferenceSample(p, zero, zero, zero, -1, "settle")
+            self._last_ref = ref
+        if interp is None:
+            interp = Interpretation(0.0, 0.0, np.zeros(3), "assist", False)
+        return Observation(
+            t=self.t,
+            dt=self.dt,
+            deviation=self.admittance.deviation.copy(),
+            deviation_rate=self.admittance.rate.copy(),
+            force=force,
+            v_ref=ref.v,
+            interpretation=interp,
+            mass=self.mass,
+        )
+
+    def _sanitize(self, gains: Gains) -> Gains:
+        """Refuse non-finite or non-positive gains from a strategy: keep the last ones."""
+        K, D = gains.stiffness, gains.damping
+        if (
+            K.shape != (3,)
+            or D.shape != (3,)
+            or not (np.all(np.isfinite(K)) and np.all(np.isfinite(D)))
+        ):
+            return self._gains
+        if np.any(K <= 0) or np.any(D <= 0):
+            return self._gains
+        return gains
+
+    def _hold_gains(self) -> Gains:
+        x = min((self.t_wall() - self._hold_since) / HOLD_RAMP, 1.0)
+        D = self._hold_D0 + (HOLD_DAMPING - self._hold_D0) * x
+        K = self._K_prev + (HOLD_STIFFNESS - self._K_prev) * x
+        return Gains(K, D)

@@ -1,0 +1,171 @@
+"""Periodic reference paths and the reference generator (section 4.B of the paper).
+
+A path is a closed curve p(s), s in [0, 1) one cycle. A straight line is travelled start -> end ->
+start with a cosine time law (at rest at both ends); a point path is a periodic cubic spline through
+the points, travelled at constant speed along its arc length. The reference runs on the trial clock
+("timed", the default) or follows the path point nearest to the end effector ("nearest", only ever
+advancing). Either way the reference velocity used to interpret the human's force (eq. 4) is the
+one at the path point nearest to the end effector.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from data.config import LinePath, PointsPath, ProtocolConfig
+
+TABLE_SIZE = 2000  # samples of the nearest-point look-up table per cycle
+NEAREST_WINDOW = 0.15  # cycles searched around the current phase
+TRANSIT_SPEED = 0.1  # m/s, peak-ish speed of the move to the path start while settling
+
+
+class ReferencePath:
+    """A closed path p(s) with its first and second derivatives in s, s in [0, 1)."""
+
+    def __init__(self, path: LinePath | PointsPath) -> None:
+        self.spec = path
+        if isinstance(path, LinePath):
+            self._a = np.asarray(path.start, dtype=float)
+            self._b = np.asarray(path.end, dtype=float)
+            self._spline = None
+        else:
+            pts = np.asarray(path.points, dtype=float)
+            closed = np.vstack([pts, pts[:1]])
+            seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+            if np.any(seg <= 0):
+                raise ValueError("path has repeated consecutive points")
+            u = np.concatenate([[0.0], np.cumsum(seg)]) / seg.sum()
+            self._spline = CubicSpline(u, closed, bc_type="periodic")
+        s = np.linspace(0.0, 1.0, TABLE_SIZE, endpoint=False)
+        self.table_s = s
+        self.table_p = np.array([self.position(x) for x in s])
+
+    def position(self, s: float) -> np.ndarray:
+        """p(s) [m]."""
+        return self.evaluate(s)[0]
+
+    def evaluate(self, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """p(s), dp/ds, d2p/ds2."""
+        s = s % 1.0
+        if self._spline is None:
+            w = 2.0 * math.pi
+            d = self._b - self._a
+            return (
+                self._a + d * (1.0 - math.cos(w * s)) / 2.0,
+                d * (w * math.sin(w * s) / 2.0),
+                d * (w * w * math.cos(w * s) / 2.0),
+            )
+        return self._spline(s), self._spline(s, 1), self._spline(s, 2)
+
+    def nearest(self, p: np.ndarray, s_guess: float, window: float = NEAREST_WINDOW) -> float:
+        """The phase in [s_guess - window, s_guess + window] whose point is nearest to p."""
+        ds = (self.table_s - s_guess + 0.5) % 1.0 - 0.5  # signed phase distance
+        mask = np.abs(ds) <= window
+        d2 = np.sum((self.table_p[mask] - p) ** 2, axis=1)
+        return float(self.table_s[mask][int(np.argmin(d2))])
+
+    def nearest_ahead(self, p: np.ndarray, s_now: float, ahead: float) -> float:
+        """The phase in [s_now, s_now + ahead] nearest to p, as an unwrapped phase >= s_now."""
+        ds = (self.table_s - s_now) % 1.0
+        mask = ds <= ahead
+        d2 = np.sum((self.table_p[mask] - p) ** 2, axis=1)
+        return s_now + float(ds[mask][int(np.argmin(d2))])
+
+
+@dataclass(frozen=True)
+class ReferenceSample:
+    """The reference at one tick: position, velocity, acceleration [m, m/s, m/s^2], the path's
+    velocity at the point nearest the end effector (for eq. 4), the cycle and the phase name."""
+
+    p: np.ndarray
+    v: np.ndarray
+    a: np.ndarray
+    v_nearest: np.ndarray
+    cycle: int
+    phase: str
+
+
+def minimum_jerk(x: float) -> tuple[float, float, float]:
+    """Minimum-jerk blend 10x^3 - 15x^4 + 6x^5 and its first two derivatives, x clipped to [0, 1]."""
+    x = min(max(x, 0.0), 1.0)
+    return (
+        x**3 * (10 - 15 * x + 6 * x * x),
+        30 * x * x * (1 - x) ** 2,
+        60 * x * (1 - x) * (1 - 2 * x),
+    )
+
+
+class ReferenceGenerator:
+    """The reference of a trial: a transit to the path start while settling, then the cycles."""
+
+    def __init__(self, protocol: ProtocolConfig) -> None:
+        self.protocol = protocol
+        self.path = ReferencePath(protocol.path)
+        self.period = protocol.period
+        self._start = self.path.position(0.0)
+        self._p0 = self._start
+        self.settle = protocol.settle
+        self._s_unwrapped = 0.0
+
+    def begin(self, p_ee: np.ndarray) -> None:
+        """Start a trial from end-effector position p_ee: plan the transit to the path start."""
+        self._p0 = np.asarray(p_ee, dtype=float).copy()
+        dist = float(np.linalg.norm(self._start - self._p0))
+        self.settle = max(self.protocol.settle, 1.875 * dist / TRANSIT_SPEED)
+        self._s_unwrapped = 0.0
+
+    @property
+    def duration(self) -> float:
+        """Settling plus all cycles [s]."""
+        return self.settle + self.period * len(self.protocol.cycles)
+
+    def cycle_at(self, t: float) -> tuple[int, str]:
+        """Cycle index and phase name at trial time t: settle (-1), a cycle's mode, or hold."""
+        if t < self.settle:
+            return -1, "settle"
+        k = int((t - self.settle) // self.period)
+        if k >= len(self.protocol.cycles):
+            return len(self.protocol.cycles), "hold"
+        return k, self.protocol.cycles[k]
+
+    def timed(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The timed reference at trial time t: p, v, a (the path start before and after)."""
+        if t < self.settle:
+            x, dx, ddx = minimum_jerk(t / self.settle) if self.settle > 0 else (1.0, 0.0, 0.0)
+            d = self._start - self._p0
+            T = max(self.settle, 1e-9)
+            return self._p0 + d * x, d * dx / T, d * ddx / T**2
+        if t >= self.duration:
+            return self._start.copy(), np.zeros(3), np.zeros(3)
+        s = (t - self.settle) / self.period
+        p, dp, ddp = self.path.evaluate(s)
+        return p, dp / self.period, ddp / self.period**2
+
+    def sample(self, t: float, p_ee: np.ndarray) -> ReferenceSample:
+        """The reference at trial time t for end-effector position p_ee."""
+        cycle, phase = self.cycle_at(t)
+        if phase in ("settle", "hold"):
+            p, v, a = self.timed(t)
+            return ReferenceSample(p, v, a, v.copy(), cycle, phase)
+        s_timed = (t - self.settle) / self.period
+        if self.protocol.reference_mode == "nearest":
+            # Advance at most twice the nominal rate this tick, never backwards.
+            ahead = 2.0 * 0.01 / self.period + 1.0 / TABLE_SIZE
+            self._s_unwrapped = self.path.nearest_ahead(p_ee, self._s_unwrapped, ahead)
+            s = self._s_unwrapped
+            if s >= len(self.protocol.cycles):
+                p = self._start.copy()
+                return ReferenceSample(p, np.zeros(3), np.zeros(3), np.zeros(3), int(s), "hold")
+            p, dp, ddp = self.path.evaluate(s)
+            v, a = dp / self.period, ddp / self.period**2
+            cycle = min(int(s), len(self.protocol.cycles) - 1)
+            phase = self.protocol.cycles[cycle]
+            return ReferenceSample(p, v, a, v.copy(), cycle, phase)
+        p, dp, ddp = self.path.evaluate(s_timed)
+        s_near = self.path.nearest(p_ee, s_timed % 1.0)
+        v_near = self.path.evaluate(s_near)[1] / self.period
+        return ReferenceSample(p, dp / self.period, ddp / self.period**2, v_near, cycle, phase)

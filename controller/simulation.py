@@ -1,0 +1,71 @@
+"""In-process simulated trials: the loop, the MuJoCo arm and a virtual subject, faster than
+real time. No Zenoh, no browser: this is what `phri simulate` and `phri study` run."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import pandas as pd
+
+from data.config import LoopConfig, ProtocolConfig, StrategyConfig, SubjectParams
+from data.timeseries import COLUMN_NAMES
+
+from .kinematics import Kinematics
+from .loop import ControlLoop
+from .mujoco_plant import MujocoPlant
+from .strategies import make_strategy
+from .strategies.base import StrategyStats
+from .subject import VirtualSubject
+
+IDLE_TICKS = 30  # ticks at rest before the start: the tare collects its samples
+
+
+@dataclass
+class TrialResult:
+    """A simulated trial: its time series (data/timeseries.py columns) and strategy counters."""
+
+    frame: pd.DataFrame
+    strategy: str
+    subject: str
+    protocol: str
+    stats: StrategyStats
+
+
+def run_trial(
+    protocol: ProtocolConfig,
+    strategy: StrategyConfig,
+    subject: SubjectParams,
+    loop_config: LoopConfig | None = None,
+    ft_noise_std: float = 0.0,
+    progress: Callable[[float], None] | None = None,
+) -> TrialResult:
+    """Simulate one trial to the end; `progress(fraction)` is called about once per second
+    of simulated time."""
+    config = loop_config or LoopConfig()
+    kin = Kinematics.jaco2()
+    plant = MujocoPlant(ft_noise_std=ft_noise_std, seed=subject.seed)
+    strat = make_strategy(strategy)
+    source = VirtualSubject(subject, protocol)
+    loop = ControlLoop(plant, kin, strat, protocol, config, force_source=source)
+    try:
+        loop.reset()
+        for _ in range(IDLE_TICKS):
+            loop.tick()
+            plant.step(config.dt)
+        loop.start()
+        rows = []
+        report_every = int(config.rate_hz)
+        total = loop.reference.duration
+        while loop.trial_state == "running":
+            rows.append(loop.tick())
+            plant.step(config.dt)
+            if progress is not None and len(rows) % report_every == 0:
+                progress(min(loop.t / total, 1.0))
+        if progress is not None:
+            progress(1.0)
+    finally:
+        strat.close()
+        plant.close()
+    frame = pd.DataFrame(rows, columns=COLUMN_NAMES)
+    return TrialResult(frame, strategy.name, subject.name, protocol.name, strat.stats)

@@ -1,0 +1,74 @@
+"""Load and validate protocol files (YAML or JSON) into data.config.ProtocolConfig.
+
+A protocol names its path inline (`path: {kind: line, start, end}` or `{kind: points, points}`)
+or by file (`path: {kind: file, file: paths/x.yaml}`, resolved next to the protocol file), and
+lists the cycles asked of the subject (`assist`/`resist`). Every error names the file and field.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from data.config import ConfigError, PointsPath, ProtocolConfig, parse_text, validate_model
+
+PROTOCOL_DIR = Path(__file__).resolve().parent
+
+
+def shipped_protocols() -> dict[str, Path]:
+    """The protocols that ship with the console, by name (file stem)."""
+    return {p.stem: p for p in sorted(PROTOCOL_DIR.glob("*.yaml"))}
+
+
+def resolve_protocol(name_or_path: str | Path) -> Path:
+    """A shipped protocol by name, or a path to a protocol file."""
+    shipped = shipped_protocols()
+    if str(name_or_path) in shipped:
+        return shipped[str(name_or_path)]
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise ConfigError(
+            f"no protocol {str(name_or_path)!r}: not a file, nor a shipped protocol "
+            f"({', '.join(shipped)})"
+        )
+    return path
+
+
+def load_path_file(path: Path, source: str) -> PointsPath:
+    """A path file: YAML/JSON with `points: [[x, y, z], ...]` (and optional `source`, provenance)."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(
+            f"{source}: path file {path}: cannot read: {exc.strerror or exc}"
+        ) from None
+    raw = parse_text(text, str(path))
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping with 'points'")
+    fields = {
+        "kind": "points",
+        "points": raw.get("points"),
+        "source": str(raw.get("source", path.name)),
+    }
+    return validate_model(PointsPath, fields, str(path))
+
+
+def load_protocol(path: str | Path) -> ProtocolConfig:
+    """Read a protocol file (a shipped name or a path); errors name the file and the field."""
+    path = resolve_protocol(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    raw = parse_text(text, str(path))
+    if (
+        isinstance(raw, dict)
+        and isinstance(raw.get("path"), dict)
+        and raw["path"].get("kind") == "file"
+    ):
+        ref = raw["path"].get("file")
+        if not isinstance(ref, str) or not ref:
+            raise ConfigError(f"{path}: field 'path.file': a path file name is required")
+        raw = {**raw, "path": load_path_file(path.parent / ref, str(path)).model_dump()}
+    return validate_model(ProtocolConfig, raw, str(path))
