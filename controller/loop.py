@@ -107,7 +107,7 @@ class ControlLoop:
         self.tare()
 
     def tare(self) -> None:
-        """Zero the F/T sensor on the average of the next TARE_SAMPLES readings (nobody touching)."""
+        """Zero the F/T sensor on the mean of the next TARE_SAMPLES readings (nobody touching)."""
         self._tare_buffer.clear()
         self._tare_pending = True
 

@@ -90,7 +90,7 @@ class ReferenceSample:
 
 
 def minimum_jerk(x: float) -> tuple[float, float, float]:
-    """Minimum-jerk blend 10x^3 - 15x^4 + 6x^5 and its first two derivatives, x clipped to [0, 1]."""
+    """Minimum-jerk blend 10x^3 - 15x^4 + 6x^5 and its two derivatives, x clipped to [0, 1]."""
     x = min(max(x, 0.0), 1.0)
     return (
         x**3 * (10 - 15 * x + 6 * x * x),

@@ -34,7 +34,7 @@ def resolve_protocol(name_or_path: str | Path) -> Path:
 
 
 def load_path_file(path: Path, source: str) -> PointsPath:
-    """A path file: YAML/JSON with `points: [[x, y, z], ...]` (and optional `source`, provenance)."""
+    """A path file: YAML/JSON with `points: [[x, y, z], ...]` and an optional `source`."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:

@@ -1,0 +1,49 @@
+"""The `phri` command: one subcommand per module in phri/commands, imported only when used."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: subcommand -> (module in phri.commands, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("simulate", "run one simulated trial and print its metrics"),
+    "study": ("study", "run every strategy on every virtual subject: Tables I/II and figures"),
+    "controller": ("controller", "run the headless 100 Hz controller on Zenoh"),
+    "sim-robot": ("sim_robot", "serve the simulated arm over Zenoh as a robot driver would"),
+    "server": ("server", "run the experiment console (dashboard and subject view)"),
+    "demo": ("demo", "run the controller with the simulated arm and the console together"),
+    "export": ("export", "export one subject's trials as a BIDS-like zip"),
+    "analyze": ("analyze", "metrics tables and figures from recorded MCAP trials"),
+    "pnf": ("pnf", "build PNF paths from wrist CSVs, pose landmarks or video"),
+}
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser; only the module of the chosen subcommand is imported."""
+    parser = argparse.ArgumentParser(
+        prog="phri", description="Experiment console for physical human-robot interaction studies."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    chosen = next((a for a in argv if not a.startswith("-")), None)
+    for name, (module, help_text) in COMMANDS.items():
+        if name == chosen:
+            mod = importlib.import_module(f"phri.commands.{module}")
+            mod.add_parser(sub)
+        else:
+            sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `phri`; returns the exit code (2 for bad input, with a clear message)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    module = importlib.import_module(f"phri.commands.{COMMANDS[args.command][0]}")
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
