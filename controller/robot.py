@@ -138,6 +138,9 @@ class Jaco2Params:
     # Joint velocity servo: position-loop stiffness [N m/rad] and velocity gain [N m s/rad].
     kp: tuple[float, ...] = (3000.0, 3000.0, 3000.0, 3000.0, 1000.0, 1000.0, 1000.0)
     kv: tuple[float, ...] = (80.0, 80.0, 80.0, 80.0, 20.0, 20.0, 20.0)
+    # Time constant of MuJoCo's joint-limit constraint [s]: stiffer than MuJoCo's 0.02 s default
+    # so a joint driven into its limit at full speed overshoots < 1 mrad (needs ≥ 2 timesteps).
+    limit_timeconst: float = 0.004
     timestep: float = 0.001  # MuJoCo physics step [s]
 
     @property
@@ -186,7 +189,7 @@ def jaco2_mjcf(params: Jaco2Params | None = None) -> str:
         lines.append(
             f'{ind}{indent}<joint name="{JOINT_NAMES[i]}" axis="0 0 1" '
             f'range="{p.q_lower[i]!r} {p.q_upper[i]!r}" armature="{p.armature[i]!r}" '
-            f'damping="{p.damping[i]!r}"/>'
+            f'damping="{p.damping[i]!r}" solreflimit="{p.limit_timeconst!r} 1"/>'
         )
         if i < 6:
             nxt = placements[i + 1][0]
