@@ -15,6 +15,7 @@ from .timeseries import vector
 METRIC_COLUMNS: dict[str, str] = {
     "rmse": "RMSE [m]",
     "mae": "MAE [m]",
+    "error_std": "error STD [m]",
     "force": "F [N]",
     "kdot": "|Kdot| [N/(m s)]",
     "p_in_mean": "P_in mean [W]",
@@ -40,6 +41,7 @@ def _metrics(rows: pd.DataFrame) -> dict[str, float]:
     return {
         "rmse": float(np.sqrt(np.mean(err**2))),
         "mae": float(np.mean(np.abs(err))),
+        "error_std": float(np.std(err)),
         "force": float(np.mean(force)),
         "kdot": float(np.mean(np.abs(rows[vector("Kdot")].to_numpy()))),
         "p_in_mean": float(rows["p_in"].mean()),

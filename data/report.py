@@ -1,0 +1,89 @@
+"""The study report: Table I (one subject), Table II (means over subjects), the assist/resist
+split, and Figs. 3 and 4, from the time series of a set of trials. `phri study` (live
+simulations) and `phri analyze` (recorded MCAP files) both write their report with this code."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import pandas as pd
+
+from .metrics import cycle_metrics, summary_table, to_markdown, trial_metrics
+from .plots import figure_3, figure_4
+
+#: a trial's key in a report: (subject, strategy, run)
+TrialKey = tuple[str, str, int]
+
+
+@dataclass
+class Report:
+    """Tables of a report (also written to disk by write_report)."""
+
+    per_trial: pd.DataFrame
+    per_cycle: pd.DataFrame
+    table1: pd.DataFrame
+    table2: pd.DataFrame
+    files: list[Path]
+
+
+def metrics_tables(trials: Mapping[TrialKey, pd.DataFrame]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per-trial metrics and the per-cycle (assist/resist) split, one row per trial (and mode)."""
+    per_trial, per_cycle = [], []
+    for (subject, strategy, run), frame in trials.items():
+        per_trial.append(
+            {"subject": subject, "strategy": strategy, "run": run, **trial_metrics(frame)}
+        )
+        split = cycle_metrics(frame).reset_index()
+        split.insert(0, "run", run)
+        split.insert(0, "strategy", strategy)
+        split.insert(0, "subject", subject)
+        per_cycle.append(split)
+    return pd.DataFrame(per_trial), pd.concat(per_cycle, ignore_index=True)
+
+
+def write_report(
+    trials: Mapping[TrialKey, pd.DataFrame],
+    out_dir: str | Path,
+    table1_subject: str | None = None,
+    label: str = "",
+) -> Report:
+    """Write per_trial/per_cycle/table1/table2 as CSV and Markdown and fig3/fig4 as PNG."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    per_trial, per_cycle = metrics_tables(trials)
+    subjects = list(dict.fromkeys(per_trial["subject"]))
+    subject = table1_subject or subjects[0]
+    if subject not in subjects:
+        raise ValueError(f"no trials of subject {subject!r} for Table I; have {subjects}")
+    table1 = summary_table(per_trial[per_trial["subject"] == subject], ["strategy"])
+    table2 = summary_table(per_trial, ["strategy"])
+    split = per_cycle.groupby(["strategy", "phase"], sort=False).mean(numeric_only=True)
+    split = split.drop(columns=["run"], errors="ignore")
+    files = []
+    for name, table in (
+        ("per_trial", per_trial.set_index(["subject", "strategy", "run"])),
+        ("per_cycle", per_cycle.set_index(["subject", "strategy", "run", "phase"])),
+        ("table1", table1),
+        ("table2", table2),
+        ("assist_resist", split),
+    ):
+        csv = out / f"{name}.csv"
+        table.to_csv(csv)
+        md = out / f"{name}.md"
+        md.write_text(to_markdown(table))
+        files += [csv, md]
+    latest = {}
+    for (subj, strategy, run), frame in trials.items():
+        if subj == subject and run >= latest.get(strategy, (-1, None))[0]:
+            latest[strategy] = (run, frame)
+    files.append(
+        figure_3(
+            {s: f for s, (_, f) in latest.items()},
+            out / f"fig3_{subject}.png",
+            title=f"{label} subject {subject}: deviation, force, stiffness, damping".strip(),
+        )
+    )
+    files.append(figure_4(per_trial, out / "fig4.png", title=f"{label} per subject".strip()))
+    return Report(per_trial, per_cycle, table1, table2, files)

@@ -1,0 +1,108 @@
+"""`phri study`: every strategy on every virtual subject; Tables I/II and Figs. 3/4."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from data.config import STRATEGY_NAMES, ConfigError
+
+from .common import add_trial_options, fail, protocol_from_args, strategy_from_args
+
+
+def parse_subjects(spec: str, known: list[str]) -> list[str]:
+    """'S01..S05' or 'S01,S03' into names, checked against the known subjects."""
+    names: list[str] = []
+    for part in spec.split(","):
+        part = part.strip()
+        if ".." in part:
+            lo, hi = part.split("..", 1)
+            if lo not in known or hi not in known:
+                raise ConfigError(f"--subjects {spec!r}: unknown subject in range; known: {known}")
+            i, j = known.index(lo), known.index(hi)
+            names += known[min(i, j) : max(i, j) + 1]
+        elif part:
+            if part not in known:
+                raise ConfigError(f"--subjects {spec!r}: unknown subject {part!r}; known: {known}")
+            names.append(part)
+    if not names:
+        raise ConfigError("--subjects: no subject given")
+    return list(dict.fromkeys(names))
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
+    p = subparsers.add_parser(
+        "study",
+        help="run every strategy on every virtual subject: Tables I/II and figures",
+        description="Simulate each strategy on each virtual subject (in parallel on all cores) and "
+        "write Table I (one subject), Table II (means over subjects) and the assist/resist split "
+        "as CSV and Markdown, Fig. 3 and Fig. 4 as PNG, and each trial's time series as CSV.",
+    )
+    p.add_argument(
+        "--subjects-list",
+        "--who",
+        dest="who",
+        default="S01..S05",
+        help="subjects, e.g. S01..S05 or S01,S03 (default S01..S05)",
+    )
+    p.add_argument(
+        "--strategies",
+        default=",".join(STRATEGY_NAMES),
+        help=f"comma-separated (default {','.join(STRATEGY_NAMES)})",
+    )
+    p.add_argument("--table1-subject", help="subject of Table I and Fig. 3 (default: the first)")
+    p.add_argument("--workers", type=int, default=0, help="worker processes (default: all cores)")
+    p.add_argument("--out", default="out/study", help="output folder (default out/study)")
+    add_trial_options(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the study and write the report; exit code 2 on bad input."""
+    from tqdm import tqdm
+
+    from controller.study import run_study
+    from controller.subject import load_subjects
+    from data.report import write_report
+
+    try:
+        protocol = protocol_from_args(args)
+        subject_set = load_subjects(args.subjects)
+        known = [s.name for s in subject_set.subjects]
+        subjects = [subject_set.get(n) for n in parse_subjects(args.who, known)]
+        names = [n.strip() for n in args.strategies.split(",") if n.strip()]
+        strategies = [strategy_from_args(n, args.set) for n in names]
+        if args.table1_subject and args.table1_subject not in [s.name for s in subjects]:
+            raise ConfigError(f"--table1-subject {args.table1_subject!r} is not in the study")
+    except ConfigError as exc:
+        return fail(str(exc))
+    if args.workers < 0:
+        return fail("--workers must be 0 (all cores) or more")
+
+    out = Path(args.out)
+    total = len(subjects) * len(strategies)
+    with tqdm(total=total, desc="trials", unit="trial") as bar:
+        trials, fallbacks = run_study(
+            protocol,
+            strategies,
+            subjects,
+            workers=args.workers or None,
+            ft_noise_std=args.ft_noise,
+            progress=lambda label: (bar.set_postfix_str(label), bar.update(1)),
+        )
+    series = out / "series"
+    series.mkdir(parents=True, exist_ok=True)
+    for (subject, strategy, _), frame in trials.items():
+        frame.to_csv(series / f"{protocol.name}_{strategy}_{subject}.csv", index=False)
+    report = write_report(trials, out, args.table1_subject, label=protocol.name)
+    from data.metrics import to_markdown
+
+    print(f"\nTable I ({args.table1_subject or subjects[0].name}):")
+    print(to_markdown(report.table1))
+    print("Table II (mean over subjects):")
+    print(to_markdown(report.table2))
+    for (subject, strategy), (failed, late) in fallbacks.items():
+        if failed or late:
+            print(f"{strategy} on {subject}: {failed} failed and {late} late MPC solves")
+    print("written:", ", ".join(str(f) for f in report.files if f.suffix != ".md"))
+    return 0
