@@ -70,10 +70,18 @@ class Admittance:
         stiffness: np.ndarray,
         damping: np.ndarray,
     ) -> np.ndarray:
-        """Integrate one tick (semi-implicit Euler); returns the deviation acceleration [m/s^2]."""
+        """Integrate one tick; returns the deviation acceleration [m/s^2].
+
+        Semi-implicit Euler with the damping taken implicitly (at the new rate), so that any
+        damping is stable at the loop period: the hold ramps it to thousands of N s/m, where an
+        explicit step (dt D / m > 2) would diverge.
+        """
         c = self.config
-        acc = (force - damping * self.rate - stiffness * self.deviation) / c.mass
-        self.rate = self.rate + dt * acc
+        new_rate = (self.rate + dt * (force - stiffness * self.deviation) / c.mass) / (
+            1.0 + dt * damping / c.mass
+        )
+        acc = (new_rate - self.rate) / dt
+        self.rate = new_rate
         self.deviation = self.deviation + dt * self.rate
         n = float(np.linalg.norm(self.deviation))
         if n > c.max_deviation:
@@ -82,10 +90,9 @@ class Admittance:
             self.deviation = u * c.max_deviation
             self.rate = self.rate - u * max(0.0, float(np.dot(self.rate, u)))
         mu = torque if c.use_torques else np.zeros(3)
-        rot_acc = (mu - c.rot_damping * self.rot_rate - c.rot_stiffness * self.rot_deviation) / (
-            c.rot_inertia
-        )
-        self.rot_rate = self.rot_rate + dt * rot_acc
+        self.rot_rate = (
+            self.rot_rate + dt * (mu - c.rot_stiffness * self.rot_deviation) / c.rot_inertia
+        ) / (1.0 + dt * c.rot_damping / c.rot_inertia)
         self.rot_deviation = self.rot_deviation + dt * self.rot_rate
         return acc
 
