@@ -1,0 +1,163 @@
+"""Helpers for the console's browser tests: headless Chromium through Playwright, viser widgets.
+
+Debian's chromium (``/usr/bin/chromium``) is driven by Playwright for Python; Playwright's own
+browser download is not used. Each browser gets a fresh profile folder.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import re
+import shutil
+import socket
+import tempfile
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+CHROMIUM = os.environ.get("PHRI_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+ARTIFACTS = Path(__file__).resolve().parents[1] / "test-artifacts"
+
+
+def need_browser() -> None:
+    """Skip the test when Playwright or Chromium is missing."""
+    pytest.importorskip("playwright.sync_api")
+    if not Path(CHROMIUM).exists():
+        pytest.skip(f"no chromium at {CHROMIUM}")
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def free_ports(n: int) -> list[int]:
+    """n distinct free ports (held open together while choosing)."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket()
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [int(s.getsockname()[1]) for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+@contextlib.contextmanager
+def browser(width: int = 1500, height: int = 950) -> Iterator[object]:
+    """A headless Chromium BrowserContext with a fresh profile."""
+    from playwright.sync_api import sync_playwright
+
+    profile = tempfile.mkdtemp(prefix="phri-chromium-")
+    try:
+        with sync_playwright() as p:
+            ctx = p.chromium.launch_persistent_context(
+                profile,
+                executable_path=CHROMIUM,
+                args=CHROMIUM_ARGS,
+                headless=True,
+                viewport={"width": width, "height": height},
+                accept_downloads=True,
+            )
+            try:
+                yield ctx
+            finally:
+                ctx.close()
+    finally:
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def open_page(ctx: object, url: str, ready_text: str, timeout: float = 60.0) -> object:
+    """A new tab at url, once `ready_text` is shown."""
+    page = ctx.new_page()  # type: ignore[attr-defined]
+    page.goto(url)
+    page.get_by_text(ready_text).first.wait_for(timeout=timeout * 1000)
+    return page
+
+
+def _label_for(page: object, label: str) -> str:
+    loc = page.locator("label", has_text=re.compile(rf"^{re.escape(label)}$")).first  # type: ignore[attr-defined]
+    loc.wait_for(timeout=15000)
+    target = loc.get_attribute("for")
+    assert target, f"label {label!r} has no 'for'"
+    return target
+
+
+def slider_thumb(page: object, label: str) -> object:
+    """The thumb (role=slider) of the viser slider labelled `label`."""
+    return page.locator(f'[id="{_label_for(page, label)}"] [role="slider"]').first  # type: ignore[attr-defined]
+
+
+def nudge_slider(page: object, label: str, steps: int) -> None:
+    """Move a slider by `steps` steps with the keyboard (negative: left)."""
+    thumb = slider_thumb(page, label)
+    thumb.focus()
+    key = "ArrowRight" if steps > 0 else "ArrowLeft"
+    for _ in range(abs(steps)):
+        thumb.press(key)
+
+
+def row_of(page: object, label: str) -> object:
+    """The row (label + control) of a viser input labelled `label`."""
+    lab = page.locator("label", has_text=re.compile(rf"^{re.escape(label)}$")).first  # type: ignore[attr-defined]
+    lab.wait_for(timeout=15000)
+    return lab.locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]")
+
+
+def fill_text(page: object, label: str, value: str) -> None:
+    """Type into the viser text/number input labelled `label` (then blur it)."""
+    box = row_of(page, label).locator("input").first
+    box.fill(value)
+    box.press("Tab")
+
+
+def select_option(page: object, label: str, option: str) -> None:
+    """Pick an option of the viser dropdown labelled `label`."""
+    box = row_of(page, label).locator("input").first
+    box.click()
+    page.get_by_role("option", name=option, exact=True).first.click()  # type: ignore[attr-defined]
+
+
+def button(page: object, name: str) -> object:
+    """A button by its exact visible name."""
+    return page.get_by_role("button", name=name, exact=True).first  # type: ignore[attr-defined]
+
+
+def wait_for_text(page: object, text: str | re.Pattern, timeout: float = 30.0) -> None:
+    """Wait until `text` is visible on the page."""
+    page.get_by_text(text).first.wait_for(state="visible", timeout=timeout * 1000)  # type: ignore[attr-defined]
+
+
+def screenshot(page: object, name: str) -> Path:
+    """Save a screenshot under test-artifacts/ and return its path."""
+    ARTIFACTS.mkdir(exist_ok=True)
+    out = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(out))  # type: ignore[attr-defined]
+    return out
+
+
+def wait_until(predicate: object, timeout: float = 30.0, interval: float = 0.1) -> None:
+    """Poll predicate() until true; AssertionError on timeout."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():  # type: ignore[operator]
+            return
+        time.sleep(interval)
+    raise AssertionError(f"condition not met within {timeout} s: {predicate}")
