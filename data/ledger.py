@@ -1,0 +1,610 @@
+"""The study ledger: subjects, sessions, planned and recorded trials, questionnaire answers.
+
+An embedded SQLite database, ``ledger.sqlite3`` in the data folder (default ``./phri-data``,
+or ``$PHRI_DATA_DIR``). It holds pseudonyms only (checked by :mod:`data.ids`); the key to real
+identities must never enter it.
+
+A *trial* row is one attempt at one slot of a session's plan. Its status moves
+``planned -> running -> complete | aborted | interrupted``. Runs are numbered per subject and
+session when a trial starts (1, 2, 3, ...) and never reused: a rerun is a new row with the next
+run number, so no file is ever overwritten. A plan slot (``order_index``) is done once one of
+its attempts is complete; :meth:`Ledger.next_pending_trial` resumes a session at the first slot
+that is not, re-planning a slot whose last attempt was aborted or interrupted.
+
+Thread-safe: one connection shared under a lock (the console calls it from viser's thread
+pool); WAL journaling lets other processes (``phri export``, ``phri analyze``) read meanwhile.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, Literal
+
+from data.ids import (
+    UnsafeIdError,
+    entity_label,
+    trial_stem,
+    validate_run,
+    validate_session_id,
+    validate_subject_id,
+)
+
+DEFAULT_DATA_DIR = "phri-data"
+LEDGER_FILE = "ledger.sqlite3"
+SCHEMA_VERSION = 1
+
+Status = Literal["planned", "running", "complete", "aborted", "interrupted"]
+STATUSES: tuple[str, ...] = ("planned", "running", "complete", "aborted", "interrupted")
+FINAL_STATUSES: tuple[str, ...] = ("complete", "aborted", "interrupted")
+
+
+class LedgerError(ValueError):
+    """A ledger operation that cannot be done (unknown trial, wrong status, bad id)."""
+
+
+def default_data_dir() -> Path:
+    """The data folder: ``$PHRI_DATA_DIR`` if set, else ``./phri-data``."""
+    return Path(os.environ.get("PHRI_DATA_DIR") or DEFAULT_DATA_DIR)
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def latin_square_order(strategies: Sequence[str], subject_index: int) -> list[str]:
+    """The order in which subject number `subject_index` (0-based) meets the strategies.
+
+    Balanced Latin square (Williams 1949): for n strategies the first row is
+    0, 1, n-1, 2, n-2, ...; row r adds r (mod n). For even n the n rows balance first-order
+    carry-over (each strategy follows each other exactly once); for odd n the n rows are
+    followed by their mirror images (2n rows). Subjects cycle through the rows.
+    """
+    n = len(strategies)
+    if n == 0:
+        raise ValueError("latin_square_order: no strategies given")
+    if len(set(strategies)) != n:
+        raise ValueError(f"latin_square_order: duplicate strategies in {list(strategies)}")
+    if subject_index < 0:
+        raise ValueError(f"latin_square_order: subject_index must be >= 0, got {subject_index}")
+    first = [0]
+    lo, hi = 1, n - 1
+    while len(first) < n:
+        first.append(lo)
+        lo += 1
+        if len(first) < n:
+            first.append(hi)
+            hi -= 1
+    rows = [[(c + r) % n for c in first] for r in range(n)]
+    if n % 2:
+        rows += [row[::-1] for row in rows]
+    return [strategies[i] for i in rows[subject_index % len(rows)]]
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """One trial attempt as the ledger holds it. Times are ISO 8601 UTC strings."""
+
+    trial_id: int
+    subject_id: str
+    session_id: str
+    order_index: int | None
+    run: int | None
+    strategy: str
+    protocol: str
+    status: Status
+    mcap_path: str | None
+    planned_at: str
+    started_at: str | None
+    ended_at: str | None
+    message_count: int | None
+    kept_seconds: float | None
+    lost_seconds: float | None
+    note: str
+
+    @property
+    def stem(self) -> str:
+        """The BIDS-like file stem (needs a run number)."""
+        if self.run is None:
+            raise LedgerError(f"trial {self.trial_id} has no run number yet (not started)")
+        return trial_stem(self.subject_id, self.session_id, self.protocol, self.strategy, self.run)
+
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS subjects (
+    subject_id TEXT PRIMARY KEY,
+    subject_index INTEGER NOT NULL UNIQUE,
+    created_at TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS sessions (
+    subject_id TEXT NOT NULL REFERENCES subjects(subject_id),
+    session_id TEXT NOT NULL,
+    created_at TEXT NOT NULL,
+    PRIMARY KEY (subject_id, session_id)
+);
+CREATE TABLE IF NOT EXISTS trials (
+    trial_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    subject_id TEXT NOT NULL,
+    session_id TEXT NOT NULL,
+    order_index INTEGER,
+    run INTEGER,
+    strategy TEXT NOT NULL,
+    protocol TEXT NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('planned','running','complete','aborted','interrupted')),
+    mcap_path TEXT UNIQUE,
+    planned_at TEXT NOT NULL,
+    started_at TEXT,
+    ended_at TEXT,
+    message_count INTEGER,
+    kept_seconds REAL,
+    lost_seconds REAL,
+    note TEXT NOT NULL DEFAULT '',
+    UNIQUE (subject_id, session_id, run),
+    FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
+);
+CREATE INDEX IF NOT EXISTS trials_by_session ON trials (subject_id, session_id, order_index);
+CREATE TABLE IF NOT EXISTS questionnaires (
+    questionnaire_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    subject_id TEXT NOT NULL,
+    session_id TEXT NOT NULL,
+    trial_id INTEGER REFERENCES trials(trial_id),
+    instrument TEXT NOT NULL,
+    instrument_version TEXT NOT NULL,
+    answers_json TEXT NOT NULL,
+    scores_json TEXT NOT NULL,
+    submitted_at TEXT NOT NULL,
+    FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
+);
+"""
+
+_TRIAL_COLUMNS = (
+    "trial_id, subject_id, session_id, order_index, run, strategy, protocol, status, mcap_path, "
+    "planned_at, started_at, ended_at, message_count, kept_seconds, lost_seconds, note"
+)
+
+
+class Ledger:
+    """The SQLite study ledger of one data folder (created if missing)."""
+
+    def __init__(self, data_dir: str | Path | None = None) -> None:
+        self.data_dir = Path(data_dir) if data_dir is not None else default_data_dir()
+        try:
+            self.data_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise LedgerError(f"{self.data_dir}: cannot create the data folder: {exc}") from None
+        self.path = self.data_dir / LEDGER_FILE
+        self._lock = threading.RLock()
+        try:
+            self._db = sqlite3.connect(
+                self.path, check_same_thread=False, isolation_level=None, timeout=10.0
+            )
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            self._db.executescript(_SCHEMA)
+            row = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        except sqlite3.DatabaseError as exc:
+            raise LedgerError(f"{self.path}: not a usable ledger database: {exc}") from None
+        if row is None:
+            self._db.execute(
+                "INSERT INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
+            )
+        elif int(row[0]) != SCHEMA_VERSION:
+            raise LedgerError(
+                f"{self.path}: ledger schema version {row[0]}, this software reads {SCHEMA_VERSION}"
+            )
+
+    # ---------------------------------------------------------------- plumbing
+
+    def close(self) -> None:
+        """Close the database connection."""
+        with self._lock:
+            self._db.close()
+
+    def __enter__(self) -> Ledger:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        with self._lock:
+            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                yield self._db
+            except BaseException:
+                self._db.execute("ROLLBACK")
+                raise
+            self._db.execute("COMMIT")
+
+    def _query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
+        with self._lock:
+            return self._db.execute(sql, params).fetchall()
+
+    # ---------------------------------------------------------------- subjects and sessions
+
+    def add_subject(self, subject_id: str) -> int:
+        """Register a subject pseudonym (idempotent); returns its 0-based subject index, the
+        registration order that picks its Latin-square row."""
+        sid = _checked(validate_subject_id, subject_id)
+        with self._tx() as db:
+            row = db.execute(
+                "SELECT subject_index FROM subjects WHERE subject_id=?", (sid,)
+            ).fetchone()
+            if row is not None:
+                return int(row[0])
+            n = db.execute("SELECT COALESCE(MAX(subject_index) + 1, 0) FROM subjects").fetchone()
+            db.execute("INSERT INTO subjects VALUES (?, ?, ?)", (sid, n[0], _now()))
+            return int(n[0])
+
+    def subject_index(self, subject_id: str) -> int:
+        """The 0-based registration index of a subject."""
+        rows = self._query("SELECT subject_index FROM subjects WHERE subject_id=?", (subject_id,))
+        if not rows:
+            raise LedgerError(f"unknown subject {subject_id!r}")
+        return int(rows[0][0])
+
+    def subjects(self) -> list[str]:
+        """All subject pseudonyms, in registration order."""
+        return [r[0] for r in self._query("SELECT subject_id FROM subjects ORDER BY subject_index")]
+
+    def add_session(self, subject_id: str, session_id: str) -> None:
+        """Register a session of a subject (idempotent; registers the subject too)."""
+        sid = _checked(validate_subject_id, subject_id)
+        ses = _checked(validate_session_id, session_id)
+        self.add_subject(sid)
+        with self._tx() as db:
+            db.execute("INSERT OR IGNORE INTO sessions VALUES (?, ?, ?)", (sid, ses, _now()))
+
+    def sessions(self, subject_id: str) -> list[str]:
+        """Session ids of a subject, in creation order."""
+        return [
+            r[0]
+            for r in self._query(
+                "SELECT session_id FROM sessions WHERE subject_id=? ORDER BY created_at, rowid",
+                (subject_id,),
+            )
+        ]
+
+    # ---------------------------------------------------------------- planning
+
+    def plan_trials(
+        self, subject_id: str, session_id: str, protocol: str, strategies: Sequence[str]
+    ) -> list[TrialRecord]:
+        """Append planned trials (one per strategy, in the given order) to a session's plan."""
+        self.add_session(subject_id, session_id)
+        entity_label(protocol, "protocol")
+        for s in strategies:
+            entity_label(s, "strategy")
+        with self._tx() as db:
+            (start,) = db.execute(
+                "SELECT COALESCE(MAX(order_index) + 1, 0) FROM trials "
+                "WHERE subject_id=? AND session_id=?",
+                (subject_id, session_id),
+            ).fetchone()
+            ids = []
+            for i, strategy in enumerate(strategies):
+                cur = db.execute(
+                    "INSERT INTO trials (subject_id, session_id, order_index, strategy, protocol, "
+                    "status, planned_at) VALUES (?, ?, ?, ?, ?, 'planned', ?)",
+                    (subject_id, session_id, start + i, strategy, protocol, _now()),
+                )
+                ids.append(cur.lastrowid)
+        return [self.trial(i) for i in ids]
+
+    def plan_session(
+        self,
+        subject_id: str,
+        session_id: str,
+        protocol: str,
+        strategies: Sequence[str],
+        repetitions: int = 1,
+    ) -> list[TrialRecord]:
+        """Plan a session: the strategies in the subject's Latin-square order, repeated
+        `repetitions` times. Refuses a session that already has a plan."""
+        if repetitions < 1:
+            raise LedgerError(f"repetitions must be >= 1, got {repetitions}")
+        index = self.add_subject(subject_id)
+        self.add_session(subject_id, session_id)
+        if self._query(
+            "SELECT 1 FROM trials WHERE subject_id=? AND session_id=? AND order_index IS NOT NULL",
+            (subject_id, session_id),
+        ):
+            raise LedgerError(f"{subject_id} {session_id} already has a plan")
+        order = latin_square_order(list(strategies), index)
+        return self.plan_trials(subject_id, session_id, protocol, order * repetitions)
+
+    def add_trial(
+        self, subject_id: str, session_id: str, protocol: str, strategy: str
+    ) -> TrialRecord:
+        """A planned trial outside the session plan (no order index), e.g. a practice run."""
+        self.add_session(subject_id, session_id)
+        entity_label(protocol, "protocol")
+        entity_label(strategy, "strategy")
+        with self._tx() as db:
+            cur = db.execute(
+                "INSERT INTO trials (subject_id, session_id, strategy, protocol, status, "
+                "planned_at) VALUES (?, ?, ?, ?, 'planned', ?)",
+                (subject_id, session_id, strategy, protocol, _now()),
+            )
+        return self.trial(int(cur.lastrowid))
+
+    def next_pending_trial(self, subject_id: str, session_id: str) -> TrialRecord | None:
+        """Where the session resumes: the first plan slot with no complete attempt.
+
+        Returns its planned attempt; if the slot's last attempt was aborted or interrupted, a new
+        planned attempt is created (it will get the next run number). A slot whose last attempt
+        is still ``running`` is returned as is (a trial is in progress, or the console crashed and
+        recovery has not yet marked it interrupted). None when the plan is done.
+        """
+        with self._tx() as db:
+            rows = db.execute(
+                f"SELECT {_TRIAL_COLUMNS} FROM trials WHERE subject_id=? AND session_id=? "
+                "AND order_index IS NOT NULL ORDER BY order_index, trial_id",
+                (subject_id, session_id),
+            ).fetchall()
+            slots: dict[int, list[TrialRecord]] = {}
+            for r in rows:
+                rec = TrialRecord(*r)
+                slots.setdefault(rec.order_index, []).append(rec)  # type: ignore[arg-type]
+            for order_index in sorted(slots):
+                attempts = slots[order_index]
+                if any(a.status == "complete" for a in attempts):
+                    continue
+                last = attempts[-1]
+                if last.status in ("planned", "running"):
+                    return last
+                cur = db.execute(
+                    "INSERT INTO trials (subject_id, session_id, order_index, strategy, protocol, "
+                    "status, planned_at, note) VALUES (?, ?, ?, ?, ?, 'planned', ?, ?)",
+                    (
+                        subject_id,
+                        session_id,
+                        order_index,
+                        last.strategy,
+                        last.protocol,
+                        _now(),
+                        f"rerun of run {last.run} ({last.status})",
+                    ),
+                )
+                new_id = int(cur.lastrowid)
+                break
+            else:
+                return None
+        return self.trial(new_id)
+
+    # ---------------------------------------------------------------- trial lifecycle
+
+    def start_trial(self, trial_id: int) -> TrialRecord:
+        """Mark a planned trial running; give it the next free run number of its session and
+        its MCAP path, ``<subject>/<session>/<stem>.mcap`` relative to the data folder (the
+        folders are created). The number skips any whose file already exists on disk."""
+        with self._tx() as db:
+            rec = self._get(db, trial_id)
+            if rec.status != "planned":
+                raise LedgerError(f"trial {trial_id} is {rec.status}, not planned: cannot start it")
+            (run,) = db.execute(
+                "SELECT COALESCE(MAX(run) + 1, 1) FROM trials WHERE subject_id=? AND session_id=?",
+                (rec.subject_id, rec.session_id),
+            ).fetchone()
+            while True:
+                validate_run(run)
+                stem = trial_stem(rec.subject_id, rec.session_id, rec.protocol, rec.strategy, run)
+                rel = f"{rec.subject_id}/{rec.session_id}/{stem}.mcap"
+                if (
+                    not (self.data_dir / rel).exists()
+                    and not (self.data_dir / (rel + ".partial")).exists()
+                ):
+                    break
+                run += 1
+            (self.data_dir / rel).parent.mkdir(parents=True, exist_ok=True)
+            db.execute(
+                "UPDATE trials SET status='running', run=?, mcap_path=?, started_at=? "
+                "WHERE trial_id=?",
+                (run, rel, _now(), trial_id),
+            )
+        return self.trial(trial_id)
+
+    def finish_trial(
+        self,
+        trial_id: int,
+        status: Literal["complete", "aborted"],
+        message_count: int | None = None,
+        note: str = "",
+    ) -> TrialRecord:
+        """End a running trial as complete or aborted (by the experimenter or a safety stop)."""
+        if status not in ("complete", "aborted"):
+            raise LedgerError(f"finish_trial: status must be complete or aborted, got {status!r}")
+        with self._tx() as db:
+            rec = self._get(db, trial_id)
+            if rec.status != "running":
+                raise LedgerError(f"trial {trial_id} is {rec.status}, not running: cannot finish")
+            db.execute(
+                "UPDATE trials SET status=?, ended_at=?, message_count=?, note=? WHERE trial_id=?",
+                (status, _now(), message_count, note or rec.note, trial_id),
+            )
+        return self.trial(trial_id)
+
+    def mark_interrupted(
+        self,
+        trial_id: int,
+        message_count: int | None,
+        kept_seconds: float | None,
+        lost_seconds: float | None = None,
+        note: str = "",
+    ) -> TrialRecord:
+        """Mark a trial interrupted (the recording never finished) with how much was kept:
+        messages and seconds of data recovered, and the seconds known lost (if known)."""
+        with self._tx() as db:
+            rec = self._get(db, trial_id)
+            if rec.status not in ("running", "interrupted"):
+                raise LedgerError(
+                    f"trial {trial_id} is {rec.status}: only a running trial can be interrupted"
+                )
+            db.execute(
+                "UPDATE trials SET status='interrupted', ended_at=COALESCE(ended_at, ?), "
+                "message_count=?, kept_seconds=?, lost_seconds=?, note=? WHERE trial_id=?",
+                (_now(), message_count, kept_seconds, lost_seconds, note, trial_id),
+            )
+        return self.trial(trial_id)
+
+    # ---------------------------------------------------------------- queries
+
+    def _get(self, db: sqlite3.Connection, trial_id: int) -> TrialRecord:
+        row = db.execute(
+            f"SELECT {_TRIAL_COLUMNS} FROM trials WHERE trial_id=?", (trial_id,)
+        ).fetchone()
+        if row is None:
+            raise LedgerError(f"unknown trial {trial_id}")
+        return TrialRecord(*row)
+
+    def trial(self, trial_id: int) -> TrialRecord:
+        """One trial by id."""
+        with self._lock:
+            return self._get(self._db, trial_id)
+
+    def trials(
+        self,
+        subject_id: str | None = None,
+        session_id: str | None = None,
+        status: str | None = None,
+    ) -> list[TrialRecord]:
+        """Trials, optionally filtered, ordered by subject, session, plan order and attempt."""
+        where, params = [], []
+        for col, val in (
+            ("subject_id", subject_id),
+            ("session_id", session_id),
+            ("status", status),
+        ):
+            if val is not None:
+                where.append(f"{col}=?")
+                params.append(val)
+        sql = f"SELECT {_TRIAL_COLUMNS} FROM trials"
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += " ORDER BY subject_id, session_id, order_index IS NULL, order_index, trial_id"
+        return [TrialRecord(*r) for r in self._query(sql, params)]
+
+    def trial_by_path(self, path: str | Path) -> TrialRecord | None:
+        """The trial recorded in `path` (absolute, or relative to the data folder), if any."""
+        p = Path(path)
+        try:
+            rel = (
+                p.resolve().relative_to(self.data_dir.resolve()).as_posix()
+                if p.is_absolute()
+                else p.as_posix()
+            )
+        except ValueError:
+            return None
+        rows = self._query(f"SELECT {_TRIAL_COLUMNS} FROM trials WHERE mcap_path=?", (rel,))
+        return TrialRecord(*rows[0]) if rows else None
+
+    def mcap_file(self, record: TrialRecord) -> Path:
+        """Absolute path of a trial's MCAP file."""
+        if record.mcap_path is None:
+            raise LedgerError(f"trial {record.trial_id} has no file (not started)")
+        return self.data_dir / record.mcap_path
+
+    # ---------------------------------------------------------------- questionnaires
+
+    def record_questionnaire(
+        self,
+        subject_id: str,
+        session_id: str,
+        instrument: str,
+        instrument_version: str,
+        answers: dict[str, Any],
+        scores: dict[str, Any],
+        trial_id: int | None = None,
+    ) -> int:
+        """Store one questionnaire: the raw answers and their scores (JSON); returns its id."""
+        self.add_session(subject_id, session_id)
+        with self._tx() as db:
+            if trial_id is not None:
+                self._get(db, trial_id)
+            cur = db.execute(
+                "INSERT INTO questionnaires (subject_id, session_id, trial_id, instrument, "
+                "instrument_version, answers_json, scores_json, submitted_at) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    subject_id,
+                    session_id,
+                    trial_id,
+                    instrument,
+                    instrument_version,
+                    json.dumps(answers, sort_keys=True),
+                    json.dumps(scores, sort_keys=True),
+                    _now(),
+                ),
+            )
+            return int(cur.lastrowid)
+
+    def record_tlx(
+        self, subject_id: str, session_id: str, response: Any, trial_id: int | None = None
+    ) -> Any:
+        """Score a :class:`data.tlx.TlxResponse`, store answers and scores; returns the scores."""
+        from data.tlx import TlxResponse, score_tlx
+
+        if not isinstance(response, TlxResponse):
+            raise LedgerError(f"record_tlx needs a TlxResponse, got {type(response).__name__}")
+        scores = score_tlx(response)
+        self.record_questionnaire(
+            subject_id,
+            session_id,
+            "nasa-tlx",
+            response.instrument_version,
+            response.model_dump(mode="json"),
+            scores.model_dump(mode="json"),
+            trial_id,
+        )
+        return scores
+
+    def questionnaires(
+        self, subject_id: str | None = None, instrument: str | None = None
+    ) -> list[dict[str, Any]]:
+        """Stored questionnaires (answers and scores decoded), in submission order."""
+        where, params = [], []
+        if subject_id is not None:
+            where.append("subject_id=?")
+            params.append(subject_id)
+        if instrument is not None:
+            where.append("instrument=?")
+            params.append(instrument)
+        sql = (
+            "SELECT questionnaire_id, subject_id, session_id, trial_id, instrument, "
+            "instrument_version, answers_json, scores_json, submitted_at FROM questionnaires"
+        )
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += " ORDER BY questionnaire_id"
+        out = []
+        for r in self._query(sql, params):
+            out.append(
+                {
+                    "questionnaire_id": r[0],
+                    "subject_id": r[1],
+                    "session_id": r[2],
+                    "trial_id": r[3],
+                    "instrument": r[4],
+                    "instrument_version": r[5],
+                    "answers": json.loads(r[6]),
+                    "scores": json.loads(r[7]),
+                    "submitted_at": r[8],
+                }
+            )
+        return out
+
+
+def _checked(validate: Any, value: str) -> str:
+    try:
+        return validate(value)
+    except UnsafeIdError as exc:
+        raise LedgerError(str(exc)) from None
