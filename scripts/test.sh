@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# The test command: install what the tests need, lint, then run the whole suite.
+#   bash scripts/test.sh [pytest args...]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh --test
+PY=${PYTHON:-python3}
+"$PY" -m ruff check .
+"$PY" -m ruff format --check .
+"$PY" -m pytest "$@"
