@@ -1,0 +1,281 @@
+"""`phri pnf`: build a PNF reference path file from a wrist CSV, landmark files or videos.
+
+    phri pnf csv WRIST.csv --transform SPEC --units m --window 31 --points 200 --out P.yaml
+    phri pnf import CAM1.csv [CAM2.json] --calib stereo.yaml --arm right --out P.yaml
+    phri pnf video --model pose.task CAM1.mp4 [CAM2.mp4] --calib stereo.yaml --out P.yaml
+
+Each prints its steps and a summary; bad input prints one clear error and exits with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from data.config import ConfigError
+from protocols.pnf import (
+    DEFAULT_MAX_JUMP,
+    DEFAULT_ORDER,
+    DEFAULT_POINTS,
+    DEFAULT_WINDOW,
+    Placement,
+    PnfError,
+    PnfResult,
+    pnf_path_from_file,
+    save_path_file,
+)
+
+TRANSFORM_HELP = (
+    "camera -> robot base transform: a YAML/JSON file (matrix: 4x4 | xyz + rpy_deg | xyz + "
+    "quat), or 'x,y,z,roll,pitch,yaw' (m, degrees), 'x,y,z,qx,qy,qz,qw', or 16 numbers (4x4 "
+    "row-major); default: identity (points already in the base frame)"
+)
+
+
+def _vec3(text: str) -> tuple[float, float, float]:
+    try:
+        vals = tuple(float(v) for v in text.replace(";", ",").split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected x,y,z in metres") from None
+    if len(vals) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected 3 numbers x,y,z")
+    return vals  # type: ignore[return-value]
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().replace(",", "x").split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: expected WIDTHxHEIGHT, e.g. 1280x720"
+        ) from None
+    return w, h
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--transform", default=None, help=TRANSFORM_HELP)
+    p.add_argument(
+        "--window", type=int, default=DEFAULT_WINDOW, help="Savitzky-Golay window [samples, odd]"
+    )
+    p.add_argument(
+        "--order", type=int, default=DEFAULT_ORDER, help="Savitzky-Golay polynomial order"
+    )
+    p.add_argument(
+        "--points", type=int, default=DEFAULT_POINTS, help="points of the resampled path"
+    )
+    p.add_argument("--scale", type=float, default=1.0, help="scale the motion about its centre")
+    p.add_argument(
+        "--fit", type=float, default=None, metavar="M", help="scale to this largest extent [m]"
+    )
+    p.add_argument(
+        "--center",
+        type=_vec3,
+        default=None,
+        metavar="X,Y,Z",
+        help="move the path centre here [m, base frame]",
+    )
+    p.add_argument(
+        "--max-jump",
+        type=float,
+        default=DEFAULT_MAX_JUMP,
+        help="largest step between raw samples [m]",
+    )
+    p.add_argument(
+        "--out", type=Path, default=None, help="path file to write (YAML); none: check only"
+    )
+
+
+def _landmark_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--calib",
+        default=None,
+        help="stereo calibration (K1 D1 K2 D2 R T image_size) or one camera's (K D image_size), "
+        "OpenCV YAML/JSON",
+    )
+    p.add_argument("--arm", choices=("left", "right"), default="right", help="which arm's wrist")
+    p.add_argument(
+        "--visibility",
+        type=float,
+        default=0.5,
+        help="drop frames whose wrist or hip visibility is below this",
+    )
+    p.add_argument(
+        "--max-reprojection",
+        type=float,
+        default=10.0,
+        help="drop triangulated frames whose reprojection error exceeds this [px]",
+    )
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register `phri pnf` and its subcommands csv, import, video."""
+    p = subparsers.add_parser(
+        "pnf",
+        help="build a PNF reference path from recorded wrist positions or pose landmarks",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    sub = p.add_subparsers(dest="pnf_command", required=True, metavar="{csv,import,video}")
+
+    c = sub.add_parser("csv", help="wrist positions CSV (camera frame) -> path file")
+    c.add_argument(
+        "wrist_csv", type=Path, help="CSV with t,x,y,z or x,y,z (see protocols/paths/README.md)"
+    )
+    c.add_argument("--units", choices=("m", "cm", "mm"), default="m", help="units of x, y, z")
+    c.add_argument(
+        "--columns",
+        default=None,
+        help="columns to use, e.g. 't,x,y,z' or 'wrist_x,wrist_y,wrist_z'",
+    )
+    _common(c)
+
+    i = sub.add_parser("import", help="MediaPipe Pose landmark file(s) -> path file")
+    i.add_argument(
+        "landmarks",
+        nargs="+",
+        type=Path,
+        help="one file (world coords, or with depth) or two (stereo, camera 1 first)",
+    )
+    i.add_argument(
+        "--depth",
+        type=Path,
+        default=None,
+        help="depth CSV (frame|timestamp_ms, landmark, depth [m])",
+    )
+    i.add_argument(
+        "--coords",
+        choices=("image", "pixel", "world"),
+        default=None,
+        help="what x, y, z are (default: the file's, else image)",
+    )
+    i.add_argument(
+        "--fps", type=float, default=None, help="frame rate when the files only number frames"
+    )
+    i.add_argument(
+        "--image-size",
+        type=_size,
+        default=None,
+        metavar="WxH",
+        help="size of the recorded images, checked against the calibration",
+    )
+    _landmark_options(i)
+    _common(i)
+
+    v = sub.add_parser(
+        "video",
+        help="run MediaPipe's pose landmarker on video(s) -> path file (needs mediapipe; untested)",
+    )
+    v.add_argument(
+        "--model", type=Path, required=True, help="MediaPipe pose landmarker .task model file"
+    )
+    v.add_argument(
+        "videos",
+        nargs="+",
+        type=Path,
+        help="one video (world coords) or two (stereo, camera 1 first)",
+    )
+    _landmark_options(v)
+    _common(v)
+
+
+def _placement(args: argparse.Namespace) -> Placement:
+    return Placement.make(scale=args.scale, fit_extent=args.fit, target_center=args.center)
+
+
+def _finish(result: PnfResult, args: argparse.Namespace, tool: str) -> int:
+    print(result.report.summary())
+    if args.out is None:
+        print("path is valid; nothing written (give --out to write the path file)")
+        return 0
+    out = save_path_file(result, args.out, tool=tool)
+    print(f"wrote {out} ({len(result.path.points)} points)")
+    return 0
+
+
+def _run_csv(args: argparse.Namespace) -> int:
+    print(f"reading {args.wrist_csv} ({args.units})")
+    columns = None
+    if args.columns:
+        columns = [int(c) if c.strip().isdigit() else c.strip() for c in args.columns.split(",")]
+    result = pnf_path_from_file(
+        args.wrist_csv,
+        args.transform,
+        units=args.units,
+        columns=columns,
+        window=args.window,
+        order=args.order,
+        points=args.points,
+        placement=_placement(args),
+        max_jump=args.max_jump,
+    )
+    return _finish(result, args, "phri pnf csv")
+
+
+def _run_import(args: argparse.Namespace) -> int:
+    from protocols.landmarks import pnf_path_from_landmarks
+
+    print(f"reading {', '.join(map(str, args.landmarks))}")
+    result = pnf_path_from_landmarks(
+        args.landmarks,
+        calibration=args.calib,
+        depth_file=args.depth,
+        coords=args.coords,
+        fps=args.fps,
+        image_size=args.image_size,
+        arm=args.arm,
+        transform=args.transform,
+        placement=_placement(args),
+        visibility=args.visibility,
+        max_reprojection=args.max_reprojection,
+        window=args.window,
+        order=args.order,
+        points=args.points,
+        max_jump=args.max_jump,
+        tool="import",
+    )
+    return _finish(result, args, "phri pnf import")
+
+
+def _run_video(args: argparse.Namespace) -> int:
+    from protocols.landmarks import landmarks_from_video, load_calibration, pnf_path_from_recordings
+
+    if len(args.videos) > 2:
+        raise PnfError(f"give one or two videos, not {len(args.videos)}")
+    coords = "image" if len(args.videos) == 2 else "world"
+    calib = load_calibration(args.calib) if args.calib else None
+    recs = []
+    for video in args.videos:
+        print(f"running the pose landmarker on {video}")
+
+        def progress(k: int, total: int) -> None:
+            if k % 30 == 0 or k == total:
+                print(f"\r  frame {k}/{total or '?'}", end="", flush=True)
+
+        recs.append(landmarks_from_video(video, args.model, coords=coords, progress=progress))
+        print()
+    result = pnf_path_from_recordings(
+        recs,
+        calib,
+        arm=args.arm,
+        transform=args.transform,
+        placement=_placement(args),
+        visibility=args.visibility,
+        max_reprojection=args.max_reprojection,
+        window=args.window,
+        order=args.order,
+        points=args.points,
+        max_jump=args.max_jump,
+        tool="video",
+    )
+    return _finish(result, args, "phri pnf video")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run `phri pnf <csv|import|video>`; 0 on success, 2 on bad input (message on stderr)."""
+    handlers = {"csv": _run_csv, "import": _run_import, "video": _run_video}
+    try:
+        return handlers[args.pnf_command](args)
+    except (PnfError, ConfigError) as exc:
+        print(f"\nerror: {exc}", file=sys.stderr)
+        return 2
