@@ -1,0 +1,320 @@
+"""Recovery of trial files whose recording never finished (the writer died: crash, SIGKILL,
+power loss, disk full).
+
+Such a file has no summary or footer, so seeking readers refuse it, but every chunk flushed
+before the crash is intact. :func:`recover_file` reads it with the stream reader, keeps every
+complete record (schemas, channels, metadata, attachments, and the messages of every chunk that
+is whole and passes its CRC), and rewrites them into a valid, indexed MCAP file with a
+``phri.recovery`` metadata record saying what was kept.
+
+What happens to the files (documented contract)::
+
+    sub-01_..._run-03.mcap           the recovered, valid file (same name: the ledger's path)
+    sub-01_..._run-03.mcap.partial   the original bytes, renamed, never modified
+
+An empty file, a file that is not MCAP, or one cut before its MCAP header is complete is left
+untouched (not even renamed) and reported with a clear message. A file a recorder still holds
+open (flock) is skipped.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.reader import make_reader
+from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from data.recording import (
+    TOPIC_FRAME,
+    check_file,
+    describe_state,
+    file_in_use,
+)
+
+PARTIAL_SUFFIX = ".partial"
+
+
+class RecoveryError(ValueError):
+    """A file that cannot be recovered; the message names the file and why. It is untouched."""
+
+
+@dataclass(frozen=True)
+class RecoveryReport:
+    """What recovery kept of one file.
+
+    messages: messages kept; frames: ticks kept (/frame messages); kept_seconds: log-time span
+    of the kept messages [s]; bytes_original / bytes_kept: size of the original file and the
+    offset up to which its records were complete; stopped: why reading stopped.
+    """
+
+    path: str
+    original: str
+    messages: int
+    frames: int
+    channels: int
+    first_ns: int | None
+    last_ns: int | None
+    kept_seconds: float
+    bytes_original: int
+    bytes_kept: int
+    stopped: str
+
+    def summary(self) -> str:
+        """One line for a log or a notification."""
+        lost = self.bytes_original - self.bytes_kept
+        return (
+            f"{self.path}: recovered {self.messages} messages ({self.frames} frames, "
+            f"{self.kept_seconds:.1f} s of data); {lost} trailing bytes were incomplete "
+            f"({self.stopped}); original kept as {Path(self.original).name}"
+        )
+
+
+def _partial_name(path: Path) -> Path:
+    cand = path.with_name(path.name + PARTIAL_SUFFIX)
+    i = 1
+    while cand.exists():
+        cand = path.with_name(f"{path.name}{PARTIAL_SUFFIX}.{i}")
+        i += 1
+    return cand
+
+
+def recover_file(path: str | Path) -> RecoveryReport:
+    """Rewrite an unfinished MCAP file into a valid one (see the module docstring).
+
+    Raises :class:`RecoveryError` (file untouched) for a missing, empty, non-MCAP, already
+    finished, in-use or header-less file.
+    """
+    p = Path(path)
+    state = check_file(p)
+    if state == "finished":
+        raise RecoveryError(f"{p}: already a finished MCAP file; nothing to recover")
+    if state != "unfinished":
+        raise RecoveryError(describe_state(p, state) + "; left untouched")
+    if file_in_use(p):
+        raise RecoveryError(f"{p}: a recorder is still writing it; left untouched")
+    size = p.stat().st_size
+
+    header: Header | None = None
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    items: list[Message | Metadata | Attachment] = []
+    kept_offset = 0
+    stopped = "end of file"
+    with p.open("rb") as f:
+        reader = StreamReader(f, validate_crcs=True, record_size_limit=size)
+        records = reader.records
+        while True:
+            try:
+                rec = next(records)
+            except StopIteration:
+                break
+            except Exception as exc:  # noqa: BLE001 - any parse failure ends the complete part
+                if kept_offset < size:
+                    stopped = f"incomplete record at byte {kept_offset}: {type(exc).__name__}"
+                break
+            # Chunks yield their records at once after being read whole: the stream position
+            # is then past the chunk, so the offset marks the end of the last complete record.
+            kept_offset = f.tell()
+            if isinstance(rec, Header):
+                header = rec
+            elif isinstance(rec, Schema):
+                schemas.setdefault(rec.id, rec)
+            elif isinstance(rec, Channel):
+                channels.setdefault(rec.id, rec)
+            elif isinstance(rec, Message | Metadata | Attachment):
+                items.append(rec)
+    if header is None:
+        raise RecoveryError(
+            f"{p}: truncated before its MCAP header was complete ({size} bytes); nothing to "
+            "recover; left untouched"
+        )
+
+    tmp = p.with_name(p.name + ".recovering")
+    tmp.unlink(missing_ok=True)
+    messages = frames = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    frame_ch = {cid for cid, ch in channels.items() if ch.topic == TOPIC_FRAME}
+    try:
+        with tmp.open("xb") as out:
+            w = Writer(out, compression=CompressionType.ZSTD)
+            w.start(profile=header.profile, library=header.library)
+            schema_ids = {
+                sid: w.register_schema(s.name, s.encoding, s.data) for sid, s in schemas.items()
+            }
+            chan_ids: dict[int, int] = {}
+            for cid, ch in channels.items():
+                chan_ids[cid] = w.register_channel(
+                    ch.topic, ch.message_encoding, schema_ids.get(ch.schema_id, 0), ch.metadata
+                )
+            for rec in items:
+                if isinstance(rec, Message):
+                    if rec.channel_id not in chan_ids:
+                        continue
+                    w.add_message(
+                        chan_ids[rec.channel_id],
+                        rec.log_time,
+                        rec.data,
+                        rec.publish_time,
+                        rec.sequence,
+                    )
+                    messages += 1
+                    frames += rec.channel_id in frame_ch
+                    first_ns = rec.log_time if first_ns is None else min(first_ns, rec.log_time)
+                    last_ns = rec.log_time if last_ns is None else max(last_ns, rec.log_time)
+                elif isinstance(rec, Metadata):
+                    w.add_metadata(rec.name, rec.metadata)
+                else:
+                    w.add_attachment(
+                        rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
+                    )
+            kept_seconds = 0.0 if first_ns is None else (last_ns - first_ns) / 1e9
+            w.add_metadata(
+                "phri.recovery",
+                {
+                    "original_file": _partial_name(p).name,
+                    "original_bytes": str(size),
+                    "kept_bytes": str(kept_offset),
+                    "messages": str(messages),
+                    "frames": str(frames),
+                    "kept_seconds": f"{kept_seconds:.3f}",
+                    "stopped": stopped,
+                    "recovered_ns": str(time.time_ns()),
+                },
+            )
+            w.finish()
+            out.flush()
+            os.fsync(out.fileno())
+        with tmp.open("rb") as check:
+            make_reader(check).get_summary()  # the rewritten file must be readable by seeking
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    partial = _partial_name(p)
+    os.replace(p, partial)
+    os.replace(tmp, p)
+    _fsync_dir(p.parent)
+    return RecoveryReport(
+        path=str(p),
+        original=str(partial),
+        messages=messages,
+        frames=frames,
+        channels=len(channels),
+        first_ns=first_ns,
+        last_ns=last_ns,
+        kept_seconds=kept_seconds,
+        bytes_original=size,
+        bytes_kept=kept_offset,
+        stopped=stopped,
+    )
+
+
+def _fsync_dir(d: Path) -> None:
+    try:
+        fd = os.open(d, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def find_unfinished(data_dir: str | Path) -> list[Path]:
+    """Trial files (``*.mcap``) under `data_dir` that were never finished and that no recorder
+    holds open, sorted by path."""
+    out = []
+    for p in sorted(Path(data_dir).rglob("*.mcap")):
+        if p.is_file() and check_file(p) == "unfinished" and not file_in_use(p):
+            out.append(p)
+    return out
+
+
+@dataclass(frozen=True)
+class RecoveryOutcome:
+    """One file handled by :func:`recover_data_dir`: its report, or the error that left it
+    untouched; trial_id is the ledger trial marked interrupted (if any)."""
+
+    path: str
+    report: RecoveryReport | None
+    error: str | None
+    trial_id: int | None
+
+
+def recover_data_dir(
+    data_dir: str | Path,
+    ledger: object | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[RecoveryOutcome]:
+    """Recover every unfinished trial file in `data_dir` (what the console runs on start).
+
+    With a :class:`data.ledger.Ledger`, each recovered trial is marked interrupted with how much
+    was kept; trials the ledger still lists as running whose file is missing or unrecoverable
+    are marked interrupted with nothing kept. `progress` gets one line per file.
+    """
+    from data.ledger import Ledger, LedgerError
+
+    say = progress or (lambda _msg: None)
+    outcomes: list[RecoveryOutcome] = []
+    handled: set[int] = set()
+    for path in find_unfinished(data_dir):
+        trial = ledger.trial_by_path(path) if isinstance(ledger, Ledger) else None
+        try:
+            report = recover_file(path)
+        except (RecoveryError, OSError) as exc:
+            say(f"{exc}")
+            outcomes.append(RecoveryOutcome(str(path), None, str(exc), None))
+            continue
+        say(report.summary())
+        tid = None
+        if trial is not None and trial.status in ("running", "interrupted"):
+            ledger.mark_interrupted(  # type: ignore[union-attr]
+                trial.trial_id,
+                message_count=report.messages,
+                kept_seconds=report.kept_seconds,
+                note=f"recovered: {report.frames} frames, {report.kept_seconds:.1f} s kept; "
+                f"original in {Path(report.original).name}",
+            )
+            tid = trial.trial_id
+            handled.add(tid)
+        outcomes.append(RecoveryOutcome(str(path), report, None, tid))
+    if isinstance(ledger, Ledger):
+        for trial in ledger.trials(status="running"):
+            if trial.trial_id in handled or trial.mcap_path is None:
+                continue
+            f = ledger.mcap_file(trial)
+            if file_in_use(f):
+                continue  # a recorder of this process or another is writing it
+            state = check_file(f)
+            if state == "finished":
+                note = "the recording finished but the trial was never closed"
+                try:
+                    from data.recording import read_trial
+
+                    td = read_trial(f)
+                    n, secs = td.message_count, _span(td)
+                except (ValueError, OSError):
+                    n, secs = None, None
+            else:
+                note = describe_state(f, state)
+                n, secs = 0, 0.0
+            try:
+                ledger.mark_interrupted(trial.trial_id, n, secs, note=note)
+            except LedgerError as exc:
+                say(str(exc))
+                continue
+            say(f"trial {trial.trial_id} ({trial.mcap_path}) marked interrupted: {note}")
+    return outcomes
+
+
+def _span(td: object) -> float:
+    ts = td.timeseries  # type: ignore[attr-defined]
+    return float((ts["t_ns"].iloc[-1] - ts["t_ns"].iloc[0]) / 1e9) if len(ts) else 0.0
