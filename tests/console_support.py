@@ -161,3 +161,95 @@ def wait_until(predicate: object, timeout: float = 30.0, interval: float = 0.1) 
             return
         time.sleep(interval)
     raise AssertionError(f"condition not met within {timeout} s: {predicate}")
+
+
+# --------------------------------------------------------------------------------------------
+# Real processes
+# --------------------------------------------------------------------------------------------
+
+SHORT_PROTOCOL = """\
+name: {name}
+description: short test protocol (straight line, {period} s cycles)
+path:
+  kind: line
+  start: [0.45, -0.10, 0.25]
+  end: [0.45, 0.10, 0.25]
+period: {period}
+cycles: [{cycles}]
+settle: {settle}
+reference_mode: timed
+"""
+
+
+def write_short_protocol(
+    data_dir: Path,
+    name: str = "short_line",
+    period: float = 2.0,
+    cycles: str = "assist",
+    settle: float = 0.5,
+) -> Path:
+    """A quick straight-line protocol file in the data folder's protocols/ (test speed)."""
+    folder = Path(data_dir) / "protocols"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.yaml"
+    path.write_text(
+        SHORT_PROTOCOL.format(name=name, period=period, cycles=cycles, settle=settle),
+        encoding="utf-8",
+    )
+    return path
+
+
+def start_process(args: list[str], log_path: Path, ready: str, timeout: float = 90.0):
+    """Start `python -m phri.cli ARGS`, wait for `ready` in its log; the Popen."""
+    import subprocess
+    import sys
+
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    log = open(log_path, "wb")  # noqa: SIM115 - closed by stop_process
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "phri.cli", *args],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env=env,
+        cwd=str(Path(__file__).resolve().parents[1]),
+        start_new_session=True,
+    )
+    proc._phri_log = log  # type: ignore[attr-defined]
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        text = log_path.read_text(errors="replace")
+        if ready in text:
+            return proc
+        if proc.poll() is not None:
+            raise AssertionError(f"{args[0]} exited with {proc.returncode}:\n{text[-3000:]}")
+        time.sleep(0.2)
+    stop_process(proc)
+    raise AssertionError(f"{args[0]} not ready within {timeout} s:\n{log_path.read_text()[-3000:]}")
+
+
+def stop_process(proc, timeout: float = 20.0) -> int | None:
+    """SIGTERM the process (then SIGKILL if it hangs); its exit code."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+    log = getattr(proc, "_phri_log", None)
+    if log is not None:
+        log.close()
+    return proc.returncode
+
+
+def start_controller(port: int, rig: str, log_path: Path, *extra: str):
+    """`phri controller` with the simulated arm on loopback port `port`, rig `rig`."""
+    return start_process(
+        ["controller", "--zenoh-port", str(port), "--rig", rig, *extra],
+        log_path,
+        "controller up",
+    )

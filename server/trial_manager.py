@@ -1,0 +1,797 @@
+"""The trial state machine of the console: sessions, trials, the controller, the recorder.
+
+One worker thread owns every state change. Viser callbacks (a thread pool), the controller
+link's ingest thread and the subject view all *submit* actions to one queue; the worker
+carries them out in order, talks to the controller and the ledger, and publishes a
+:class:`ManagerSnapshot` to its listeners after each. Only two things happen outside the
+worker, both non-blocking: frames and events go straight from the ingest thread into the open
+trial's recorder, and the trial time is noted for the countdown.
+
+States::
+
+    no_session --open/plan--> ready --start--> starting --> running <--> paused
+        running/paused --abort--> stopping --controller done--> between (trial aborted)
+        running --controller done--> between (trial complete; TLX if a strategy block ended)
+        running/paused --safety hold--> between (trial aborted, hold to release)
+        running/paused --controller lost--> between (trial interrupted)
+        between --next--> ready | complete
+
+A planned trial's slot counts as done once an attempt is complete (:mod:`data.ledger`); an
+aborted or interrupted attempt is re-planned with the next run number, so "start" reruns it
+and "next" moves past the block's questionnaire to the next pending slot. Opening a session
+resumes it at the first slot that is not done (after a crash too: the console's start-up
+recovery has marked the unfinished trial interrupted by then).
+
+The NASA TLX is asked after each strategy block (the last planned trial before the strategy
+changes, or the last of the plan). The trial's recorder stays open, without frames, until the
+questionnaire is submitted or skipped, so the answers are also a console event in that
+trial's MCAP file.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal, Protocol
+
+from data.config import ConfigError, StrategyConfig, SubjectParams, SubjectSet, strategy_config
+from data.ids import UnsafeIdError, validate_session_id, validate_subject_id
+from data.ledger import Ledger, LedgerError, TrialRecord
+from data.messages import (
+    CommandReply,
+    ConfigureRequest,
+    ForceSourceRequest,
+    LoadProtocolRequest,
+    PhaseEvent,
+    SafetyEvent,
+    StateFrame,
+    TrialEvent,
+)
+from data.recording import RecorderError, TrialRecorder, trial_metadata
+from data.tlx import TlxResponse
+
+from .protocol_library import ProtocolEntry, ProtocolLibrary
+
+log = logging.getLogger("phri.console.trials")
+
+State = Literal[
+    "no_session", "ready", "starting", "running", "paused", "stopping", "between", "complete"
+]
+ACTIVE_STATES = ("starting", "running", "paused", "stopping")
+RECORDED_TRIAL_STATES = ("running", "paused", "holding")
+
+
+class ManagerError(RuntimeError):
+    """An action that cannot be done now; the message says why (shown in the dashboard)."""
+
+
+class Controller(Protocol):
+    """What the manager needs of the controller link (server.controller_client)."""
+
+    @property
+    def present(self) -> bool: ...
+
+    def call(
+        self, name: str, request: Any = None, timeout: float | None = None
+    ) -> CommandReply: ...
+
+
+RecorderFactory = Callable[..., TrialRecorder]
+
+
+@dataclass(frozen=True)
+class ForceSourceChoice:
+    """Who pushes the handle in the next trials: a virtual subject by name, the mouse, nobody."""
+
+    kind: Literal["subject", "mouse", "none"] = "subject"
+    subject: str | None = None
+
+    @property
+    def label(self) -> str:
+        """Display name."""
+        if self.kind == "subject":
+            return f"virtual subject {self.subject}"
+        return "mouse (be the subject)" if self.kind == "mouse" else "nobody (real hand / F/T)"
+
+
+@dataclass(frozen=True)
+class TrialProgress:
+    """Where the running trial is (from the state frames)."""
+
+    t: float = 0.0
+    phase: str = "idle"
+    cycle: int = -1
+    n_cycles: int = 0
+    duration: float = 0.0
+    cycle_left: float | None = None
+
+
+@dataclass(frozen=True)
+class ManagerSnapshot:
+    """Everything the dashboard and the subject view show about the study (immutable)."""
+
+    state: State = "no_session"
+    subject: str | None = None
+    session: str | None = None
+    plan: tuple[TrialRecord, ...] = ()
+    current: TrialRecord | None = None  #: the trial to start next, or the one running
+    last: TrialRecord | None = None  #: the trial that ended last
+    message: str = ""
+    error: bool = False
+    questionnaire: str | None = None  #: title of the pending TLX, if any
+    questionnaire_trial: int | None = None
+    force_source: ForceSourceChoice = ForceSourceChoice()
+    progress: TrialProgress = TrialProgress()
+    practice: bool = False  #: the current/last trial is outside the plan
+    version: int = 0
+
+    @property
+    def slots(self) -> int:
+        """Number of plan slots."""
+        return len({t.order_index for t in self.plan if t.order_index is not None})
+
+    @property
+    def slots_done(self) -> int:
+        """Plan slots with a complete attempt."""
+        return len(
+            {
+                t.order_index
+                for t in self.plan
+                if t.order_index is not None and t.status == "complete"
+            }
+        )
+
+
+@dataclass
+class _Action:
+    name: str
+    args: dict[str, Any] = field(default_factory=dict)
+    future: Future | None = None
+
+
+@dataclass
+class _Active:
+    """The trial in progress (or just ended and still recording console events)."""
+
+    record: TrialRecord
+    protocol: ProtocolEntry
+    strategy: StrategyConfig
+    source: ForceSourceChoice
+    recorder: TrialRecorder | None = None
+    stop_requested: bool = False
+    ended: bool = False
+    end_status: str = ""
+    note: str = ""
+
+
+class TrialManager:
+    """Runs sessions and trials. Start with :meth:`start`; stop with :meth:`close`."""
+
+    def __init__(
+        self,
+        ledger: Ledger,
+        controller: Controller,
+        protocols: ProtocolLibrary,
+        subjects: SubjectSet,
+        *,
+        recorder_factory: RecorderFactory = TrialRecorder,
+        rig: str = "sim",
+        extra_metadata: dict[str, Any] | None = None,
+    ) -> None:
+        self.ledger = ledger
+        self.controller = controller
+        self.protocols = protocols
+        self.subjects = subjects
+        self.recorder_factory = recorder_factory
+        self.rig = rig
+        self.extra_metadata = dict(extra_metadata or {})
+        self._queue: queue.Queue[_Action] = queue.Queue()
+        self._listeners: list[Callable[[ManagerSnapshot], None]] = []
+        self._snap = ManagerSnapshot(
+            force_source=ForceSourceChoice("subject", subjects.subjects[0].name)
+        )
+        self._snap_lock = threading.Lock()
+        self._active: _Active | None = None
+        self._recorder: TrialRecorder | None = None  # read by the ingest thread
+        self._progress = TrialProgress()
+        self._thread: threading.Thread | None = None
+        self._quit = threading.Event()
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def start(self) -> None:
+        """Start the worker thread."""
+        self._thread = threading.Thread(target=self._run, name="phri-trials", daemon=True)
+        self._thread.start()
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Stop a running trial (best effort), close its recorder and the worker."""
+        if self._thread is not None and self._thread.is_alive():
+            self._queue.put(_Action("_shutdown"))
+            self._thread.join(timeout)
+        self._quit.set()
+
+    def add_listener(self, fn: Callable[[ManagerSnapshot], None]) -> None:
+        """Call fn(snapshot) after every change (from the worker thread)."""
+        self._listeners.append(fn)
+
+    def snapshot(self) -> ManagerSnapshot:
+        """The current snapshot, with the latest trial progress."""
+        with self._snap_lock:
+            snap = self._snap
+        return replace(snap, progress=self._progress)
+
+    # ---------------------------------------------------------------- actions (any thread)
+
+    def submit(self, name: str, **args: Any) -> Future:
+        """Queue an action; the future resolves to a message text or raises ManagerError."""
+        fut: Future = Future()
+        self._queue.put(_Action(name, args, fut))
+        return fut
+
+    def do(self, name: str, timeout: float = 30.0, **args: Any) -> str:
+        """Submit an action and wait for it; returns its message (ManagerError on refusal)."""
+        return self.submit(name, **args).result(timeout)
+
+    def submit_tlx(self, response: TlxResponse, timeout: float = 15.0) -> str | None:
+        """The subject view's submission: None when stored, else the error text to show."""
+        try:
+            self.do("submit_tlx", timeout=timeout, response=response)
+        except ManagerError as exc:
+            return str(exc)
+        except TimeoutError:
+            return "the console did not answer in time; please try again"
+        return None
+
+    # ---------------------------------------------------------------- from the link (ingest)
+
+    def on_frame(self, frame: StateFrame) -> None:
+        """Record the frame into the open trial and note the progress (never blocks)."""
+        rec = self._recorder
+        if rec is not None and frame.trial_state in RECORDED_TRIAL_STATES:
+            rec.write_frame(frame)
+        active = self._active
+        if active is not None and not active.ended:
+            p = active.protocol.config
+            left = None
+            if frame.cycle >= 0:
+                into = (frame.t - p.settle) - frame.cycle * p.period
+                left = max(0.0, p.period - into)
+            self._progress = TrialProgress(
+                t=frame.t,
+                phase=frame.phase if frame.trial_state != "paused" else "paused",
+                cycle=frame.cycle,
+                n_cycles=len(p.cycles),
+                duration=p.duration,
+                cycle_left=left,
+            )
+
+    def on_event(self, event: PhaseEvent | TrialEvent | SafetyEvent) -> None:
+        """Record the event; trial-state and safety events go to the worker."""
+        rec = self._recorder
+        if rec is not None:
+            rec.write_event(event)
+        if isinstance(event, TrialEvent | SafetyEvent):
+            self._queue.put(_Action("_event", {"event": event}))
+
+    def on_presence(self, present: bool) -> None:
+        """The controller appeared or went away."""
+        self._queue.put(_Action("_presence", {"present": present}))
+
+    # ---------------------------------------------------------------- worker
+
+    def _run(self) -> None:
+        while not self._quit.is_set():
+            try:
+                action = self._queue.get(timeout=0.25)
+            except queue.Empty:
+                continue
+            if action.name == "_shutdown":
+                self._shutdown()
+                return
+            handler = getattr(self, f"_do_{action.name.lstrip('_')}", None)
+            try:
+                if handler is None:
+                    raise ManagerError(f"unknown action {action.name!r}")
+                message = handler(**action.args) or ""
+            except (ManagerError, LedgerError, UnsafeIdError, ConfigError, RecorderError) as exc:
+                self._update(message=str(exc), error=True)
+                if action.future is not None:
+                    action.future.set_exception(ManagerError(str(exc)))
+                continue
+            except Exception as exc:  # keep the console up whatever happens
+                log.exception("action %s failed", action.name)
+                text = f"{action.name} failed: {type(exc).__name__}: {exc}"
+                self._update(message=text, error=True)
+                if action.future is not None:
+                    action.future.set_exception(ManagerError(text))
+                continue
+            if message and not action.name.startswith("_"):
+                self._update(message=message, error=False)
+            if action.future is not None:
+                action.future.set_result(message)
+
+    def _update(self, **changes: Any) -> None:
+        with self._snap_lock:
+            self._snap = replace(self._snap, version=self._snap.version + 1, **changes)
+            snap = self._snap
+        snap = replace(snap, progress=self._progress)
+        for fn in list(self._listeners):
+            try:
+                fn(snap)
+            except Exception:
+                log.exception("snapshot listener failed")
+
+    def _state(self) -> State:
+        return self._snap.state
+
+    def _refresh_plan(self, **changes: Any) -> None:
+        s = self._snap
+        subject = changes.get("subject", s.subject)
+        session = changes.get("session", s.session)
+        plan: tuple[TrialRecord, ...] = ()
+        if subject and session:
+            plan = tuple(self.ledger.trials(subject, session))
+        self._update(plan=plan, **changes)
+
+    # ---------------------------------------------------------------- study actions
+
+    def _require_idle(self, what: str) -> None:
+        if self._state() in ACTIVE_STATES:
+            raise ManagerError(f"cannot {what} while a trial is {self._state()}")
+
+    def _do_create_subject(self, subject_id: str) -> str:
+        sid = validate_subject_id(subject_id.strip())
+        known = sid in self.ledger.subjects()
+        index = self.ledger.add_subject(sid)
+        if known:
+            return f"{sid} exists already (subject #{index + 1})"
+        return f"subject {sid} created (#{index + 1}; Latin-square row {index})"
+
+    def _do_plan_session(
+        self,
+        subject_id: str,
+        session_id: str,
+        protocol: str,
+        strategies: list[str],
+        repetitions: int = 1,
+    ) -> str:
+        self._require_idle("plan a session")
+        sid = validate_subject_id(subject_id.strip())
+        ses = validate_session_id(session_id.strip())
+        if sid not in self.ledger.subjects():
+            raise ManagerError(f"unknown subject {sid}: create it first")
+        self.protocols.get(protocol)
+        if not strategies:
+            raise ManagerError("choose at least one strategy")
+        for s in strategies:
+            strategy_config(s)
+        planned = self.ledger.plan_session(sid, ses, protocol, strategies, repetitions)
+        order = " -> ".join(t.strategy.upper() for t in planned)
+        self._open(sid, ses)
+        return f"{sid} {ses} planned on {protocol}: {order}"
+
+    def _do_open_session(self, subject_id: str, session_id: str) -> str:
+        self._require_idle("open another session")
+        sid = validate_subject_id(subject_id)
+        ses = validate_session_id(session_id)
+        if ses not in self.ledger.sessions(sid):
+            raise ManagerError(f"{sid} has no session {ses}")
+        return self._open(sid, ses)
+
+    def _open(self, sid: str, ses: str) -> str:
+        self._close_recorder()
+        nxt = self.ledger.next_pending_trial(sid, ses)
+        state: State = "ready" if nxt is not None else "complete"
+        self._refresh_plan(
+            subject=sid,
+            session=ses,
+            current=nxt,
+            state=state,
+            questionnaire=None,
+            questionnaire_trial=None,
+            practice=False,
+        )
+        if nxt is None:
+            return f"{sid} {ses}: every planned trial is complete"
+        done = self._snap.slots_done
+        total = self._snap.slots
+        resumed = " (resumed)" if done else ""
+        return (
+            f"{sid} {ses}{resumed}: trial {nxt.order_index + 1} of {total} is next "
+            f"({nxt.strategy.upper()} on {nxt.protocol})"
+        )
+
+    def _do_set_force_source(self, kind: str, subject: str | None = None) -> str:
+        if kind == "subject":
+            self.subjects.get(str(subject))
+        elif kind not in ("mouse", "none"):
+            raise ManagerError(f"unknown force source {kind!r}: subject, mouse or none")
+        choice = ForceSourceChoice(kind, subject if kind == "subject" else None)  # type: ignore[arg-type]
+        self._update(force_source=choice)
+        if self._state() in ACTIVE_STATES:
+            return f"force source {choice.label} from the next trial"
+        return f"force source: {choice.label}"
+
+    # ---------------------------------------------------------------- trial actions
+
+    def _do_start(self) -> str:
+        s = self._snap
+        if s.state not in ("ready", "between"):
+            raise ManagerError(
+                "nothing to start: open or plan a session first"
+                if s.state in ("no_session", "complete")
+                else f"cannot start: a trial is {s.state}"
+            )
+        if s.questionnaire:
+            raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
+        if s.current is None or s.current.status not in ("planned", "running"):
+            assert s.subject is not None and s.session is not None
+            self._open(s.subject, s.session)  # after a trial: go on to the next pending one
+            s = self._snap
+            if s.current is None:
+                raise ManagerError("every planned trial is complete")
+        return self._start_trial(s.current, practice=False)
+
+    def _do_start_practice(self, strategy: str, protocol: str) -> str:
+        s = self._snap
+        if s.subject is None or s.session is None:
+            raise ManagerError("open or plan a session first (practice trials belong to one)")
+        self._require_idle("start a practice trial")
+        if s.questionnaire:
+            raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
+        strategy_config(strategy)
+        self.protocols.get(protocol)
+        rec = self.ledger.add_trial(s.subject, s.session, protocol, strategy)
+        return self._start_trial(rec, practice=True)
+
+    def _start_trial(self, rec: TrialRecord, practice: bool) -> str:
+        if not self.controller.present:
+            raise ManagerError("the controller is not connected: start `phri controller` first")
+        if rec.status == "running":
+            # A stale 'running' row (a crash that recovery could not see): close it first.
+            self.ledger.mark_interrupted(rec.trial_id, None, None, note="found running at start")
+            nxt = self.ledger.next_pending_trial(rec.subject_id, rec.session_id)
+            if nxt is None:
+                raise ManagerError("the plan is complete")
+            rec = nxt
+        self._close_recorder()
+        entry = self.protocols.get(rec.protocol)
+        strategy = strategy_config(rec.strategy)
+        source = self._snap.force_source
+        self._update(
+            state="starting",
+            current=rec,
+            practice=practice,
+            message=f"configuring {rec.strategy.upper()} (a solver may take a few seconds)...",
+            error=False,
+        )
+        try:
+            self._command("configure", ConfigureRequest(strategy=strategy.name))
+            self._command("load_protocol", LoadProtocolRequest(protocol=entry.config))
+            self._command("force_source", self._force_request(source))
+        except ManagerError:
+            self._refresh_plan(state="ready" if not practice else "between")
+            raise
+        started = self.ledger.start_trial(rec.trial_id)
+        path = self.ledger.mcap_file(started)
+        params = self._subject_params(source)
+        metadata = trial_metadata(
+            started.subject_id,
+            started.session_id,
+            int(started.run or 0),
+            strategy,
+            entry.config,
+            virtual_subject=params,
+            trial_id=started.trial_id,
+            order_index=started.order_index,
+            practice=practice,
+            force_source=source.label,
+            rig=self.rig,
+            **self.extra_metadata,
+        )
+        attachments = [
+            (f"protocol/{entry.config.name}.yaml", "application/yaml", entry.text.encode())
+        ]
+        if entry.path_text:
+            attachments.append(
+                (
+                    f"path/{entry.config.name}.path.yaml",
+                    "application/yaml",
+                    entry.path_text.encode(),
+                )
+            )
+        try:
+            recorder = self.recorder_factory(path, metadata, attachments)
+        except RecorderError as exc:
+            self.ledger.finish_trial(started.trial_id, "aborted", 0, note=f"recorder: {exc}")
+            self._refresh_plan(
+                state="between", current=None, last=self.ledger.trial(started.trial_id)
+            )
+            raise
+        active = _Active(started, entry, strategy, source, recorder)
+        self._active = active
+        self._progress = TrialProgress(
+            n_cycles=len(entry.config.cycles), duration=entry.config.duration
+        )
+        recorder.console_event(
+            "command",
+            "configure",
+            strategy=strategy.name,
+            protocol=entry.config.name,
+            force_source=source.label,
+        )
+        self._recorder = recorder
+        recorder.mark_phase("start_requested", 0.0)
+        try:
+            reply = self._command("start")
+        except ManagerError as exc:
+            self._end_active("aborted", f"start refused: {exc}")
+            raise
+        recorder.console_event("command", "start", message=reply.message)
+        self._refresh_plan(state="running", current=started, last=None)
+        kind = "practice trial" if practice else f"trial {started.order_index + 1}"
+        return f"{kind} running: {strategy.name.upper()} on {entry.config.name}, run {started.run}"
+
+    def _force_request(self, source: ForceSourceChoice) -> ForceSourceRequest:
+        if source.kind == "subject":
+            return ForceSourceRequest(kind="subject", subject_params=self._subject_params(source))
+        return ForceSourceRequest(kind=source.kind)
+
+    def _subject_params(self, source: ForceSourceChoice) -> SubjectParams | None:
+        return self.subjects.get(str(source.subject)) if source.kind == "subject" else None
+
+    def _command(self, name: str, request: Any = None) -> CommandReply:
+        from .controller_client import ControllerError
+
+        try:
+            reply = self.controller.call(name, request)
+        except ControllerError as exc:
+            rec = self._recorder
+            if rec is not None:
+                rec.console_event("command", name, ok=False, error=str(exc))
+            raise ManagerError(str(exc)) from None
+        return reply
+
+    def _do_pause(self) -> str:
+        if self._state() != "running":
+            raise ManagerError(f"no running trial to pause (trial is {self._state()})")
+        reply = self._command("pause")
+        self._note("command", "pause", reply.message)
+        self._update(state="paused")
+        return "trial paused"
+
+    def _do_resume(self) -> str:
+        if self._state() != "paused":
+            raise ManagerError(f"no paused trial to resume (trial is {self._state()})")
+        reply = self._command("resume")
+        self._note("command", "resume", reply.message)
+        self._update(state="running")
+        return "trial resumed"
+
+    def _do_abort(self) -> str:
+        active = self._active
+        if self._state() not in ("running", "paused") or active is None:
+            raise ManagerError(f"no trial to abort (trial is {self._state()})")
+        active.stop_requested = True
+        reply = self._command("stop")
+        self._note("command", "stop", reply.message)
+        self._update(state="stopping")  # the controller's 'done' event ends the trial
+        return "stopping the trial..."
+
+    def _do_release(self) -> str:
+        self._require_idle("release a safety hold")
+        reply = self._command("release")
+        return reply.message or "hold released"
+
+    def _do_next(self) -> str:
+        s = self._snap
+        if s.state in ACTIVE_STATES:
+            raise ManagerError(f"a trial is {s.state}: abort it first")
+        if s.subject is None or s.session is None:
+            raise ManagerError("open or plan a session first")
+        if s.questionnaire:
+            raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
+        return self._open(s.subject, s.session)
+
+    def _do_skip_questionnaire(self) -> str:
+        s = self._snap
+        if not s.questionnaire:
+            raise ManagerError("no questionnaire is pending")
+        self._note("questionnaire", "nasa-tlx", "skipped by the experimenter", skipped=True)
+        self._close_recorder()
+        self._update(questionnaire=None, questionnaire_trial=None)
+        return "questionnaire skipped"
+
+    def _do_submit_tlx(self, response: TlxResponse) -> str:
+        s = self._snap
+        if not s.questionnaire or s.questionnaire_trial is None:
+            raise ManagerError("no questionnaire is expected now")
+        if response.untouched:
+            raise ManagerError(
+                "every scale must be rated: " + ", ".join(response.untouched) + " untouched"
+            )
+        assert s.subject is not None and s.session is not None
+        scores = self.ledger.record_tlx(s.subject, s.session, response, s.questionnaire_trial)
+        rec = self._recorder
+        if rec is not None:
+            rec.console_event(
+                "questionnaire",
+                "nasa-tlx",
+                answers=response.model_dump(mode="json"),
+                scores=scores.model_dump(mode="json"),
+                trial_id=s.questionnaire_trial,
+            )
+            rec.mark_phase("questionnaire_submitted")
+        self._close_recorder()
+        self._refresh_plan(questionnaire=None, questionnaire_trial=None)
+        return (
+            f"TLX stored: raw {scores.raw_tlx:.1f}, weighted {scores.weighted_tlx:.1f} "
+            "- press Next trial"
+        )
+
+    # ---------------------------------------------------------------- controller events
+
+    def _do_event(self, event: TrialEvent | SafetyEvent) -> str:
+        active = self._active
+        if active is None or active.ended:
+            if isinstance(event, SafetyEvent) and event.kind != "released":
+                self._update(message=f"safety: {event.reason}", error=True)
+            return ""
+        if isinstance(event, SafetyEvent):
+            if event.kind == "passivity":
+                self._note("note", "passivity", event.reason)
+                self._update(message=f"passivity monitor: {event.reason}", error=True)
+            return ""
+        if event.state == "running" and self._state() == "paused":
+            self._update(state="running")
+        elif event.state == "paused" and self._state() == "running":
+            self._update(state="paused")
+        elif event.state == "done":
+            if active.stop_requested:
+                self._end_active("aborted", "aborted by the experimenter")
+            else:
+                self._end_active("complete", "")
+        elif event.state == "holding":
+            self._end_active("aborted", f"safety hold: {event.reason}")
+        elif event.state == "idle" and event.previous in ("running", "paused"):
+            self._end_active("aborted", event.reason or "stopped by the controller")
+        return ""
+
+    def _do_presence(self, present: bool) -> str:
+        if present:
+            self._update(message="controller connected", error=False)
+            return ""
+        active = self._active
+        if active is not None and not active.ended:
+            self._end_active("interrupted", "the controller was lost during the trial")
+        else:
+            self._update(message="controller lost", error=True)
+        return ""
+
+    def _end_active(self, status: str, note: str) -> None:
+        """Close the trial in the ledger; keep the recorder for the TLX if a block ended."""
+        active = self._active
+        if active is None or active.ended:
+            return
+        active.ended = True
+        active.end_status = status
+        active.note = note
+        self._recorder_frames_off()
+        rec = active.recorder
+        stats = rec.stats() if rec is not None else None
+        count = stats.written + stats.queued if stats is not None else None
+        if rec is not None:
+            rec.mark_phase(f"trial_{status}", self._progress.t, note=note)
+        tid = active.record.trial_id
+        if status == "interrupted":
+            kept = self._progress.t
+            record = self.ledger.mark_interrupted(tid, count, kept, note=note)
+        else:
+            record = self.ledger.finish_trial(tid, status, count, note=note)  # type: ignore[arg-type]
+        practice = active.record.order_index is None
+        ask = status == "complete" and not practice and self._block_ends(record)
+        if ask:
+            title = f"After {record.strategy.upper()}: how was it?"
+            blocks = self._block_label(record)
+            if blocks:
+                title = f"{blocks} finished"
+            self._update(questionnaire=title, questionnaire_trial=tid)
+        else:
+            self._close_recorder()
+        self._active = None if not ask else active
+        text = {
+            "complete": f"trial complete: {record.strategy.upper()} run {record.run}",
+            "aborted": f"trial aborted ({note})",
+            "interrupted": f"trial interrupted ({note}); data kept in {record.mcap_path}",
+        }[status]
+        if ask:
+            text += "; the subject is answering the TLX"
+        self._refresh_plan(
+            state="between", last=record, current=record, message=text, error=status != "complete"
+        )
+
+    def _blocks(self, record: TrialRecord) -> list[tuple[str, list[int]]]:
+        """The session's strategy blocks: (strategy, plan slots) in plan order."""
+        slots: dict[int, str] = {}
+        for t in self.ledger.trials(record.subject_id, record.session_id):
+            if t.order_index is not None:
+                slots.setdefault(t.order_index, t.strategy)
+        blocks: list[tuple[str, list[int]]] = []
+        for index in sorted(slots):
+            if blocks and blocks[-1][0] == slots[index]:
+                blocks[-1][1].append(index)
+            else:
+                blocks.append((slots[index], [index]))
+        return blocks
+
+    def _block_ends(self, record: TrialRecord) -> bool:
+        return any(slots[-1] == record.order_index for _, slots in self._blocks(record))
+
+    def _block_label(self, record: TrialRecord) -> str:
+        blocks = self._blocks(record)
+        for i, (_, slots) in enumerate(blocks):
+            if record.order_index in slots:
+                return f"Block {i + 1} of {len(blocks)}"
+        return ""
+
+    # ---------------------------------------------------------------- recorder
+
+    def _note(self, kind: str, name: str, message: str = "", **data: Any) -> None:
+        rec = self._recorder
+        if rec is not None:
+            rec.console_event(kind, name, t=self._progress.t, message=message, **data)  # type: ignore[arg-type]
+
+    def _recorder_frames_off(self) -> None:
+        """Stop recording frames (events and console events still go in)."""
+        rec = self._recorder
+        if rec is not None:
+            self._recorder = _EventsOnly(rec)  # type: ignore[assignment]
+
+    def _close_recorder(self) -> None:
+        active = self._active
+        rec = self._recorder
+        self._recorder = None
+        target = rec.inner if isinstance(rec, _EventsOnly) else rec
+        if target is not None:
+            try:
+                target.close()
+            except Exception:
+                log.exception("closing the recorder failed")
+        if active is not None and active.recorder is not None and active.recorder is not target:
+            active.recorder.close()
+        if active is not None and active.ended:
+            self._active = None
+
+    def note_prompt(self, phase: str, text: str) -> None:
+        """Record that the subject view shows a new prompt (from the app's timer)."""
+        rec = self._recorder
+        if rec is not None:
+            rec.console_event("prompt", phase, t=self._progress.t, text=text)
+
+    def _shutdown(self) -> None:
+        active = self._active
+        if active is not None and not active.ended:
+            try:
+                self.controller.call("stop", None, timeout=2.0)
+            except Exception:
+                pass
+            self._end_active("aborted", "the console shut down")
+        self._close_recorder()
+
+
+class _EventsOnly:
+    """Wraps a recorder after the trial ended: frames are dropped, everything else goes in."""
+
+    def __init__(self, inner: TrialRecorder) -> None:
+        self.inner = inner
+
+    def write_frame(self, frame: StateFrame, log_time_ns: int | None = None) -> bool:
+        return False
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)

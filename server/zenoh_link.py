@@ -1,0 +1,124 @@
+"""Opening the console's Zenoh session, and its command-line flags.
+
+The settings record and its defaults live in :mod:`data.keys` (shared with the controller):
+by default the console is a peer that connects to the controller on ``tcp/127.0.0.1:7447``
+with multicast scouting off. The console does not import the controller package, so the few
+lines that turn settings into a ``zenoh.Config`` are here.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import zenoh
+
+from data.keys import DEFAULT_PORT, DEFAULT_RIG, ZenohSettings, check_rig
+
+
+class ZenohLinkError(ValueError):
+    """A Zenoh setting, file or endpoint that cannot be used; the message names it."""
+
+
+def make_config(settings: ZenohSettings) -> zenoh.Config:
+    """The ``zenoh.Config`` of `settings` (a config file first, then the explicit settings)."""
+    if settings.config_file:
+        path = Path(settings.config_file)
+        if not path.is_file():
+            raise ZenohLinkError(f"{path}: Zenoh config file not found")
+        try:
+            config = zenoh.Config.from_file(str(path))
+        except Exception as exc:  # zenoh raises its own error type with the parser's message
+            raise ZenohLinkError(f"{path}: not a valid Zenoh config: {exc}") from None
+        keys = {
+            "mode": "mode",
+            "listen": "listen/endpoints",
+            "connect": "connect/endpoints",
+            "multicast": "scouting/multicast/enabled",
+            "lease_ms": "transport/link/tx/lease",
+        }
+        wanted = {keys[f] for f in settings.model_fields_set - {"config_file"}}
+        items = [(k, v) for k, v in settings.items() if k in wanted]
+    else:
+        config = zenoh.Config()
+        items = settings.items()
+    for key, value in items:
+        try:
+            config.insert_json5(key, value)
+        except Exception as exc:
+            raise ZenohLinkError(f"Zenoh setting {key}={value}: {exc}") from None
+    return config
+
+
+def open_session(settings: ZenohSettings) -> zenoh.Session:
+    """Open a Zenoh session; a failure names the mode and endpoints."""
+    config = make_config(settings)
+    try:
+        return zenoh.open(config)
+    except Exception as exc:
+        raise ZenohLinkError(
+            f"cannot open a Zenoh session (mode {settings.mode}, listen {settings.listen}, "
+            f"connect {settings.connect}): {exc}"
+        ) from None
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, rig: bool = True) -> None:
+    """--rig, --zenoh-port, --zenoh-mode, --listen, --connect, --multicast, --lease-ms,
+    --zenoh-config (the same flags as ``phri controller``)."""
+    g = parser.add_argument_group("zenoh")
+    if rig:
+        g.add_argument("--rig", default=DEFAULT_RIG, help="rig name in the keys (default: sim)")
+    g.add_argument(
+        "--zenoh-port",
+        type=int,
+        default=DEFAULT_PORT,
+        help=f"loopback port of the controller (default {DEFAULT_PORT})",
+    )
+    g.add_argument("--zenoh-mode", choices=("peer", "client", "router"), default=None)
+    g.add_argument(
+        "--listen",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable); replaces the default",
+    )
+    g.add_argument(
+        "--connect",
+        action="append",
+        default=None,
+        metavar="ENDPOINT",
+        help="endpoint to connect to, e.g. tcp/192.168.1.2:7447 (repeatable); replaces the default",
+    )
+    g.add_argument(
+        "--multicast", action="store_true", default=None, help="enable multicast scouting"
+    )
+    g.add_argument("--lease-ms", type=int, default=None, help="link lease [ms] (default 2000)")
+    g.add_argument("--zenoh-config", default=None, metavar="FILE", help="Zenoh JSON5 config file")
+
+
+def console_settings(args: argparse.Namespace) -> ZenohSettings:
+    """The console's ZenohSettings from the flags of :func:`add_zenoh_arguments`."""
+    check_rig(args.rig)
+    if not 1 <= args.zenoh_port <= 65535:
+        raise ZenohLinkError(f"--zenoh-port {args.zenoh_port} must be in 1..65535")
+    given: dict[str, object] = {}
+    if args.zenoh_mode is not None:
+        given["mode"] = args.zenoh_mode
+    if args.listen is not None:
+        given["listen"] = args.listen
+    if args.connect is not None:
+        given["connect"] = args.connect
+    if args.multicast:
+        given["multicast"] = True
+    if args.lease_ms is not None:
+        given["lease_ms"] = args.lease_ms
+    try:
+        if args.zenoh_config:
+            return ZenohSettings(config_file=args.zenoh_config, **given)  # type: ignore[arg-type]
+        defaults = ZenohSettings.for_role("console", args.zenoh_port)
+        base: dict[str, object] = {"listen": defaults.listen, "connect": defaults.connect}
+        if "listen" in given or "connect" in given:
+            base = {"listen": [], "connect": []}
+        return ZenohSettings(**{**base, **given})  # type: ignore[arg-type]
+    except ValueError as exc:
+        raise ZenohLinkError(f"Zenoh flags: {exc}") from None
