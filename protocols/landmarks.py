@@ -197,7 +197,7 @@ def _landmark_id(cell: str, line: int) -> int:
             f"line {line}, column 'landmark': {cell!r} is neither a landmark index (0-32) nor a "
             "MediaPipe Pose landmark name"
         ) from None
-    if v != int(v) or v < 0:
+    if not math.isfinite(v) or v != int(v) or v < 0:
         raise PnfError(f"line {line}, column 'landmark': {cell!r} is not a landmark index")
     return int(v)
 
@@ -447,6 +447,8 @@ def _parse_json(
         raise PnfError(f"'coordinates': {file_coords!r}; use image, pixel or world")
     use = coords or file_coords or "image"
     fps = fps if fps is not None else top.get("fps")
+    if fps is not None and (isinstance(fps, bool) or not isinstance(fps, int | float) or fps <= 0):
+        raise PnfError(f"'fps': {fps!r} is not a positive number")
     size = None
     if "image_size" in top:
         size = _size(top["image_size"], "'image_size'")
@@ -516,7 +518,10 @@ def _json_time(fr: Mapping, k: int, fps: float | None) -> float:
                 raise PnfError(f"frame {k}: '{key}' must be a number, got {v!r}")
             return float(v) * factor
     if "frame" in fr and fps:
-        return float(fr["frame"]) / float(fps)
+        try:
+            return float(fr["frame"]) / float(fps)
+        except (TypeError, ValueError, ZeroDivisionError):
+            raise PnfError(f"frame {k}: 'frame' and 'fps' must be numbers") from None
     raise PnfError(f"frame {k}: no timestamp ('timestamp_ms' or 't'), and no fps to number frames")
 
 
@@ -1016,8 +1021,9 @@ def hip_relative_wrist(
     pts = np.column_stack([np.interp(grid, keep_t, rel[:, a]) for a in range(3)])
     gaps = np.diff(keep_t)
     longest = float(gaps.max()) if gaps.size else 0.0
-    nearest = np.min(np.abs(grid[:, None] - keep_t[None, :]), axis=1) if len(grid) < 20000 else None
-    counts["frames_interpolated"] = int((nearest > dt / 4).sum()) if nearest is not None else 0
+    j = np.clip(np.searchsorted(keep_t, grid), 1, len(keep_t) - 1)
+    nearest = np.minimum(np.abs(keep_t[j - 1] - grid), np.abs(keep_t[j] - grid))
+    counts["frames_interpolated"] = int((nearest > dt / 4).sum())
     counts["longest_gap_s"] = round(longest, 3)
     if longest > LONG_GAP:
         warnings.append(f"a gap of {longest:.2f} s without usable frames was bridged linearly")

@@ -9,6 +9,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from data.config import Workspace
 from phri.commands import pnf as pnf_cmd
@@ -537,3 +539,64 @@ def test_workspace_argument_is_used(stereo):
             transform=TRANSFORM,
             workspace=small,
         )
+
+
+# --------------------------------------------------------------------------------------------
+# Robustness: anything malformed is a PnfError, never another exception
+# --------------------------------------------------------------------------------------------
+
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-5, 40) | st.floats() | st.text(max_size=5),
+    lambda kids: st.lists(kids, max_size=4) | st.dictionaries(
+        st.sampled_from(["x", "y", "z", "visibility", "timestamp_ms", "t", "frame", "landmarks",
+                         "frames", "fps", "image_size", "coordinates", "depth"]), kids, max_size=5),
+    max_leaves=30,
+)  # fmt: skip
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(json_values)
+def test_landmark_json_never_crashes(doc):
+    try:
+        text = json.dumps(doc)
+    except ValueError:
+        return
+    try:
+        rec = lm.load_landmarks(text.encode(), fps=30.0)
+    except PnfError:
+        return
+    assert rec.xyz.shape == (rec.n_frames, 33, 3)
+
+
+CELLS = ["0", "1", "16", "24", "0.5", "", "x", "nan", "-1", "33", "1e9"]
+HEADERS = [
+    "frame,timestamp_ms,landmark,x,y,z,visibility",
+    "timestamp_ms,landmark,x,y,z,visibility,depth",
+    "t,nose_x,nose_y",
+]
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.lists(st.lists(st.sampled_from(CELLS), min_size=1, max_size=8), max_size=40),
+    st.sampled_from(HEADERS),
+)
+def test_landmark_csv_never_crashes(rows, header):
+    text = "\n".join([header] + [",".join(r) for r in rows]) + "\n"
+    try:
+        lm.load_landmarks(text.encode())
+    except PnfError:
+        pass
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(json_values)
+def test_calibration_never_crashes(doc):
+    try:
+        text = json.dumps(doc)
+    except ValueError:
+        return
+    try:
+        lm.load_calibration(text.encode())
+    except PnfError:
+        pass
