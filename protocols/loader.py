@@ -9,7 +9,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from data.config import ConfigError, PointsPath, ProtocolConfig, parse_text, validate_model
+from data.config import ConfigError, ProtocolConfig, parse_text, validate_model
+
+from .pnf import PnfError, load_path_file
 
 PROTOCOL_DIR = Path(__file__).resolve().parent
 
@@ -33,25 +35,6 @@ def resolve_protocol(name_or_path: str | Path) -> Path:
     return path
 
 
-def load_path_file(path: Path, source: str) -> PointsPath:
-    """A path file: YAML/JSON with `points: [[x, y, z], ...]` and an optional `source`."""
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(
-            f"{source}: path file {path}: cannot read: {exc.strerror or exc}"
-        ) from None
-    raw = parse_text(text, str(path))
-    if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: expected a mapping with 'points'")
-    fields = {
-        "kind": "points",
-        "points": raw.get("points"),
-        "source": str(raw.get("source", path.name)),
-    }
-    return validate_model(PointsPath, fields, str(path))
-
-
 def load_protocol(path: str | Path) -> ProtocolConfig:
     """Read a protocol file (a shipped name or a path); errors name the file and the field."""
     path = resolve_protocol(path)
@@ -70,5 +53,9 @@ def load_protocol(path: str | Path) -> ProtocolConfig:
         ref = raw["path"].get("file")
         if not isinstance(ref, str) or not ref:
             raise ConfigError(f"{path}: field 'path.file': a path file name is required")
-        raw = {**raw, "path": load_path_file(path.parent / ref, str(path)).model_dump()}
+        try:
+            points = load_path_file(path.parent / ref)
+        except PnfError as exc:
+            raise ConfigError(f"{path}: field 'path.file': {exc}") from None
+        raw = {**raw, "path": points.model_dump()}
     return validate_model(ProtocolConfig, raw, str(path))
