@@ -5,11 +5,12 @@ or ``$PHRI_DATA_DIR``). It holds pseudonyms only (checked by :mod:`data.ids`); t
 identities must never enter it.
 
 A *trial* row is one attempt at one slot of a session's plan. Its status moves
-``planned -> running -> complete | aborted | interrupted``. Runs are numbered per subject and
-session when a trial starts (1, 2, 3, ...) and never reused: a rerun is a new row with the next
-run number, so no file is ever overwritten. A plan slot (``order_index``) is done once one of
-its attempts is complete; :meth:`Ledger.next_pending_trial` resumes a session at the first slot
-that is not, re-planning a slot whose last attempt was aborted or interrupted.
+``planned -> running -> complete | aborted | interrupted``. Runs are numbered per subject
+(across sessions) when a trial starts (1, 2, 3, ...) and never reused: a rerun is a new row
+with the next run number, so no file is ever overwritten and (subject, run) names one trial.
+A plan slot (``order_index``) is done once one of its attempts is complete;
+:meth:`Ledger.next_pending_trial` resumes a session at the first slot that is not, re-planning
+a slot whose last attempt was aborted or interrupted.
 
 Thread-safe: one connection shared under a lock (the console calls it from viser's thread
 pool); WAL journaling lets other processes (``phri export``, ``phri analyze``) read meanwhile.
@@ -147,7 +148,7 @@ CREATE TABLE IF NOT EXISTS trials (
     kept_seconds REAL,
     lost_seconds REAL,
     note TEXT NOT NULL DEFAULT '',
-    UNIQUE (subject_id, session_id, run),
+    UNIQUE (subject_id, run),
     FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
 );
 CREATE INDEX IF NOT EXISTS trials_by_session ON trials (subject_id, session_id, order_index);
@@ -384,7 +385,7 @@ class Ledger:
     # ---------------------------------------------------------------- trial lifecycle
 
     def start_trial(self, trial_id: int) -> TrialRecord:
-        """Mark a planned trial running; give it the next free run number of its session and
+        """Mark a planned trial running; give it the next free run number of its subject and
         its MCAP path, ``<subject>/<session>/<stem>.mcap`` relative to the data folder (the
         folders are created). The number skips any whose file already exists on disk."""
         with self._tx() as db:
@@ -392,8 +393,8 @@ class Ledger:
             if rec.status != "planned":
                 raise LedgerError(f"trial {trial_id} is {rec.status}, not planned: cannot start it")
             (run,) = db.execute(
-                "SELECT COALESCE(MAX(run) + 1, 1) FROM trials WHERE subject_id=? AND session_id=?",
-                (rec.subject_id, rec.session_id),
+                "SELECT COALESCE(MAX(run) + 1, 1) FROM trials WHERE subject_id=?",
+                (rec.subject_id,),
             ).fetchone()
             while True:
                 validate_run(run)

@@ -57,6 +57,7 @@ from typing import IO, Any, Literal
 
 import numpy as np
 import pandas as pd
+from mcap.exceptions import EndOfFile
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -603,10 +604,12 @@ class TrialRecorder:
         ev = ConsoleEvent(t_ns=now, seq=seq, kind=kind, name=name, t=t, data=data)
         return self.write(TOPIC_CONSOLE, ev, now, sequence=seq)
 
-    def mark_phase(self, phase: str, t: float | None = None, **data: Any) -> bool:
-        """Record a phase change of the trial (console event kind 'phase') and make the writer
-        flush and fsync right after it."""
-        ok = self.console_event("phase", phase, t, **data)
+    def mark_phase(
+        self, phase: str, t: float | None = None, log_time_ns: int | None = None, **data: Any
+    ) -> bool:
+        """Record a phase change of the trial (console event kind 'phase', log time default
+        now) and make the writer flush and fsync right after it."""
+        ok = self.console_event("phase", phase, t, log_time_ns, **data)
         self._put(("sync",))
         return ok
 
@@ -618,8 +621,14 @@ class TrialRecorder:
         s.error = None if self._error is None else repr(self._error)
         return s
 
-    def close(self, timeout: float = 30.0) -> RecorderStats:
-        """Write everything queued, then the summary and footer; fsync; release the file.
+    def close(
+        self,
+        outcome: Literal["complete", "aborted"] | None = None,
+        note: str = "",
+        timeout: float = 30.0,
+    ) -> RecorderStats:
+        """Write everything queued, then (with `outcome`) a ``phri.outcome`` metadata record
+        saying how the trial ended, then the summary and footer; fsync; release the file.
         Idempotent. After a write error, closes without a footer (the file stays recoverable).
         """
         if not self._closed:
@@ -627,6 +636,9 @@ class TrialRecorder:
             self._accepting = False
             if self._thread.is_alive():
                 try:
+                    if outcome is not None:
+                        info = {"status": outcome, "note": note, "closed_ns": time.time_ns()}
+                        self._queue.put(("outcome", encode_metadata(info)), timeout=timeout)
                     self._queue.put(_CLOSE, timeout=timeout)
                 except queue.Full:
                     log.error("%s: recorder queue stuck; closing without footer", self.path)
@@ -658,6 +670,8 @@ class TrialRecorder:
                 if item is not None:
                     if item[0] == "sync":
                         next_sync = 0.0
+                    elif item[0] == "outcome":
+                        self._writer.add_metadata("phri.outcome", item[1])
                     else:
                         self._handle(item)
                 if time.monotonic() >= next_sync:
@@ -925,6 +939,15 @@ class TrialData:
         return self.metadata.get("phri.trial", {})
 
     @property
+    def outcome(self) -> str:
+        """How the trial ended: ``complete`` or ``aborted`` (recorded at close),
+        ``interrupted`` (the file was recovered), or ``unknown`` (closed without an outcome)."""
+        status = self.metadata.get("phri.outcome", {}).get("status")
+        if status:
+            return str(status)
+        return "interrupted" if "phri.recovery" in self.metadata else "unknown"
+
+    @property
     def gaps(self) -> int:
         """Missing sequence numbers over all frame channels (the /frame channel's count)."""
         st = self.sequences.get(TOPIC_FRAME)
@@ -1012,6 +1035,8 @@ def _read(stream: IO[bytes], label: str, validate: bool) -> TrialData:
                 footer = True
     except TrialFileError:
         raise
+    except EndOfFile:
+        raise TrialFileError(describe_state(label, "unfinished")) from None
     except Exception as exc:  # noqa: BLE001 - zstd, struct, CRC, JSON errors all mean corrupt
         raise TrialFileError(f"{label}: corrupt MCAP file: {type(exc).__name__}: {exc}") from None
     if not footer:

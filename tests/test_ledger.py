@@ -183,3 +183,11 @@ def test_not_a_database_is_a_clear_error(tmp_path):
     (tmp_path / "ledger.sqlite3").write_bytes(b"this is not sqlite" * 100)
     with pytest.raises(LedgerError, match="not a usable ledger"):
         Ledger(tmp_path)
+
+
+def test_runs_continue_across_sessions(ledger):
+    a = ledger.start_trial(ledger.add_trial("sub-01", "ses-01", "line", "fla").trial_id)
+    b = ledger.start_trial(ledger.add_trial("sub-01", "ses-02", "line", "fla").trial_id)
+    c = ledger.start_trial(ledger.add_trial("sub-02", "ses-01", "line", "fla").trial_id)
+    assert (a.run, b.run, c.run) == (1, 2, 1)
+    assert ledger.sessions("sub-01") == ["ses-01", "ses-02"]

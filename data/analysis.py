@@ -1,0 +1,220 @@
+"""Analysis of recorded trials: the MCAP files (never a process's memory) into pandas, then the
+study report of :mod:`data.report` (Table I per subject, Table II per strategy, the per-trial
+and per-cycle assist/resist tables, Figs. 3 and 4): the same code ``phri study`` uses.
+
+Sources: a data folder (every ``*.mcap`` under it), an unzipped export (its ``sourcedata/``),
+an export zip (the MCAP files under ``sourcedata/`` in it), or one ``.mcap`` file.
+
+A trial is keyed by ``(subject, strategy, run)`` from its ``phri.trial`` metadata (or, failing
+that, its BIDS-like file name). Only trials recorded as ``complete`` are analysed unless
+``include`` says otherwise; the others, and files that are empty, not MCAP, unfinished or
+corrupt, are listed as skipped with the reason and never modified.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import re
+import zipfile
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from data.recording import TrialData, TrialFileError, read_trial
+
+_STEM = re.compile(
+    r"(?P<subject>sub-[A-Za-z0-9]+)_(?P<session>ses-[A-Za-z0-9]+)_task-(?P<protocol>[A-Za-z0-9]+)"
+    r"_acq-(?P<strategy>[A-Za-z0-9]+)_run-(?P<run>[0-9]+)",
+    re.ASCII,
+)
+OUTCOMES = ("complete", "aborted", "interrupted", "unknown")
+
+
+class AnalysisError(ValueError):
+    """A source that cannot be analysed at all (not a folder, zip or MCAP; nothing readable)."""
+
+
+@dataclass(frozen=True)
+class TrialSource:
+    """Where one analysed trial came from, and what its metadata says."""
+
+    subject: str
+    session: str
+    strategy: str
+    run: int
+    protocol: str
+    outcome: str
+    file: str
+    rows: int
+    gaps: int
+
+
+@dataclass
+class LoadedTrials:
+    """Time series by (subject, strategy, run), their sources, and what was skipped (why)."""
+
+    series: dict[tuple[str, str, int], pd.DataFrame] = field(default_factory=dict)
+    sources: list[TrialSource] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+
+    def sources_table(self) -> pd.DataFrame:
+        """One row per analysed trial (:class:`TrialSource` fields)."""
+        cols = list(TrialSource.__dataclass_fields__)
+        return pd.DataFrame([s.__dict__ for s in self.sources], columns=cols)
+
+
+def _read_member(archive: Path, member: str) -> TrialData:
+    label = f"{archive}:{member}"
+    try:
+        with zipfile.ZipFile(archive) as zf:
+            data = zf.read(member)
+    except (zipfile.BadZipFile, OSError) as exc:
+        raise TrialFileError(f"{label}: cannot read from the archive: {exc}") from None
+    return read_trial(io.BytesIO(data), name=label)
+
+
+def _list_files(source: Path) -> list[tuple[str, Callable[[], TrialData]]]:
+    """(name, reader) for every MCAP file of a source; nothing is read yet."""
+    if source.is_dir():
+        root = source / "sourcedata" if (source / "sourcedata").is_dir() else source
+        paths = sorted(p for p in root.rglob("*.mcap") if p.is_file())
+        return [(str(p), functools.partial(read_trial, p)) for p in paths]
+    if not source.exists():
+        raise AnalysisError(f"{source}: no such file or folder")
+    if source.suffix == ".mcap":
+        return [(str(source), functools.partial(read_trial, source))]
+    if zipfile.is_zipfile(source):
+        with zipfile.ZipFile(source) as zf:
+            names = sorted(n for n in zf.namelist() if n.endswith(".mcap"))
+        under = [n for n in names if n.startswith("sourcedata/")]
+        return [
+            (f"{source}:{n}", functools.partial(_read_member, source, n)) for n in under or names
+        ]
+    raise AnalysisError(
+        f"{source}: not a data folder, an export zip or an MCAP file"
+        + (" (the zip archive is damaged)" if source.suffix == ".zip" else "")
+    )
+
+
+def _key(td: TrialData, label: str) -> tuple[str, str, str, int, str] | None:
+    md = td.trial
+    parsed = _STEM.search(Path(label.rsplit(":", 1)[-1]).name)
+    try:
+        subject = md.get("subject") or (parsed and parsed["subject"])
+        session = md.get("session") or (parsed and parsed["session"]) or ""
+        strategy = md.get("strategy") or (parsed and parsed["strategy"])
+        run = md.get("run") if md.get("run") is not None else (parsed and int(parsed["run"]))
+        protocol = md.get("protocol") or (parsed and parsed["protocol"]) or ""
+    except (TypeError, ValueError):
+        return None
+    if not subject or not strategy or run is None:
+        return None
+    return str(subject), str(session), str(strategy), int(run), str(protocol)
+
+
+def load_trials(
+    source: str | Path,
+    include: Iterable[str] = ("complete",),
+    progress: Callable[[str], None] | None = None,
+) -> LoadedTrials:
+    """Read every trial of a source into time-series DataFrames (see the module docstring).
+
+    include: the outcomes to analyse (``complete``, ``aborted``, ``interrupted``, ``unknown``).
+    """
+    say = progress or (lambda _m: None)
+    wanted = set(include)
+    bad = wanted - set(OUTCOMES)
+    if bad:
+        raise AnalysisError(f"unknown outcomes {sorted(bad)}; valid: {', '.join(OUTCOMES)}")
+    out = LoadedTrials()
+    entries = _list_files(Path(source))
+    for i, (label, read) in enumerate(entries, 1):
+        step = f"[{i}/{len(entries)}]"
+        try:
+            td = read()
+        except TrialFileError as exc:
+            out.skipped.append(str(exc))
+            say(f"{step} skipped: {exc}")
+            continue
+        key = _key(td, label)
+        if key is None:
+            msg = f"{label}: no subject, strategy and run in its metadata or name; left out"
+            out.skipped.append(msg)
+            say(f"{step} skipped: {msg}")
+            continue
+        subject, session, strategy, run, protocol = key
+        if td.outcome not in wanted:
+            msg = f"{label}: trial {td.outcome}; left out (include it with --include)"
+            out.skipped.append(msg)
+            say(f"{step} skipped: {msg}")
+            continue
+        if (subject, strategy, run) in out.series:
+            msg = f"{label}: {subject} {strategy} run {run} was already read; duplicate left out"
+            out.skipped.append(msg)
+            say(f"{step} skipped: {msg}")
+            continue
+        if td.timeseries.empty:
+            msg = f"{label}: no frames recorded; left out"
+            out.skipped.append(msg)
+            say(f"{step} skipped: {msg}")
+            continue
+        out.series[(subject, strategy, run)] = td.timeseries
+        out.sources.append(
+            TrialSource(
+                subject,
+                session,
+                strategy,
+                run,
+                protocol,
+                td.outcome,
+                label,
+                len(td.timeseries),
+                td.gaps,
+            )  # fmt: skip
+        )
+        say(f"{step} {subject} {session} {strategy} run {run}: {len(td.timeseries)} rows")
+    return out
+
+
+@dataclass
+class AnalysisResult:
+    """The report's tables and files, the per-subject table, the sources and the skipped."""
+
+    report: object  # data.report.Report
+    per_subject: pd.DataFrame
+    loaded: LoadedTrials
+    files: list[Path]
+
+
+def analyze(
+    source: str | Path,
+    out_dir: str | Path,
+    include: Iterable[str] = ("complete",),
+    table1_subject: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> AnalysisResult:
+    """Load the trials of `source` and write the study report to `out_dir`: per_trial,
+    per_cycle, table1, table2, assist_resist (CSV + Markdown), per_subject (means per subject
+    and strategy), sources.csv (which file each trial came from) and fig3/fig4 PNGs."""
+    from data.metrics import summary_table, to_markdown
+    from data.report import write_report
+
+    loaded = load_trials(source, include, progress)
+    if not loaded.series:
+        why = "; ".join(loaded.skipped[:5]) or "no MCAP files found"
+        raise AnalysisError(f"{source}: no trial to analyse ({why})")
+    out = Path(out_dir)
+    protocols = sorted({s.protocol for s in loaded.sources if s.protocol})
+    report = write_report(loaded.series, out, table1_subject, label=", ".join(protocols))
+    per_subject = summary_table(report.per_trial, ["subject", "strategy"])
+    files = list(report.files)
+    per_subject.to_csv(out / "per_subject.csv")
+    (out / "per_subject.md").write_text(to_markdown(per_subject))
+    loaded.sources_table().to_csv(out / "sources.csv", index=False)
+    files += [out / "per_subject.csv", out / "per_subject.md", out / "sources.csv"]
+    if progress:
+        progress(f"analysed {len(loaded.series)} trials; report in {out}")
+    return AnalysisResult(report, per_subject, loaded, files)

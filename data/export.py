@@ -1,0 +1,333 @@
+"""One zip per subject in a BIDS-like layout (https://bids-specification.readthedocs.io).
+
+Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<strategy>_run-NN``)::
+
+    dataset_description.json         Name, BIDSVersion, DatasetType, GeneratedBy
+    README.md                        what is where
+    participants.tsv / .json         participant_id (the pseudonym only)
+    phenotype/nasatlx.tsv / .json    one row per NASA TLX: participant_id, session_id, run,
+                                     acq, task, the six ratings, the 15 pairwise choices, the
+                                     six weights, raw and weighted TLX, instrument version
+    sourcedata/sub-01/ses-01/<stem>.mcap        the recorded trial, byte for byte
+    sub-01/sub-01_trials.tsv         every trial of the ledger: session, run, order, strategy,
+                                     protocol, status, data kept, file
+    sub-01/ses-01/beh/<stem>_beh.tsv / .json    the time series (data/timeseries.py columns +
+                                     seq, trial_state); the sidecar gives every column's
+                                     description and unit, SamplingFrequency, task, strategy
+    sub-01/ses-01/beh/<stem>_events.tsv / .json onset, duration, trial_type, value, cycle,
+                                     source, detail (data.recording.EVENT_COLUMNS)
+    sub-01/ses-01/beh/<stem>_metrics.tsv        Table I metrics (data.metrics) of the trial:
+                                     one row for the whole trial, one per mode (assist, resist)
+
+TSV files are tab-separated with a header, ``n/a`` for missing values, as BIDS asks.
+Absolute times (Unix ns) stay in the MCAP files only; the TSVs use trial time [s].
+Nothing but pseudonyms enters the archive: ids are checked by :mod:`data.ids`.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from data.ids import UnsafeIdError, validate_subject_id
+from data.ledger import LEDGER_FILE, Ledger, TrialRecord
+from data.recording import (
+    EVENT_COLUMNS,
+    TrialData,
+    TrialFileError,
+    check_file,
+    describe_state,
+    read_trial,
+    software_versions,
+)
+from data.timeseries import NUMERIC_COLUMNS, TEXT_COLUMNS
+from data.tlx import TSV_COLUMNS as TLX_COLUMNS
+from data.tlx import TSV_DESCRIPTIONS as TLX_DESCRIPTIONS
+from data.tlx import TlxResponse, tsv_row
+
+BIDS_VERSION = "1.9.0"
+NA = "n/a"
+
+#: Extra columns of ``*_beh.tsv`` after those of data/timeseries.py.
+BEH_EXTRA_COLUMNS: list[tuple[str, str, str]] = [
+    ("seq", "1", "controller tick counter (gaps mark lost ticks)"),
+    ("trial_state", "", "controller trial state: running, paused, holding, done, idle"),
+]
+#: Identifying columns of ``phenotype/nasatlx.tsv`` before the TLX columns.
+TLX_ID_COLUMNS: list[tuple[str, str]] = [
+    ("participant_id", "subject pseudonym"),
+    ("session_id", "session"),
+    ("run", "run number of the trial the questionnaire followed (n/a if none)"),
+    ("acq", "strategy of that trial"),
+    ("task", "protocol of that trial"),
+]
+TRIALS_COLUMNS: list[tuple[str, str]] = [
+    ("session_id", "session"),
+    ("run", "run number (n/a: never started)"),
+    ("order_index", "position in the session plan (n/a: outside the plan)"),
+    ("strategy", "adaptation strategy (acq)"),
+    ("protocol", "protocol (task)"),
+    ("status", "planned, running, complete, aborted or interrupted"),
+    ("message_count", "messages recorded (kept, for an interrupted trial)"),
+    ("kept_seconds", "seconds of data kept by recovery (interrupted trials)"),
+    ("file", "the trial's MCAP file under sourcedata/ (n/a: none)"),
+]
+
+
+class ExportError(ValueError):
+    """An export that cannot be made (bad subject id, no ledger, no such subject)."""
+
+
+@dataclass
+class ExportResult:
+    """What an export wrote: the zip, the trials exported (stems) and those skipped (why)."""
+
+    path: Path
+    trials: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    files: list[str] = field(default_factory=list)
+
+
+def _tsv(df: pd.DataFrame) -> bytes:
+    return df.to_csv(sep="\t", index=False, na_rep=NA, lineterminator="\n").encode()
+
+
+def _json(obj: Any) -> bytes:
+    return (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode()
+
+
+def sampling_frequency(td: TrialData) -> float | None:
+    """The trial's loop rate [Hz]: from the recorded loop config, else the median tick period."""
+    loop = td.trial.get("loop")
+    if isinstance(loop, dict) and loop.get("rate_hz"):
+        return float(loop["rate_hz"])
+    t = td.timeseries["t"].to_numpy(dtype=float)
+    if len(t) < 2:
+        return None
+    return round(1.0 / float(np.median(np.diff(t))), 3)
+
+
+def beh_sidecar(td: TrialData, trial: TrialRecord) -> dict[str, Any]:
+    """The JSON sidecar of a ``*_beh.tsv``: column descriptions and units, sampling rate."""
+    cols = [c for c, _, _ in NUMERIC_COLUMNS] + [c for c, _ in TEXT_COLUMNS]
+    cols += [c for c, _, _ in BEH_EXTRA_COLUMNS]
+    side: dict[str, Any] = {
+        "TaskName": trial.protocol,
+        "Strategy": trial.strategy,
+        "TrialStatus": trial.status,
+        "SamplingFrequency": sampling_frequency(td),
+        "StartTime": 0.0,
+        "Columns": cols,
+    }
+    for name, unit, desc in NUMERIC_COLUMNS + BEH_EXTRA_COLUMNS:
+        side[name] = {"Description": desc, "Units": unit}
+    for name, desc in TEXT_COLUMNS:
+        side[name] = {"Description": desc}
+    side["StrategyParameters"] = td.trial.get("strategy_config")
+    side["VirtualSubject"] = td.trial.get("virtual_subject")
+    side["SoftwareVersions"] = td.metadata.get("phri.software", {})
+    side["Gaps"] = td.gaps
+    return side
+
+
+def events_sidecar() -> dict[str, Any]:
+    """The JSON sidecar of every ``*_events.tsv``."""
+    return {
+        name: {"Description": desc, **({"Units": unit} if unit else {})}
+        for name, unit, desc in EVENT_COLUMNS
+        if name != "t_ns"
+    }
+
+
+def trial_metrics_table(ts: pd.DataFrame) -> pd.DataFrame:
+    """Table I metrics of one trial: a row ``trial`` and one per mode (assist, resist)."""
+    from data.metrics import cycle_metrics, trial_metrics
+
+    rows = [{"scope": "trial", **trial_metrics(ts)}]
+    split = cycle_metrics(ts)
+    for phase, vals in split.iterrows():
+        rows.append({"scope": str(phase), **vals.to_dict()})
+    return pd.DataFrame(rows)
+
+
+def export_subject(
+    data_dir: str | Path,
+    subject_id: str,
+    out_zip: str | Path | None = None,
+    progress: Callable[[str], None] | None = print,
+) -> ExportResult:
+    """Write one subject's trials and questionnaires as a BIDS-like zip (module docstring).
+
+    Trials whose file is unfinished (recover it first), missing or unreadable are listed in
+    ``skipped`` and left out; running trials are left out. The zip is written to a temporary
+    file and moved into place, so a failed export leaves no partial archive.
+    Default output: ``<data_dir>/exports/<subject>.zip``.
+    """
+    say = progress or (lambda _m: None)
+    try:
+        sid = validate_subject_id(subject_id)
+    except UnsafeIdError as exc:
+        raise ExportError(str(exc)) from None
+    data = Path(data_dir)
+    if not (data / LEDGER_FILE).is_file():
+        raise ExportError(f"{data}: no study ledger ({LEDGER_FILE}) in this folder")
+    with Ledger(data) as ledger:
+        if sid not in ledger.subjects():
+            raise ExportError(f"{data}: no subject {sid} in the ledger")
+        trials = ledger.trials(subject_id=sid)
+        questionnaires = ledger.questionnaires(sid)
+        files = {t.trial_id: ledger.mcap_file(t) for t in trials if t.mcap_path}
+    out = Path(out_zip) if out_zip is not None else data / "exports" / f"{sid}.zip"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result = ExportResult(path=out)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+            _write_trials(zf, sid, trials, files, result, say)
+            _write_common(zf, sid, trials, questionnaires, result)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+    say(f"wrote {out}: {len(result.trials)} trials, {len(result.skipped)} skipped")
+    return result
+
+
+def _add(zf: zipfile.ZipFile, name: str, data: bytes, result: ExportResult, store=False) -> None:
+    zf.writestr(name, data, compress_type=zipfile.ZIP_STORED if store else zipfile.ZIP_DEFLATED)
+    result.files.append(name)
+
+
+def _write_trials(
+    zf: zipfile.ZipFile,
+    sid: str,
+    trials: list[TrialRecord],
+    files: dict[int, Path],
+    result: ExportResult,
+    say: Callable[[str], None],
+) -> None:
+    todo = [t for t in trials if t.trial_id in files and t.status != "running"]
+    for i, trial in enumerate(todo, 1):
+        path = files[trial.trial_id]
+        state = check_file(path)
+        if state != "finished":
+            result.skipped.append(describe_state(path, state))
+            say(f"[{i}/{len(todo)}] skipped: {describe_state(path, state)}")
+            continue
+        try:
+            td = read_trial(path)
+        except TrialFileError as exc:
+            result.skipped.append(str(exc))
+            say(f"[{i}/{len(todo)}] skipped: {exc}")
+            continue
+        if td.trial.get("subject", sid) != sid:
+            msg = f"{path}: recorded for {td.trial.get('subject')!r}, not {sid}; left out"
+            result.skipped.append(msg)
+            say(f"[{i}/{len(todo)}] skipped: {msg}")
+            continue
+        stem = trial.stem
+        ses = trial.session_id
+        _add(zf, f"sourcedata/{sid}/{ses}/{stem}.mcap", path.read_bytes(), result, store=True)
+        beh = f"{sid}/{ses}/beh/{stem}"
+        ts = td.timeseries.drop(columns=["t_ns"])
+        _add(zf, f"{beh}_beh.tsv", _tsv(ts), result)
+        _add(zf, f"{beh}_beh.json", _json(beh_sidecar(td, trial)), result)
+        ev = td.events.drop(columns=["t_ns"])
+        _add(zf, f"{beh}_events.tsv", _tsv(ev), result)
+        _add(zf, f"{beh}_events.json", _json(events_sidecar()), result)
+        _add(zf, f"{beh}_metrics.tsv", _tsv(trial_metrics_table(td.timeseries)), result)
+        result.trials.append(stem)
+        say(f"[{i}/{len(todo)}] {stem}: {len(ts)} rows, {len(ev)} events ({trial.status})")
+
+
+def _write_common(
+    zf: zipfile.ZipFile,
+    sid: str,
+    trials: list[TrialRecord],
+    questionnaires: list[dict[str, Any]],
+    result: ExportResult,
+) -> None:
+    version = software_versions().get("phri-console", "unknown")
+    _add(
+        zf,
+        "dataset_description.json",
+        _json(
+            {
+                "Name": f"pHRI admittance-control trials, {sid}",
+                "BIDSVersion": BIDS_VERSION,
+                "DatasetType": "raw",
+                "GeneratedBy": [{"Name": "phri-console", "Version": version}],
+            }
+        ),
+        result,
+    )
+    _add(zf, "README.md", (__doc__ or "").encode(), result)
+    _add(zf, "participants.tsv", _tsv(pd.DataFrame({"participant_id": [sid]})), result)
+    _add(
+        zf,
+        "participants.json",
+        _json({"participant_id": {"Description": "subject pseudonym (never a real identity)"}}),
+        result,
+    )
+    by_id = {t.trial_id: t for t in trials}
+    rows = []
+    for q in questionnaires:
+        if q["instrument"] != "nasa-tlx":
+            continue
+        t = by_id.get(q["trial_id"])
+        rows.append(
+            {
+                "participant_id": sid,
+                "session_id": q["session_id"],
+                "run": t.run if t else None,
+                "acq": t.strategy if t else None,
+                "task": t.protocol if t else None,
+                **tsv_row(TlxResponse.model_validate(q["answers"])),
+            }
+        )
+    cols = [c for c, _ in TLX_ID_COLUMNS] + TLX_COLUMNS
+    tlx = pd.DataFrame(rows, columns=cols)
+    tlx["run"] = tlx["run"].astype("Int64")
+    _add(zf, "phenotype/nasatlx.tsv", _tsv(tlx), result)
+    side = {c: {"Description": d} for c, d in TLX_ID_COLUMNS}
+    side.update({c: {"Description": TLX_DESCRIPTIONS[c]} for c in TLX_COLUMNS})
+    _add(zf, "phenotype/nasatlx.json", _json(side), result)
+    exported = set(result.trials)
+    listing = []
+    for t in trials:
+        stem = t.stem if t.run is not None else None
+        src = f"sourcedata/{sid}/{t.session_id}/{stem}.mcap"
+        listing.append(
+            {
+                "session_id": t.session_id,
+                "run": t.run,
+                "order_index": t.order_index,
+                "strategy": t.strategy,
+                "protocol": t.protocol,
+                "status": t.status,
+                "message_count": t.message_count,
+                "kept_seconds": t.kept_seconds,
+                "file": src if stem in exported else None,
+            }
+        )
+    table = pd.DataFrame(listing, columns=[c for c, _ in TRIALS_COLUMNS])
+    for c in ("run", "order_index", "message_count"):
+        table[c] = table[c].astype("Int64")
+    _add(zf, f"{sid}/{sid}_trials.tsv", _tsv(table), result)
+
+
+def read_tsv(data: bytes | str | Path | io.BytesIO) -> pd.DataFrame:
+    """Load one of the exported TSV files with pandas (``n/a`` read as missing)."""
+    src = io.BytesIO(data) if isinstance(data, bytes) else data
+    return pd.read_csv(src, sep="\t", na_values=[NA], keep_default_na=False)

@@ -1,0 +1,64 @@
+"""`phri analyze ARCHIVE_OR_DATA_DIR [--out DIR]`: Tables I/II and Figs. 3/4 from MCAP files.
+
+Reads the recorded trial files (a data folder, an export zip or folder, or one .mcap file),
+never a running process, and writes the same report as `phri study` (data/report.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from .common import fail
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
+    p = subparsers.add_parser(
+        "analyze",
+        help="metrics tables and figures from recorded MCAP trials",
+        description="Read recorded trials into pandas and write Table I (one subject), Table II "
+        "(per strategy), per-trial, per-subject and per-cycle (assist/resist) tables as CSV and "
+        "Markdown, and Figs. 3 and 4 as PNG. Bad files are reported and left untouched.",
+    )
+    p.add_argument("source", help="data folder, export zip (or its folder), or one .mcap file")
+    p.add_argument("--out", default="out/analysis", help="output folder (default out/analysis)")
+    p.add_argument(
+        "--include",
+        default="complete",
+        help="trial outcomes to analyse, comma-separated: complete, aborted, interrupted, "
+        "unknown (default: complete)",
+    )
+    p.add_argument("--table1-subject", help="subject of Table I and Fig. 3 (default: the first)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Analyse; exit code 2 when the source is unusable or holds no trial to analyse."""
+    from data.analysis import AnalysisError, analyze
+    from data.metrics import to_markdown
+
+    include = [s.strip() for s in args.include.split(",") if s.strip()]
+    try:
+        result = analyze(
+            args.source,
+            args.out,
+            include=include,
+            table1_subject=args.table1_subject,
+            progress=print,
+        )
+    except AnalysisError as exc:
+        return fail(str(exc))
+    except ValueError as exc:  # e.g. --table1-subject not among the trials
+        return fail(str(exc))
+    report = result.report
+    print("\nTable I:")
+    print(to_markdown(report.table1))
+    print("Table II (mean over subjects):")
+    print(to_markdown(report.table2))
+    print("Per subject:")
+    print(to_markdown(result.per_subject))
+    if result.loaded.skipped:
+        print(f"{len(result.loaded.skipped)} file(s) left out:")
+        for why in result.loaded.skipped:
+            print(f"  {why}")
+    print("written:", ", ".join(str(f) for f in result.files if f.suffix != ".md"))
+    return 0

@@ -1,0 +1,255 @@
+"""The per-subject BIDS-like export: layout, TSVs loadable with pandas, pseudonyms only."""
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from data.export import (
+    BEH_EXTRA_COLUMNS,
+    TLX_ID_COLUMNS,
+    TRIALS_COLUMNS,
+    ExportError,
+    export_subject,
+    read_tsv,
+)
+from data.ledger import Ledger
+from data.metrics import METRIC_COLUMNS, trial_metrics
+from data.recording import (
+    EVENT_COLUMNS,
+    TrialRecorder,
+    read_trial,
+    synthetic_frames,
+    trial_metadata,
+)
+from data.recovery import recover_file
+from data.timeseries import COLUMN_NAMES, UNITS
+from data.tlx import PAIRS, SUBSCALES, TSV_COLUMNS, TlxResponse, score_tlx
+from phri.cli import main
+
+T0 = 1_765_000_000_000_000_000
+STRATEGIES = ["fla", "mpva"]
+N_FRAMES = 700  # 1 s settle + 3 cycles of 2 s at 100 Hz
+
+
+def tlx(seed):
+    ratings = {s: (5 * (seed + 3 * i)) % 105 for i, s in enumerate(SUBSCALES)}
+    choices = tuple(p[(seed + i) % 2] for i, p in enumerate(PAIRS))
+    return TlxResponse(ratings=ratings, choices=choices, touched=SUBSCALES)
+
+
+def record(ledger, trial, seed, outcome="complete", n=N_FRAMES, t0=T0):
+    """Record a synthetic trial as the console would: start, record, close, finish."""
+    t = ledger.start_trial(trial.trial_id)
+    md = trial_metadata(
+        t.subject_id, t.session_id, t.run, t.strategy, t.protocol, trial_id=t.trial_id
+    )
+    frames = list(
+        synthetic_frames(
+            n,
+            t0_ns=t0,
+            period=2.0,
+            stiffness=40.0 if t.strategy == "fla" else None,
+            seed=seed,
+        )
+    )
+    rec = TrialRecorder(ledger.mcap_file(t), md, [("protocol.yaml", "application/yaml", b"x")])
+    phase = None
+    for f in frames:
+        if f.phase != phase:  # as the console does at every phase change
+            phase = f.phase
+            rec.mark_phase(phase, t=f.t, log_time_ns=f.t_ns, cycle=f.cycle)
+        rec.write_frame(f)
+    stats = rec.close(outcome=outcome if outcome != "running" else None)
+    if outcome in ("complete", "aborted"):
+        ledger.finish_trial(t.trial_id, outcome, message_count=stats.written)
+    return t, frames
+
+
+def build_study(data: Path) -> dict:
+    """Two subjects x two strategies, complete; sub-01 also has an aborted and an interrupted
+    trial and a TLX after each complete trial."""
+    live = {}
+    with Ledger(data) as led:
+        for si, subject in enumerate(["sub-01", "sub-02"]):
+            led.plan_session(subject, "ses-01", "line_y", STRATEGIES)
+            for k in range(len(STRATEGIES)):
+                seed = 10 * si + k
+                if subject == "sub-01" and k == 0:
+                    aborted = led.next_pending_trial(subject, "ses-01")
+                    record(led, aborted, seed=99, outcome="aborted", n=150)
+                trial = led.next_pending_trial(subject, "ses-01")
+                t, frames = record(led, trial, seed)
+                live[(subject, t.strategy, t.run)] = frames
+                led.record_tlx(subject, "ses-01", tlx(seed), trial_id=t.trial_id)
+        # An interrupted trial: the recording died half-way and was recovered.
+        extra = led.add_trial("sub-01", "ses-01", "line_y", "mpva")
+        t, _ = record(led, extra, seed=7, outcome="running", n=300)
+        path = led.mcap_file(t)
+        data_bytes = path.read_bytes()
+        path.unlink()
+        path.write_bytes(data_bytes[: len(data_bytes) // 2])
+        report = recover_file(path)
+        led.mark_interrupted(t.trial_id, report.messages, report.kept_seconds)
+    return live
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory):
+    data = tmp_path_factory.mktemp("study") / "phri-data"
+    live = build_study(data)
+    out = data.parent / "sub-01.zip"
+    lines = []
+    result = export_subject(data, "sub-01", out, progress=lines.append)
+    return data, live, result, lines
+
+
+def test_zip_layout(study):
+    data, live, result, lines = study
+    names = set(zipfile.ZipFile(result.path).namelist())
+    stems = sorted(result.trials)
+    assert len(stems) == 4  # two complete, one aborted, one interrupted
+    for top in (
+        "dataset_description.json",
+        "README.md",
+        "participants.tsv",
+        "participants.json",
+        "phenotype/nasatlx.tsv",
+        "phenotype/nasatlx.json",
+        "sub-01/sub-01_trials.tsv",
+    ):
+        assert top in names
+    for stem in stems:
+        assert stem.startswith("sub-01_ses-01_task-liney_acq-")
+        assert f"sourcedata/sub-01/ses-01/{stem}.mcap" in names
+        for suffix in ("_beh.tsv", "_beh.json", "_events.tsv", "_events.json", "_metrics.tsv"):
+            assert f"sub-01/ses-01/beh/{stem}{suffix}" in names
+    assert all(
+        n.startswith(("sub-01/", "sourcedata/sub-01/", "phenotype/")) or "/" not in n for n in names
+    )
+    assert any("[4/4]" in line for line in lines)  # progress per trial
+
+
+def test_sourcedata_is_the_recorded_file_byte_for_byte(study):
+    data, live, result, _ = study
+    zf = zipfile.ZipFile(result.path)
+    for stem in result.trials:
+        inside = zf.read(f"sourcedata/sub-01/ses-01/{stem}.mcap")
+        assert inside == (data / "sub-01" / "ses-01" / f"{stem}.mcap").read_bytes()
+
+
+def test_beh_tsv_and_sidecar(study):
+    data, live, result, _ = study
+    zf = zipfile.ZipFile(result.path)
+    (key, frames), *_ = [(k, v) for k, v in live.items() if k[0] == "sub-01"]
+    stem = next(s for s in result.trials if f"acq-{key[1]}_run-{key[2]:02d}" in s)
+    df = read_tsv(zf.read(f"sub-01/ses-01/beh/{stem}_beh.tsv"))
+    assert list(df.columns) == COLUMN_NAMES + [c for c, _, _ in BEH_EXTRA_COLUMNS]
+    assert len(df) == len(frames)
+    assert df["p_r_y"].to_numpy() == pytest.approx([f.poses.p_r[1] for f in frames])
+    assert list(df["phase"].unique()) == ["settle", "assist", "resist"]
+    side = json.loads(zf.read(f"sub-01/ses-01/beh/{stem}_beh.json"))
+    assert side["SamplingFrequency"] == pytest.approx(100.0)
+    assert side["Columns"] == list(df.columns)
+    for col, unit in UNITS.items():
+        assert side[col]["Units"] == unit and side[col]["Description"]
+    assert side["TaskName"] == "line_y" and side["Strategy"] == key[1]
+    assert side["SoftwareVersions"]["mcap"]
+
+
+def test_events_metrics_and_trials_tables(study):
+    data, live, result, _ = study
+    zf = zipfile.ZipFile(result.path)
+    stem = result.trials[0]
+    ev = read_tsv(zf.read(f"sub-01/ses-01/beh/{stem}_events.tsv"))
+    assert list(ev.columns) == [c for c, _, _ in EVENT_COLUMNS if c != "t_ns"]
+    assert set(ev["trial_type"]) == {"console_phase"}
+    assert list(ev["value"])[:2] == ["settle", "assist"]
+    assert ev["onset"].iloc[1] == pytest.approx(1.0)
+    assert ev["duration"].iloc[0] == pytest.approx(1.0)
+    side = json.loads(zf.read(f"sub-01/ses-01/beh/{stem}_events.json"))
+    assert side["onset"]["Units"] == "s" and set(side) == set(ev.columns)
+    complete = [s for s in result.trials if "acq-mpva" in s][0]
+    m = read_tsv(zf.read(f"sub-01/ses-01/beh/{complete}_metrics.tsv"))
+    assert list(m["scope"]) == ["trial", "assist", "resist"]
+    assert set(METRIC_COLUMNS) <= set(m.columns)
+    td = read_trial(data / "sub-01" / "ses-01" / f"{complete}.mcap")
+    expected = trial_metrics(td.timeseries)
+    assert m.iloc[0]["rmse"] == pytest.approx(expected["rmse"])
+    trials = read_tsv(zf.read("sub-01/sub-01_trials.tsv"))
+    assert list(trials.columns) == [c for c, _ in TRIALS_COLUMNS]
+    assert sorted(trials["status"]) == ["aborted", "complete", "complete", "interrupted"]
+    interrupted = trials[trials["status"] == "interrupted"].iloc[0]
+    assert 0 < interrupted["kept_seconds"] < 3.0 and interrupted["file"].endswith(".mcap")
+
+
+def test_nasatlx_participants_and_description(study):
+    data, live, result, _ = study
+    zf = zipfile.ZipFile(result.path)
+    tlx_df = read_tsv(zf.read("phenotype/nasatlx.tsv"))
+    assert list(tlx_df.columns) == [c for c, _ in TLX_ID_COLUMNS] + TSV_COLUMNS
+    assert len(tlx_df) == 2 and set(tlx_df["participant_id"]) == {"sub-01"}
+    with Ledger(data) as led:
+        qs = led.questionnaires("sub-01", "nasa-tlx")
+    for (_, row), q in zip(tlx_df.iterrows(), qs, strict=True):
+        resp = TlxResponse.model_validate(q["answers"])
+        scores = score_tlx(resp)
+        assert row["weighted_tlx"] == pytest.approx(scores.weighted_tlx)
+        assert row["raw_tlx"] == pytest.approx(scores.raw_tlx)
+        assert [row[f"{s}_rating"] for s in SUBSCALES] == [resp.ratings[s] for s in SUBSCALES]
+        assert row["pair_mental_physical"] == resp.choices[0]
+        assert sum(row[f"{s}_weight"] for s in SUBSCALES) == 15
+    side = json.loads(zf.read("phenotype/nasatlx.json"))
+    assert set(side) == set(tlx_df.columns)
+    parts = read_tsv(zf.read("participants.tsv"))
+    assert list(parts.columns) == ["participant_id"] and list(parts["participant_id"]) == ["sub-01"]
+    desc = json.loads(zf.read("dataset_description.json"))
+    assert desc["BIDSVersion"] and desc["DatasetType"] == "raw" and desc["Name"]
+    # No other subject's pseudonym anywhere in the archive.
+    for name in zf.namelist():
+        assert "sub-02" not in name
+        if not name.endswith(".mcap"):
+            assert b"sub-02" not in zf.read(name), name
+
+
+def test_unfinished_trial_is_skipped_with_a_message(tmp_path):
+    data = tmp_path / "d"
+    with Ledger(data) as led:
+        t, _ = record(led, led.add_trial("sub-03", "ses-01", "line_y", "fla"), seed=1)
+        # A crash mid-trial that nobody recovered yet: the ledger still says running.
+        t2 = led.start_trial(led.add_trial("sub-03", "ses-01", "line_y", "fva").trial_id)
+        full = led.mcap_file(t).read_bytes()
+        led.mcap_file(t2).write_bytes(full[: len(full) // 3])
+        led.mark_interrupted(t2.trial_id, None, None)
+    result = export_subject(data, "sub-03", tmp_path / "x.zip", progress=None)
+    assert result.trials == [t.stem]
+    assert len(result.skipped) == 1 and "never finished" in result.skipped[0]
+
+
+def test_bad_requests_are_refused(study, tmp_path):
+    data, *_ = study
+    for bad in ("sub-../../etc", "john", "sub-john"):
+        with pytest.raises(ExportError):
+            export_subject(data, bad, tmp_path / "x.zip", progress=None)
+    with pytest.raises(ExportError, match="no subject sub-09"):
+        export_subject(data, "sub-09", tmp_path / "x.zip", progress=None)
+    with pytest.raises(ExportError, match="no study ledger"):
+        export_subject(tmp_path, "sub-01", tmp_path / "x.zip", progress=None)
+    assert not (tmp_path / "x.zip").exists()
+    assert not (tmp_path / "ledger.sqlite3").exists()
+
+
+def test_cli(study, tmp_path, capsys):
+    data, *_ = study
+    out = tmp_path / "cli.zip"
+    assert main(["export", "--subject", "sub-02", "--data", str(data), "--out", str(out)]) == 0
+    names = zipfile.ZipFile(out).namelist()
+    assert sum(n.endswith("_beh.tsv") for n in names) == 2
+    assert "cli.zip" in capsys.readouterr().out
+    assert main(["export", "--subject", "sub-a/b", "--data", str(data)]) == 2
+    assert "sub-a/b" in capsys.readouterr().err
+    tsv = zipfile.ZipFile(out).read("participants.tsv")
+    assert pd.read_csv(io.BytesIO(tsv), sep="\t")["participant_id"].tolist() == ["sub-02"]
