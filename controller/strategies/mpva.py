@@ -1,0 +1,745 @@
+"""MPVA: passivity-aware model predictive variable admittance (paper section 3.B, eqs. 5-11).
+
+Per translational axis the admittance is ``m δ̈ + D δ̇ + K δ = f`` (δ = p_d − p_r [m],
+w = δ̇ [m/s], f the human's force [N], m the virtual mass). The prediction model is its forward
+Euler discretization with the force held over the horizon::
+
+    δ_{k+1} = δ_k + dt w_k
+    w_{k+1} = w_k + dt/m (f − D_k w_k − K_k δ_k)
+
+The products K_k δ_k and D_k w_k make it bilinear. Each solve is one real-time iteration (RTI):
+the previous plan shifted by the ticks elapsed gives nominal gains K̄_k, D̄_k; simulating the
+model from the measured state with them gives the nominal states δ̄_k, w̄_k; the products are
+linearized there (K δ ≈ K̄ δ + K δ̄ − K̄ δ̄). The resulting affine map from the gains to the
+predicted deviations is condensed in numpy (the states are eliminated) and handed to cvxpy as
+parameters, so every product of two parameters is a single parameter and the problem is DPP.
+
+The QP, all three axes in one problem (the axes are decoupled: one block each), gains held
+constant over blocks of ``block_size`` steps (move blocking, nb = N / block_size blocks)::
+
+    min  Σ_{k=2}^{N-1} Q (δ_k/e_s)² + Q_n (δ_N/e_s)²              tracking (δ_0, δ_1 are fixed)
+         + R_k Σ_k ((K_k − K_t)/k_max)²                            stiffness target, eq. (11)
+         + R_d Σ_k ((D_k − D_t(K_k))/d_s)²                         damping target: critical
+         + β Σ_b (s_b/p_s)²                                        passivity slack
+         + ρ Σ_k ‖u_k − ū_k‖²                                      proximal (RTI), ρ = 0.1
+    s.t. k_min ≤ K_b ≤ k_max                                       eq. (8)
+         D_b ≥ 2√(m K̄_b) + √(m/K̄_b)(K_b − K̄_b)                    eq. (9), tangent
+         D_b ≤ 3 · 2√(m k_max)                                     a cap: never unbounded
+         ½ δ̄_{k_b}² (K_b − K_{b−1})/dt − D_b w̄_{k_b}² ≤ s_b, s ≥ 0   eq. (10), per axis
+
+Scaling (the raw variables span 10⁻² m to 10² N/m): the error by ``error_scale`` e_s, K by
+k_max, D by d_s = 2√(m₀ k_max), the critical damping at k_max for the reference mass m₀, the
+slack by ``power_scale`` p_s. The variables the solver sees are K/k_max, D/d_s and s/p_s, all of
+order one; Q, Q_n, R_k, R_d and β weigh these scaled quantities.
+
+Choices, and why:
+
+* Passivity is the dimensionally consistent form of the paper's analysis, eq. (13): storage
+  ½ δ² K̇ with K̇ ≈ ΔK/dt against dissipation D w² (design-notes §2). With move blocking K changes
+  only at block starts k_b, so only there can the constraint bind; at k = 0 the nominal state is
+  the measured one, so the constraint is exact for the gains that are applied. K_{−1} is the
+  stiffness applied at the previous tick. It is per axis (three constraints instead of the
+  paper's one sum), which is sufficient for the total and keeps the axes decoupled.
+* Critical damping uses the tangent of the concave 2√(m K) at the nominal K̄ instead of the
+  second-order cone. The tangent lies above the curve, so D above the tangent is at least
+  critical at every K (conservative: over-damped by the tangent's gap, small because RTI keeps K
+  near K̄), and the problem stays a QP: no cone, fewer interior-point iterations. The damping
+  target of eq. (6) is critical damping of the optimized stiffness (paper 3.B.3), linearized the
+  same way, so the optimum sits on the tangent unless passivity or tracking ask for more.
+* The tracking rows (N − 1 per axis) and the stiffness- and damping-target rows form one
+  least-squares residual per axis in the scaled gains; a QR factorization in numpy compresses it
+  to its 2·nb × 2·nb triangular factor L (same minimizer), so cvxpy sees
+  ``Σ_i ‖L_i u_i + l_i‖² + β ‖s‖²``: 2·nb auxiliary variables per axis instead of N − 1 + 2·nb.
+* The proximal term is not in eq. (6). It keeps each solution near the point the products were
+  linearized at, where the linear model is accurate: u are the scaled gains, ū the nominal ones
+  (the previous plan shifted). Without it the RTI can alternate between two linearization points
+  from one tick to the next (stiffness zig-zagging by a few N/m per tick, damping jumping
+  between critical and its cap); with ρ = 0.1 that share of ticks drops about tenfold on the
+  benchmark's subject while RMSE and force change by under 2 %. ρ = 0 gives eq. (6) as written.
+* Solving: cvxpy canonicalizes the problem once; :class:`CompiledQP` then records the affine
+  map from the parameter values to Clarabel's data (P, q, A, b) and updates one persistent
+  Clarabel solver in place each tick. ``problem.solve()`` does the same canonicalization but
+  spends ≈ 2 ms per call in Python around a ≈ 0.5 ms Clarabel solve (bench/mpva_solve.py);
+  ``backend="cvxpy"`` keeps that path for cross-checks.
+
+Safety net: a solve that raises, ends infeasible or unsolved, returns non-finite values, or takes
+longer than ``max_solve_time`` is discarded; the strategy then holds the applied stiffness
+(K̇ = 0: nothing stored) with damping at least critical, and counts the event in
+``stats.failures`` or ``stats.late``. Every output, solved or not, is clipped to the bounds, its
+damping raised to critical and capped, and its stiffness increase limited so that the storage
+power does not exceed the dissipated power (plus the slack the solver chose) at the measured
+state. When ``solve_every > 1`` the planned gain sequence is played out tick by tick between
+solves.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import clarabel
+import cvxpy as cp
+import numpy as np
+import scipy.sparse as sp
+from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
+
+from data.config import MPVAParams
+
+from .base import Gains, Observation, Strategy, StrategyStats
+from .target import critical_damping, target_stiffness
+
+#: Virtual mass the damping scale is computed with [kg] (AdmittanceConfig's default K_m).
+REFERENCE_MASS = 4.0
+#: Damping cap as a multiple of the critical damping at k_max.
+DAMPING_CAP = 3.0
+#: Weight ρ of the proximal term ρ Σ_k ‖u_k − ū_k‖² on the scaled gains (see the docstring).
+PROXIMAL_WEIGHT = 0.1
+#: Loop period the problem is warmed up with [s]; the actual dt comes with each observation.
+REFERENCE_DT = 0.01
+
+#: Clarabel settings (bench/mpva_solve.py measures the alternatives). Presolve is off so that
+#: the solver's data can be updated in place; the tolerances are looser than Clarabel's
+#: defaults (1e-8) but far below anything that matters on scaled quantities of order one.
+SOLVER_SETTINGS: dict[str, object] = {
+    "presolve_enable": False,
+    "tol_gap_abs": 1e-6,
+    "tol_gap_rel": 1e-6,
+    "tol_feas": 1e-6,
+    "max_iter": 50,
+}
+
+Backend = Literal["direct", "cvxpy"]
+
+
+class SolveError(RuntimeError):
+    """Clarabel did not return a usable solution."""
+
+
+# ----------------------------------------------------------------------------------------------
+# A DPP problem compiled once to Clarabel's data, solved with in-place data updates
+# ----------------------------------------------------------------------------------------------
+
+
+class CompiledQP:
+    """A DPP cvxpy problem compiled once for Clarabel.
+
+    DPP makes Clarabel's data (P, q, A, b) an affine function of the parameter values. At
+    build the map is recorded column by column with cvxpy's own ``apply_parameters`` (one probe
+    per scalar parameter) on a fixed sparsity pattern; each solve is then one sparse product and
+    an in-place update of a persistent Clarabel solver, skipping cvxpy's per-call Python work
+    (re-stuffing matrices, inverting the reduction chain, computing the objective value).
+    """
+
+    def __init__(
+        self,
+        problem: cp.Problem,
+        parameters: dict[str, cp.Parameter],
+        variables: dict[str, cp.Variable],
+        settings: dict[str, object],
+    ) -> None:
+        if not problem.is_dpp():
+            raise ValueError("CompiledQP needs a DPP problem")
+        for par in parameters.values():
+            if par.value is None:
+                par.value = np.zeros(par.shape)
+        data, _, _ = problem.get_problem_data(cp.CLARABEL)
+        prog = data[cp.settings.PARAM_PROB]
+        self.parameters = parameters
+        self.variables = variables
+        self._order = list(parameters)
+        sizes = [parameters[n].size for n in self._order]
+        self._slices = {}
+        col = 0
+        for name, size in zip(self._order, sizes, strict=True):
+            self._slices[name] = slice(col, col + size)
+            col += size
+        self.n_theta = col
+        self._var_slices = {}
+        for name, var in variables.items():
+            if var.id not in prog.var_id_to_col:
+                raise ValueError(f"variable {name} does not reach the solver unchanged")
+            start = prog.var_id_to_col[var.id]
+            self._var_slices[name] = (slice(start, start + var.size), var.shape)
+        self.n_x = prog.x.size
+        self.cones = dims_to_solver_cones(data["dims"])
+        self._prog = prog
+        self._build_map()
+        self._theta = np.zeros(self.n_theta + 1)
+        self._theta[-1] = 1.0
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        for key, value in settings.items():
+            setattr(st, key, value)
+        self.settings = st
+        self._solver: clarabel.DefaultSolver | None = None
+        #: Wall time of the last in-place data update plus Clarabel's solve [s]. (Clarabel's
+        #: own ``solve_time`` also counts the setup of the solver's first construction.)
+        self.last_solve_time = 0.0
+        self.last_iterations = 0
+        self.last_status = ""
+
+    def _probe(self, values: dict[int, np.ndarray]) -> tuple[np.ndarray, ...]:
+        """Clarabel's data at the given parameter values: COO of triu(P), q, COO of A, b."""
+        P, q, _, A, b = self._prog.apply_parameters(values, keep_zeros=True, quad_obj=True)
+        P = sp.coo_array(P)
+        up = P.row <= P.col
+        A = sp.coo_array(A)
+        return (
+            P.row[up],
+            P.col[up],
+            P.data[up],
+            np.asarray(q, float),
+            A.row,
+            A.col,
+            -A.data,
+            np.asarray(b, float),
+        )
+
+    def _build_map(self) -> None:
+        """Record the affine map θ -> (P, q, A, b) on a fixed sparsity pattern."""
+        zero = {self.parameters[n].id: np.zeros(self.parameters[n].shape) for n in self._order}
+        probes = [self._probe(zero)]
+        for name in self._order:
+            par = self.parameters[name]
+            for j in range(par.size):
+                unit = np.zeros(par.size)
+                unit[j] = 1.0
+                values = dict(zero)
+                values[par.id] = unit.reshape(par.shape, order="F")
+                probes.append(self._probe(values))
+        n_rows_a = len(probes[0][7])
+        self.n_q, self.n_b = len(probes[0][3]), n_rows_a
+        # Union of the sparsity patterns, in CSC order.
+        p_keys = np.unique(np.concatenate([pr[1] * self.n_x + pr[0] for pr in probes]))
+        a_keys = np.unique(np.concatenate([pr[5] * n_rows_a + pr[4] for pr in probes]))
+        self._p_rows, self._p_cols = p_keys % self.n_x, p_keys // self.n_x
+        self._a_rows, self._a_cols = a_keys % n_rows_a, a_keys // n_rows_a
+        self._p_ptr = np.searchsorted(self._p_cols, np.arange(self.n_x + 1))
+        self._a_ptr = np.searchsorted(self._a_cols, np.arange(self.n_x + 1))
+        n_p, n_a = len(p_keys), len(a_keys)
+        self._split = np.cumsum([n_p, self.n_q, n_a])
+
+        def stacked(pr: tuple[np.ndarray, ...]) -> np.ndarray:
+            out = np.zeros(n_p + self.n_q + n_a + self.n_b)
+            np.add.at(out, np.searchsorted(p_keys, pr[1] * self.n_x + pr[0]), pr[2])
+            out[n_p : n_p + self.n_q] = pr[3]
+            np.add.at(
+                out, n_p + self.n_q + np.searchsorted(a_keys, pr[5] * n_rows_a + pr[4]), pr[6]
+            )
+            out[n_p + self.n_q + n_a :] = pr[7]
+            return out
+
+        base = stacked(probes[0])
+        cols = [stacked(pr) - base for pr in probes[1:]] + [base]
+        self._map = sp.csr_array(np.column_stack(cols))
+        self._map.eliminate_zeros()
+
+    def check(self, rng: np.random.Generator) -> float:
+        """Largest difference between the recorded map and cvxpy's own data at random
+        parameter values (a self-test: should be at rounding level)."""
+        values = {}
+        for name in self._order:
+            par = self.parameters[name]
+            v = rng.standard_normal(par.shape)
+            values[par.id] = v
+            self._theta[self._slices[name]] = v.ravel(order="F")
+        pr = self._probe(values)
+        p_vals, q, a_vals, b = self._data()
+        ref_p = sp.csc_array((pr[2], (pr[0], pr[1])), shape=(self.n_x, self.n_x))
+        ref_a = sp.csc_array((pr[6], (pr[4], pr[5])), shape=(self.n_b, self.n_x))
+        mine_p = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
+        mine_a = sp.csc_array((a_vals, self._a_rows, self._a_ptr), shape=(self.n_b, self.n_x))
+        return float(
+            max(
+                abs(ref_p - mine_p).max(),
+                abs(ref_a - mine_a).max(),
+                np.abs(pr[3] - q).max(),
+                np.abs(pr[7] - b).max(),
+            )
+        )
+
+    def set(self, name: str, value: np.ndarray) -> None:
+        """Set one parameter's value (no validation: the caller passes finite arrays of the
+        declared shape)."""
+        self._theta[self._slices[name]] = np.asarray(value, dtype=float).ravel(order="F")
+
+    def _data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        vals = self._map @ self._theta
+        p_vals, q, a_vals, b = np.split(vals, self._split)
+        return p_vals, q, a_vals, b
+
+    def solve(self) -> dict[str, np.ndarray]:
+        """Solve at the current parameter values; the variables' values by name.
+
+        Raises SolveError when Clarabel ends without a solution ("Solved" or "AlmostSolved").
+        """
+        p_vals, q, a_vals, b = self._data()
+        t0 = time.perf_counter()
+        if self._solver is None:
+            P = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
+            A = sp.csc_array((a_vals, self._a_rows, self._a_ptr), shape=(self.n_b, self.n_x))
+            self._solver = clarabel.DefaultSolver(P, q, A, b, self.cones, self.settings)
+        else:
+            self._solver.update(P=p_vals, q=q, A=a_vals, b=b)
+        sol = self._solver.solve()
+        self.last_solve_time = time.perf_counter() - t0
+        self.last_iterations = int(sol.iterations)
+        self.last_status = str(sol.status)
+        if self.last_status not in ("Solved", "AlmostSolved"):
+            raise SolveError(f"Clarabel status {self.last_status}")
+        x = np.asarray(sol.x)
+        return {
+            name: x[sl].reshape(shape, order="F") for name, (sl, shape) in self._var_slices.items()
+        }
+
+
+# ----------------------------------------------------------------------------------------------
+# The strategy
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MPVAPlan:
+    """One MPC solution, per axis (rows x, y, z) and step (columns).
+
+    stiffness, damping: planned gains K_k [N/m], D_k [N s/m], shape (3, N).
+    slack: s_b of each block's passivity constraint [W], shape (3, nb).
+    storage, dissipation: ½ δ̄² ΔK/dt and D w̄² at each block start from the nominal states [W],
+    shape (3, nb). deviation: δ the linearized model predicts under the plan [m], (3, N + 1).
+    target: the target stiffness K_t of eq. (11) [N/m], shape (3,). inaccurate: Clarabel
+    stopped at its reduced tolerances. solve_time: Clarabel's own time [s]; wall_time: from the
+    start of the update to the solution [s].
+    """
+
+    stiffness: np.ndarray
+    damping: np.ndarray
+    slack: np.ndarray
+    storage: np.ndarray
+    dissipation: np.ndarray
+    deviation: np.ndarray
+    target: np.ndarray
+    inaccurate: bool
+    solve_time: float
+    wall_time: float
+
+
+class MPVAStrategy(Strategy):
+    """Model predictive variable admittance: K and D per axis from a passivity-constrained QP.
+
+    backend: "direct" (default) solves through :class:`CompiledQP`; "cvxpy" calls
+    ``problem.solve()`` each tick (same problem, slower; for cross-checks and the benchmark).
+    """
+
+    name = "mpva"
+
+    def __init__(
+        self, params: MPVAParams, backend: Backend = "direct", proximal: float | None = None
+    ) -> None:
+        super().__init__()
+        self.proximal = PROXIMAL_WEIGHT if proximal is None else float(proximal)
+        if not (np.isfinite(self.proximal) and self.proximal >= 0):
+            raise ValueError(f"MPVA proximal weight must be finite and >= 0, got {proximal}")
+        if backend not in ("direct", "cvxpy"):
+            raise ValueError(f"unknown MPVA backend {backend!r}; valid: direct, cvxpy")
+        self.params = params
+        self.backend = backend
+        self.horizon = params.horizon
+        self.block_size = params.block_size
+        self.n_blocks = params.horizon // params.block_size
+        self.d_scale = float(critical_damping(params.k_max, REFERENCE_MASS))
+        #: Step -> block index, and the 0/1 blocking matrix (N, nb).
+        self._block_of = np.arange(self.horizon) // self.block_size
+        self._blocking = (self._block_of[:, None] == np.arange(self.n_blocks)[None, :]).astype(
+            float
+        )
+        self._starts = np.arange(self.n_blocks) * self.block_size
+        #: √Q/e_s on δ_2..δ_{N-1}, √Q_n/e_s on δ_N.
+        self._track_weights = np.full(self.horizon - 1, np.sqrt(params.q)) / params.error_scale
+        self._track_weights[-1] = np.sqrt(params.q_n) / params.error_scale
+        self.solver_settings = dict(SOLVER_SETTINGS)
+        #: Counters beyond StrategyStats: solves run, solutions Clarabel flagged inaccurate,
+        #: ticks where the passivity guard limited a stiffness increase.
+        self.solves = 0
+        self.inaccurate = 0
+        self.guarded = 0
+        self.last_error = ""
+        self.last_plan: MPVAPlan | None = None
+        self._build()
+        self._clear_history(np.full(3, params.k_max), REFERENCE_MASS)
+        self.compiled: CompiledQP | None = None
+        if backend == "direct":
+            self.compiled = CompiledQP(
+                self.problem,
+                self.par,
+                {"ks": self.ks, "ds": self.ds, "slack": self.slack},
+                self.solver_settings,
+            )
+        self._warm_up()
+
+    # ------------------------------------------------------------------------------------
+    # Problem
+    # ------------------------------------------------------------------------------------
+
+    def _build(self) -> None:
+        """Build the parametrized QP once (DPP)."""
+        p = self.params
+        nb, nu = self.n_blocks, 2 * self.n_blocks
+        self.ks = cp.Variable((3, nb), name="K_scaled")
+        self.ds = cp.Variable((3, nb), name="D_scaled")
+        self.slack = cp.Variable((3, nb), name="s_scaled")
+        self.par: dict[str, cp.Parameter] = {
+            "c0": cp.Parameter((3, nb), name="crit_c0"),
+            "c1": cp.Parameter((3, nb), name="crit_c1"),
+            "d_cap": cp.Parameter((3, nb), name="D_cap"),
+            "alpha": cp.Parameter((3, nb), name="storage_coef"),
+            # α_0 K_{-1}: block 0's storage coefficient times the applied stiffness, one
+            # parameter because a product of two parameters is not DPP.
+            "alpha_k_prev": cp.Parameter((3, 1), name="storage_coef_K_prev"),
+            "gamma": cp.Parameter((3, nb), name="dissipation_coef"),
+        }
+        for i in range(3):
+            self.par[f"L{i}"] = cp.Parameter((nu, nu), name=f"cost_L{i}")
+            self.par[f"l{i}"] = cp.Parameter(nu, name=f"cost_l{i}")
+        par = self.par
+        # Tracking, stiffness-target and damping-target terms are one least-squares residual
+        # per axis in u_i = [K_i/k_max, D_i/d_s], compressed to its triangular factor in numpy
+        # (parameter_values); the slack term stays separate.
+        cost = p.beta * cp.sum_squares(self.slack)
+        for i in range(3):
+            u_i = cp.hstack([self.ks[i], self.ds[i]])
+            cost = cost + cp.sum_squares(par[f"L{i}"] @ u_i + par[f"l{i}"])
+        d_crit = cp.multiply(par["c1"], self.ks) + par["c0"]
+        alpha = par["alpha"]
+        stored_before = par["alpha_k_prev"]
+        if nb > 1:
+            stored_before = cp.hstack([stored_before, cp.multiply(alpha[:, 1:], self.ks[:, :-1])])
+        constraints = [
+            self.ks >= p.k_min / p.k_max,
+            self.ks <= 1.0,
+            self.ds >= d_crit,
+            self.ds <= par["d_cap"],
+            self.slack >= 0,
+            cp.multiply(alpha, self.ks) - stored_before - cp.multiply(par["gamma"], self.ds)
+            <= self.slack,
+        ]
+        self.problem = cp.Problem(cp.Minimize(cost), constraints)
+        assert self.problem.is_dpp(), "MPVA problem must be DPP (no products of parameters)"
+
+    def _warm_up(self) -> None:
+        """Solve once at a representative state so that all one-time work (cvxpy's compile,
+        Clarabel's allocation) happens now, not at the first tick of a trial."""
+        self._load(
+            np.full(3, 0.01),
+            np.full(3, 0.02),
+            np.full(3, 5.0),
+            np.full(3, 0.5 * (self.params.k_min + self.params.k_max)),
+            REFERENCE_MASS,
+            REFERENCE_DT,
+        )
+        self._run_solver()
+
+    def parameter_values(
+        self,
+        deviation: np.ndarray,
+        rate: np.ndarray,
+        force: np.ndarray,
+        k_target: np.ndarray,
+        mass: float,
+        dt: float,
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+        """Linearize at the nominal trajectory and condense.
+
+        Returns every parameter's value by name, the nominal states δ̄ and w̄ (3, N + 1) and
+        the condensed prediction J (3, N + 1, 2 nb + 1): δ_j ≈ δ̄_j + J[:, j, :-1] u + J[:, j, -1]
+        for the scaled gains u = [K_b/k_max, D_b/d_s].
+        """
+        p = self.params
+        n, nb = self.horizon, self.n_blocks
+        nu = 2 * nb
+        idx = np.minimum(np.arange(n) + self._plan_age, n - 1)
+        k_bar = self._plan_k[:, idx]  # nominal gains: the previous plan shifted by its age
+        d_bar = self._plan_d[:, idx]
+        h = dt / mass
+        # Augmented state [δ, w, 1] per axis; column 0 of S carries the nominal trajectory,
+        # column k + 1 the response to a unit impulse added to w_{k+1}. One batched 3x3 product
+        # per step instead of a dozen small numpy operations.
+        a_aug = np.zeros((3, n, 3, 3))
+        a_aug[:, :, 0, 0] = 1.0
+        a_aug[:, :, 0, 1] = dt
+        a_aug[:, :, 1, 0] = -h * k_bar
+        a_aug[:, :, 1, 1] = 1.0 - h * d_bar
+        a_aug[:, :, 1, 2] = (h * force)[:, None]
+        a_aug[:, :, 2, 2] = 1.0
+        s_mat = np.zeros((3, 3, n + 1))
+        s_mat[:, 0, 0] = deviation
+        s_mat[:, 1, 0] = rate
+        s_mat[:, 2, 0] = 1.0
+        traj = np.empty((3, n + 1, 2, n + 1))
+        traj[:, 0] = s_mat[:, :2]
+        for k in range(n):
+            s_mat = a_aug[:, k] @ s_mat
+            s_mat[:, 1, k + 1] += 1.0
+            traj[:, k + 1] = s_mat[:, :2]
+        delta = traj[:, :, 0, 0]
+        w = traj[:, :, 1, 0]
+        impulse = traj[:, :, 0, 1:]  # (3, N + 1, N): dδ_j / d(impulse into w_{k+1})
+        # Linearized input at step k: −h (δ̄_k ΔK_k + w̄_k ΔD_k), ΔK_k = k_max u_K,b(k) − K̄_k.
+        forcing = np.zeros((3, n, nu + 1))
+        steps = np.arange(n)
+        forcing[:, steps, self._block_of] = -h * p.k_max * delta[:, :n]
+        forcing[:, steps, nb + self._block_of] = -h * self.d_scale * w[:, :n]
+        forcing[:, :, nu] = h * (delta[:, :n] * k_bar + w[:, :n] * d_bar)
+        jac = impulse @ forcing  # (3, N + 1, nu + 1)
+        # Least-squares residual rows: tracking of δ_2..δ_N (δ_0, δ_1 do not depend on u),
+        # stiffness target and damping target (critical damping's tangent at the nominal K).
+        k_blk = np.maximum(k_bar @ self._blocking / self.block_size, p.k_min)
+        sq = np.sqrt(mass * k_blk)
+        c0 = sq / self.d_scale
+        c1 = (mass / sq) * p.k_max / self.d_scale
+        n_track = n - 1
+        rows = np.zeros((3, n_track + 2 * nb + nu, nu + 1))
+        rows[:, :n_track] = jac[:, 2:]
+        rows[:, :n_track, nu] += delta[:, 2:]
+        rows[:, :n_track] *= self._track_weights[None, :, None]
+        blocks = np.arange(nb)
+        rk, rd = np.sqrt(p.r_k * self.block_size), np.sqrt(p.r_d * self.block_size)
+        rows[:, n_track + blocks, blocks] = rk
+        rows[:, n_track : n_track + nb, nu] = -rk * (k_target / p.k_max)[:, None]
+        rows[:, n_track + nb + blocks, nb + blocks] = rd
+        rows[:, n_track + nb + blocks, blocks] = -rd * c1
+        rows[:, n_track + nb : n_track + 2 * nb, nu] = -rd * c0
+        # Proximal rows √(ρ bs) (u − ū): keep the solution near the linearization point.
+        if self.proximal > 0:
+            rp = np.sqrt(self.proximal * self.block_size)
+            u_bar = np.concatenate(
+                [
+                    k_bar @ self._blocking / (self.block_size * p.k_max),
+                    d_bar @ self._blocking / (self.block_size * self.d_scale),
+                ],
+                axis=1,
+            )
+            first = n_track + 2 * nb
+            rows[:, first + np.arange(nu), np.arange(nu)] = rp
+            rows[:, first:, nu] = -rp * u_bar
+        r_fac = np.linalg.qr(rows, mode="r")  # (3, nu + 1, nu + 1): rows >= nu + 1 always
+        values: dict[str, np.ndarray] = {}
+        for i in range(3):
+            values[f"L{i}"] = r_fac[i, :nu, :nu]
+            values[f"l{i}"] = r_fac[i, :nu, nu]
+        values["c0"] = c0
+        values["c1"] = c1
+        values["d_cap"] = np.full(
+            (3, nb), DAMPING_CAP * float(critical_damping(p.k_max, mass)) / self.d_scale
+        )
+        ds = delta[:, self._starts]
+        ws = w[:, self._starts]
+        alpha = 0.5 * ds * ds * p.k_max / (dt * p.power_scale)
+        values["alpha"] = alpha
+        values["alpha_k_prev"] = (alpha[:, 0] * self._k_applied / p.k_max)[:, None]
+        values["gamma"] = self.d_scale * ws * ws / p.power_scale
+        return values, delta, w, jac
+
+    def _load(
+        self,
+        deviation: np.ndarray,
+        rate: np.ndarray,
+        force: np.ndarray,
+        k_target: np.ndarray,
+        mass: float,
+        dt: float,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Compute and load the parameters; returns the nominal states and the condensed
+        prediction (see parameter_values)."""
+        values, delta, w, jac = self.parameter_values(deviation, rate, force, k_target, mass, dt)
+        if self.compiled is not None:
+            for name, value in values.items():
+                self.compiled.set(name, value)
+        else:
+            for name, value in values.items():
+                self.par[name].value = value
+        return delta, w, jac
+
+    def _run_solver(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float]:
+        """Solve at the loaded parameters: scaled K, D, slack, inaccurate flag, Clarabel time.
+
+        Raises SolveError (or whatever the solver raises) when there is no usable solution.
+        """
+        if self.compiled is not None:
+            sol = self.compiled.solve()
+            return (
+                sol["ks"],
+                sol["ds"],
+                sol["slack"],
+                self.compiled.last_status == "AlmostSolved",
+                self.compiled.last_solve_time,
+            )
+        self.problem.solve(solver=cp.CLARABEL, warm_start=True, **self.solver_settings)
+        status = self.problem.status
+        if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
+            raise SolveError(f"cvxpy status {status}")
+        stats = self.problem.solver_stats
+        return (
+            self.ks.value,
+            self.ds.value,
+            self.slack.value,
+            status == cp.OPTIMAL_INACCURATE,
+            float(stats.solve_time or 0.0),
+        )
+
+    # ------------------------------------------------------------------------------------
+    # Strategy
+    # ------------------------------------------------------------------------------------
+
+    def _clear_history(self, k0: np.ndarray, mass: float) -> None:
+        p = self.params
+        self._k_applied = np.clip(np.asarray(k0, dtype=float), p.k_min, p.k_max)
+        self._d_applied = critical_damping(self._k_applied, mass)
+        self._hold_plan()
+
+    def _hold_plan(self) -> None:
+        """Plan = hold the applied gains; the next tick solves."""
+        n = self.horizon
+        self._plan_k = np.repeat(self._k_applied[:, None], n, axis=1)
+        self._plan_d = np.repeat(self._d_applied[:, None], n, axis=1)
+        self._plan_age = 0
+        self._solve_due = True
+
+    def reset(self, observation: Observation) -> Gains:
+        """Start a trial: the target stiffness of the first observation, critical damping."""
+        self.stats = StrategyStats()
+        self.solves = self.inaccurate = self.guarded = 0
+        self.last_error = ""
+        self.last_plan = None
+        k0 = target_stiffness(observation.interpretation, self.params.k_min, self.params.k_max)
+        self._clear_history(k0, observation.mass)
+        return Gains(self._k_applied.copy(), self._d_applied.copy())
+
+    def update(self, observation: Observation) -> Gains:
+        """Gains for this tick: a fresh MPC solution, the next step of the current plan, or,
+        when a solve fails or is late, the held stiffness with at least critical damping."""
+        t0 = time.perf_counter()
+        dev = np.asarray(observation.deviation, dtype=float)
+        rate = np.asarray(observation.deviation_rate, dtype=float)
+        force = np.asarray(observation.force, dtype=float)
+        mass, dt = float(observation.mass), float(observation.dt)
+        finite = bool(
+            np.all(np.isfinite(dev))
+            and np.all(np.isfinite(rate))
+            and np.all(np.isfinite(force))
+            and np.isfinite(mass)
+            and mass > 0
+            and np.isfinite(dt)
+            and dt > 0
+        )
+        if not finite:
+            self.stats.failures += 1
+            self.last_error = "non-finite observation (deviation, rate, force, mass or dt)"
+            k, d = self._hold(mass if np.isfinite(mass) and mass > 0 else REFERENCE_MASS)
+        elif self._solve_due or self._plan_age + 1 >= self.params.solve_every:
+            k, d = self._solve_tick(dev, rate, force, observation, mass, dt, t0)
+        else:
+            self._plan_age += 1
+            j = min(self._plan_age, self.horizon - 1)
+            k, d = self._safe(self._plan_k[:, j], self._plan_d[:, j], dev, rate, mass, dt, 0.0)
+        self._k_applied, self._d_applied = k, d
+        self.stats.updates += 1
+        elapsed = time.perf_counter() - t0
+        self.stats.last_compute_time = elapsed
+        self.stats.compute_times.append(elapsed)
+        return Gains(k.copy(), d.copy())
+
+    def _solve_tick(
+        self,
+        dev: np.ndarray,
+        rate: np.ndarray,
+        force: np.ndarray,
+        observation: Observation,
+        mass: float,
+        dt: float,
+        t0: float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Run one RTI solve and return the gains to apply (or the safe hold)."""
+        p = self.params
+        # Ticks since the plan the nominal trajectory is shifted from was solved.
+        self._plan_age = 1 if self._solve_due else min(self._plan_age + 1, self.horizon)
+        k_target = target_stiffness(observation.interpretation, p.k_min, p.k_max)
+        self.solves += 1
+        try:
+            delta, w, jac = self._load(dev, rate, force, k_target, mass, dt)
+            ks, ds, ss, inaccurate, solve_time = self._run_solver()
+        except Exception as exc:  # noqa: BLE001 - any solver failure must fall back safely
+            self.stats.failures += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
+            return self._hold(mass)
+        wall = time.perf_counter() - t0
+        if not all(np.all(np.isfinite(v)) for v in (ks, ds, ss)):
+            self.stats.failures += 1
+            self.last_error = "solver returned non-finite values"
+            return self._hold(mass)
+        if wall > p.max_solve_time:
+            self.stats.late += 1
+            self.last_error = f"solve took {wall * 1e3:.2f} ms > {p.max_solve_time * 1e3:.2f} ms"
+            return self._hold(mass)
+        self.inaccurate += int(inaccurate)
+        u = np.concatenate([ks, ds], axis=1)
+        k_plan = (ks * p.k_max) @ self._blocking.T
+        d_plan = (ds * self.d_scale) @ self._blocking.T
+        slack = np.maximum(ss, 0.0) * p.power_scale
+        k_blocks = ks * p.k_max
+        k_before = np.hstack([self._k_applied[:, None], k_blocks[:, :-1]])
+        dstart, wstart = delta[:, self._starts], w[:, self._starts]
+        self.last_plan = MPVAPlan(
+            stiffness=k_plan,
+            damping=d_plan,
+            slack=slack,
+            storage=0.5 * dstart * dstart * (k_blocks - k_before) / dt,
+            dissipation=ds * self.d_scale * wstart * wstart,
+            deviation=delta + jac[:, :, -1] + np.einsum("ijk,ik->ij", jac[:, :, :-1], u),
+            target=k_target,
+            inaccurate=inaccurate,
+            solve_time=solve_time,
+            wall_time=wall,
+        )
+        self._plan_k, self._plan_d = k_plan, d_plan
+        self._plan_age = 0
+        self._solve_due = False
+        k, d = self._safe(k_plan[:, 0], d_plan[:, 0], dev, rate, mass, dt, slack[:, 0])
+        self._plan_k[:, 0], self._plan_d[:, 0] = k, d
+        return k, d
+
+    def _safe(
+        self,
+        k: np.ndarray,
+        d: np.ndarray,
+        dev: np.ndarray,
+        rate: np.ndarray,
+        mass: float,
+        dt: float,
+        allowance: np.ndarray | float,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Clip to the bounds, raise damping to critical, cap it, and limit a stiffness increase
+        so that ½ δ² ΔK/dt ≤ D w² + allowance per axis at the measured state."""
+        p = self.params
+        k = np.clip(np.where(np.isfinite(k), k, self._k_applied), p.k_min, p.k_max)
+        cap = DAMPING_CAP * float(critical_damping(p.k_max, mass))
+        d = np.clip(np.where(np.isfinite(d), d, cap), critical_damping(k, mass), cap)
+        budget = d * rate * rate + np.maximum(allowance, 0.0)
+        storage = 0.5 * dev * dev * (k - self._k_applied) / dt
+        over = storage > budget * (1.0 + 1e-6) + 1e-9
+        if np.any(over):
+            self.guarded += 1
+            dk_max = 2.0 * dt * budget / np.maximum(dev * dev, 1e-300)
+            k = np.where(over, np.minimum(k, self._k_applied + dk_max), k)
+            k = np.clip(k, p.k_min, p.k_max)
+            d = np.clip(d, critical_damping(k, mass), cap)
+        return k, d
+
+    def _hold(self, mass: float) -> tuple[np.ndarray, np.ndarray]:
+        """The safe passive gain: stiffness held (K̇ = 0), damping at least critical."""
+        k = self._k_applied.copy()
+        cap = DAMPING_CAP * float(critical_damping(self.params.k_max, mass))
+        d = np.clip(self._d_applied, critical_damping(k, mass), cap)
+        self._k_applied, self._d_applied = k, d
+        self._hold_plan()
+        return k, d

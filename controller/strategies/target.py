@@ -1,0 +1,75 @@
+"""Formulas the adaptive strategies share: target stiffness (eq. 11), critical damping and the
+power balance of a time-varying admittance (eq. 13, in its dimensionally consistent form).
+
+Per translational axis the admittance is ``m δ̈ + D δ̇ + K δ = f`` with δ = p_d − p_r [m] and
+f the human's force [N]. With the storage function V = ½ m δ̇² + ½ K δ² (eq. 12),
+``V̇ = δ̇ f + ½ δ² K̇ − D δ̇²``: the input power δ̇ f, the storage power ½ δ² K̇ and the
+dissipated power D δ̇². The interaction stays passive when the output power
+``P_out = ½ δ² K̇ − D δ̇²`` is at most zero.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import Interpretation
+
+
+def target_stiffness(interp: Interpretation, k_min: float, k_max: float) -> np.ndarray:
+    """Target stiffness per axis, eq. (11) [N/m].
+
+    assist: ``k_min + ½ δ₁ (1 − φ) f_n``, resist: ``k_max + ½ δ₂ (1 − φ) f_n`` with
+    ``δ₁ = k_max − k_min`` and ``δ₂ = −δ₁``; φ = |cos θ| and f_n ∈ [0, 1] per axis come from
+    the interpretation. A strong force aligned with the motion (assist, φ → 1) keeps the arm
+    compliant (k_min); a strong force opposing it (resist, φ → 1) keeps it stiff (k_max); a
+    force across the motion (φ → 0) moves the target halfway in proportion to f_n.
+    """
+    f_n = np.clip(np.asarray(interp.force_norm, dtype=float), 0.0, 1.0)
+    phi = float(np.clip(interp.phi, 0.0, 1.0))
+    delta1 = k_max - k_min
+    shift = 0.5 * delta1 * (1.0 - phi) * f_n
+    if interp.mode == "assist":
+        return k_min + shift
+    return k_max - shift
+
+
+def critical_damping(stiffness: np.ndarray | float, mass: float) -> np.ndarray:
+    """Critical damping ``2 √(m K)`` [N s/m] for stiffness K [N/m] and virtual mass m [kg]."""
+    return 2.0 * np.sqrt(mass * np.maximum(np.asarray(stiffness, dtype=float), 0.0))
+
+
+def power_terms(
+    deviation: np.ndarray,
+    deviation_rate: np.ndarray,
+    stiffness_prev: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    dt: float,
+) -> tuple[float, float]:
+    """Storage and dissipated power of one tick [W], summed over the axes.
+
+    Storage ``½ Σ δ² K̇`` with ``K̇ ≈ (K − K_prev)/dt``, dissipation ``Σ D δ̇²``; δ [m] and
+    δ̇ [m/s] are the deviation and its rate at the tick where the gains K [N/m], D [N s/m]
+    take effect. The output power is their difference.
+    """
+    d = np.asarray(deviation, dtype=float)
+    w = np.asarray(deviation_rate, dtype=float)
+    k_dot = (np.asarray(stiffness, dtype=float) - np.asarray(stiffness_prev, dtype=float)) / dt
+    storage = float(0.5 * np.sum(d * d * k_dot))
+    dissipated = float(np.sum(np.asarray(damping, dtype=float) * w * w))
+    return storage, dissipated
+
+
+def output_power(
+    deviation: np.ndarray,
+    deviation_rate: np.ndarray,
+    stiffness_prev: np.ndarray,
+    stiffness: np.ndarray,
+    damping: np.ndarray,
+    dt: float,
+) -> float:
+    """Output power ``P_out = ½ δᵀ K̇ δ − δ̇ᵀ D δ̇`` of one tick [W]; > 0 means energy injected."""
+    storage, dissipated = power_terms(
+        deviation, deviation_rate, stiffness_prev, stiffness, damping, dt
+    )
+    return storage - dissipated
