@@ -41,6 +41,7 @@ import pandas as pd
 
 from data.ids import UnsafeIdError, validate_subject_id
 from data.ledger import LEDGER_FILE, Ledger, TrialRecord
+from data.metrics import cycle_metrics, trial_metrics
 from data.recording import (
     EVENT_COLUMNS,
     TrialData,
@@ -151,8 +152,6 @@ def events_sidecar() -> dict[str, Any]:
 
 def trial_metrics_table(ts: pd.DataFrame) -> pd.DataFrame:
     """Table I metrics of one trial: a row ``trial`` and one per mode (assist, resist)."""
-    from data.metrics import cycle_metrics, trial_metrics
-
     rows = [{"scope": "trial", **trial_metrics(ts)}]
     split = cycle_metrics(ts)
     for phase, vals in split.iterrows():

@@ -316,3 +316,17 @@ def test_write_error_is_reported_and_flushed_data_stays_valid(tmp_path):
     assert report.frames == len(td.timeseries) > 0
     assert list(td.timeseries["seq"]) == list(range(len(td.timeseries)))
     assert json.loads(json.dumps(td.trial)) == {"subject": "sub-01"}
+
+
+def test_outcome_is_recorded_at_close(tmp_path):
+    frames = list(synthetic_frames(3, t0_ns=T0))
+    for outcome, expected in (("aborted", "aborted"), ("complete", "complete"), (None, "unknown")):
+        path = tmp_path / f"{expected}.mcap"
+        rec = TrialRecorder(path, {})
+        for f in frames:
+            rec.write_frame(f)
+        rec.close(outcome=outcome, note="subject let go" if outcome == "aborted" else "")
+        td = read_trial(path, validate=True)
+        assert td.outcome == expected
+        if outcome == "aborted":
+            assert td.metadata["phri.outcome"]["note"] == "subject let go"
