@@ -203,7 +203,9 @@ def export_subject(
     return result
 
 
-def _add(zf: zipfile.ZipFile, name: str, data: bytes, result: ExportResult, store=False) -> None:
+def _add(
+    zf: zipfile.ZipFile, name: str, data: bytes, result: ExportResult, store: bool = False
+) -> None:
     zf.writestr(name, data, compress_type=zipfile.ZIP_STORED if store else zipfile.ZIP_DEFLATED)
     result.files.append(name)
 

@@ -495,18 +495,19 @@ class Ledger:
         return [TrialRecord(*r) for r in self._query(sql, params)]
 
     def trial_by_path(self, path: str | Path) -> TrialRecord | None:
-        """The trial recorded in `path` (absolute, or relative to the data folder), if any."""
+        """The trial recorded in `path`: absolute, relative to the working directory, or as
+        stored (relative to the data folder). None if no trial has that file."""
         p = Path(path)
+        candidates = [] if p.is_absolute() else [p.as_posix()]
         try:
-            rel = (
-                p.resolve().relative_to(self.data_dir.resolve()).as_posix()
-                if p.is_absolute()
-                else p.as_posix()
-            )
+            candidates.append(p.resolve().relative_to(self.data_dir.resolve()).as_posix())
         except ValueError:
-            return None
-        rows = self._query(f"SELECT {_TRIAL_COLUMNS} FROM trials WHERE mcap_path=?", (rel,))
-        return TrialRecord(*rows[0]) if rows else None
+            pass
+        for rel in candidates:
+            rows = self._query(f"SELECT {_TRIAL_COLUMNS} FROM trials WHERE mcap_path=?", (rel,))
+            if rows:
+                return TrialRecord(*rows[0])
+        return None
 
     def mcap_file(self, record: TrialRecord) -> Path:
         """Absolute path of a trial's MCAP file."""

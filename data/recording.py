@@ -569,11 +569,15 @@ class TrialRecorder:
                 log_time_ns = time.time_ns()
         self._check_time(log_time_ns)
         if sequence is None:
-            counter = self._seq.get(topic)
-            if counter is None:
-                counter = self._seq.setdefault(topic, itertools.count())
-            sequence = next(counter)
+            sequence = self._next_seq(topic)
         return self._put(("msg", topic, message, log_time_ns, sequence))
+
+    def _next_seq(self, topic: str) -> int:
+        """The recorder's own per-topic counter (next() on itertools.count is atomic)."""
+        counter = self._seq.get(topic)
+        if counter is None:
+            counter = self._seq.setdefault(topic, itertools.count())
+        return next(counter)
 
     def write_frame(self, frame: StateFrame, log_time_ns: int | None = None) -> bool:
         """Queue one StateFrame; the writer splits it into the per-tick channels and /tf, all
@@ -599,8 +603,7 @@ class TrialRecorder:
         """Queue a console event on /console/events: a phase shown, a prompt, a command sent,
         a questionnaire submitted (data: free JSON details)."""
         now = log_time_ns or time.time_ns()
-        counter = self._seq.setdefault(TOPIC_CONSOLE, itertools.count())
-        seq = next(counter)
+        seq = self._next_seq(TOPIC_CONSOLE)
         ev = ConsoleEvent(t_ns=now, seq=seq, kind=kind, name=name, t=t, data=data)
         return self.write(TOPIC_CONSOLE, ev, now, sequence=seq)
 

@@ -30,11 +30,14 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from data.ledger import Ledger, LedgerError
 from data.recording import (
     TOPIC_FRAME,
+    TrialFileError,
     check_file,
     describe_state,
     file_in_use,
+    read_trial,
 )
 
 PARTIAL_SUFFIX = ".partial"
@@ -251,7 +254,7 @@ class RecoveryOutcome:
 
 def recover_data_dir(
     data_dir: str | Path,
-    ledger: object | None = None,
+    ledger: Ledger | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> list[RecoveryOutcome]:
     """Recover every unfinished trial file in `data_dir` (what the console runs on start).
@@ -260,13 +263,11 @@ def recover_data_dir(
     was kept; trials the ledger still lists as running whose file is missing or unrecoverable
     are marked interrupted with nothing kept. `progress` gets one line per file.
     """
-    from data.ledger import Ledger, LedgerError
-
     say = progress or (lambda _msg: None)
     outcomes: list[RecoveryOutcome] = []
     handled: set[int] = set()
     for path in find_unfinished(data_dir):
-        trial = ledger.trial_by_path(path) if isinstance(ledger, Ledger) else None
+        trial = ledger.trial_by_path(path) if ledger is not None else None
         try:
             report = recover_file(path)
         except (RecoveryError, OSError) as exc:
@@ -276,7 +277,7 @@ def recover_data_dir(
         say(report.summary())
         tid = None
         if trial is not None and trial.status in ("running", "interrupted"):
-            ledger.mark_interrupted(  # type: ignore[union-attr]
+            ledger.mark_interrupted(
                 trial.trial_id,
                 message_count=report.messages,
                 kept_seconds=report.kept_seconds,
@@ -286,7 +287,7 @@ def recover_data_dir(
             tid = trial.trial_id
             handled.add(tid)
         outcomes.append(RecoveryOutcome(str(path), report, None, tid))
-    if isinstance(ledger, Ledger):
+    if ledger is not None:
         for trial in ledger.trials(status="running"):
             if trial.trial_id in handled or trial.mcap_path is None:
                 continue
@@ -297,11 +298,11 @@ def recover_data_dir(
             if state == "finished":
                 note = "the recording finished but the trial was never closed"
                 try:
-                    from data.recording import read_trial
-
                     td = read_trial(f)
-                    n, secs = td.message_count, _span(td)
-                except (ValueError, OSError):
+                    ts = td.timeseries
+                    n = td.message_count
+                    secs = float(ts["t_ns"].iloc[-1] - ts["t_ns"].iloc[0]) / 1e9 if len(ts) else 0.0
+                except (TrialFileError, OSError):
                     n, secs = None, None
             else:
                 note = describe_state(f, state)
@@ -313,8 +314,3 @@ def recover_data_dir(
                 continue
             say(f"trial {trial.trial_id} ({trial.mcap_path}) marked interrupted: {note}")
     return outcomes
-
-
-def _span(td: object) -> float:
-    ts = td.timeseries  # type: ignore[attr-defined]
-    return float((ts["t_ns"].iloc[-1] - ts["t_ns"].iloc[0]) / 1e9) if len(ts) else 0.0

@@ -191,3 +191,14 @@ def test_runs_continue_across_sessions(ledger):
     c = ledger.start_trial(ledger.add_trial("sub-02", "ses-01", "line", "fla").trial_id)
     assert (a.run, b.run, c.run) == (1, 2, 1)
     assert ledger.sessions("sub-01") == ["ses-01", "ses-02"]
+
+
+def test_trial_by_path_accepts_every_spelling(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with Ledger("phri-data") as led:
+        t = led.start_trial(led.add_trial("sub-01", "ses-01", "line", "fla").trial_id)
+        f = led.mcap_file(t)  # relative to the working directory: phri-data/sub-01/...
+        assert not f.is_absolute()
+        for spelling in (f, f.resolve(), t.mcap_path, str(f)):
+            assert led.trial_by_path(spelling).trial_id == t.trial_id
+        assert led.trial_by_path(tmp_path / "elsewhere.mcap") is None

@@ -196,8 +196,9 @@ def test_recorded_data_is_recoverable_while_recording_goes_on(tmp_path):
         rec.close()
 
 
-def test_recover_data_dir_marks_the_ledger(tmp_path, finished):
-    data = tmp_path / "phri-data"
+def test_recover_data_dir_marks_the_ledger(tmp_path, finished, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    data = Path("phri-data")  # the default: relative to the working directory
     with Ledger(data) as led:
         a = led.start_trial(led.add_trial("sub-01", "ses-01", "line", "fla").trial_id)
         b = led.start_trial(led.add_trial("sub-01", "ses-01", "line", "fha").trial_id)
