@@ -1,0 +1,724 @@
+"""The controller's Zenoh node: the loop in its own thread at 100 Hz, state out, commands in.
+
+Threads. The loop thread owns the ControlLoop and the plant: it waits for each absolute deadline
+(``time.perf_counter``: sleep, then a short spin that releases the GIL), drains the command queue,
+polls the latest-value keys (RingChannel(1)), runs the safety watchdogs, ticks the loop, steps the
+plant, checks the row against the limits and publishes the StateFrame. Zenoh's threads only
+validate requests and enqueue them (queryables), or set a flag (liveliness); building a strategy,
+which may compile a solver, runs on a worker thread and reaches the loop thread as a prepared
+object. Nothing in the loop thread waits on the network except a plant reset (an explicit
+command outside trials).
+
+Deadline accounting (:class:`Ticker`): each tick's start lateness (jitter) against its absolute
+deadline, its work time, overruns (work ending after the next deadline) and missed ticks (when
+more than two periods behind, the schedule skips ahead instead of bursting). All of it goes
+into each frame (TickTiming) and into the 2 Hz Status.
+
+A stop always wins: a stop request sets a flag read first in every tick, and any other command
+queued in the same tick is refused.
+"""
+
+from __future__ import annotations
+
+import gc
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet, strategy_config
+from data.keys import Keys, command_name
+from data.messages import (
+    CommandReply,
+    ConfigureRequest,
+    ForceSourceRequest,
+    LoadProtocolRequest,
+    LoopStats,
+    MessageError,
+    MouseTarget,
+    PhaseEvent,
+    Request,
+    SafetyEvent,
+    StateFrame,
+    Status,
+    TickTiming,
+    TrialEvent,
+    decode,
+    decode_request,
+    from_row,
+    now_ns,
+)
+
+from .force import ForceSource, NoForce, SpringForce
+from .safety import SafetyMonitor, SafetyTrip
+from .strategies import Strategy, make_strategy
+
+log = logging.getLogger("phri.controller")
+
+SPIN = 0.0005  # s before a deadline at which sleeping gives way to spinning
+STATS_WINDOW = 1000  # ticks in the jitter / duration statistics
+
+
+# --------------------------------------------------------------------------------------------
+# Deadline timing
+# --------------------------------------------------------------------------------------------
+
+
+class Ticker:
+    """Absolute-deadline scheduler with accounting, for a periodic loop of period dt [s]."""
+
+    def __init__(self, dt: float, window: int = STATS_WINDOW) -> None:
+        self.dt = dt
+        self.next = time.perf_counter()
+        self.ticks = 0
+        self.overruns = 0
+        self.missed = 0
+        self.last_start: float | None = None
+        self.period = 0.0
+        self.jitter = 0.0
+        self.jitters: deque[float] = deque(maxlen=window)
+        self.durations: deque[float] = deque(maxlen=window)
+        self.starts: deque[float] = deque(maxlen=int(round(1.0 / dt)) + 1)
+
+    def wait(self) -> float:
+        """Sleep, then spin, until the next deadline; returns the tick's start time [s]."""
+        target = self.next
+        remaining = target - time.perf_counter()
+        if remaining > SPIN:
+            time.sleep(remaining - SPIN)
+        while time.perf_counter() < target:
+            time.sleep(0)  # releases the GIL so Zenoh's callbacks are not starved
+        start = time.perf_counter()
+        self.jitter = start - target
+        self.period = 0.0 if self.last_start is None else start - self.last_start
+        self.last_start = start
+        self.jitters.append(self.jitter)
+        self.starts.append(start)
+        return start
+
+    def done(self, start: float) -> float:
+        """Account the tick that started at `start`; schedule the next. Returns its duration."""
+        end = time.perf_counter()
+        duration = end - start
+        self.durations.append(duration)
+        self.ticks += 1
+        deadline = self.next + self.dt
+        if end > deadline:
+            self.overruns += 1
+        self.next = deadline
+        behind = end - self.next
+        if behind > 2 * self.dt:
+            skip = int(behind // self.dt)
+            self.missed += skip
+            self.next += skip * self.dt
+        return duration
+
+    def rate(self) -> float:
+        """Measured tick rate over the last second [Hz]."""
+        if len(self.starts) < 2:
+            return 0.0
+        span = self.starts[-1] - self.starts[0]
+        return (len(self.starts) - 1) / span if span > 0 else 0.0
+
+    def stats(self) -> LoopStats:
+        """Statistics over the recent window."""
+        j = np.asarray(self.jitters) if self.jitters else np.zeros(1)
+        d = np.asarray(self.durations) if self.durations else np.zeros(1)
+        return LoopStats(
+            rate_hz=self.rate(),
+            ticks=self.ticks,
+            overruns=self.overruns,
+            missed=self.missed,
+            jitter_p50=float(np.percentile(j, 50)),
+            jitter_p99=float(np.percentile(j, 99)),
+            jitter_max=float(np.max(j)),
+            duration_p50=float(np.percentile(d, 50)),
+            duration_p99=float(np.percentile(d, 99)),
+            window=len(self.durations),
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# The node
+# --------------------------------------------------------------------------------------------
+
+
+class CommandError(Exception):
+    """A command that cannot be carried out now; the message says why."""
+
+
+@dataclass
+class _Pending:
+    name: str
+    request: Request | None
+    query: zenoh.Query | None
+    prepared: Any = None
+    apply: Callable[[], str] | None = None
+    result: dict[str, Any] = field(default_factory=dict)
+
+
+class ControllerNode:
+    """Runs a ControlLoop at its rate and serves it over Zenoh for one rig.
+
+    loop: a ControlLoop (already built around its plant); plant_kind: 'mujoco' or 'zenoh'
+    (reported in the status); safety: the monitor; subjects: the named virtual subjects the
+    'force_source' command can pick; subject_factory(params, protocol): builds a virtual subject
+    (controller.subject.VirtualSubject); strategy_name: the loop's strategy at start.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        loop: Any,
+        *,
+        plant_kind: str,
+        safety: SafetyMonitor,
+        subjects: SubjectSet | None = None,
+        subject_factory: Callable[[SubjectParams, ProtocolConfig], ForceSource] | None = None,
+        strategy_name: str = "",
+        force_source_name: str = "none",
+        subject_params: SubjectParams | None = None,
+        status_period: float = 0.5,
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.loop = loop
+        self.plant = loop.plant
+        self.plant_kind = plant_kind
+        self.safety = safety
+        self.subjects = subjects
+        self.subject_factory = subject_factory
+        self.strategy_name = strategy_name or getattr(loop.strategy, "name", "")
+        self.force_source_name = force_source_name
+        self._subject_params: SubjectParams | None = subject_params
+        self.status_period = status_period
+        self.ticker = Ticker(loop.dt)
+        self._queue: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
+        self._stop_requested = threading.Event()
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="phri-prepare")
+        self._console_count = 0
+        self._console_lock = threading.Lock()
+        self.console_present = False
+        self._seq = {"state": 0, "phase": 0, "trial": 0, "safety": 0, "status": 0, "reply": 0}
+        self._last_phase: tuple[str, int] | None = None
+        self._last_state = loop.trial_state
+        self._last_reason = ""
+        self._cause = ""
+        self._last_status_at = 0.0
+        self._status: Status | None = None
+        self._entities: list[Any] = []
+        self.frames_published = 0
+        self.error: BaseException | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        """Declare the keys and start the loop thread."""
+        s, k = self.session, self.keys
+        self._state_pub = s.declare_publisher(
+            k.state, congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        self._status_pub = s.declare_publisher(k.status)
+        self._phase_pub = s.declare_publisher(
+            k.phase_events, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self._trial_pub = s.declare_publisher(
+            k.trial_events, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+        self._safety_pub = s.declare_publisher(
+            k.safety_events,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.REAL_TIME,
+        )
+        self._mouse_sub = s.declare_subscriber(k.mouse, zenoh.handlers.RingChannel(1))
+        self._console_sub = s.liveliness().declare_subscriber(
+            k.console_alive, self._on_console, history=True
+        )
+        self._queryable = s.declare_queryable(k.cmd_wildcard, self._on_query)
+        self._token = s.liveliness().declare_token(k.controller_alive)
+        self._entities = [
+            self._state_pub,
+            self._status_pub,
+            self._phase_pub,
+            self._trial_pub,
+            self._safety_pub,
+            self._mouse_sub,
+            self._console_sub,
+            self._queryable,
+            self._token,
+        ]
+        self._status = self._make_status()
+        self._thread = threading.Thread(target=self._run, name="phri-loop", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the loop thread, command a stand-still, undeclare everything."""
+        self._quit.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._worker.shutdown(wait=False, cancel_futures=True)
+        try:
+            self.plant.command(np.zeros(self.plant.dof))
+        except Exception:
+            pass
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        self._entities = []
+
+    @property
+    def alive(self) -> bool:
+        """Whether the loop thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    # ------------------------------------------------------------------ Zenoh callbacks
+    def _on_console(self, sample: zenoh.Sample) -> None:
+        with self._console_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._console_count += 1
+            else:
+                self._console_count = max(0, self._console_count - 1)
+            self.console_present = self._console_count > 0
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        name = command_name(str(query.key_expr))
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            request = decode_request(name, payload)
+        except MessageError as exc:
+            self._reply(query, name, error=str(exc))
+            query.drop()
+            return
+        if name == "stop":
+            self._stop_requested.set()
+        pending = _Pending(name, request, query)
+        if name == "configure":
+            # Building a strategy may compile a solver: do it off the loop thread.
+            self._worker.submit(self._prepare_configure, pending)
+            return
+        self._queue.put(pending)
+
+    def _prepare_configure(self, pending: _Pending) -> None:
+        req = pending.request
+        assert isinstance(req, ConfigureRequest)
+        try:
+            config = strategy_config(req.strategy, **req.params)
+            pending.prepared = (config.name, make_strategy(config))
+        except (ConfigError, ValueError, TypeError) as exc:
+            pending.result["error"] = str(exc)
+        except Exception as exc:  # a solver that fails to build
+            pending.result["error"] = f"cannot build strategy {req.strategy!r}: {exc}"
+        self._queue.put(pending)
+
+    def _reply(
+        self,
+        query: zenoh.Query,
+        name: str,
+        message: str = "",
+        error: str = "",
+        status: Status | None = None,
+    ) -> None:
+        self._seq["reply"] += 1
+        rep = CommandReply(
+            t_ns=now_ns(),
+            seq=self._seq["reply"],
+            command=name,
+            ok=not error,
+            message=message,
+            error=error,
+            status=status,
+        )
+        try:
+            if error:
+                query.reply_err(rep.to_json())
+            else:
+                query.reply(query.key_expr, rep.to_json())
+        except Exception as exc:  # the querier may have timed out and gone
+            log.warning("reply to %s failed: %s", name, exc)
+
+    # ------------------------------------------------------------------ the loop thread
+    def _run(self) -> None:
+        gc.collect()
+        gc.freeze()  # keep the setup's objects out of the collector's way
+        loop, plant, ticker = self.loop, self.plant, self.ticker
+        dt = loop.dt
+        ticker.next = time.perf_counter()
+        while not self._quit.is_set():
+            start = ticker.wait()
+            try:
+                self._drain_commands()
+                self._poll_mouse()
+                self._watchdogs(start)
+                row = None
+                try:
+                    row = loop.tick()
+                    plant.step(dt)
+                except Exception as exc:
+                    self._plant_failure(exc)
+                if row is not None:
+                    for trip in self.safety.check_row(row, loop.trial_state):
+                        self._act(trip)
+                    work = time.perf_counter() - start
+                    self._publish(row, work)
+                self._events()
+                if start - self._last_status_at >= self.status_period:
+                    self._last_status_at = start
+                    self._status = self._make_status()
+                    self._status_pub.put(self._status.to_json())
+            except Exception as exc:  # keep the process up; report and hold
+                log.exception("loop tick failed")
+                self.error = exc
+                try:
+                    loop.hold(f"internal error: {exc}")
+                except Exception:
+                    pass
+            ticker.done(start)
+
+    def _plant_failure(self, exc: Exception) -> None:
+        """The plant or the loop raised inside a tick: hold and say why (once per cause)."""
+        reason = f"{type(exc).__name__}: {exc}"
+        if reason != self._last_reason:
+            self._last_reason = reason
+            log.error("tick failed: %s", reason)
+            self._act(SafetyTrip("plant_error", reason))
+        elif self.loop.trial_state != "holding":
+            self.loop.hold(f"plant_error: {reason}")
+
+    def _watchdogs(self, now: float) -> None:
+        age = None
+        if hasattr(self.plant, "age"):
+            age = self.plant.age()
+        for trip in self.safety.check_watchdogs(
+            self.loop.trial_state, self.console_present, age, now
+        ):
+            self._act(trip)
+
+    def _act(self, trip: SafetyTrip) -> None:
+        loop = self.loop
+        if trip.hold:
+            loop.hold(f"{trip.kind}: {trip.reason}")
+            self._cause = f"safety {trip.kind}"
+        if trip.passive:
+            loop.force_passive(True)
+        self._seq["safety"] += 1
+        ev = SafetyEvent(
+            t_ns=now_ns(),
+            seq=self._seq["safety"],
+            kind=trip.kind,  # type: ignore[arg-type]
+            reason=trip.reason,
+            value=trip.value,
+            limit=trip.limit,
+            holding=loop.trial_state == "holding",
+            passive=bool(getattr(loop, "passive_only", False)),
+        )
+        log.warning("safety %s: %s", trip.kind, trip.reason)
+        self._safety_pub.put(ev.to_json())
+
+    def _poll_mouse(self) -> None:
+        sample = self._mouse_sub.try_recv()
+        if sample is None:
+            return
+        src = self.loop.force_source
+        try:
+            msg = decode(MouseTarget, sample.payload.to_bytes(), self.keys.mouse)
+        except MessageError as exc:
+            log.warning("%s", exc)
+            return
+        if isinstance(src, SpringForce):
+            src.set_target(None if msg.target is None else np.array(msg.target))
+
+    # ------------------------------------------------------------------ publishing
+    def _publish(self, row: dict[str, Any], work: float) -> None:
+        t = self.ticker
+        self._seq["state"] += 1
+        seq = self._seq["state"]
+        stamp = now_ns()
+        timing = TickTiming(
+            t_ns=stamp,
+            seq=seq,
+            period=t.period,
+            jitter=t.jitter,
+            duration=work,
+            overruns=t.overruns,
+            missed=t.missed,
+        )
+        row["cos_theta"] = min(1.0, max(-1.0, float(row["cos_theta"])))
+        try:
+            frame = from_row(
+                row, t_ns=stamp, seq=seq, trial_state=self.loop.trial_state, timing=timing
+            )
+        except MessageError as exc:
+            if "invalid_state" not in self._last_reason:
+                self._last_reason = "invalid_state"
+                self._act(SafetyTrip("invalid_state", f"state frame invalid: {exc}"))
+            return
+        self.last_frame: StateFrame = frame
+        self._state_pub.put(frame.to_json())
+        self.frames_published += 1
+
+    def _events(self) -> None:
+        loop = self.loop
+        state = loop.trial_state
+        if state != self._last_state:
+            self._seq["trial"] += 1
+            ev = TrialEvent(
+                t_ns=now_ns(),
+                seq=self._seq["trial"],
+                t=loop.t,
+                state=state,
+                previous=self._last_state,
+                reason=loop.hold_reason if state == "holding" else self._cause,
+                strategy=self.strategy_name,
+                protocol=loop.protocol.name,
+            )
+            self._trial_pub.put(ev.to_json())
+            self._last_state = state
+            self._cause = ""
+            self._status = self._make_status()
+            self._status_pub.put(self._status.to_json())
+        frame = getattr(self, "last_frame", None)
+        if frame is None:
+            return
+        key = (frame.phase, frame.cycle)
+        if key != self._last_phase:
+            self._last_phase = key
+            self._seq["phase"] += 1
+            mode = frame.phase if frame.phase in ("assist", "resist") else None
+            ev2 = PhaseEvent(
+                t_ns=now_ns(),
+                seq=self._seq["phase"],
+                t=loop.t,
+                phase=frame.phase,
+                cycle=frame.cycle,
+                mode=mode,  # type: ignore[arg-type]
+                time_left=max(0.0, loop.protocol.duration - loop.t),
+            )
+            self._phase_pub.put(ev2.to_json())
+
+    def _make_status(self) -> Status:
+        loop = self.loop
+        age = getattr(self.plant, "age", None)
+        plant_ok = True if age is None else age() <= self.safety.limits.plant_timeout
+        self._seq["status"] += 1
+        return Status(
+            t_ns=now_ns(),
+            seq=self._seq["status"],
+            rig=self.keys.rig,
+            trial_state=loop.trial_state,
+            t=loop.t,
+            holding=loop.trial_state == "holding",
+            hold_reason=loop.hold_reason,
+            passive=bool(getattr(loop, "passive_only", False)),
+            strategy=self.strategy_name,
+            protocol=loop.protocol.name,
+            force_source=self.force_source_name,
+            plant=self.plant_kind,
+            plant_ok=plant_ok,
+            console_present=self.console_present,
+            console_watchdog=self.safety.limits.console_watchdog,
+            loop=self.ticker.stats(),
+        )
+
+    # ------------------------------------------------------------------ commands
+    def _drain_commands(self) -> None:
+        batch: list[_Pending] = []
+        while True:
+            try:
+                batch.append(self._queue.get_nowait())
+            except queue.Empty:
+                break
+        stop = self._stop_requested.is_set()
+        if stop:
+            self._stop_requested.clear()
+            # A stop wins: carry it out first, refuse what arrived with it.
+            stops = [p for p in batch if p.name == "stop"]
+            others = [p for p in batch if p.name != "stop"]
+            for p in stops or [_Pending("stop", None, None)]:
+                self._execute(p)
+            for p in others:
+                if p.name == "status":
+                    self._execute(p)
+                else:
+                    self._finish(p, error=f"{p.name} refused: a stop arrived at the same time")
+            return
+        for p in batch:
+            self._execute(p)
+
+    def _finish(self, p: _Pending, message: str = "", error: str = "") -> None:
+        if p.query is None:
+            return
+        status = self._make_status()
+        self._status = status
+        self._reply(p.query, p.name, message=message, error=error, status=status)
+        p.query.drop()
+        p.query = None
+
+    def _execute(self, p: _Pending) -> None:
+        if "error" in p.result:
+            self._finish(p, error=p.result["error"])
+            return
+        handler = getattr(self, f"_cmd_{p.name}")
+        try:
+            message = handler(p)
+        except CommandError as exc:
+            self._finish(p, error=f"{p.name}: {exc}")
+            return
+        except (ConfigError, RuntimeError, ValueError) as exc:
+            self._finish(p, error=f"{p.name} failed: {exc}")
+            return
+        except Exception as exc:  # keep the node up whatever a command does
+            log.exception("command %s failed", p.name)
+            self._finish(p, error=f"{p.name} failed: {type(exc).__name__}: {exc}")
+            return
+        self._cause = f"command {p.name}"
+        self._finish(p, message=message)
+
+    def _not_in_trial(self, what: str) -> None:
+        state = self.loop.trial_state
+        if state in ("running", "paused"):
+            raise CommandError(f"cannot {what} while a trial is {state}; stop it first")
+
+    def _cmd_status(self, p: _Pending) -> str:
+        return "status"
+
+    def _cmd_configure(self, p: _Pending) -> str:
+        self._not_in_trial("change the strategy")
+        name, strategy = p.prepared
+        assert isinstance(strategy, Strategy)
+        self.loop.set_strategy(strategy)
+        self.strategy_name = name
+        return f"strategy {name} set"
+
+    def _cmd_load_protocol(self, p: _Pending) -> str:
+        req = p.request
+        assert isinstance(req, LoadProtocolRequest)
+        self._not_in_trial("load a protocol")
+        protocol = req.protocol
+        self.loop.set_protocol(protocol)
+        self.safety.set_workspace(protocol.workspace)
+        if self._subject_params is not None and self.subject_factory is not None:
+            self.loop.set_force_source(self.subject_factory(self._subject_params, protocol))
+        return (
+            f"protocol {protocol.name} loaded: {len(protocol.cycles)} cycles of "
+            f"{protocol.period:g} s ({protocol.duration:g} s)"
+        )
+
+    def _cmd_force_source(self, p: _Pending) -> str:
+        req = p.request
+        assert isinstance(req, ForceSourceRequest)
+        self._not_in_trial("change the force source")
+        if req.kind == "subject":
+            if self.subject_factory is None:
+                raise CommandError("this controller has no virtual subjects")
+            params = req.subject_params
+            if params is None:
+                if self.subjects is None:
+                    raise CommandError("no subjects file loaded: give subject_params")
+                params = self.subjects.get(str(req.subject))
+            source = self.subject_factory(params, self.loop.protocol)
+            self._subject_params = params
+            name = f"subject:{params.name}"
+        elif req.kind == "mouse":
+            source = SpringForce(req.stiffness, req.damping, req.limit)
+            self._subject_params = None
+            name = "mouse"
+        else:
+            source = NoForce()
+            self._subject_params = None
+            name = "none"
+        self.loop.set_force_source(source)
+        self.force_source_name = name
+        return f"force source {name}"
+
+    def _cmd_start(self, p: _Pending) -> str:
+        loop = self.loop
+        if loop.trial_state == "holding":
+            raise CommandError(f"a safety hold is active ({loop.hold_reason}); release it first")
+        if self.safety.limits.console_watchdog and not self.console_present:
+            raise CommandError(
+                f"no console presence on {self.keys.console_alive}; a trial needs the console "
+                "(or run the controller with --no-console-watchdog)"
+            )
+        if hasattr(self.plant, "age") and self.plant.age() > self.safety.limits.plant_timeout:
+            raise CommandError("the remote plant's state is not arriving")
+        if getattr(loop, "tare_pending", False):
+            raise CommandError("a tare is still collecting samples; retry in a moment")
+        loop.start()
+        self.safety.reset()
+        loop.force_passive(False)
+        return f"trial started: {loop.protocol.name} with {self.strategy_name}"
+
+    def _cmd_pause(self, p: _Pending) -> str:
+        if self.loop.trial_state != "running":
+            raise CommandError(f"no running trial to pause (trial is {self.loop.trial_state})")
+        self.loop.pause()
+        return "trial paused"
+
+    def _cmd_resume(self, p: _Pending) -> str:
+        if self.loop.trial_state != "paused":
+            raise CommandError(f"no paused trial to resume (trial is {self.loop.trial_state})")
+        self.loop.resume()
+        return "trial resumed"
+
+    def _cmd_stop(self, p: _Pending) -> str:
+        loop = self.loop
+        state = loop.trial_state
+        loop.stop()
+        if state in ("running", "paused"):
+            return f"trial stopped at t={loop.t:.2f} s"
+        if state == "holding":
+            return "stopped; the safety hold stays until release"
+        return f"nothing to stop (trial is {state})"
+
+    def _cmd_tare(self, p: _Pending) -> str:
+        self._not_in_trial("tare the F/T sensor")
+        self.loop.tare()
+        return "tare: averaging the next F/T samples (keep hands off the handle)"
+
+    def _cmd_reset(self, p: _Pending) -> str:
+        self._not_in_trial("reset")
+        self.loop.reset()
+        self.loop.force_passive(False)
+        self.safety.reset()
+        self._last_reason = ""
+        return "plant at home, tare pending, idle"
+
+    def _cmd_release(self, p: _Pending) -> str:
+        loop = self.loop
+        if loop.trial_state != "holding":
+            raise CommandError(f"no safety hold to release (trial is {loop.trial_state})")
+        age = self.plant.age() if hasattr(self.plant, "age") else None
+        if age is not None and age > self.safety.limits.plant_timeout:
+            raise CommandError("cannot release: the remote plant's state is still not arriving")
+        reason = loop.hold_reason
+        loop.release()
+        self.safety.reset()
+        self._last_reason = ""
+        self._seq["safety"] += 1
+        ev = SafetyEvent(
+            t_ns=now_ns(),
+            seq=self._seq["safety"],
+            kind="released",
+            reason=f"hold released ({reason})",
+            holding=False,
+            passive=bool(getattr(loop, "passive_only", False)),
+        )
+        self._safety_pub.put(ev.to_json())
+        return "hold released; the arm idles"
+
+    def wait_closed(self, timeout: float | None = None) -> None:
+        """Block until the loop thread ends (after close from another thread)."""
+        if self._thread is not None:
+            self._thread.join(timeout)

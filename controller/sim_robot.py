@@ -1,0 +1,228 @@
+"""The simulated arm served over the driver keys, as a real robot's driver would serve it.
+
+`phri sim-robot` runs this: MuJoCo (controller.mujoco_plant.MujocoPlant) stepped on its own
+100 Hz clock; each tick it applies the newest joint velocity command (a command older than
+``cmd_timeout`` is replaced by a stand-still, as a real driver does), the newest virtual human
+force, steps the physics and publishes joint state and the raw wrench. The contract is in
+controller/DRIVER.md.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from data.keys import Keys
+from data.messages import (
+    DriverCommand,
+    DriverHumanForce,
+    DriverInfo,
+    DriverJointState,
+    DriverResetRequest,
+    DriverWrench,
+    MessageError,
+    decode,
+    now_ns,
+)
+
+from .node import Ticker
+from .plant import Plant
+
+log = logging.getLogger("phri.sim_robot")
+
+
+class SimRobotServer:
+    """Serves `plant` (a simulator) on the driver keys of `keys.rig` at rate_hz.
+
+    cmd_timeout: a command older than this [s] is replaced by zero joint velocity.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        keys: Keys,
+        plant: Plant,
+        *,
+        rate_hz: float = 100.0,
+        cmd_timeout: float = 0.1,
+        name: str = "mujoco-sim",
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.plant = plant
+        self.dt = 1.0 / rate_hz
+        self.rate_hz = rate_hz
+        self.cmd_timeout = cmd_timeout
+        self.name = name
+        self.ticker = Ticker(self.dt)
+        self._resets: queue.SimpleQueue[tuple[zenoh.Query, DriverResetRequest]] = (
+            queue.SimpleQueue()
+        )
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._seq = 0
+        self._cmd_at = -np.inf
+        self._force_at = -np.inf
+        self._force_on = False
+        self.commands_received = 0
+        self.decode_errors = 0
+        self._entities: list[Any] = []
+
+    def start(self) -> None:
+        """Declare the driver keys and start the simulation thread."""
+        s, k = self.session, self.keys
+        self._js_pub = s.declare_publisher(
+            k.driver_joint_state, congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        self._w_pub = s.declare_publisher(
+            k.driver_wrench, congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        self._cmd_sub = s.declare_subscriber(k.driver_cmd, zenoh.handlers.RingChannel(1))
+        self._force_sub = s.declare_subscriber(k.driver_human_force, zenoh.handlers.RingChannel(1))
+        self._reset_q = s.declare_queryable(k.driver_reset, self._on_reset)
+        self._info_q = s.declare_queryable(k.driver_info, self._on_info)
+        self._token = s.liveliness().declare_token(k.driver_alive)
+        self._entities = [
+            self._js_pub,
+            self._w_pub,
+            self._cmd_sub,
+            self._force_sub,
+            self._reset_q,
+            self._info_q,
+            self._token,
+        ]
+        self._thread = threading.Thread(target=self._run, name="phri-sim-robot", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the simulation and undeclare the keys."""
+        self._quit.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        self._entities = []
+
+    # ------------------------------------------------------------------ queryables
+    def _on_reset(self, query: zenoh.Query) -> None:
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        try:
+            req = decode(DriverResetRequest, payload, self.keys.driver_reset)
+            if len(req.q0) != self.plant.dof:
+                raise MessageError(
+                    f"{self.keys.driver_reset}: q0 has {len(req.q0)} joints, "
+                    f"the arm has {self.plant.dof}"
+                )
+        except MessageError as exc:
+            query.reply_err(str(exc))
+            query.drop()
+            return
+        self._resets.put((query, req))  # the simulation thread owns the plant
+
+    def _on_info(self, query: zenoh.Query) -> None:
+        info = DriverInfo(
+            t_ns=now_ns(),
+            name=self.name,
+            dof=self.plant.dof,
+            rate_hz=self.rate_hz,
+            simulated=True,
+        )
+        query.reply(query.key_expr, info.to_json())
+        query.drop()
+
+    # ------------------------------------------------------------------ simulation thread
+    def _run(self) -> None:
+        plant, ticker = self.plant, self.ticker
+        zero = np.zeros(plant.dof)
+        ticker.next = time.perf_counter()
+        while not self._quit.is_set():
+            start = ticker.wait()
+            try:
+                self._do_resets()
+                self._take_command(start)
+                if start - self._cmd_at > self.cmd_timeout:
+                    plant.command(zero)
+                self._take_force(start)
+                plant.step(self.dt)
+                self._publish()
+            except Exception:
+                log.exception("simulation tick failed")
+            ticker.done(start)
+
+    def _do_resets(self) -> None:
+        while True:
+            try:
+                query, req = self._resets.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                self.plant.reset(np.array(req.q0))
+                self._cmd_at = -np.inf
+                self._seq += 1
+                query.reply(query.key_expr, self._joint_state().to_json())
+            except Exception as exc:
+                query.reply_err(f"reset failed: {exc}")
+            finally:
+                query.drop()
+
+    def _take_command(self, now: float) -> None:
+        sample = self._cmd_sub.try_recv()
+        if sample is None:
+            return
+        try:
+            cmd = decode(DriverCommand, sample.payload.to_bytes(), self.keys.driver_cmd)
+            if len(cmd.dq) != self.plant.dof:
+                raise MessageError(
+                    f"{self.keys.driver_cmd}: {len(cmd.dq)} joints, the arm has {self.plant.dof}"
+                )
+        except MessageError as exc:
+            self.decode_errors += 1
+            log.warning("%s", exc)
+            return
+        self.plant.command(np.array(cmd.dq))
+        self._cmd_at = now
+        self.commands_received += 1
+
+    def _take_force(self, now: float) -> None:
+        sample = self._force_sub.try_recv()
+        if sample is None:
+            if now - self._force_at > self.cmd_timeout and self._force_on:
+                # Nobody is pushing any more (the controller went away): let go.
+                self.plant.apply_human_force(np.zeros(3))
+                self._force_on = False
+            return
+        try:
+            msg = decode(DriverHumanForce, sample.payload.to_bytes(), self.keys.driver_human_force)
+        except MessageError as exc:
+            self.decode_errors += 1
+            log.warning("%s", exc)
+            return
+        self.plant.apply_human_force(np.array(msg.f))
+        self._force_at = now
+        self._force_on = True
+
+    def _joint_state(self) -> DriverJointState:
+        r = self.plant.read()
+        return DriverJointState(t_ns=now_ns(), seq=self._seq, q=r.q.tolist(), dq=r.dq.tolist())
+
+    def _publish(self) -> None:
+        self._seq += 1
+        r = self.plant.read()
+        t_ns = now_ns()
+        js = DriverJointState.model_construct(
+            t_ns=t_ns, seq=self._seq, q=r.q.tolist(), dq=r.dq.tolist()
+        )
+        w = DriverWrench.model_construct(
+            t_ns=t_ns, seq=self._seq, wrench=tuple(float(x) for x in r.wrench)
+        )
+        self._js_pub.put(js.to_json())
+        self._w_pub.put(w.to_json())

@@ -1,0 +1,190 @@
+"""`phri controller`: the headless 100 Hz controller process on Zenoh.
+
+Runs the control loop against the in-process MuJoCo arm (default) or a remote driver
+(`--plant zenoh`, the keys of controller/DRIVER.md), publishes state every tick and serves the
+commands of data.messages.COMMAND_REQUESTS until SIGINT/SIGTERM (or --duration).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+
+from data.config import STRATEGY_NAMES, ConfigError, load_model
+
+from .common import add_trial_options, fail, protocol_from_args, strategy_from_args
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
+    p = subparsers.add_parser(
+        "controller",
+        help="run the headless 100 Hz controller on Zenoh",
+        description="Run the control loop at 100 Hz against a plant and serve it over Zenoh: "
+        "state on phri/@v1/<rig>/controller/state every tick, commands as queryables on "
+        "controller/cmd/<name>, a liveliness token on controller/alive. Default network: peer "
+        "on tcp/127.0.0.1:7447, multicast off.",
+    )
+    add_controller_arguments(p)
+
+
+def add_controller_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of `phri controller` (also used by other commands that embed it)."""
+    from controller.zenoh_config import add_zenoh_arguments
+
+    p.add_argument(
+        "--plant",
+        choices=("mujoco", "zenoh"),
+        default="mujoco",
+        help="mujoco: simulate the arm in-process (default); zenoh: drive a remote driver",
+    )
+    p.add_argument(
+        "--strategy", default="fla", help=f"initial strategy: {', '.join(STRATEGY_NAMES)}"
+    )
+    p.add_argument(
+        "--subject",
+        default=None,
+        help="initial force source: this virtual subject (default: none; the console sets it)",
+    )
+    p.add_argument(
+        "--no-console-watchdog",
+        action="store_true",
+        help="let trials run without the console's presence (scripted, headless use)",
+    )
+    p.add_argument("--safety", default=None, metavar="FILE", help="safety limits YAML/JSON file")
+    p.add_argument(
+        "--plant-wait",
+        type=float,
+        default=10.0,
+        help="--plant zenoh: seconds to wait for the driver's first state (default 10)",
+    )
+    p.add_argument(
+        "--duration", type=float, default=0.0, help="exit after this many seconds (0: run on)"
+    )
+    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_trial_options(p)
+    add_zenoh_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run until interrupted; exit code 2 on bad input, 1 when the plant cannot be reached."""
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    from pydantic import ValidationError
+
+    from controller.kinematics import Kinematics
+    from controller.loop import ControlLoop
+    from controller.node import ControllerNode
+    from controller.safety import SafetyLimits, SafetyMonitor
+    from controller.strategies import make_strategy
+    from controller.subject import VirtualSubject, load_subjects
+    from controller.zenoh_config import ZenohConfigError, open_session, settings_from_args
+    from data.config import LoopConfig
+    from data.keys import Keys
+
+    try:
+        strategy_cfg = strategy_from_args(args.strategy, args.set)
+        protocol = protocol_from_args(args)
+        subjects = load_subjects(args.subjects)
+        subject = subjects.get(args.subject) if args.subject else None
+        limits = load_model(SafetyLimits, args.safety) if args.safety else SafetyLimits()
+        if args.no_console_watchdog:
+            limits = limits.model_copy(update={"console_watchdog": False})
+        settings = settings_from_args(args, "controller")
+        keys = Keys(args.rig)
+    except (ConfigError, ZenohConfigError, ValueError, ValidationError) as exc:
+        return fail(str(exc))
+
+    try:
+        session = open_session(settings)
+    except ZenohConfigError as exc:
+        return fail(str(exc))
+    log = logging.getLogger("phri.controller")
+    plant = None
+    node = None
+    try:
+        kin = Kinematics.jaco2()
+        if args.plant == "zenoh":
+            from controller.zenoh_plant import PlantError, ZenohPlant
+
+            plant = ZenohPlant(session, keys, kin.nq, wait=args.plant_wait)
+            try:
+                plant.wait_for_state(args.plant_wait)
+            except PlantError as exc:
+                print(f"phri: error: {exc} (is the driver of rig {keys.rig} up?)", file=sys.stderr)
+                return 1
+        else:
+            from controller.mujoco_plant import MujocoPlant
+
+            plant = MujocoPlant(ft_noise_std=args.ft_noise)
+        source = VirtualSubject(subject, protocol) if subject is not None else None
+        config = LoopConfig()
+        loop = ControlLoop(
+            plant, kin, make_strategy(strategy_cfg), protocol, config, force_source=source
+        )
+        loop.reset()
+        safety = SafetyMonitor(limits, kin.q_lower, kin.q_upper, protocol.workspace, config.dt)
+        node = ControllerNode(
+            session,
+            keys,
+            loop,
+            plant_kind=args.plant,
+            safety=safety,
+            subjects=subjects,
+            subject_factory=VirtualSubject,
+            strategy_name=strategy_cfg.name,
+            force_source_name=f"subject:{subject.name}" if subject else "none",
+            subject_params=subject,
+        )
+        node.start()
+        log.info(
+            "controller up: rig %s, plant %s, strategy %s, protocol %s; state on %s, "
+            "commands on %s",
+            keys.rig,
+            args.plant,
+            strategy_cfg.name,
+            protocol.name,
+            keys.state,
+            keys.cmd_wildcard,
+        )
+        done = threading.Event()
+
+        def _on_signal(signum: int, frame: object) -> None:
+            done.set()
+
+        signal.signal(signal.SIGTERM, _on_signal)
+        signal.signal(signal.SIGINT, _on_signal)
+        t_end = time.monotonic() + args.duration if args.duration > 0 else None
+        while not done.is_set():
+            timeout = 1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic()))
+            done.wait(timeout)
+            if t_end is not None and time.monotonic() >= t_end:
+                break
+            if not node.alive:
+                log.error("loop thread ended: %s", node.error)
+                return 1
+        stats = node.ticker.stats()
+        log.info(
+            "controller down: %d ticks, %d overruns, %d missed, jitter p99 %.2f ms",
+            stats.ticks,
+            stats.overruns,
+            stats.missed,
+            stats.jitter_p99 * 1e3,
+        )
+        return 0
+    finally:
+        if node is not None:
+            node.close()
+        if plant is not None:
+            try:
+                plant.close()
+            except Exception:
+                pass
+        session.close()

@@ -1,0 +1,99 @@
+"""`phri sim-robot`: the simulated Jaco-2 served over the Zenoh driver keys (controller/DRIVER.md).
+
+Publishes joint state and the raw wrench at 100 Hz, takes joint velocity commands, and lets
+`phri controller --plant zenoh` drive it exactly as it would drive a real arm's driver.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
+    from controller.zenoh_config import add_zenoh_arguments
+
+    p = subparsers.add_parser(
+        "sim-robot",
+        help="serve the simulated arm over Zenoh as a robot driver would",
+        description="Simulate the Jaco-2 in MuJoCo on its own 100 Hz clock and serve it on the "
+        "driver keys phri/@v1/<rig>/driver/{joint_state,wrench,cmd,...} (see controller/"
+        "DRIVER.md). By default it connects to the controller at tcp/127.0.0.1:7447.",
+    )
+    p.add_argument("--rate", type=float, default=100.0, help="publish/step rate [Hz] (default 100)")
+    p.add_argument(
+        "--cmd-timeout",
+        type=float,
+        default=0.1,
+        help="a command older than this [s] becomes a stand-still (default 0.1)",
+    )
+    p.add_argument("--ft-noise", type=float, default=0.0, help="F/T noise std [N] (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="F/T noise seed")
+    p.add_argument(
+        "--duration", type=float, default=0.0, help="exit after this many seconds (0: run on)"
+    )
+    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_zenoh_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Serve until interrupted; exit code 2 on bad input."""
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    from pydantic import ValidationError
+
+    from controller.kinematics import Kinematics
+    from controller.mujoco_plant import MujocoPlant
+    from controller.sim_robot import SimRobotServer
+    from controller.zenoh_config import ZenohConfigError, open_session, settings_from_args
+    from data.keys import Keys
+
+    from .common import fail
+
+    if not 1.0 <= args.rate <= 1000.0:
+        return fail(f"--rate {args.rate} must be within 1-1000 Hz")
+    if abs(round(1000.0 / args.rate) - 1000.0 / args.rate) > 1e-6:
+        return fail(f"--rate {args.rate}: the period must be a whole number of 1 ms physics steps")
+    if args.cmd_timeout <= 0:
+        return fail("--cmd-timeout must be > 0 s")
+    try:
+        settings = settings_from_args(args, "driver")
+        keys = Keys(args.rig)
+        session = open_session(settings)
+    except (ZenohConfigError, ValueError, ValidationError) as exc:
+        return fail(str(exc))
+    log = logging.getLogger("phri.sim_robot")
+    server = None
+    try:
+        plant = MujocoPlant(ft_noise_std=args.ft_noise, seed=args.seed)
+        plant.reset(Kinematics.jaco2().q_home)
+        server = SimRobotServer(
+            session, keys, plant, rate_hz=args.rate, cmd_timeout=args.cmd_timeout
+        )
+        server.start()
+        log.info("sim-robot up: rig %s, driver keys under %s", keys.rig, keys.driver)
+        done = threading.Event()
+
+        def _on_signal(signum: int, frame: object) -> None:
+            done.set()
+
+        signal.signal(signal.SIGTERM, _on_signal)
+        signal.signal(signal.SIGINT, _on_signal)
+        t_end = time.monotonic() + args.duration if args.duration > 0 else None
+        while not done.is_set():
+            done.wait(1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic())))
+            if t_end is not None and time.monotonic() >= t_end:
+                break
+        return 0
+    finally:
+        if server is not None:
+            server.close()
+        session.close()
