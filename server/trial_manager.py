@@ -415,7 +415,23 @@ class TrialManager:
         self._update(force_source=choice)
         if self._state() in ACTIVE_STATES:
             return f"force source {choice.label} from the next trial"
+        if self.controller.present and choice.kind != "subject":
+            # Outside trials the controller takes it at once, so the mouse can push the arm;
+            # a virtual subject is only set at the start of a trial (it follows the protocol).
+            self._command("force_source", self._force_request(choice))
         return f"force source: {choice.label}"
+
+    def _do_send_protocol(self, name: str) -> str:
+        self._require_idle("load a protocol")
+        entry = self.protocols.get(name)
+        if not self.controller.present:
+            raise ManagerError("the controller is not connected: the path was not sent")
+        reply = self._command("load_protocol", LoadProtocolRequest(protocol=entry.config))
+        return reply.message or f"protocol {name} loaded"
+
+    def _do_note(self, text: str, error: bool = False) -> str:
+        self._update(message=text, error=error)
+        return ""
 
     # ---------------------------------------------------------------- trial actions
 

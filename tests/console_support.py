@@ -253,3 +253,66 @@ def start_controller(port: int, rig: str, log_path: Path, *extra: str):
         log_path,
         "controller up",
     )
+
+
+class Stack:
+    """A real controller and a real console, each in its own process, on unique ports."""
+
+    def __init__(self, root: Path, *, period: float = 3.0, settle: float = 0.5) -> None:
+        self.root = Path(root)
+        self.data = self.root / "data"
+        write_short_protocol(self.data, period=period, settle=settle)
+        # Timing for PNF trials: one slow lap (a ~1 m loop at < 0.5 m/s, the speed limit).
+        write_short_protocol(self.data, name="short_pnf", period=6.0, settle=settle)
+        self.zenoh_port, self.port, self.subject_port = free_ports(3)
+        self.rig = f"t{os.getpid()}x{self.zenoh_port}"
+        self.controller = start_controller(self.zenoh_port, self.rig, self.root / "controller.log")
+        try:
+            self.console = start_process(
+                [
+                    "server",
+                    "--port",
+                    str(self.port),
+                    "--subject-port",
+                    str(self.subject_port),
+                    "--data",
+                    str(self.data),
+                    "--rig",
+                    self.rig,
+                    "--zenoh-port",
+                    str(self.zenoh_port),
+                ],
+                self.root / "console.log",
+                "phri console: dashboard",
+            )
+        except BaseException:
+            stop_process(self.controller)
+            raise
+
+    @property
+    def dashboard_url(self) -> str:
+        return f"http://127.0.0.1:{self.port}"
+
+    @property
+    def subject_url(self) -> str:
+        return f"http://127.0.0.1:{self.subject_port}"
+
+    def status(self):
+        """The controller's Status, asked over Zenoh from this (test) process."""
+        import zenoh
+
+        from data.keys import Keys, ZenohSettings
+        from data.messages import CommandReply, decode
+
+        conf = ZenohSettings.for_role("client", self.zenoh_port).apply(zenoh.Config())
+        with zenoh.open(conf) as s:
+            for reply in s.get(Keys(self.rig).cmd("status"), payload=b"{}", timeout=5.0):
+                if reply.ok is not None:
+                    return decode(CommandReply, reply.ok.payload.to_bytes()).status
+        raise AssertionError("no status reply from the controller")
+
+    def close(self) -> tuple[int | None, int | None]:
+        """Stop the console, then the controller; their exit codes."""
+        rc_console = stop_process(self.console)
+        rc_controller = stop_process(self.controller)
+        return rc_console, rc_controller

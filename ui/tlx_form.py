@@ -146,6 +146,11 @@ class TlxForm:
             self.is_open = False
 
     @property
+    def submitted(self) -> bool:
+        """Whether the open questionnaire was submitted and stored."""
+        return self._submitted
+
+    @property
     def untouched(self) -> list[str]:
         """Subscales whose slider the subject has not moved yet."""
         with self._lock:

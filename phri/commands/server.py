@@ -1,0 +1,119 @@
+"""`phri server`: the experiment console (dashboard and subject view) for a running controller.
+
+Serves the experimenter dashboard (default http://127.0.0.1:8080) and the subject view
+(http://127.0.0.1:8081), connects to the controller of `--rig` over Zenoh, records every trial
+into `--data`, and runs until SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
+    p = subparsers.add_parser(
+        "server",
+        help="run the experiment console (dashboard and subject view)",
+        description="Serve the experimenter dashboard and the subject view (viser) for a "
+        "running `phri controller`, record every trial to MCAP and keep the study ledger.",
+    )
+    add_console_arguments(p)
+
+
+def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> None:
+    """The console's options (shared with `phri demo`)."""
+    from data.ledger import default_data_dir
+
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="address both pages bind to (default 127.0.0.1: this machine only)",
+    )
+    p.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
+    p.add_argument(
+        "--subject-port", type=int, default=8081, help="subject view port (default 8081)"
+    )
+    p.add_argument(
+        "--data",
+        default=str(default_data_dir()),
+        metavar="DIR",
+        help="data folder: ledger, trial files, exports (default ./phri-data or $PHRI_DATA_DIR)",
+    )
+    p.add_argument(
+        "--subjects",
+        default=None,
+        metavar="FILE",
+        help="virtual subjects file (default protocols/subjects/virtual_subjects.yaml)",
+    )
+    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    if zenoh:
+        from server.zenoh_link import add_zenoh_arguments
+
+        add_zenoh_arguments(p)
+
+
+def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> object:
+    """ConsoleOptions from the parsed flags (ValueError with the flag's name when bad)."""
+    from server.app import DEFAULT_SUBJECTS, ConsoleOptions
+    from server.zenoh_link import console_settings
+
+    for flag, port in (("--port", args.port), ("--subject-port", args.subject_port)):
+        if not 1 <= port <= 65535:
+            raise ValueError(f"{flag} {port} must be in 1..65535")
+    if args.port == args.subject_port:
+        raise ValueError(f"--port and --subject-port must differ (both {args.port})")
+    settings = zenoh_settings if zenoh_settings is not None else console_settings(args)
+    return ConsoleOptions(
+        host=args.host,
+        port=args.port,
+        subject_port=args.subject_port,
+        data_dir=Path(args.data),
+        rig=args.rig,
+        zenoh=settings,  # type: ignore[arg-type]
+        subjects_file=Path(args.subjects) if args.subjects else DEFAULT_SUBJECTS,
+    )
+
+
+def serve(options: object, stop: threading.Event) -> int:
+    """Run the console until `stop` is set; exit code (2 when it cannot start)."""
+    from server.app import ConsoleApp, ConsoleError
+
+    try:
+        app = ConsoleApp(options)  # type: ignore[arg-type]
+        app.start()
+    except ConsoleError as exc:
+        print(f"phri: error: {exc}", file=sys.stderr)
+        return 2
+    dash, subj = app.urls
+    print(f"phri console: dashboard {dash}  subject view {subj}", flush=True)
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        app.close()
+        print("phri console: stopped", flush=True)
+    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run until SIGINT/SIGTERM; exit code 2 on bad input."""
+    logging.basicConfig(
+        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+    try:
+        options = console_options(args)
+    except ValueError as exc:
+        print(f"phri: error: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    return serve(options, stop)

@@ -1,0 +1,700 @@
+"""The console process: two viser pages, the controller link, the trial manager, the recorder.
+
+- Experimenter dashboard (default 127.0.0.1:8080): status, 3D scene, live charts, study
+  management, PNF path loading, "be the subject", trial review, export.
+- Subject view (default 127.0.0.1:8081): prompts, progress, the NASA TLX; no experimenter
+  control.
+
+Threads: Zenoh's callbacks enqueue; the link's ingest thread decodes and fans out (ring buffer
+for the charts, latest frame for the scene, the open trial's recorder); the trial manager's
+worker owns every study state change; one UI thread refreshes the pages on timers (charts at
+``plot_hz``, the scene at ``scene_hz``, status at 2 Hz, study and subject pages at 5 Hz), never
+per message; viser's thread pool runs the widgets' callbacks, which only submit actions.
+"""
+
+from __future__ import annotations
+
+import logging
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import viser
+
+from data.config import ConfigError, LinePath, SubjectSet, load_model
+from data.keys import Keys, ZenohSettings
+from data.ledger import Ledger, LedgerError
+from protocols.loader import PROTOCOL_DIR
+from ui.dashboard import Dashboard
+from ui.pnf_panel import PnfSettings
+from ui.status_panel import StatusInfo
+from ui.study_panel import NO_CHOICE, StudyView
+from ui.subject_view import PROMPTS, SubjectPrompt, SubjectView
+
+from .controller_client import ControllerClient, ControllerError, ControllerListener
+from .live import LiveBuffer, frame_pose
+from .protocol_library import ProtocolLibrary
+from .review import TrialReview
+from .trial_manager import ForceSourceChoice, ManagerError, ManagerSnapshot, TrialManager
+from .zenoh_link import open_session
+
+log = logging.getLogger("phri.console")
+
+DEFAULT_SUBJECTS = PROTOCOL_DIR / "subjects" / "virtual_subjects.yaml"
+MOUSE_LABEL = "mouse (be the subject)"
+NOBODY_LABEL = "nobody (real hand on the F/T sensor)"
+
+
+class ConsoleError(RuntimeError):
+    """The console cannot start (a port in use, a bad file); the message says what."""
+
+
+@dataclass
+class ConsoleOptions:
+    """How to run the console."""
+
+    host: str = "127.0.0.1"
+    port: int = 8080
+    subject_port: int = 8081
+    data_dir: Path = Path("phri-data")
+    rig: str = "sim"
+    zenoh: ZenohSettings = field(default_factory=lambda: ZenohSettings.for_role("console"))
+    subjects_file: Path = DEFAULT_SUBJECTS
+    plot_hz: float = 12.0
+    scene_hz: float = 20.0
+
+
+def _check_port(host: str, port: int, what: str) -> None:
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise ConsoleError(
+                f"{what} port {host}:{port} is not free ({exc.strerror}); choose another with "
+                f"{'--port' if what == 'dashboard' else '--subject-port'}"
+            ) from None
+
+
+def _viser(host: str, port: int, what: str) -> viser.ViserServer:
+    _check_port(host, port, what)
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    if server.get_port() != port:  # viser moves to the next free port on a race
+        server.stop()
+        raise ConsoleError(f"{what} port {port} was taken while starting; choose another")
+    return server
+
+
+class ConsoleApp:
+    """The whole console; :meth:`start`, then :meth:`close`."""
+
+    def __init__(self, options: ConsoleOptions) -> None:
+        self.opt = options
+        self.keys = Keys(options.rig)
+        try:
+            self.subjects = load_model(SubjectSet, options.subjects_file)
+        except ConfigError as exc:
+            raise ConsoleError(str(exc)) from None
+        self.data_dir = Path(options.data_dir)
+        try:
+            self.ledger = Ledger(self.data_dir)
+        except LedgerError as exc:
+            raise ConsoleError(str(exc)) from None
+        self.protocols = ProtocolLibrary(self.data_dir)
+        self.live = LiveBuffer()
+        self.session: Any = None
+        self.client: ControllerClient | None = None
+        self.manager: TrialManager | None = None
+        self.dashboard_server: viser.ViserServer | None = None
+        self.subject_server: viser.ViserServer | None = None
+        self._quit = threading.Event()
+        self._ui_thread: threading.Thread | None = None
+        self._review: TrialReview | None = None
+        self._review_t = 0.0
+        self._review_play = False
+        self._review_labels: dict[str, int] = {}
+        self._selected_subject: str | None = None
+        self._pnf_lock = threading.Lock()
+        self._last_prompt: tuple[str, int] | None = None
+        self._tlx_open_for: int | None = None
+        self._shown_path: str | None = None
+        self._mouse_on = False
+        self._recovery_note = ""
+
+    # ---------------------------------------------------------------- lifecycle
+
+    def start(self) -> None:
+        """Recover unfinished trials, connect to the controller, serve both pages."""
+        from data.recovery import recover_data_dir
+
+        logging.getLogger("websockets").setLevel(logging.WARNING)
+
+        outcomes = recover_data_dir(self.data_dir, self.ledger, progress=log.info)
+        if outcomes:
+            ok = sum(1 for o in outcomes if o.report is not None)
+            self._recovery_note = (
+                f"start-up recovery: {ok} unfinished trial file(s) recovered, "
+                f"{len(outcomes) - ok} left as they were (see the log)"
+            )
+        try:
+            self.session = open_session(self.opt.zenoh)
+        except ValueError as exc:
+            raise ConsoleError(str(exc)) from None
+        self.client = ControllerClient(self.session, self.keys)
+        self.manager = TrialManager(
+            self.ledger,
+            self.client,
+            self.protocols,
+            self.subjects,
+            rig=self.keys.rig,
+            extra_metadata={"console": {"data_dir": str(self.data_dir.name)}},
+        )
+        self.client.listener = ControllerListener(
+            on_frame=self._on_frame,
+            on_event=self.manager.on_event,
+            on_presence=self.manager.on_presence,
+        )
+        try:
+            self.dashboard_server = _viser(self.opt.host, self.opt.port, "dashboard")
+            self.subject_server = _viser(self.opt.host, self.opt.subject_port, "subject view")
+        except ConsoleError:
+            self.close()
+            raise
+        from protocols.generate_sample_pnf import SAMPLE_TRANSFORM
+
+        xyz, rpy = SAMPLE_TRANSFORM["xyz"], SAMPLE_TRANSFORM["rpy_deg"]
+        presets = {"sample D2 camera (protocols/paths)": ", ".join(f"{v:g}" for v in [*xyz, *rpy])}
+        self.dashboard = Dashboard(
+            self.dashboard_server,
+            self._on_action,
+            pnf_presets=presets,
+            protocols=self.protocols.names(),
+        )
+        self.subject_view = SubjectView(self.subject_server, self.manager.submit_tlx)
+        self.manager.start()
+        self.client.start()
+        if self._recovery_note:
+            self.manager.submit("note", text=self._recovery_note, error=False)
+        self._refresh_lists()
+        self._ui_thread = threading.Thread(
+            target=self._ui_loop, name="phri-console-ui", daemon=True
+        )
+        self._ui_thread.start()
+
+    @property
+    def urls(self) -> tuple[str, str]:
+        """The dashboard's and the subject view's URLs."""
+        return (
+            f"http://{self.opt.host}:{self.opt.port}",
+            f"http://{self.opt.host}:{self.opt.subject_port}",
+        )
+
+    def close(self) -> None:
+        """Stop everything (a running trial is stopped and its file finished)."""
+        self._quit.set()
+        if self._ui_thread is not None:
+            self._ui_thread.join(timeout=3.0)
+        if self.manager is not None:
+            self.manager.close()
+        if self.client is not None:
+            self.client.close()
+        for srv in (self.dashboard_server, self.subject_server):
+            if srv is not None:
+                try:
+                    srv.stop()
+                except Exception:
+                    pass
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:
+                pass
+        self.ledger.close()
+
+    # ---------------------------------------------------------------- link fan-out
+
+    def _on_frame(self, frame: Any) -> None:
+        self.live.append(frame)
+        assert self.manager is not None
+        self.manager.on_frame(frame)
+
+    # ---------------------------------------------------------------- actions
+
+    def _notify(self, client: viser.ClientHandle | None, text: str, error: bool = True) -> None:
+        if client is None:
+            return
+        try:
+            client.add_notification(
+                "Not done" if error else "Done",
+                text,
+                color="red" if error else "green",
+                auto_close_seconds=8.0,
+            )
+        except Exception:  # the tab closed meanwhile
+            pass
+
+    def _submit(self, client: viser.ClientHandle | None, name: str, **args: Any) -> None:
+        assert self.manager is not None
+        fut = self.manager.submit(name, **args)
+
+        def done(f: Any) -> None:
+            exc = f.exception()
+            if exc is not None:
+                self._notify(client, str(exc))
+
+        fut.add_done_callback(done)
+
+    def _on_action(self, name: str, args: dict, client: viser.ClientHandle | None) -> None:
+        try:
+            handler = getattr(self, f"_act_{name}", None)
+            if handler is not None:
+                handler(client, **args)
+            else:
+                self._submit(client, name, **args)
+        except (ManagerError, ControllerError, ConfigError, LedgerError, ValueError) as exc:
+            self._notify(client, str(exc))
+        except Exception as exc:  # a widget callback must never take the page down
+            log.exception("action %s failed", name)
+            self._notify(client, f"{name} failed: {type(exc).__name__}: {exc}")
+
+    def _act_create_subject(self, client: Any, subject_id: str) -> None:
+        self._selected_subject = subject_id.strip()
+        self._submit(client, "create_subject", subject_id=subject_id)
+
+    def _act_select_subject(self, client: Any, subject_id: str) -> None:
+        self._selected_subject = None if subject_id == NO_CHOICE else subject_id
+
+    def _act_plan_session(self, client: Any, subject_id: str, **args: Any) -> None:
+        if subject_id == NO_CHOICE:
+            raise ManagerError("create or pick a subject first")
+        self._submit(client, "plan_session", subject_id=subject_id, **args)
+
+    def _act_open_session(self, client: Any, subject_id: str, session_id: str) -> None:
+        if subject_id == NO_CHOICE or session_id == NO_CHOICE:
+            raise ManagerError("pick a subject and one of its sessions first")
+        self._submit(client, "open_session", subject_id=subject_id, session_id=session_id)
+
+    def _act_start_practice(self, client: Any, strategy: str, protocol: str) -> None:
+        if protocol == NO_CHOICE:
+            raise ManagerError("pick a protocol (Session: Protocol) first")
+        self._submit(client, "start_practice", strategy=strategy, protocol=protocol)
+
+    def _force_labels(self) -> list[str]:
+        return [f"virtual subject {s.name}" for s in self.subjects.subjects] + [
+            MOUSE_LABEL,
+            NOBODY_LABEL,
+        ]
+
+    def _act_force_source(self, client: Any, label: str) -> None:
+        if label == MOUSE_LABEL:
+            choice = ForceSourceChoice("mouse")
+        elif label == NOBODY_LABEL:
+            choice = ForceSourceChoice("none")
+        elif label.startswith("virtual subject "):
+            choice = ForceSourceChoice("subject", label.removeprefix("virtual subject "))
+        else:
+            raise ManagerError(f"unknown force source {label!r}")
+        self._submit(client, "set_force_source", kind=choice.kind, subject=choice.subject)
+
+    def _act_tare(self, client: Any) -> None:
+        assert self.client is not None
+        reply = self.client.call("tare")
+        self._notify(client, reply.message, error=False)
+
+    # ---------------------------------------------------------------- PNF
+
+    def _pnf_build(self, s: PnfSettings) -> Any:
+        from protocols.pnf import PnfError, pnf_path_from_file
+
+        if not s.content:
+            raise PnfError("upload a wrist CSV first")
+        try:
+            timing = self.protocols.get(s.timing_from).config
+            workspace = timing.workspace
+        except ConfigError:
+            workspace = None
+        return pnf_path_from_file(
+            s.content,
+            s.transform or None,
+            units=s.units,  # type: ignore[arg-type]
+            window=s.window,
+            order=s.order,
+            points=s.points,
+            workspace=workspace,
+            name=s.file_name or "upload.csv",
+        )
+
+    def _act_pnf_preview(self, client: Any, settings: PnfSettings) -> None:
+        from protocols.pnf import PnfError
+
+        d = self.dashboard
+        with self._pnf_lock:
+            try:
+                result = self._pnf_build(settings)
+            except PnfError as exc:
+                d.pnf.show_error(str(exc))
+                d.scene.show_pnf_preview(None, None)
+                return
+            d.scene.show_pnf_preview(result.raw, result.smoothed)
+            d.pnf.show_result(result.report.summary())
+
+    def _act_pnf_use(self, client: Any, settings: PnfSettings) -> None:
+        from protocols.pnf import PnfError, path_file_text
+
+        d = self.dashboard
+        with self._pnf_lock:
+            try:
+                result = self._pnf_build(settings)
+                base = self.protocols.get(settings.timing_from).config
+                entry = self.protocols.add_points_protocol(
+                    settings.name,
+                    base,
+                    result.path,
+                    path_file_text(result, tool="phri console"),
+                    description=f"PNF path from {settings.file_name}; timing of {base.name}",
+                )
+            except (PnfError, ConfigError) as exc:
+                d.pnf.show_error(str(exc))
+                return
+            d.scene.show_pnf_preview(result.raw, result.smoothed)
+        self._refresh_lists()
+        assert self.manager is not None
+        try:
+            msg = self.manager.do("send_protocol", name=entry.config.name, timeout=15.0)
+        except (ManagerError, TimeoutError) as exc:
+            d.pnf.show_error(f"saved as protocol {entry.config.name}, but not sent: {exc}")
+            return
+        d.pnf.show_result(f"{msg}\n{result.report.summary()}", sent=True)
+        d.study.protocol.value = entry.config.name
+
+    # ---------------------------------------------------------------- review and export
+
+    def _act_review_list(self, client: Any) -> None:
+        self._refresh_reviewable()
+
+    def _refresh_reviewable(self) -> None:
+        labels: dict[str, int] = {}
+        for t in self.ledger.trials():
+            if t.mcap_path and t.status in ("complete", "aborted", "interrupted"):
+                label = (
+                    f"{t.subject_id} {t.session_id} run-{t.run:02d} {t.strategy.upper()} "
+                    f"{t.protocol} ({t.status})"
+                )
+                labels[label] = t.trial_id
+        self._review_labels = labels
+        self.dashboard.review.set_trials(list(labels)[::-1])
+
+    def _act_review_open(self, client: Any, label: str) -> None:
+        from data.recording import TrialFileError
+
+        tid = self._review_labels.get(label)
+        if tid is None:
+            self.dashboard.review.error("pick a recorded trial (Refresh list) first")
+            return
+        rec = self.ledger.trial(tid)
+        try:
+            review = TrialReview.open(self.ledger.mcap_file(rec), label)
+        except (TrialFileError, OSError, KeyError) as exc:
+            self.dashboard.review.error(str(exc))
+            return
+        self._review = review
+        self._review_t = 0.0
+        self._review_play = False
+        self.dashboard.review.opened(label, review.duration, review.summary())
+        self._show_review()
+
+    def _act_review_seek(self, client: Any, t: float) -> None:
+        self._review_t = float(t)
+        self._show_review()
+
+    def _act_review_play(self, client: Any, on: bool) -> None:
+        self._review_play = bool(on) and self._review is not None
+
+    def _act_review_close(self, client: Any) -> None:
+        self._review = None
+        self._review_play = False
+        self.dashboard.review.closed()
+        self._shown_path = None
+
+    def _show_review(self) -> None:
+        r = self._review
+        if r is None:
+            return
+        d = self.dashboard
+        d.scene.show_pose(r.pose(self._review_t))
+        if r.path is not None and self._shown_path != f"review:{r.label}":
+            self._shown_path = f"review:{r.label}"
+            d.scene.show_path(r.path, closed=len(r.path) > 2)
+        d.plots.update(r.window(self._review_t))
+
+    def _act_export(self, client: Any, subject_id: str) -> None:
+        from data.export import ExportError, export_subject
+
+        if subject_id in ("(none)", NO_CHOICE):
+            self.dashboard.export.say("pick a subject first", error=True)
+            return
+        try:
+            result = export_subject(self.data_dir, subject_id, progress=log.info)
+        except (ExportError, OSError) as exc:
+            self.dashboard.export.say(str(exc), error=True)
+            return
+        content = Path(result.path).read_bytes()
+        skipped = getattr(result, "skipped", None)
+        note = f"; skipped: {len(skipped)}" if skipped else ""
+        self.dashboard.export.say(f"{Path(result.path).name}: {len(content)} bytes{note}")
+        if client is not None:
+            client.send_file_download(Path(result.path).name, content, save_immediately=True)
+
+    # ---------------------------------------------------------------- UI refresh
+
+    def _refresh_lists(self) -> None:
+        self.protocols.reload()
+        names = self.protocols.names()
+        self.dashboard.pnf.set_protocols(names, preferred=_preferred_timing(names))
+        self.dashboard.export.set_subjects(self.ledger.subjects())
+
+    def _ui_loop(self) -> None:
+        next_plot = next_scene = next_status = next_study = 0.0
+        plot_dt, scene_dt = 1.0 / self.opt.plot_hz, 1.0 / self.opt.scene_hz
+        seen_plot = seen_scene = -1
+        while not self._quit.is_set():
+            now = time.monotonic()
+            try:
+                reviewing = self._review is not None
+                if now >= next_plot:
+                    next_plot = now + plot_dt
+                    if reviewing and self._review_play:
+                        self._review_t = min(self._review.duration, self._review_t + plot_dt)  # type: ignore[union-attr]
+                        if self._review_t >= self._review.duration:  # type: ignore[union-attr]
+                            self._review_play = False
+                        self.dashboard.review.at(self._review_t)
+                        self._show_review()
+                    elif not reviewing and self.live.version != seen_plot:
+                        seen_plot = self.live.version
+                        self.dashboard.plots.update(self.live.window())
+                if now >= next_scene:
+                    next_scene = now + scene_dt
+                    frame = self.live.latest
+                    if not reviewing and frame is not None and self.live.version != seen_scene:
+                        seen_scene = self.live.version
+                        self.dashboard.scene.show_pose(frame_pose(frame))
+                        if self._mouse_on is False:
+                            self.dashboard.scene.move_handle(frame.ee.p)
+                if now >= next_status:
+                    next_status = now + 0.5
+                    self._refresh_status()
+                if now >= next_study:
+                    next_study = now + 0.2
+                    self._refresh_study()
+            except Exception:
+                log.exception("UI refresh failed")
+            self._quit.wait(0.01)
+
+    def _refresh_status(self) -> None:
+        c = self.client
+        assert c is not None
+        st = c.status if c.present else None
+        rec = ""
+        snap = self.manager.snapshot() if self.manager else None
+        if snap is not None and snap.state in ("running", "paused", "stopping") and snap.current:
+            rec = snap.current.mcap_path or ""
+        if st is None:
+            info = StatusInfo(
+                connected=c.present,
+                frames=c.stats.frames,
+                dropped=c.stats.dropped,
+                invalid=c.stats.invalid,
+                recording=rec,
+            )
+        else:
+            lp = st.loop
+            info = StatusInfo(
+                connected=True,
+                rate_hz=lp.rate_hz,
+                overruns=lp.overruns,
+                missed=lp.missed,
+                jitter_p99_ms=lp.jitter_p99 * 1e3,
+                duration_p99_ms=lp.duration_p99 * 1e3,
+                trial_state=st.trial_state,
+                holding=st.holding,
+                hold_reason=st.hold_reason,
+                passive=st.passive,
+                force_source=st.force_source,
+                strategy=st.strategy,
+                protocol=st.protocol,
+                plant=st.plant,
+                frames=c.stats.frames,
+                dropped=c.stats.dropped,
+                invalid=c.stats.invalid,
+                recording=rec,
+            )
+        self.dashboard.status.show(info)
+
+    def _refresh_study(self) -> None:
+        m = self.manager
+        assert m is not None
+        snap = m.snapshot()
+        subjects = tuple(self.ledger.subjects())
+        subject = snap.subject or self._selected_subject
+        if subject not in subjects:
+            subject = subjects[-1] if subjects else None
+        sessions = tuple(self.ledger.sessions(subject)) if subject else ()
+        labels = self._force_labels()
+        fs = snap.force_source
+        fs_label = (
+            MOUSE_LABEL
+            if fs.kind == "mouse"
+            else NOBODY_LABEL
+            if fs.kind == "none"
+            else f"virtual subject {fs.subject}"
+        )
+        view = StudyView(
+            state=snap.state,
+            message=snap.message,
+            error=snap.error,
+            subjects=subjects,
+            sessions=sessions,
+            protocols=tuple(self.protocols.names()),
+            force_sources=tuple(labels),
+            force_source=fs_label,
+            subject=subject,
+            session=snap.session
+            if snap.subject == subject
+            else (sessions[-1] if sessions else None),
+            plan=snap.plan,
+            current=snap.current,
+            questionnaire=snap.questionnaire,
+            trial_line=_trial_line(snap),
+            suggested_subject=_suggest_subject(subjects),
+            default_protocol="straight_line",
+        )
+        self.dashboard.study.show(view)
+        self.dashboard.export.set_subjects(subjects)
+        self._update_subject_view(snap)
+        self._update_mouse(snap)
+        self._update_path(snap)
+
+    def _update_subject_view(self, snap: ManagerSnapshot) -> None:
+        prompt = subject_prompt(snap)
+        self.subject_view.show(prompt)
+        key = (prompt.phase, prompt.cycle)
+        if snap.state in ("running", "paused") and key != self._last_prompt:
+            self._last_prompt = key
+            assert self.manager is not None
+            self.manager.note_prompt(prompt.phase, PROMPTS.get(prompt.phase, PROMPTS["idle"])[0])
+        tlx = self.subject_view.tlx
+        if snap.questionnaire and snap.questionnaire_trial != self._tlx_open_for:
+            self._tlx_open_for = snap.questionnaire_trial
+            self.subject_view.open_questionnaire(snap.questionnaire)
+        elif not snap.questionnaire and tlx.is_open:
+            # keep the thank-you until the next trial; close at once when skipped
+            if snap.state in ("starting", "running") or not tlx.submitted:
+                self.subject_view.close_questionnaire()
+                self._tlx_open_for = None
+
+    def _update_mouse(self, snap: ManagerSnapshot) -> None:
+        want = snap.force_source.kind == "mouse"
+        if want == self._mouse_on:
+            return
+        self._mouse_on = want
+        frame = self.live.latest
+        if want:
+            at = frame.ee.p if frame is not None else (0.45, 0.0, 0.25)
+            assert self.client is not None
+            self.dashboard.scene.enable_handle(at, self.client.put_mouse)
+        else:
+            self.dashboard.scene.enable_handle(None, None)
+            if self.client is not None:
+                self.client.put_mouse(None)
+
+    def _update_path(self, snap: ManagerSnapshot) -> None:
+        if self._review is not None:
+            return
+        name = snap.current.protocol if snap.current is not None else None
+        if name is None:
+            chosen = self.dashboard.study.protocol.value
+            name = chosen if chosen != NO_CHOICE else None
+        if name == self._shown_path:
+            return
+        self._shown_path = name
+        if name is None:
+            self.dashboard.scene.show_path(None, False)
+            return
+        try:
+            cfg = self.protocols.get(name).config
+        except ConfigError:
+            return
+        if isinstance(cfg.path, LinePath):
+            self.dashboard.scene.show_path(np.array([cfg.path.start, cfg.path.end]), False)
+        else:
+            self.dashboard.scene.show_path(np.array(cfg.path.points), True)
+
+
+def _preferred_timing(names: list[str]) -> str | None:
+    for n in names:
+        if n.startswith("pnf") and not n.startswith("pnf_upload"):
+            return n
+    return names[0] if names else None
+
+
+def _suggest_subject(subjects: tuple[str, ...]) -> str:
+    used = set(subjects)
+    for i in range(1, 1000):
+        cand = f"sub-{i:02d}"
+        if cand not in used:
+            return cand
+    return "sub-01"
+
+
+def _trial_line(snap: ManagerSnapshot) -> str:
+    p = snap.progress
+    if snap.state not in ("running", "paused", "stopping") or p.n_cycles == 0:
+        return ""
+    if p.cycle < 0:
+        return f"settling - t {p.t:.1f} s of {p.duration:.1f} s"
+    left = "" if p.cycle_left is None else f" - {p.cycle_left:.0f} s left in this cycle"
+    return f"cycle {p.cycle + 1} of {p.n_cycles}: {p.phase}{left} (t {p.t:.1f}/{p.duration:.0f} s)"
+
+
+def subject_prompt(snap: ManagerSnapshot) -> SubjectPrompt:
+    """What the subject page shows for a manager snapshot."""
+    p = snap.progress
+    frac = p.t / p.duration if p.duration else 0.0
+    block = ""
+    state = snap.state
+    if state in ("no_session",):
+        phase = "idle"
+    elif state == "complete":
+        phase = "complete"
+    elif state in ("ready", "starting"):
+        phase = "ready"
+    elif state == "running":
+        phase = p.phase if p.phase in PROMPTS else "assist"
+        if phase == "idle":
+            phase = "ready"
+    elif state == "paused":
+        phase = "paused"
+    elif state == "stopping":
+        phase = "stopped"
+    else:  # between
+        if snap.questionnaire:
+            phase = "questionnaire"
+        elif snap.last is not None and snap.last.status != "complete":
+            phase = "stopped"
+        else:
+            phase = "done"
+        frac = 1.0 if phase == "done" else frac
+    if state in ("running", "paused"):
+        return SubjectPrompt(
+            phase=phase,
+            cycle=p.cycle,
+            n_cycles=p.n_cycles,
+            cycle_left=p.cycle_left,
+            progress=frac,
+            block=block,
+        )
+    return SubjectPrompt(phase=phase, progress=frac if state == "between" else 0.0)

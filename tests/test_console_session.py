@@ -1,0 +1,252 @@
+"""The console as a new user meets it, in headless Chromium, against real processes:
+create a subject, plan a session, run a straight-line trial with the virtual subject to its
+end while the charts move, answer the TLX on the subject page, review the trial, export it,
+load the sample PNF recording and run a PNF trial; bad PNF files get in-page errors."""
+
+from __future__ import annotations
+
+import io
+import re
+import time
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from data.ledger import Ledger
+from data.recording import read_trial
+from data.tlx import PAIRS, SUBSCALES, TITLES
+from tests.console_support import (
+    Stack,
+    browser,
+    button,
+    fill_text,
+    need_browser,
+    nudge_slider,
+    open_page,
+    screenshot,
+    select_option,
+    wait_for_text,
+    wait_until,
+)
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+SAMPLE_CSV = Path(__file__).resolve().parents[1] / "protocols" / "paths" / "pnf_d2_wrist.csv"
+SAMPLE_PRESET = "sample D2 camera (protocols/paths)"
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    need_browser()
+    s = Stack(tmp_path_factory.mktemp("console"), period=3.0, settle=0.5)
+    yield s
+    rc = s.close()
+    assert rc[0] == 0, (s.root / "console.log").read_text()[-3000:]
+
+
+@pytest.fixture(scope="module")
+def ctx(stack):
+    with browser() as c:
+        yield c
+
+
+@pytest.fixture(scope="module")
+def dash(stack, ctx):
+    return open_page(ctx, stack.dashboard_url, "Create subject")
+
+
+def chart_png(page, title: str) -> bytes:
+    """Pixels of the uPlot chart titled `title`."""
+    chart = page.locator(".uplot", has=page.get_by_text(title, exact=True)).first
+    return chart.screenshot()
+
+
+def answer_tlx(page) -> None:
+    """Rate every scale and answer the 15 comparisons on the subject page, then submit."""
+    wait_for_text(page, "Continue to the comparisons", 30)
+    for i, key in enumerate(SUBSCALES):
+        nudge_slider(page, TITLES[key], (i % 3) + 1)
+    button(page, "Continue to the comparisons").click()
+    titles = re.compile("^(" + "|".join(re.escape(TITLES[k]) for k in SUBSCALES) + ")$")
+    for k in range(len(PAIRS)):
+        wait_for_text(page, f"Comparison {k + 1} of {len(PAIRS)}")
+        page.get_by_role("button", name=titles).nth(k % 2).click()
+    button(page, "Submit questionnaire").click()
+    wait_for_text(page, "Your answers are saved.")
+
+
+def test_full_session_with_tlx(stack, ctx, dash) -> None:
+    page = dash
+    screenshot(page, "dashboard_start")
+    # A name is refused in the page; a pseudonym is created.
+    fill_text(page, "New subject ID", "Anna Smith")
+    button(page, "Create subject").click()
+    wait_for_text(page, "is not of the form sub-<label>")
+    fill_text(page, "New subject ID", "sub-01")
+    button(page, "Create subject").click()
+    wait_for_text(page, "subject sub-01 created")
+
+    select_option(page, "Protocol", "short_line")
+    button(page, "Plan session").click()
+    wait_for_text(page, "sub-01 ses-01 planned on short_line")
+    # Subject #1 gets row 0 of the balanced Latin square of 4: FLA, FHA, MPVA, FVA.
+    wait_for_text(page, "FLA -> FHA -> MPVA -> FVA")
+
+    subject = open_page(ctx, stack.subject_url, "Get ready")
+    before = chart_png(page, "Tracking error [m]")
+    button(page, "Start trial").click()
+    wait_for_text(page, "state: running", 60)
+    wait_for_text(page, re.compile(r"settling - t|cycle 1 of 1: assist"), 10)
+    wait_for_text(subject, re.compile("Move with the robot|Hold the handle"), 20)
+    screenshot(page, "dashboard_running")
+    screenshot(subject, "subject_running")
+    time.sleep(0.5)
+    during = chart_png(page, "Tracking error [m]")
+    time.sleep(0.5)
+    later = chart_png(page, "Tracking error [m]")
+    assert before != during != later  # the charts move while the trial runs
+
+    # The trial ends; the strategy block ends: the subject page asks the TLX.
+    wait_for_text(page, "waiting for the subject's questionnaire", 40)
+    wait_for_text(subject, "Block 1 of 4 finished")
+    screenshot(subject, "subject_tlx")
+    assert button(page, "Start trial").is_disabled()
+    answer_tlx(subject)
+    wait_for_text(page, "TLX stored", 20)
+    screenshot(subject, "subject_tlx_done")
+
+    with Ledger(stack.data) as ledger:
+        trials = ledger.trials("sub-01", "ses-01")
+        done = [t for t in trials if t.status == "complete"]
+        assert len(done) == 1 and done[0].strategy == "fla"
+        q = ledger.questionnaires("sub-01")
+        assert len(q) == 1 and q[0]["trial_id"] == done[0].trial_id
+        assert set(q[0]["answers"]["touched"]) == set(SUBSCALES)
+        path = ledger.mcap_file(done[0])
+    td = read_trial(path)
+    assert len(td.timeseries) >= 300  # 3.5 s at 100 Hz
+    assert "console_questionnaire" in set(td.events["trial_type"])
+    assert "console_prompt" in set(td.events["trial_type"])
+
+    # Next trial is offered: FHA.
+    button(page, "Next trial").click()
+    wait_for_text(page, re.compile(r"next: trial 2, FHA"))
+
+
+def test_review_and_export(stack, dash) -> None:
+    page = dash
+    page.get_by_role("tab", name="Review").click()
+    button(page, "Refresh list").click()
+    select_option(page, "Recorded trial", re.compile(r"sub-01 ses-01 run-01 FLA short_line"))
+    button(page, "Open trial").click()
+    wait_for_text(page, "Reviewing")
+    first = chart_png(page, "Interaction force [N]")
+    from tests.console_support import slider_thumb
+
+    thumb = slider_thumb(page, "Time [s]")
+    thumb.focus()
+    for _ in range(200):
+        thumb.press("ArrowRight")
+    time.sleep(1.0)
+    assert float(thumb.get_attribute("aria-valuenow")) == pytest.approx(2.0, abs=0.05)
+    second = chart_png(page, "Interaction force [N]")
+    assert first != second  # the charts follow the slider
+    screenshot(page, "dashboard_review")
+    button(page, "Back to live view").click()
+
+    page.get_by_role("tab", name="Export").click()
+    select_option(page, "Export subject", "sub-01")
+    with page.expect_download(timeout=60000) as dl:
+        button(page, "Download export (zip)").click()
+    data = Path(dl.value.path()).read_bytes()
+    names = zipfile.ZipFile(io.BytesIO(data)).namelist()
+    assert any(n.startswith("sourcedata/") and n.endswith(".mcap") for n in names), names
+    assert any(n.endswith("phenotype/nasatlx.tsv") for n in names), names
+    page.get_by_role("tab", name="Study").click()
+
+
+BAD_CSVS = {
+    "text.csv": (
+        "t,x,y,z\n" + "".join(f"{i},0.1,0.2,1.8\n" for i in range(30)) + "31,abc,0.2,1.8\n",
+        "line 32",
+    ),
+    "nan.csv": ("x,y,z\n" + "".join("0.1,0.2,1.8\n" for _ in range(25)) + "nan,0.2,1.8\n", "NaN"),
+    "few.csv": ("x,y,z\n" + "".join(f"0.1,0.2,{1.8 + i * 0.01}\n" for i in range(5)), "5"),
+    "cols.csv": ("a,b\n" + "".join("1,2\n" for _ in range(30)), "column"),
+}
+
+
+def _mm_text() -> str:
+    out = []
+    for line in SAMPLE_CSV.read_text().splitlines():
+        if line.startswith("#") or line.startswith("t,"):
+            out.append(line)
+            continue
+        t, *xyz = line.split(",")
+        out.append(",".join([t, *(f"{float(v) * 1000:.2f}" for v in xyz)]))
+    return "\n".join(out) + "\n"
+
+
+def upload(page, tmp: Path, name: str, text: str) -> None:
+    f = tmp / name
+    f.write_text(text)
+    page.locator('input[type="file"]').first.set_input_files(str(f))
+    wait_for_text(page, f"File: {name}")
+
+
+def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
+    page = dash
+    page.get_by_role("tab", name="PNF path").click()
+    wait_for_text(page, "Upload wrist CSV")
+    protocols_before = sorted(p.name for p in (stack.data / "protocols").glob("*.yaml"))
+    status_before = stack.status()
+
+    cases = [
+        ("text.csv", BAD_CSVS["text.csv"][0], re.compile(r"line 32.*abc|abc.*line 32", re.S)),
+        ("nan.csv", BAD_CSVS["nan.csv"][0], re.compile("NaN|not finite", re.I)),
+        ("few.csv", BAD_CSVS["few.csv"][0], re.compile(r"only 5|at least 20|fewer", re.I)),
+        ("cols.csv", BAD_CSVS["cols.csv"][0], re.compile("column", re.I)),
+        ("millimetres.csv", _mm_text(), re.compile("mm|millimet", re.I)),
+        # The sample in the camera frame without its transform lies far outside the workspace.
+        ("outside.csv", SAMPLE_CSV.read_text(), re.compile("workspace", re.I)),
+    ]
+    for name, text, expected in cases:
+        upload(page, tmp_path, name, text)
+        err = page.get_by_test_id("pnf-error")
+        err.wait_for(timeout=15000)
+        assert expected.search(err.inner_text()), (name, err.inner_text())
+        assert button(page, "Validate and send to controller").is_disabled()
+        if name == "millimetres.csv":
+            screenshot(page, "pnf_error_units")
+    # Nothing was saved or sent.
+    assert sorted(p.name for p in (stack.data / "protocols").glob("*.yaml")) == protocols_before
+    assert stack.status().protocol == status_before.protocol
+
+    # The sample with its camera transform: valid; tune the smoothing; send it.
+    upload(page, tmp_path, "pnf_d2_wrist.csv", SAMPLE_CSV.read_text())
+    select_option(page, "Transform", SAMPLE_PRESET)
+    page.get_by_test_id("pnf-result").wait_for(timeout=15000)
+    from tests.console_support import nudge_slider as nudge
+
+    nudge(page, "SG window", 5)  # 31 -> 41
+    wait_for_text(page, "savgol window 41 order 3")
+    select_option(page, "Timing from", "short_pnf")
+    screenshot(page, "pnf_preview")
+    button(page, "Validate and send to controller").click()
+    wait_for_text(page, "Sent to the controller.", 30)
+    wait_until(lambda: stack.status().protocol == "pnf_pnf_d2_wrist", 10)
+
+    # A PNF practice trial on that path runs to its end.
+    page.get_by_role("tab", name="Study").click()
+    select_option(page, "Protocol", "pnf_pnf_d2_wrist")
+    button(page, "Run practice trial").click()
+    wait_for_text(page, "state: running", 60)
+    screenshot(page, "dashboard_pnf_running")
+    wait_for_text(page, re.compile("trial complete: FLA"), 40)
+    with Ledger(stack.data) as ledger:
+        pnf = [t for t in ledger.trials("sub-01") if t.protocol == "pnf_pnf_d2_wrist"]
+        assert len(pnf) == 1 and pnf[0].status == "complete" and pnf[0].order_index is None
+        td = read_trial(ledger.mcap_file(pnf[0]))
+    assert any(name.startswith("path/") for name in td.attachments)
+    assert len(td.timeseries) >= 600  # 6.5 s at 100 Hz

@@ -1,0 +1,65 @@
+"""The experimenter dashboard: its layout on one viser server.
+
+Left: status and the live charts. Middle: the 3D scene. Right: study management, PNF path
+loading, trial review and export, as tabs. Every control calls one ``on_action(name, args,
+client)`` function (the console's dispatcher); nothing here decides anything about a trial.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import viser
+
+from .plots import TrialPlots
+from .pnf_panel import PnfPanel
+from .review_panel import ExportPanel, ReviewPanel
+from .scene import ArmScene
+from .status_panel import Action, StatusPanel
+from .study_panel import StudyPanel
+
+
+class Dashboard:
+    """All panels of the experimenter page."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        on_action: Action,
+        *,
+        pnf_presets: dict[str, str],
+        protocols: Sequence[str] = (),
+        title: str = "pHRI console",
+    ) -> None:
+        self.server = server
+        gui = server.gui
+        gui.configure_theme(
+            show_share_button=False, show_logo=False, control_width="large", dark_mode=False
+        )
+        gui.set_panel_label(title)
+        server.initial_camera.position = (1.6, -1.3, 1.1)
+        server.initial_camera.look_at = (0.3, 0.0, 0.35)
+
+        self.scene = ArmScene(server)
+
+        live = gui.add_panel()
+        with live.add_tab("Live", viser.Icon.ACTIVITY):
+            self.status = StatusPanel(gui, on_action)
+            self.plots = TrialPlots(gui)
+        live.dock_left()
+        live.set_width(420)
+        self.live_panel = live
+
+        main = gui.main_panel
+        main.dock_right()
+        main.set_width(440)
+        tabs = gui.add_tab_group()
+        with tabs.add_tab("Study", viser.Icon.USERS):
+            self.study = StudyPanel(gui, on_action)
+        with tabs.add_tab("PNF path", viser.Icon.ROUTE):
+            self.pnf = PnfPanel(gui, on_action, pnf_presets, protocols)
+        with tabs.add_tab("Review", viser.Icon.PLAYER_TRACK_NEXT):
+            self.review = ReviewPanel(gui, on_action)
+        with tabs.add_tab("Export", viser.Icon.DOWNLOAD):
+            self.export = ExportPanel(gui, on_action)
+        self.tabs = tabs
