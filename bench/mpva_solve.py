@@ -82,17 +82,37 @@ def interpret(
     return Interpretation(cos, abs(cos), f_norm, "assist" if cos > 0 else "resist", True)
 
 
+class Timed:
+    """Wraps a bound method and records its wall time per call [s]."""
+
+    def __init__(self, fn):  # noqa: ANN001 - any callable
+        self.fn = fn
+        self.times: list[float] = []
+
+    def __call__(self, *args, **kwargs):  # noqa: ANN002, ANN003
+        t0 = time.perf_counter()
+        try:
+            return self.fn(*args, **kwargs)
+        finally:
+            self.times.append(time.perf_counter() - t0)
+
+
 def simulate(strategy: Strategy, subject: Subject, seconds: float, seed: int = 1) -> dict:
-    """Closed loop strategy + admittance + subject; per-tick records."""
+    """Closed loop strategy + admittance + subject; per-tick records (MPVA: with the time spent
+    linearizing/condensing in numpy, in the solve call, and inside Clarabel)."""
     rng = np.random.default_rng(seed)
     n = int(round(seconds / DT))
     delta = np.zeros(3)
     w = np.zeros(3)
     mode = "assist"
     rec = {k: np.zeros((n, 3)) for k in ("delta", "w", "f", "K", "D")}
-    rec["wall"] = np.zeros(n)
-    rec["solver"] = np.full(n, np.nan)
-    rec["iters"] = np.zeros(n)
+    for k in ("wall", "cpu", "linearize", "solve_call", "clarabel", "iters"):
+        rec[k] = np.full(n, np.nan)
+    is_mpva = isinstance(strategy, MPVAStrategy)
+    if is_mpva:
+        load = Timed(strategy._load)
+        run = Timed(strategy._run_solver)
+        strategy._load, strategy._run_solver = load, run
     bias = np.array([0.2, -0.1, 0.2])  # residual F/T bias after tare [N]
     gains = None
     for i in range(n):
@@ -109,15 +129,20 @@ def simulate(strategy: Strategy, subject: Subject, seconds: float, seed: int = 1
         obs = Observation(t, DT, delta.copy(), w.copy(), f, v_r, interp, MASS)
         if gains is None:
             gains = strategy.reset(obs)
+        solves = strategy.solves if is_mpva else 0
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         gains = strategy.update(obs)
         rec["wall"][i] = time.perf_counter() - t0
-        if isinstance(strategy, MPVAStrategy) and strategy.last_plan is not None:
+        rec["cpu"][i] = time.thread_time() - c0
+        if is_mpva and strategy.solves > solves and strategy.last_plan is not None:
+            rec["linearize"][i] = load.times[-1]
+            rec["solve_call"][i] = run.times[-1]
             if strategy.compiled is not None:
-                rec["solver"][i] = strategy.compiled.last_solve_time
+                rec["clarabel"][i] = strategy.compiled.last_solve_time
                 rec["iters"][i] = strategy.compiled.last_iterations
-            elif strategy.problem.solver_stats is not None:
-                rec["solver"][i] = strategy.problem.solver_stats.solve_time
+            else:
+                rec["clarabel"][i] = strategy.problem.solver_stats.solve_time
                 rec["iters"][i] = strategy.problem.solver_stats.num_iters or 0
         for k, v in (("delta", delta), ("w", w), ("f", f)):
             rec[k][i] = v
@@ -147,18 +172,37 @@ def metrics(rec: dict) -> dict[str, float]:
     }
 
 
+def pct(x: np.ndarray) -> str:
+    """p50 / p99 / max of times in seconds, printed in ms."""
+    x = x[np.isfinite(x)] * 1e3
+    return f"p50 {np.percentile(x, 50):6.3f}  p99 {np.percentile(x, 99):6.3f}  max {x.max():6.3f}"
+
+
 def timing_line(name: str, rec: dict) -> str:
-    """p50/p99/max of the update, Clarabel's share."""
-    wall = rec["wall"][5:] * 1e3  # skip the first ticks (first-call effects)
-    solver = rec["solver"][5:] * 1e3
-    ok = np.isfinite(solver)
-    share = np.nansum(solver) / np.sum(wall[ok]) if ok.any() else float("nan")
-    iters = rec["iters"][5:][ok]
+    """Update time, and the share of the solver in it."""
+    sl = slice(5, None)  # skip the first ticks (first-call effects)
+    wall, clar = rec["wall"][sl], rec["clarabel"][sl]
+    ok = np.isfinite(clar)
+    share = np.sum(clar[ok]) / np.sum(wall[ok])
     return (
-        f"{name:<34} update p50 {np.percentile(wall, 50):6.3f}  p99 {np.percentile(wall, 99):6.3f}"
-        f"  max {wall.max():6.3f} ms | Clarabel p50 {np.nanpercentile(solver, 50):6.3f}"
-        f"  p99 {np.nanpercentile(solver, 99):6.3f} ms, share {share:5.1%}, iters "
-        f"{np.mean(iters):4.1f}"
+        f"{name:<36} update {pct(wall)} ms (CPU p99 {np.percentile(rec['cpu'][sl], 99) * 1e3:6.3f})"
+        f" | solver p50 {np.nanpercentile(clar, 50) * 1e3:6.3f} ms, {share:5.1%} of the update,"
+        f" {np.nanmean(rec['iters'][sl]):4.1f} iterations"
+    )
+
+
+def breakdown(rec: dict) -> str:
+    """Mean time per solving tick: numpy linearization, solve call (solver + glue), the rest."""
+    sl = slice(5, None)
+    ok = np.isfinite(rec["clarabel"][sl])
+    wall = np.mean(rec["wall"][sl][ok]) * 1e3
+    lin = np.mean(rec["linearize"][sl][ok]) * 1e3
+    call = np.mean(rec["solve_call"][sl][ok]) * 1e3
+    clar = np.mean(rec["clarabel"][sl][ok]) * 1e3
+    return (
+        f"    mean per tick {wall:.3f} ms = linearize+condense (numpy) {lin:.3f}"
+        f" + solve call {call:.3f} (of which solver {clar:.3f}, glue {call - clar:.3f})"
+        f" + checks/plan bookkeeping {wall - lin - call:.3f}"
     )
 
 
@@ -168,6 +212,7 @@ def run(
     seconds: float,
     backend: str = "direct",
     settings: dict | None = None,
+    gc_off: bool = False,
 ) -> tuple[dict, MPVAStrategy]:
     """One closed-loop MPVA run with the given solver settings."""
     saved = dict(mpva_module.SOLVER_SETTINGS)
@@ -180,7 +225,8 @@ def run(
         mpva_module.SOLVER_SETTINGS.clear()
         mpva_module.SOLVER_SETTINGS.update(saved)
     gc.collect()
-    gc.disable()  # as a real-time loop would run; collections are reported separately below
+    if gc_off:
+        gc.disable()
     try:
         rec = simulate(strategy, subject, seconds)
     finally:
@@ -190,74 +236,98 @@ def run(
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--seconds", type=float, default=24.0, help="simulated time [s] (3 cycles)")
+    ap.add_argument("--seconds", type=float, default=30.0, help="simulated time [s]")
     ap.add_argument("--horizon", type=int, default=20)
     ap.add_argument("--block-size", type=int, default=5)
     ap.add_argument("--solve-every", type=int, default=1)
+    ap.add_argument("--no-gc", action="store_true", help="disable Python's GC during the runs")
     ap.add_argument("--sweep", action="store_true", help="compare settings and problem sizes")
     args = ap.parse_args()
     subject = Subject()
+    subject.cycles = ("assist", "assist", "resist") * max(1, round(args.seconds / 24.0))
     params = MPVAParams(
         horizon=args.horizon,
         block_size=args.block_size,
         solve_every=args.solve_every,
         max_solve_time=1.0,  # measure, do not fall back
     )
+    gc_off = args.no_gc
     print(
         f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"python {platform.python_version()}, load {os.getloadavg()[0]:.2f}"
+        f"python {platform.python_version()}, load average {os.getloadavg()[0]:.2f}"
     )
     print(
-        f"sequence: {args.seconds:.0f} s at 100 Hz, N={params.horizon}, "
-        f"block_size={params.block_size}, solve_every={params.solve_every}, 3 axes\n"
+        f"sequence: {args.seconds:.0f} s at 100 Hz ({int(args.seconds * 100)} ticks), closed "
+        f"loop, subject assist/assist/resist; N={params.horizon}, block_size={params.block_size},"
+        f" solve_every={params.solve_every}, 3 axes, GC {'off' if gc_off else 'on'}\n"
     )
 
     fva = FuzzyStrategy(FuzzyParams())
     rec_f = simulate(fva, subject, args.seconds)
-    wall = rec_f["wall"][5:] * 1e3
     print(
-        f"{'FVA update':<34} p50 {np.percentile(wall, 50):6.3f}  p99 "
-        f"{np.percentile(wall, 99):6.3f}  max {wall.max():6.3f} ms"
+        f"{'FVA':<36} update {pct(rec_f['wall'][5:])} ms (CPU p99 "
+        f"{np.percentile(rec_f['cpu'][5:], 99) * 1e3:6.3f})"
     )
 
-    rec, strat = run(params, subject, args.seconds, "direct")
+    rec, strat = run(params, subject, args.seconds, "direct", gc_off=gc_off)
     print(timing_line("MPVA compiled (default)", rec))
-    rec_c, _ = run(params, subject, args.seconds, "cvxpy")
-    print(timing_line("MPVA cvxpy problem.solve()", rec_c))
+    print(breakdown(rec))
     print(
-        f"  late {strat.stats.late}, failures {strat.stats.failures}, "
-        f"inaccurate {strat.inaccurate}, guard limited {strat.guarded} ticks"
+        f"    late {strat.stats.late}, failures {strat.stats.failures}, inaccurate "
+        f"{strat.inaccurate}, passivity guard active on {strat.guarded} ticks; "
+        f"{strat.compiled.n_x} variables, {strat.compiled.n_b} constraint rows after cvxpy"
+    )
+    rec_c, _ = run(params, subject, args.seconds, "cvxpy", gc_off=gc_off)
+    print(timing_line("MPVA cvxpy problem.solve()", rec_c))
+    print(breakdown(rec_c))
+    print(
+        "    (solver = problem.solver_stats.solve_time, which also counts the setup of the"
+        " Clarabel solver cvxpy caches)"
     )
 
     if args.sweep:
-        print("\nsettings sweep (compiled path, same subject and sequence):")
+        print("\nClarabel settings (compiled path, same subject):")
         base = dict(mpva_module.SOLVER_SETTINGS)
         variants = {
-            "clarabel defaults (tol 1e-8)": {"presolve_enable": False},
-            "default (tol 1e-6)": base,
-            "tol 1e-5": {**base, "tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-5},
-            "tol 1e-4": {**base, "tol_gap_abs": 1e-4, "tol_gap_rel": 1e-4, "tol_feas": 1e-4},
+            "default": base,
+            "tolerances 1e-8 (Clarabel's)": {
+                **base,
+                "tol_gap_abs": 1e-8,
+                "tol_gap_rel": 1e-8,
+                "tol_feas": 1e-8,
+            },
+            "tolerances 1e-5": {**base, "tol_gap_abs": 1e-5, "tol_gap_rel": 1e-5, "tol_feas": 1e-5},
+            "tolerances 1e-4": {**base, "tol_gap_abs": 1e-4, "tol_gap_rel": 1e-4, "tol_feas": 1e-4},
+            "iterative refinement on": {**base, "iterative_refinement_enable": True},
             "no equilibration": {**base, "equilibrate_enable": False},
-            "no iterative refinement": {**base, "iterative_refinement_enable": False},
             "direct_solve_method faer": {**base, "direct_solve_method": "faer"},
-            "presolve on (no in-place update)": {**base, "presolve_enable": True},
+            "presolve on (rebuilds each tick)": {**base, "presolve_enable": True},
         }
         for name, settings in variants.items():
             try:
-                r, s = run(params, subject, args.seconds, "direct", settings)
+                r, s = run(params, subject, args.seconds, "direct", settings, gc_off)
             except Exception as exc:  # noqa: BLE001 - report and go on
-                print(f"{name:<34} failed: {exc}")
+                print(f"{name:<36} failed: {exc}")
                 continue
             m = metrics(r)
             print(timing_line(name, r) + f" | max P_out {m['max_p_out_W']:.4f} W")
-        print("\nproblem size (compiled path, default settings):")
-        for n, bs in ((20, 20), (20, 10), (20, 5), (20, 4), (20, 2), (20, 1), (40, 5)):
+        print("\nproblem size: horizon N and move blocking (compiled path, default settings):")
+        for n, bs in ((20, 20), (20, 10), (20, 5), (20, 4), (20, 2), (20, 1), (40, 5), (40, 10)):
             p = MPVAParams(horizon=n, block_size=bs, max_solve_time=1.0)
-            r, s = run(p, subject, args.seconds, "direct")
+            r, s = run(p, subject, args.seconds, "direct", gc_off=gc_off)
             m = metrics(r)
             print(
                 timing_line(f"N={n} block {bs} ({s.compiled.n_x} vars)", r)
                 + f" | RMSE {m['rmse_m']:.4f} m"
+            )
+        print("\nsolving less often, the plan played out between solves:")
+        for every in (2, 5):
+            p = MPVAParams(solve_every=every, max_solve_time=1.0)
+            r, s = run(p, subject, args.seconds, "direct", gc_off=gc_off)
+            m = metrics(r)
+            print(
+                f"{f'solve_every={every}':<36} update {pct(r['wall'][5:])} ms | RMSE "
+                f"{m['rmse_m']:.4f} m, max P_out {m['max_p_out_W']:.4f} W"
             )
 
     print("\nclosed-loop sanity (same subject):")

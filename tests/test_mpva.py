@@ -211,6 +211,7 @@ def test_slack_is_zero_without_deviation(mpva: MPVAStrategy) -> None:
     plan = mpva.last_plan
     assert plan is not None
     assert np.all(plan.stiffness[:, 0] > 20.0)  # the stiffness did rise towards the target
+    np.testing.assert_allclose(mpva.last_target, target_stiffness(obs.interpretation, 20, 300))
     assert np.all(plan.slack[:, 0] < 1e-5)
 
 

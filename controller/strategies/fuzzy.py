@@ -51,7 +51,9 @@ a strong opposing force sets it High, and a strong aligned force lowers it to Lo
 ("stiffness reduced to Low or Medium"), also at a high error. The conclusions are
 non-decreasing in E, non-decreasing in F when C is opposing, non-increasing in F when C is
 aligned, and non-increasing in C; tests/test_fuzzy.py checks that the defuzzified output is
-monotone in the same directions.
+monotone in the same directions. (Max–min inference with centroid defuzzification is not
+strictly monotone where clipped output sets overlap: on a dense grid the output ripples back by
+at most ≈ 2 N/m, 0.75 % of the default range; the tests allow 1 %.)
 
 Inference: AND = min, OR (aggregation of rules with the same conclusion) = max, implication
 = min (clipping of the output set), aggregation of the clipped sets = max, centroid

@@ -107,6 +107,9 @@ SOLVER_SETTINGS: dict[str, object] = {
     "tol_gap_rel": 1e-6,
     "tol_feas": 1e-6,
     "max_iter": 50,
+    # Iterative refinement of each KKT solve costs a third of Clarabel's time here and changes
+    # nothing measurable on this well-scaled QP (bench/mpva_solve.py --sweep).
+    "iterative_refinement_enable": False,
 }
 
 Backend = Literal["direct", "cvxpy"]
@@ -365,6 +368,8 @@ class MPVAStrategy(Strategy):
         self.guarded = 0
         self.last_error = ""
         self.last_plan: MPVAPlan | None = None
+        #: Target stiffness K_t of eq. (11) at the last solve [N/m], per axis.
+        self.last_target: np.ndarray = np.full(3, params.k_max)
         self._build()
         self._clear_history(np.full(3, params.k_max), REFERENCE_MASS)
         self.compiled: CompiledQP | None = None
@@ -612,6 +617,7 @@ class MPVAStrategy(Strategy):
         self.last_error = ""
         self.last_plan = None
         k0 = target_stiffness(observation.interpretation, self.params.k_min, self.params.k_max)
+        self.last_target = k0
         self._clear_history(k0, observation.mass)
         return Gains(self._k_applied.copy(), self._d_applied.copy())
 
@@ -664,6 +670,7 @@ class MPVAStrategy(Strategy):
         # Ticks since the plan the nominal trajectory is shifted from was solved.
         self._plan_age = 1 if self._solve_due else min(self._plan_age + 1, self.horizon)
         k_target = target_stiffness(observation.interpretation, p.k_min, p.k_max)
+        self.last_target = k_target
         self.solves += 1
         try:
             delta, w, jac = self._load(dev, rate, force, k_target, mass, dt)
