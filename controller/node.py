@@ -155,6 +155,13 @@ class CommandError(Exception):
     """A command that cannot be carried out now; the message says why."""
 
 
+class _RetryLaterError(Exception):
+    """A command that can be carried out in a few ticks (e.g. once a tare has finished)."""
+
+
+RETRY_FOR = 1.0  # s a deferred command waits before it is refused
+
+
 @dataclass
 class _Pending:
     name: str
@@ -163,6 +170,7 @@ class _Pending:
     prepared: Any = None
     apply: Callable[[], str] | None = None
     result: dict[str, Any] = field(default_factory=dict)
+    first_try: float | None = None
 
 
 class ControllerNode:
@@ -203,12 +211,11 @@ class ControllerNode:
         self.status_period = status_period
         self.ticker = Ticker(loop.dt)
         self._queue: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
+        self._retry: list[_Pending] = []
         self._stop_requested = threading.Event()
         self._quit = threading.Event()
         self._thread: threading.Thread | None = None
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="phri-prepare")
-        self._console_count = 0
-        self._console_lock = threading.Lock()
         self.console_present = False
         self._seq = {"state": 0, "phase": 0, "trial": 0, "safety": 0, "status": 0, "reply": 0}
         self._last_phase: tuple[str, int] | None = None
@@ -285,12 +292,8 @@ class ControllerNode:
 
     # ------------------------------------------------------------------ Zenoh callbacks
     def _on_console(self, sample: zenoh.Sample) -> None:
-        with self._console_lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self._console_count += 1
-            else:
-                self._console_count = max(0, self._console_count - 1)
-            self.console_present = self._console_count > 0
+        # Zenoh merges tokens on one key: PUT when the first appears, DELETE when the last goes.
+        self.console_present = sample.kind == zenoh.SampleKind.PUT
 
     def _on_query(self, query: zenoh.Query) -> None:
         name = command_name(str(query.key_expr))
@@ -469,6 +472,11 @@ class ControllerNode:
         self.frames_published += 1
 
     def _events(self) -> None:
+        self._trial_event()
+        self._phase_event()
+
+    def _trial_event(self) -> None:
+        """Publish a TrialEvent if the trial state changed since the last call."""
         loop = self.loop
         state = loop.trial_state
         if state != self._last_state:
@@ -488,6 +496,10 @@ class ControllerNode:
             self._cause = ""
             self._status = self._make_status()
             self._status_pub.put(self._status.to_json())
+
+    def _phase_event(self) -> None:
+        """Publish a PhaseEvent if the last frame's phase or cycle changed."""
+        loop = self.loop
         frame = getattr(self, "last_frame", None)
         if frame is None:
             return
@@ -545,6 +557,8 @@ class ControllerNode:
             # A stop wins: carry it out first, refuse what arrived with it.
             stops = [p for p in batch if p.name == "stop"]
             others = [p for p in batch if p.name != "stop"]
+            others = self._retry + others
+            self._retry = []
             for p in stops or [_Pending("stop", None, None)]:
                 self._execute(p)
             for p in others:
@@ -553,12 +567,16 @@ class ControllerNode:
                 else:
                     self._finish(p, error=f"{p.name} refused: a stop arrived at the same time")
             return
-        for p in batch:
+        retry, self._retry = self._retry, []
+        for p in retry + batch:
             self._execute(p)
 
     def _finish(self, p: _Pending, message: str = "", error: str = "") -> None:
         if p.query is None:
             return
+        if not error:
+            self._cause = f"command {p.name}"
+            self._trial_event()  # the event goes out before the reply
         status = self._make_status()
         self._status = status
         self._reply(p.query, p.name, message=message, error=error, status=status)
@@ -572,6 +590,14 @@ class ControllerNode:
         handler = getattr(self, f"_cmd_{p.name}")
         try:
             message = handler(p)
+        except _RetryLaterError as exc:
+            now = time.perf_counter()
+            p.first_try = p.first_try or now
+            if now - p.first_try < RETRY_FOR:
+                self._retry.append(p)
+            else:
+                self._finish(p, error=f"{p.name}: {exc}")
+            return
         except CommandError as exc:
             self._finish(p, error=f"{p.name}: {exc}")
             return
@@ -582,7 +608,6 @@ class ControllerNode:
             log.exception("command %s failed", p.name)
             self._finish(p, error=f"{p.name} failed: {type(exc).__name__}: {exc}")
             return
-        self._cause = f"command {p.name}"
         self._finish(p, message=message)
 
     def _not_in_trial(self, what: str) -> None:
@@ -654,7 +679,7 @@ class ControllerNode:
         if hasattr(self.plant, "age") and self.plant.age() > self.safety.limits.plant_timeout:
             raise CommandError("the remote plant's state is not arriving")
         if getattr(loop, "tare_pending", False):
-            raise CommandError("a tare is still collecting samples; retry in a moment")
+            raise _RetryLaterError("a tare is still collecting samples (keep hands off the handle)")
         loop.start()
         self.safety.reset()
         loop.force_passive(False)

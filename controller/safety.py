@@ -146,7 +146,7 @@ class SafetyMonitor:
             self.console_lost_at = now
         lost = lim.console_watchdog and not console_present and trial_state in TRIAL_STATES
         if self._edge("console_lost", lost):
-            since = now - (self.console_lost_at or now)
+            since = now - (now if self.console_lost_at is None else self.console_lost_at)
             trips.append(
                 SafetyTrip(
                     "console_lost",
@@ -155,6 +155,8 @@ class SafetyMonitor:
                 )
             )
         stale = plant_age is not None and plant_age > lim.plant_timeout
+        if not stale and self.active("plant_lost"):
+            self._positions.clear()  # positions from before the gap say nothing of the speed
         if self._edge("plant_lost", stale):
             assert plant_age is not None
             age = "never received" if math.isinf(plant_age) else f"{plant_age * 1e3:.0f} ms old"

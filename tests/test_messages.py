@@ -1,0 +1,195 @@
+"""Message records, their JSON schemas, row <-> frame mapping, command payloads, key layout."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import zenoh
+
+from controller.kinematics import Kinematics
+from controller.loop import ControlLoop
+from controller.mujoco_plant import MujocoPlant
+from controller.strategies import make_strategy
+from data.config import LoopConfig, strategy_config
+from data.keys import COMMANDS, Keys, ZenohSettings
+from data.messages import (
+    COMMAND_REQUESTS,
+    FRAME_PARTS,
+    MESSAGE_TYPES,
+    CommandReply,
+    ConfigureRequest,
+    DriverJointState,
+    ForceSourceRequest,
+    LoadProtocolRequest,
+    MessageError,
+    PhaseEvent,
+    SafetyEvent,
+    StateFrame,
+    TrialEvent,
+    decode,
+    decode_event,
+    decode_request,
+    frame_parts,
+    frames_to_dataframe,
+    from_row,
+    json_schema,
+    schema_name,
+    to_row,
+)
+from data.timeseries import COLUMN_NAMES
+from protocols.loader import load_protocol
+
+
+@pytest.fixture(scope="module")
+def loop_rows() -> list[dict[str, float | str]]:
+    """Rows of the real loop: idle, then a running FVA trial."""
+    plant = MujocoPlant(ft_noise_std=0.2)
+    loop = ControlLoop(
+        plant,
+        Kinematics.jaco2(),
+        make_strategy(strategy_config("fva")),
+        load_protocol("straight_line"),
+        LoopConfig(),
+    )
+    loop.reset()
+    rows = []
+    for i in range(60):
+        if i == 30:
+            loop.start()
+        rows.append(loop.tick())
+        plant.step(0.01)
+    return rows
+
+
+def test_every_record_has_a_json_schema_with_stamps() -> None:
+    for name, model in MESSAGE_TYPES.items():
+        schema = json.loads(json_schema(model))
+        assert schema["type"] == "object", name
+        assert schema_name(model) == f"phri.v1.{name}"
+    frame = StateFrame.model_json_schema()
+    assert {"t_ns", "seq", "robot", "wrench", "gains", "power"} <= set(frame["properties"])
+    for part in FRAME_PARTS.values():
+        assert {"t_ns", "seq"} <= set(part.model_json_schema()["properties"])
+
+
+def test_row_frame_round_trip_on_real_loop_rows(loop_rows: list[dict[str, float | str]]) -> None:
+    for i, row in enumerate(loop_rows):
+        frame = from_row(row, t_ns=1_700_000_000_000_000_000 + i, seq=i, trial_state="running")
+        back = to_row(frame)
+        assert list(back) == COLUMN_NAMES
+        for c in COLUMN_NAMES:
+            if c == "phase":
+                assert back[c] == row[c]
+            else:
+                assert back[c] == pytest.approx(float(row[c]), abs=1e-12), c
+        # Over the wire and validated again.
+        again = decode(StateFrame, frame.to_json())
+        assert again == frame
+        assert set(frame_parts(again)) == set(FRAME_PARTS) - {"timing"}
+        assert again.robot.t_ns == again.t_ns and again.gains.seq == i
+
+
+def test_frames_to_dataframe(loop_rows: list[dict[str, float | str]]) -> None:
+    frames = [from_row(r, t_ns=10 + i, seq=i) for i, r in enumerate(loop_rows)]
+    df = frames_to_dataframe(frames)
+    assert list(df.columns) == COLUMN_NAMES + ["t_ns", "seq", "trial_state"]
+    assert len(df) == len(loop_rows)
+    assert df["t_ns"].tolist() == [10 + i for i in range(len(loop_rows))]
+    assert np.allclose(df["K_x"], [float(r["K_x"]) for r in loop_rows])
+    meta = frames_to_dataframe(frames[:2], with_meta=False)
+    assert list(meta.columns) == COLUMN_NAMES
+
+
+def test_from_row_names_a_missing_or_bad_column(loop_rows: list[dict[str, float | str]]) -> None:
+    row = dict(loop_rows[0])
+    del row["K_y"]
+    with pytest.raises(MessageError, match="missing columns: K_y"):
+        from_row(row)
+    row = dict(loop_rows[0])
+    row["p_out"] = math.nan
+    with pytest.raises(MessageError, match="power.p_out"):
+        from_row(row)
+
+
+def test_decode_rejects_bad_payloads_naming_the_field() -> None:
+    with pytest.raises(MessageError, match="not valid JSON"):
+        decode(StateFrame, b"{nope", "phri/@v1/x/controller/state")
+    with pytest.raises(MessageError, match="field 'q'"):
+        decode(DriverJointState, json.dumps({"t_ns": 1, "q": "x", "dq": [0.0]}))
+    with pytest.raises(MessageError, match="q has 2 joints but dq has 1"):
+        decode(DriverJointState, json.dumps({"t_ns": 1, "q": [0.0, 1.0], "dq": [0.0]}))
+    with pytest.raises(MessageError, match="Extra inputs"):
+        decode(DriverJointState, json.dumps({"t_ns": 1, "q": [0.0], "dq": [0.0], "x": 1}))
+    with pytest.raises(MessageError, match="t_ns"):
+        decode(DriverJointState, json.dumps({"t_ns": -5, "q": [0.0], "dq": [0.0]}))
+
+
+def test_events_decode_by_type() -> None:
+    ev = PhaseEvent(t_ns=1, t=2.0, phase="assist", cycle=0, mode="assist", time_left=30.0)
+    assert decode_event(ev.to_json()) == ev
+    sev = SafetyEvent(t_ns=2, kind="force_limit", reason="r", value=70.0, limit=60.0, holding=True)
+    assert decode_event(sev.to_json()) == sev
+    tev = TrialEvent(t_ns=3, t=0.0, state="running", previous="idle")
+    assert isinstance(decode_event(tev.to_json()), TrialEvent)
+    with pytest.raises(MessageError, match="event"):
+        decode_event(b'{"type": "weather", "t_ns": 1}')
+    with pytest.raises(MessageError, match="kind"):
+        decode_event(
+            json.dumps(
+                {"type": "safety", "t_ns": 1, "kind": "bored", "reason": "", "holding": False}
+            )
+        )
+
+
+def test_command_requests() -> None:
+    assert set(COMMAND_REQUESTS) == set(COMMANDS)
+    for name in ("start", "stop", "pause", "resume", "tare", "reset", "release", "status"):
+        decode_request(name, b"")
+        decode_request(name, b"{}")
+    req = decode_request("configure", b'{"strategy": "mpva", "params": {"mpva": {"horizon": 20}}}')
+    assert isinstance(req, ConfigureRequest) and req.params["mpva"]["horizon"] == 20
+    proto = load_protocol("straight_line").model_dump(mode="json")
+    req = decode_request("load_protocol", json.dumps({"protocol": proto}))
+    assert isinstance(req, LoadProtocolRequest) and req.protocol.name == "straight_line"
+    with pytest.raises(MessageError, match="period"):
+        decode_request("load_protocol", json.dumps({"protocol": {**proto, "period": 0.5}}))
+    req = decode_request("force_source", b'{"kind": "mouse", "stiffness": 200}')
+    assert isinstance(req, ForceSourceRequest) and req.stiffness == 200
+    with pytest.raises(MessageError, match="takes no subject"):
+        decode_request("force_source", b'{"kind": "none", "subject": "S01"}')
+    with pytest.raises(MessageError, match="unknown command 'jump'"):
+        decode_request("jump", b"")
+    rep = CommandReply(t_ns=1, command="start", ok=False, error="no")
+    assert decode(CommandReply, rep.to_json()) == rep
+
+
+def test_key_layout() -> None:
+    k = Keys("lab-2")
+    assert k.state == "phri/@v1/lab-2/controller/state"
+    assert k.safety_events == "phri/@v1/lab-2/controller/events/safety"
+    assert k.events == "phri/@v1/lab-2/controller/events/**"
+    assert k.cmd("start") == "phri/@v1/lab-2/controller/cmd/start"
+    assert k.controller_alive == "phri/@v1/lab-2/controller/alive"
+    assert k.console_alive == "phri/@v1/lab-2/console/alive"
+    assert k.driver_joint_state == "phri/@v1/lab-2/driver/joint_state"
+    assert k.driver_cmd == "phri/@v1/lab-2/driver/cmd"
+    for key in (k.state, k.cmd("x"), k.driver_reset, k.mouse):
+        zenoh.KeyExpr(key)  # valid key expressions
+    with pytest.raises(ValueError, match="rig name"):
+        Keys("bad/rig")
+
+
+def test_session_settings_default_to_loopback_without_multicast() -> None:
+    ctl = ZenohSettings.for_role("controller", 7500)
+    assert ctl.listen == ["tcp/127.0.0.1:7500"] and ctl.connect == [] and not ctl.multicast
+    con = ZenohSettings.for_role("console", 7500)
+    assert con.listen == [] and con.connect == ["tcp/127.0.0.1:7500"]
+    cfg = ctl.apply(zenoh.Config())
+    assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7500"]
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(cfg.get_json("mode")) == "peer"
+    with pytest.raises(ValueError, match="endpoint"):
+        ZenohSettings(connect=["127.0.0.1:7447"])
