@@ -2,9 +2,10 @@
 
 Runs MPVA in closed loop with a synthetic subject on a straight line (two assist cycles, one
 resist cycle, as in the paper's protocol), per axis ``m δ̈ + D δ̇ + K δ = f``, and prints the
-per-tick update time (p50, p99, max), Clarabel's own time and its share of the wall time, for
-the compiled path (default) and for cvxpy's ``problem.solve()``. ``--sweep`` compares solver
-settings and move-blocking sizes on the same sequence of observations.
+per-tick update time (p50, p99, max; CPU time next to it, which other processes on the machine
+do not inflate), the time inside Clarabel (its data update and solve, timed around the call) and
+its share of the update, for the compiled path (default) and for cvxpy's ``problem.solve()``.
+``--sweep`` compares solver settings, move-blocking sizes and horizons on the same subject.
 
     python bench/mpva_solve.py                 # default settings, both backends
     python bench/mpva_solve.py --sweep         # settings / block size / horizon variants
@@ -21,6 +22,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
 
 from controller.strategies import mpva as mpva_module
 from controller.strategies.base import Interpretation, Observation, Strategy
@@ -97,6 +99,34 @@ class Timed:
             self.times.append(time.perf_counter() - t0)
 
 
+class _ClarabelCall:
+    """Times cvxpy's Clarabel interface call (the solver's data update and solve), because
+    ``problem.solver_stats.solve_time`` is Clarabel's own timer, which after in-place data
+    updates also counts the setup and all earlier solves (oxfordcontrol/Clarabel.rs#233)."""
+
+    def __init__(self) -> None:
+        self.times: list[float] = [float("nan")]
+        self._orig = CLARABEL.solve_via_data
+
+    def install(self) -> None:
+        orig, times = self._orig, self.times
+
+        def timed(solver_self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003
+            t0 = time.perf_counter()
+            try:
+                return orig(solver_self, *args, **kwargs)
+            finally:
+                times.append(time.perf_counter() - t0)
+
+        CLARABEL.solve_via_data = timed
+
+    def remove(self) -> None:
+        CLARABEL.solve_via_data = self._orig
+
+
+CLARABEL_CALL = _ClarabelCall()
+
+
 def simulate(strategy: Strategy, subject: Subject, seconds: float, seed: int = 1) -> dict:
     """Closed loop strategy + admittance + subject; per-tick records (MPVA: with the time spent
     linearizing/condensing in numpy, in the solve call, and inside Clarabel)."""
@@ -106,7 +136,7 @@ def simulate(strategy: Strategy, subject: Subject, seconds: float, seed: int = 1
     w = np.zeros(3)
     mode = "assist"
     rec = {k: np.zeros((n, 3)) for k in ("delta", "w", "f", "K", "D")}
-    for k in ("wall", "cpu", "linearize", "solve_call", "clarabel", "iters"):
+    for k in ("wall", "cpu", "linearize", "solve_call", "clarabel", "reported", "iters"):
         rec[k] = np.full(n, np.nan)
     is_mpva = isinstance(strategy, MPVAStrategy)
     if is_mpva:
@@ -142,7 +172,8 @@ def simulate(strategy: Strategy, subject: Subject, seconds: float, seed: int = 1
                 rec["clarabel"][i] = strategy.compiled.last_solve_time
                 rec["iters"][i] = strategy.compiled.last_iterations
             else:
-                rec["clarabel"][i] = strategy.problem.solver_stats.solve_time
+                rec["clarabel"][i] = CLARABEL_CALL.times[-1]
+                rec["reported"][i] = strategy.problem.solver_stats.solve_time
                 rec["iters"][i] = strategy.problem.solver_stats.num_iters or 0
         for k, v in (("delta", delta), ("w", w), ("f", f)):
             rec[k][i] = v
@@ -200,7 +231,7 @@ def breakdown(rec: dict) -> str:
     call = np.mean(rec["solve_call"][sl][ok]) * 1e3
     clar = np.mean(rec["clarabel"][sl][ok]) * 1e3
     return (
-        f"    mean per tick {wall:.3f} ms = linearize+condense (numpy) {lin:.3f}"
+        f"    mean per tick {wall:.3f} ms = linearize, condense, load parameters {lin:.3f}"
         f" + solve call {call:.3f} (of which solver {clar:.3f}, glue {call - clar:.3f})"
         f" + checks/plan bookkeeping {wall - lin - call:.3f}"
     )
@@ -227,10 +258,13 @@ def run(
     gc.collect()
     if gc_off:
         gc.disable()
+    if backend == "cvxpy":
+        CLARABEL_CALL.install()
     try:
         rec = simulate(strategy, subject, seconds)
     finally:
         gc.enable()
+        CLARABEL_CALL.remove()
     return rec, strategy
 
 
@@ -280,9 +314,11 @@ def main() -> int:
     rec_c, _ = run(params, subject, args.seconds, "cvxpy", gc_off=gc_off)
     print(timing_line("MPVA cvxpy problem.solve()", rec_c))
     print(breakdown(rec_c))
+    sl = slice(5, None)
     print(
-        "    (solver = problem.solver_stats.solve_time, which also counts the setup of the"
-        " Clarabel solver cvxpy caches)"
+        "    problem.solver_stats.solve_time would say "
+        f"{np.nanmedian(rec_c['reported'][sl]) * 1e3:.3f} ms (p50) and grows over the run: "
+        "Clarabel's timer keeps counting across in-place updates (Clarabel.rs#233)"
     )
 
     if args.sweep:
