@@ -1,0 +1,141 @@
+"""Timing of the controller's 100 Hz loop thread with MPVA: tick duration and jitter.
+
+Runs the real ControllerNode in this process (MuJoCo arm, virtual subject, MPVA, state published
+on a loopback Zenoh session every tick) through a trial and prints, over every tick of the
+trial: the tick's work time (p50, p99, max), the start jitter against the absolute deadline
+(p50, p99, max), overruns (work ending after the next deadline), missed ticks, the achieved rate,
+and MPVA's gain-update time t_comp from the published frames. The machine's load is printed too:
+other processes on a shared machine inflate the tails.
+
+    python bench/loop_timing.py                     # MPVA, 20 s of trial
+    python bench/loop_timing.py --strategy fla --seconds 10
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import socket
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from controller.kinematics import Kinematics  # noqa: E402
+from controller.loop import ControlLoop  # noqa: E402
+from controller.mujoco_plant import MujocoPlant  # noqa: E402
+from controller.node import ControllerNode, Ticker  # noqa: E402
+from controller.safety import SafetyLimits, SafetyMonitor  # noqa: E402
+from controller.strategies import make_strategy  # noqa: E402
+from controller.subject import VirtualSubject, load_subjects  # noqa: E402
+from data.config import LoopConfig, strategy_config  # noqa: E402
+from data.keys import Keys, ZenohSettings  # noqa: E402
+from data.messages import StateFrame, decode  # noqa: E402
+from protocols.loader import load_protocol  # noqa: E402
+
+SUBJECTS = Path(__file__).resolve().parents[1] / "protocols" / "subjects" / "virtual_subjects.yaml"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def pct(x: np.ndarray, q: float) -> float:
+    return float(np.percentile(x, q)) if x.size else float("nan")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--strategy", default="mpva")
+    ap.add_argument("--subject", default="S01")
+    ap.add_argument("--seconds", type=float, default=20.0, help="trial time to measure [s]")
+    args = ap.parse_args()
+
+    protocol = load_protocol("straight_line")
+    subject = load_subjects(SUBJECTS).get(args.subject)
+    kin = Kinematics.jaco2()
+    plant = MujocoPlant(ft_noise_std=0.2)
+    config = LoopConfig()
+    strategy = make_strategy(strategy_config(args.strategy))
+    loop = ControlLoop(
+        plant, kin, strategy, protocol, config, force_source=VirtualSubject(subject, protocol)
+    )
+    loop.reset()
+    limits = SafetyLimits(console_watchdog=False)
+    safety = SafetyMonitor(limits, kin.q_lower, kin.q_upper, protocol.workspace, config.dt)
+    port = free_port()
+    keys = Keys("bench")
+    session = zenoh.open(ZenohSettings.for_role("controller", port).apply(zenoh.Config()))
+    client = zenoh.open(ZenohSettings.for_role("console", port).apply(zenoh.Config()))
+    frames: list[bytes] = []
+    sub = client.declare_subscriber(keys.state, lambda s: frames.append(s.payload.to_bytes()))
+    node = ControllerNode(
+        session,
+        keys,
+        loop,
+        plant_kind="mujoco",
+        safety=safety,
+        strategy_name=args.strategy,
+        subject_params=subject,
+    )
+    n_ticks = int(args.seconds * config.rate_hz) + 200
+    node.ticker = Ticker(config.dt, window=n_ticks)  # keep every tick of the run
+    try:
+        node.start()
+        time.sleep(0.5)  # tare
+        for r in client.get(keys.cmd("start"), timeout=10):
+            assert r.ok is not None, r.err.payload.to_string()
+        t_start = time.perf_counter()
+        n0 = node.ticker.ticks
+        time.sleep(args.seconds)
+        n1 = node.ticker.ticks
+        elapsed = time.perf_counter() - t_start
+        list(client.get(keys.cmd("stop"), timeout=10))
+        ticker = node.ticker
+        k = n1 - n0
+        dur = np.asarray(ticker.durations)[-(ticker.ticks - n0) :][:k]
+        jit = np.asarray(ticker.jitters)[-(ticker.ticks - n0) :][:k]
+        overruns, missed = ticker.overruns, ticker.missed
+    finally:
+        sub.undeclare()
+        node.close()
+        client.close()
+        session.close()
+
+    decoded = [decode(StateFrame, b) for b in frames]
+    running = [f for f in decoded if f.trial_state == "running"]
+    t_comp = np.array([f.gains.t_comp for f in running])
+    ms = 1e3
+
+    def line(name: str, x: np.ndarray, digits: int = 2) -> str:
+        return (
+            f"  {name:<16}p50 {pct(x, 50) * ms:7.{digits}f} ms   "
+            f"p99 {pct(x, 99) * ms:7.{digits}f} ms   max {x.max() * ms:7.2f} ms"
+        )
+
+    load = os.getloadavg()[0]
+    print(
+        f"loop timing: {args.strategy.upper()}, subject {args.subject}, {k} ticks, {elapsed:.1f} s"
+    )
+    print(f"  machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {load:.2f}")
+    print(f"  rate            {k / elapsed:8.2f} Hz")
+    print(line("tick duration", dur))
+    print(line("start jitter", jit, 3))
+    print(line(f"t_comp {args.strategy}", t_comp))
+    print(f"  overruns        {overruns} (whole run)   missed ticks {missed}")
+    stats = strategy.stats
+    print(
+        f"  frames received {len(decoded)}; strategy failures {stats.failures}, late {stats.late}"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
