@@ -332,6 +332,13 @@ class MPVAStrategy(Strategy):
 
     backend: "direct" (default) solves through :class:`CompiledQP`; "cvxpy" calls
     ``problem.solve()`` each tick (same problem, slower; for cross-checks and the benchmark).
+    proximal: ρ of the proximal term (default PROXIMAL_WEIGHT; 0 gives eq. 6 as written).
+    Construction builds, compiles and warms up the problem (≈ 0.3 s), so no trial tick pays it.
+
+    Beyond the Strategy interface: ``problem`` (the cvxpy problem, DPP), ``last_plan``
+    (:class:`MPVAPlan` of the last accepted solve), ``last_target`` (K_t of eq. 11 [N/m]),
+    ``solves``, ``inaccurate``, ``guarded`` (counters) and ``last_error`` (why the last
+    fallback happened).
     """
 
     name = "mpva"
