@@ -29,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from controller.kinematics import Kinematics  # noqa: E402
 from controller.loop import ControlLoop  # noqa: E402
 from controller.mujoco_plant import MujocoPlant  # noqa: E402
-from controller.node import ControllerNode, Ticker  # noqa: E402
+from controller.node import REALTIME_PRIORITY, ControllerNode, Ticker  # noqa: E402
 from controller.safety import SafetyLimits, SafetyMonitor  # noqa: E402
 from controller.strategies import make_strategy  # noqa: E402
 from controller.subject import VirtualSubject, load_subjects  # noqa: E402
@@ -56,6 +56,7 @@ def main() -> int:
     ap.add_argument("--strategy", default="mpva")
     ap.add_argument("--subject", default="S01")
     ap.add_argument("--seconds", type=float, default=20.0, help="trial time to measure [s]")
+    ap.add_argument("--no-realtime", action="store_true", help="normal scheduling priority")
     args = ap.parse_args()
 
     protocol = load_protocol("straight_line")
@@ -84,6 +85,7 @@ def main() -> int:
         safety=safety,
         strategy_name=args.strategy,
         subject_params=subject,
+        realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
     )
     n_ticks = int(args.seconds * config.rate_hz) + 200
     node.ticker = Ticker(config.dt, window=n_ticks)  # keep every tick of the run
@@ -125,6 +127,7 @@ def main() -> int:
         f"loop timing: {args.strategy.upper()}, subject {args.subject}, {k} ticks, {elapsed:.1f} s"
     )
     print(f"  machine: {platform.machine()}, {os.cpu_count()} CPUs, load average {load:.2f}")
+    print(f"  loop thread     {'SCHED_FIFO' if node.realtime else 'normal priority'}")
     print(f"  rate            {k / elapsed:8.2f} Hz")
     print(line("tick duration", dur))
     print(line("start jitter", jit, 3))

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import os
 import queue
 import threading
 import time
@@ -70,6 +71,24 @@ STATS_WINDOW = 1000  # ticks in the jitter / duration statistics
 # --------------------------------------------------------------------------------------------
 # Deadline timing
 # --------------------------------------------------------------------------------------------
+
+REALTIME_PRIORITY = 10  # SCHED_FIFO priority of the loop thread (1-99; low: above normal only)
+
+
+def make_realtime(priority: int = REALTIME_PRIORITY) -> bool:
+    """Give the calling thread SCHED_FIFO `priority` (Linux; needs root or CAP_SYS_NICE).
+
+    The loop sleeps most of each period, so a real-time class costs other processes little but
+    keeps its wake-ups on time on a busy machine. Returns False (and logs why) where refused.
+    """
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0: this thread
+    except (AttributeError, OSError) as exc:
+        log.warning("real-time scheduling not available (%s); running at normal priority", exc)
+        return False
+    return True
 
 
 class Ticker:
@@ -196,6 +215,7 @@ class ControllerNode:
         force_source_name: str = "none",
         subject_params: SubjectParams | None = None,
         status_period: float = 0.5,
+        realtime_priority: int = 0,
     ) -> None:
         self.session = session
         self.keys = keys
@@ -209,6 +229,8 @@ class ControllerNode:
         self.force_source_name = force_source_name
         self._subject_params: SubjectParams | None = subject_params
         self.status_period = status_period
+        self.realtime_priority = realtime_priority
+        self.realtime = False
         self.ticker = Ticker(loop.dt)
         self._queue: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
         self._retry: list[_Pending] = []
@@ -353,6 +375,7 @@ class ControllerNode:
 
     # ------------------------------------------------------------------ the loop thread
     def _run(self) -> None:
+        self.realtime = make_realtime(self.realtime_priority)
         gc.collect()
         gc.freeze()  # keep the setup's objects out of the collector's way
         loop, plant, ticker = self.loop, self.plant, self.ticker
@@ -540,6 +563,7 @@ class ControllerNode:
             plant_ok=plant_ok,
             console_present=self.console_present,
             console_watchdog=self.safety.limits.console_watchdog,
+            realtime=self.realtime,
             loop=self.ticker.stats(),
         )
 

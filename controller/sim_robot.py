@@ -31,7 +31,7 @@ from data.messages import (
     now_ns,
 )
 
-from .node import Ticker
+from .node import Ticker, make_realtime
 from .plant import Plant
 
 log = logging.getLogger("phri.sim_robot")
@@ -41,6 +41,7 @@ class SimRobotServer:
     """Serves `plant` (a simulator) on the driver keys of `keys.rig` at rate_hz.
 
     cmd_timeout: a command older than this [s] is replaced by zero joint velocity.
+    realtime_priority: SCHED_FIFO priority of the simulation thread (0: normal scheduling).
     """
 
     def __init__(
@@ -52,6 +53,7 @@ class SimRobotServer:
         rate_hz: float = 100.0,
         cmd_timeout: float = 0.1,
         name: str = "mujoco-sim",
+        realtime_priority: int = 0,
     ) -> None:
         self.session = session
         self.keys = keys
@@ -60,6 +62,7 @@ class SimRobotServer:
         self.rate_hz = rate_hz
         self.cmd_timeout = cmd_timeout
         self.name = name
+        self.realtime_priority = realtime_priority
         self.ticker = Ticker(self.dt)
         self._resets: queue.SimpleQueue[tuple[zenoh.Query, DriverResetRequest]] = (
             queue.SimpleQueue()
@@ -141,6 +144,7 @@ class SimRobotServer:
 
     # ------------------------------------------------------------------ simulation thread
     def _run(self) -> None:
+        make_realtime(self.realtime_priority)
         plant, ticker = self.plant, self.ticker
         zero = np.zeros(plant.dof)
         ticker.next = time.perf_counter()

@@ -473,6 +473,7 @@ class Status(Record):
     plant_ok: bool = Field(True, description="the plant's state is arriving")
     console_present: bool
     console_watchdog: bool = Field(description="console presence is required during a trial")
+    realtime: bool = Field(False, description="the loop thread runs with real-time priority")
     loop: LoopStats
 
 

@@ -65,6 +65,11 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--duration", type=float, default=0.0, help="exit after this many seconds (0: run on)"
     )
+    p.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help="run the loop thread at normal priority (default: SCHED_FIFO where permitted)",
+    )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     add_trial_options(p)
     add_zenoh_arguments(p)
@@ -81,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.kinematics import Kinematics
     from controller.loop import ControlLoop
-    from controller.node import ControllerNode
+    from controller.node import REALTIME_PRIORITY, ControllerNode
     from controller.safety import SafetyLimits, SafetyMonitor
     from controller.strategies import make_strategy
     from controller.subject import VirtualSubject, load_subjects
@@ -142,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
             strategy_name=strategy_cfg.name,
             force_source_name=f"subject:{subject.name}" if subject else "none",
             subject_params=subject,
+            realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
         )
         node.start()
         log.info(

@@ -37,6 +37,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--duration", type=float, default=0.0, help="exit after this many seconds (0: run on)"
     )
+    p.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help="run the simulation thread at normal priority (default: SCHED_FIFO where permitted)",
+    )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     add_zenoh_arguments(p)
 
@@ -52,6 +57,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.kinematics import Kinematics
     from controller.mujoco_plant import MujocoPlant
+    from controller.node import REALTIME_PRIORITY
     from controller.sim_robot import SimRobotServer
     from controller.zenoh_config import ZenohConfigError, open_session, settings_from_args
     from data.keys import Keys
@@ -76,7 +82,12 @@ def run(args: argparse.Namespace) -> int:
         plant = MujocoPlant(ft_noise_std=args.ft_noise, seed=args.seed)
         plant.reset(Kinematics.jaco2().q_home)
         server = SimRobotServer(
-            session, keys, plant, rate_hz=args.rate, cmd_timeout=args.cmd_timeout
+            session,
+            keys,
+            plant,
+            rate_hz=args.rate,
+            cmd_timeout=args.cmd_timeout,
+            realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
         )
         server.start()
         log.info("sim-robot up: rig %s, driver keys under %s", keys.rig, keys.driver)
