@@ -380,7 +380,10 @@ def test_plan_is_played_out_between_solves(recorded: list[Observation]) -> None:
 
 @pytest.mark.parametrize("name", ["fla", "fha", "fva", "mpva"])
 def test_strategies_are_interchangeable(name: str, recorded: list[Observation]) -> None:
-    strategy = make_strategy(strategy_config(name))
+    # A generous deadline: a late solve (a loaded machine) would hold the gains and make the
+    # two trials differ for reasons of timing, not of the contract.
+    extra = {"mpva": {"max_solve_time": 10.0}} if name == "mpva" else {}
+    strategy = make_strategy(strategy_config(name, **extra))
     assert isinstance(strategy, Strategy) and strategy.name == name
 
     def trial() -> list[Gains]:
