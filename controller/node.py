@@ -21,6 +21,7 @@ queued in the same tick is refused.
 from __future__ import annotations
 
 import gc
+import itertools
 import logging
 import os
 import queue
@@ -239,7 +240,8 @@ class ControllerNode:
         self._thread: threading.Thread | None = None
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="phri-prepare")
         self.console_present = False
-        self._seq = {"state": 0, "phase": 0, "trial": 0, "safety": 0, "status": 0, "reply": 0}
+        self._seq = {"state": 0, "phase": 0, "trial": 0, "safety": 0, "status": 0}
+        self._reply_seq = itertools.count(1)
         self._last_phase: tuple[str, int] | None = None
         self._last_state = loop.trial_state
         self._last_reason = ""
@@ -257,17 +259,19 @@ class ControllerNode:
         self._state_pub = s.declare_publisher(
             k.state, congestion_control=zenoh.CongestionControl.DROP, express=True
         )
-        self._status_pub = s.declare_publisher(k.status)
+        # Nothing the loop thread puts may block it (a stuck peer fills its queue until the
+        # lease ends): every publisher drops on congestion. Events go at higher priorities,
+        # which Zenoh queues apart from the 100 Hz state, so a backed-up stream does not drop them.
+        drop = zenoh.CongestionControl.DROP
+        self._status_pub = s.declare_publisher(k.status, congestion_control=drop)
         self._phase_pub = s.declare_publisher(
-            k.phase_events, congestion_control=zenoh.CongestionControl.BLOCK
+            k.phase_events, congestion_control=drop, priority=zenoh.Priority.INTERACTIVE_HIGH
         )
         self._trial_pub = s.declare_publisher(
-            k.trial_events, congestion_control=zenoh.CongestionControl.BLOCK
+            k.trial_events, congestion_control=drop, priority=zenoh.Priority.INTERACTIVE_HIGH
         )
         self._safety_pub = s.declare_publisher(
-            k.safety_events,
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.REAL_TIME,
+            k.safety_events, congestion_control=drop, priority=zenoh.Priority.REAL_TIME
         )
         self._mouse_sub = s.declare_subscriber(k.mouse, zenoh.handlers.RingChannel(1))
         self._console_sub = s.liveliness().declare_subscriber(
@@ -355,10 +359,9 @@ class ControllerNode:
         error: str = "",
         status: Status | None = None,
     ) -> None:
-        self._seq["reply"] += 1
         rep = CommandReply(
             t_ns=now_ns(),
-            seq=self._seq["reply"],
+            seq=next(self._reply_seq),  # replies come from Zenoh's threads and the loop's
             command=name,
             ok=not error,
             message=message,
@@ -403,8 +406,9 @@ class ControllerNode:
                     self._last_status_at = start
                     self._status = self._make_status()
                     self._status_pub.put(self._status.to_json())
-            except Exception as exc:  # keep the process up; report and hold
-                log.exception("loop tick failed")
+            except Exception as exc:  # keep the process up; report (once per cause) and hold
+                if repr(exc) != repr(self.error):
+                    log.exception("loop tick failed")
                 self.error = exc
                 try:
                     loop.hold(f"internal error: {exc}")
