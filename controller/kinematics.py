@@ -218,6 +218,14 @@ class Kinematics:
         p, R = self.fk(q)
         return p, R, self.jacobian(q)
 
+    def chain_points(self, q: np.ndarray) -> np.ndarray:
+        """Base origin, every joint origin and the end effector [m], shape (nq + 2, 3): the arm
+        as a polyline, for drawing it where no kinematics library is at hand."""
+        self._update(q)
+        pts = [np.zeros(3)] + [self.data.oMi[i].translation for i in range(1, self.model.njoints)]
+        pts.append(self.data.oMf[self._ee_id].translation)
+        return np.array(pts)
+
     def within_limits(self, q: np.ndarray, tol: float = 0.0) -> bool:
         """True if every joint of q [rad] lies within its limits (widened by tol [rad])."""
         q = self._check_q(q)

@@ -275,6 +275,9 @@ class ControlLoop:
             safety=1.0 if self.trial_state == "holding" else 0.0,
             phase=ref.phase if self.trial_state in ("running", "paused") else self.trial_state,
         )
+        chain = getattr(self.kinematics, "chain_points", None)
+        if chain is not None:
+            row["links"] = chain(q).tolist()  # not a time-series column: for drawing the arm
         return row
 
     # ----------------------------------------------------------------------------------------

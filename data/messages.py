@@ -105,6 +105,10 @@ class RobotState(Record):
     q: Joints = Field(description="measured joint positions [rad]")
     dq: Joints = Field(description="measured joint velocities [rad/s]")
     dq_cmd: Joints = Field(description="commanded joint velocities [rad/s]")
+    links: list[Vec3] = Field(
+        default_factory=list,
+        description="base, joint origins and end effector [m], base frame: the arm as a polyline",
+    )
 
 
 class Wrench(Record):
@@ -264,7 +268,13 @@ def from_row(
         "phase": str(row["phase"]),
         "trial_state": state,
         "holding": bool(row["safety"]),
-        "robot": {**head, "q": _j(row, "q"), "dq": _j(row, "dq"), "dq_cmd": _j(row, "dq_cmd")},
+        "robot": {
+            **head,
+            "q": _j(row, "q"),
+            "dq": _j(row, "dq"),
+            "dq_cmd": _j(row, "dq_cmd"),
+            "links": [tuple(map(float, p)) for p in row.get("links", ())],
+        },
         "wrench": {**head, "f_raw": _v(row, "f_raw"), "tau_raw": tau_raw, "f": _v(row, "f")},
         "poses": {
             **head,
