@@ -237,9 +237,9 @@ class ConsoleApp:
         except Exception:  # the tab closed meanwhile
             pass
 
-    def _submit(self, client: viser.ClientHandle | None, name: str, **args: Any) -> None:
+    def _submit(self, client: viser.ClientHandle | None, action: str, /, **args: Any) -> None:
         assert self.manager is not None
-        fut = self.manager.submit(name, **args)
+        fut = self.manager.submit(action, **args)
 
         def done(f: Any) -> None:
             exc = f.exception()

@@ -227,15 +227,15 @@ class TrialManager:
 
     # ---------------------------------------------------------------- actions (any thread)
 
-    def submit(self, name: str, **args: Any) -> Future:
+    def submit(self, action: str, /, **args: Any) -> Future:
         """Queue an action; the future resolves to a message text or raises ManagerError."""
         fut: Future = Future()
-        self._queue.put(_Action(name, args, fut))
+        self._queue.put(_Action(action, args, fut))
         return fut
 
-    def do(self, name: str, timeout: float = 30.0, **args: Any) -> str:
+    def do(self, action: str, /, timeout: float = 30.0, **args: Any) -> str:
         """Submit an action and wait for it; returns its message (ManagerError on refusal)."""
-        return self.submit(name, **args).result(timeout)
+        return self.submit(action, **args).result(timeout)
 
     def submit_tlx(self, response: TlxResponse, timeout: float = 15.0) -> str | None:
         """The subject view's submission: None when stored, else the error text to show."""

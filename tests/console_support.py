@@ -199,8 +199,27 @@ def write_short_protocol(
     return path
 
 
-def start_process(args: list[str], log_path: Path, ready: str, timeout: float = 90.0):
-    """Start `python -m phri.cli ARGS`, wait for `ready` in its log; the Popen."""
+def _raise_priority(nice: int, realtime: bool) -> None:  # runs in the child before exec
+    try:
+        if realtime:  # as phri demo does (phri/commands/demo.py: RT_PRIORITY)
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(10))
+        elif nice:
+            os.nice(nice)
+    except (OSError, AttributeError):
+        pass
+
+
+def start_process(
+    args: list[str],
+    log_path: Path,
+    ready: str,
+    timeout: float = 90.0,
+    nice: int = 0,
+    realtime: bool = False,
+):
+    """Start `python -m phri.cli ARGS`, wait for `ready` in its log; the Popen. `nice` < 0 or
+    `realtime` raise the child's scheduling priority when permitted (as a lab runs a
+    controller), silently keeping the default otherwise."""
     import subprocess
     import sys
 
@@ -214,6 +233,7 @@ def start_process(args: list[str], log_path: Path, ready: str, timeout: float = 
         env=env,
         cwd=str(Path(__file__).resolve().parents[1]),
         start_new_session=True,
+        preexec_fn=(lambda: _raise_priority(nice, realtime)) if (nice or realtime) else None,
     )
     proc._phri_log = log  # type: ignore[attr-defined]
     end = time.monotonic() + timeout
@@ -246,19 +266,31 @@ def stop_process(proc, timeout: float = 20.0) -> int | None:
     return proc.returncode
 
 
-def start_controller(port: int, rig: str, log_path: Path, *extra: str):
+def start_controller(
+    port: int, rig: str, log_path: Path, *extra: str, nice: int = 0, realtime: bool = False
+):
     """`phri controller` with the simulated arm on loopback port `port`, rig `rig`."""
     return start_process(
         ["controller", "--zenoh-port", str(port), "--rig", rig, *extra],
         log_path,
         "controller up",
+        nice=nice,
+        realtime=realtime,
     )
 
 
 class Stack:
     """A real controller and a real console, each in its own process, on unique ports."""
 
-    def __init__(self, root: Path, *, period: float = 3.0, settle: float = 0.5) -> None:
+    def __init__(
+        self,
+        root: Path,
+        *,
+        period: float = 3.0,
+        settle: float = 0.5,
+        nice: int = 0,
+        realtime: bool = True,
+    ) -> None:
         self.root = Path(root)
         self.data = self.root / "data"
         write_short_protocol(self.data, period=period, settle=settle)
@@ -266,7 +298,9 @@ class Stack:
         write_short_protocol(self.data, name="short_pnf", period=6.0, settle=settle)
         self.zenoh_port, self.port, self.subject_port = free_ports(3)
         self.rig = f"t{os.getpid()}x{self.zenoh_port}"
-        self.controller = start_controller(self.zenoh_port, self.rig, self.root / "controller.log")
+        self.controller = start_controller(
+            self.zenoh_port, self.rig, self.root / "controller.log", nice=nice, realtime=realtime
+        )
         try:
             self.console = start_process(
                 [
@@ -310,6 +344,14 @@ class Stack:
                 if reply.ok is not None:
                     return decode(CommandReply, reply.ok.payload.to_bytes()).status
         raise AssertionError("no status reply from the controller")
+
+    @property
+    def controller_realtime(self) -> bool:
+        """Whether the controller got real-time priority (as `phri demo` gives it)."""
+        try:
+            return os.sched_getscheduler(self.controller.pid) == os.SCHED_RR
+        except OSError:
+            return False
 
     def close(self) -> tuple[int | None, int | None]:
         """Stop the console, then the controller; their exit codes."""

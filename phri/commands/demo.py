@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import socket
 import subprocess
@@ -45,6 +46,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "e.g. --controller-arg=--ft-noise=0.3",
     )
     p.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help="run the controller at ordinary priority (default: real-time round-robin when "
+        "permitted, e.g. as root or with CAP_SYS_NICE)",
+    )
+    p.add_argument(
         "--startup-timeout",
         type=float,
         default=90.0,
@@ -52,7 +59,15 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+#: Round-robin real-time priority of the controller child (1-99; low, above every normal task).
+RT_PRIORITY = 10
+
+
+def _child_setup(realtime: bool) -> None:  # pragma: no cover - runs in the child before exec
+    """Die with the parent (Linux), and run at real-time priority when permitted: on a shared
+    machine (the console, browsers, a simulation on two cores) an ordinary-priority loop is
+    preempted past its 10 ms deadlines; real-time round-robin keeps it on time, and the
+    kernel's RT throttling still leaves 5 % of each core to everything else."""
     try:
         import ctypes
 
@@ -60,6 +75,11 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child before e
         libc.prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+    if realtime:
+        try:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(RT_PRIORITY))
+        except (OSError, AttributeError):
+            pass  # not permitted: ordinary priority
 
 
 def _listening(port: int) -> bool:
@@ -90,10 +110,11 @@ def start_controller(args: argparse.Namespace) -> subprocess.Popen:
         )
     # Its own session: a terminal's Ctrl-C reaches only this process, which then stops the
     # controller once (a second signal during its shutdown would kill it uncleanly).
+    realtime = not args.no_realtime
     proc = subprocess.Popen(
         cmd,
         start_new_session=True,
-        preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
+        preexec_fn=(lambda: _child_setup(realtime)) if sys.platform.startswith("linux") else None,
     )
     end = time.monotonic() + args.startup_timeout
     while time.monotonic() < end:
@@ -104,6 +125,13 @@ def start_controller(args: argparse.Namespace) -> subprocess.Popen:
         time.sleep(0.2)
     stop_controller(proc)
     raise RuntimeError(f"the controller did not listen on port {args.zenoh_port} in time")
+
+
+def _priority(pid: int) -> str:
+    try:
+        return "real-time" if os.sched_getscheduler(pid) == os.SCHED_RR else "ordinary"
+    except (OSError, AttributeError):
+        return "unknown"
 
 
 def stop_controller(proc: subprocess.Popen, timeout: float = 15.0) -> int:
