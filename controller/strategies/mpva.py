@@ -91,7 +91,10 @@ from .target import critical_damping, target_stiffness
 
 #: Virtual mass the damping scale is computed with [kg] (AdmittanceConfig's default K_m).
 REFERENCE_MASS = 4.0
-#: Damping cap as a multiple of the critical damping at k_max.
+#: Damping cap as a multiple of the critical damping at k_max. The critical-damping tangent at
+#: K̄ reaches (r + 1/r)/2 times that at K = k_max, r = √(K̄/k_max): 2.07 for the paper's
+#: k_min/k_max = 1/15, so a cap of 3 leaves the stiffness range free and only stops runaway
+#: damping (e.g. when passivity would need D w² to cover a large stiffness step).
 DAMPING_CAP = 3.0
 #: Weight ρ of the proximal term ρ Σ_k ‖u_k − ū_k‖² on the scaled gains (see the docstring).
 PROXIMAL_WEIGHT = 0.1
@@ -332,7 +335,9 @@ class MPVAStrategy(Strategy):
 
     backend: "direct" (default) solves through :class:`CompiledQP`; "cvxpy" calls
     ``problem.solve()`` each tick (same problem, slower; for cross-checks and the benchmark).
-    proximal: ρ of the proximal term (default PROXIMAL_WEIGHT; 0 gives eq. 6 as written).
+    proximal: ρ of the proximal term (default: ``params.proximal`` if MPVAParams has that
+    field, else PROXIMAL_WEIGHT; 0 gives eq. 6 as written). The damping cap likewise comes from
+    ``params.damping_cap`` if present, else DAMPING_CAP.
     Construction builds, compiles and warms up the problem (≈ 0.3 s), so no trial tick pays it.
 
     Beyond the Strategy interface: ``problem`` (the cvxpy problem, DPP), ``last_plan``
@@ -347,9 +352,14 @@ class MPVAStrategy(Strategy):
         self, params: MPVAParams, backend: Backend = "direct", proximal: float | None = None
     ) -> None:
         super().__init__()
-        self.proximal = PROXIMAL_WEIGHT if proximal is None else float(proximal)
+        if proximal is None:
+            proximal = getattr(params, "proximal", PROXIMAL_WEIGHT)
+        self.proximal = float(proximal)
         if not (np.isfinite(self.proximal) and self.proximal >= 0):
             raise ValueError(f"MPVA proximal weight must be finite and >= 0, got {proximal}")
+        self.damping_cap = float(getattr(params, "damping_cap", DAMPING_CAP))
+        if not (np.isfinite(self.damping_cap) and self.damping_cap >= 1.0):
+            raise ValueError(f"MPVA damping cap must be finite and >= 1, got {self.damping_cap}")
         if backend not in ("direct", "cvxpy"):
             raise ValueError(f"unknown MPVA backend {backend!r}; valid: direct, cvxpy")
         self.params = params
@@ -542,7 +552,7 @@ class MPVAStrategy(Strategy):
         values["c0"] = c0
         values["c1"] = c1
         values["d_cap"] = np.full(
-            (3, nb), DAMPING_CAP * float(critical_damping(p.k_max, mass)) / self.d_scale
+            (3, nb), self.damping_cap * float(critical_damping(p.k_max, mass)) / self.d_scale
         )
         ds = delta[:, self._starts]
         ws = w[:, self._starts]
@@ -736,7 +746,7 @@ class MPVAStrategy(Strategy):
         so that ½ δ² ΔK/dt ≤ D w² + allowance per axis at the measured state."""
         p = self.params
         k = np.clip(np.where(np.isfinite(k), k, self._k_applied), p.k_min, p.k_max)
-        cap = DAMPING_CAP * float(critical_damping(p.k_max, mass))
+        cap = self.damping_cap * float(critical_damping(p.k_max, mass))
         d = np.clip(np.where(np.isfinite(d), d, cap), critical_damping(k, mass), cap)
         budget = d * rate * rate + np.maximum(allowance, 0.0)
         storage = 0.5 * dev * dev * (k - self._k_applied) / dt
@@ -752,7 +762,7 @@ class MPVAStrategy(Strategy):
     def _hold(self, mass: float) -> tuple[np.ndarray, np.ndarray]:
         """The safe passive gain: stiffness held (K̇ = 0), damping at least critical."""
         k = self._k_applied.copy()
-        cap = DAMPING_CAP * float(critical_damping(self.params.k_max, mass))
+        cap = self.damping_cap * float(critical_damping(self.params.k_max, mass))
         d = np.clip(self._d_applied, critical_damping(k, mass), cap)
         self._k_applied, self._d_applied = k, d
         self._hold_plan()
