@@ -46,9 +46,9 @@ def frame_row(frame: StateFrame, t0_ns: int) -> np.ndarray:
 
 
 def frame_links(frame: StateFrame) -> tuple[tuple[float, float, float], ...] | None:
-    """The arm's joint origins and end effector [m, base frame], when the frame carries them."""
-    links = getattr(frame.robot, "links", None) or getattr(frame, "links", None)
-    return tuple(tuple(map(float, p)) for p in links) if links else None  # type: ignore[misc]
+    """The arm as a polyline (base, joint origins, end effector) [m, base frame], if sent."""
+    links = frame.robot.links
+    return tuple(links) if len(links) >= 2 else None  # type: ignore[arg-type]
 
 
 def frame_pose(frame: StateFrame) -> ScenePose:

@@ -37,6 +37,7 @@ class TrialReview:
     f: np.ndarray
     assist: np.ndarray
     path: np.ndarray | None
+    links: list[tuple[tuple[float, float, float], ...] | None]
 
     @classmethod
     def open(cls, path: str | Path, label: str = "") -> TrialReview:
@@ -76,7 +77,15 @@ class TrialReview:
             elif pth.get("kind") == "points":
                 path_pts = np.asarray(pth["points"], dtype=float)
         assist = ts["assist"].to_numpy(dtype=float) >= 0.5
-        return cls(label or Path(path).name, td, t, series, p, p_r, p_d, f, assist, path_pts)
+        by_seq: dict[int, tuple] = {}
+        robot = td.channels.get("/robot/state")
+        if robot is not None:
+            for m in robot.messages:
+                pts = m.data.get("links") or []
+                if len(pts) >= 2:
+                    by_seq[m.sequence] = tuple(tuple(map(float, q)) for q in pts)
+        links = [by_seq.get(int(s)) for s in ts["seq"]] if "seq" in ts else [None] * len(ts)
+        return cls(label or Path(path).name, td, t, series, p, p_r, p_d, f, assist, path_pts, links)
 
     @property
     def duration(self) -> float:

@@ -37,8 +37,8 @@ class Dashboard:
             show_share_button=False, show_logo=False, control_width="large", dark_mode=False
         )
         gui.set_panel_label(title)
-        server.initial_camera.position = (1.6, -1.3, 1.1)
-        server.initial_camera.look_at = (0.3, 0.0, 0.35)
+        server.initial_camera.position = (1.25, -1.05, 0.85)
+        server.initial_camera.look_at = (0.3, 0.0, 0.3)
 
         self.scene = ArmScene(server)
 

@@ -20,7 +20,7 @@ PATH_RGB = (25, 113, 194)
 ARM_RGB = (73, 80, 87)
 RAW_RGB = (134, 142, 150)
 SMOOTH_RGB = (156, 54, 181)
-FORCE_SCALE = 0.01  # m of arrow per N
+FORCE_SCALE = 0.02  # m of arrow per N
 FORCE_MIN = 0.5  # N: smaller forces draw no arrow
 
 
@@ -57,13 +57,13 @@ class ArmScene:
         scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5)
         scene.add_frame("/base", axes_length=0.15, axes_radius=0.006)
         self._arm = scene.add_line_segments(
-            "/arm/links", np.zeros((1, 2, 3), np.float32), ARM_RGB, thickness=0.035
+            "/arm/links", np.zeros((1, 2, 3), np.float32), ARM_RGB, thickness=0.025
         )
         self._joints = scene.add_point_cloud(
             "/arm/joints",
             np.zeros((1, 3), np.float32),
             (33, 37, 41),
-            point_size=0.05,
+            point_size=0.035,
             point_shape="circle",
             precision="float32",
         )
@@ -73,7 +73,7 @@ class ArmScene:
             "/reference/path", np.zeros((1, 2, 3), np.float32), PATH_RGB, thickness=0.006
         )
         self._path.visible = False
-        self._ref = scene.add_icosphere("/reference/point", 0.018, PATH_RGB)
+        self._ref = scene.add_icosphere("/reference/point", 0.022, PATH_RGB)
         self._desired = scene.add_frame(
             "/desired",
             axes_length=0.07,
@@ -167,7 +167,7 @@ class ArmScene:
             # A new node rather than new points: the client keeps the old segment count.
             self._path.remove()
             self._path = self.scene.add_line_segments(
-                "/reference/path", path_segments(points, closed), PATH_RGB, thickness=0.006
+                "/reference/path", path_segments(points, closed), PATH_RGB, thickness=0.01
             )
 
     # ---------------------------------------------------------------- PNF preview

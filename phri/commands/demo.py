@@ -171,7 +171,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"phri: error: {exc}", file=sys.stderr)
         return 1
     print(
-        f"phri demo: controller pid {controller.pid} on tcp/127.0.0.1:{args.zenoh_port}", flush=True
+        f"phri demo: controller pid {controller.pid} on tcp/127.0.0.1:{args.zenoh_port}, "
+        f"{_priority(controller.pid)} priority",
+        flush=True,
     )
 
     died = threading.Event()
