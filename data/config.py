@@ -148,6 +148,18 @@ class MPVAParams(StiffnessBounds):
     error_scale: Positive = Field(0.05, description="error scale for the cost [m]")
     power_scale: Positive = Field(0.1, description="power scale of the slack [W]")
     max_solve_time: Positive = Field(0.008, description="solves slower than this count late [s]")
+    proximal: NonNegative = Field(
+        0.1,
+        description="rho, proximal weight on the scaled gains' change from the linearization "
+        "point (real-time iteration); 0 gives eq. 6 as written",
+    )
+    damping_cap: float = Field(
+        3.0,
+        ge=1.0,
+        le=100.0,
+        allow_inf_nan=False,
+        description="damping cap as a multiple of critical damping at k_max",
+    )
 
     @model_validator(mode="after")
     def _blocks(self) -> MPVAParams:
@@ -174,13 +186,15 @@ class StrategyConfig(Strict):
         return FHA_PARAMS if self.name == "fha" else FLA_PARAMS
 
 
-def strategy_config(name: str, **params: object) -> StrategyConfig:
+def strategy_config(name: str, /, **params: object) -> StrategyConfig:
     """Validated strategy config; an unknown name lists the valid ones."""
-    key = name.strip().lower()
+    key = name.strip().lower() if isinstance(name, str) else ""
     if key not in STRATEGY_NAMES:
         raise ConfigError(
             f"unknown strategy {name!r}; valid strategies: {', '.join(STRATEGY_NAMES)}"
         )
+    if "name" in params:  # the name is the first argument; a second one would clash
+        raise ConfigError(f"strategy {key}: field 'name': the name is not a parameter")
     try:
         return StrategyConfig(name=key, **params)
     except ValidationError as exc:
@@ -349,12 +363,13 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
 
 def parse_text(text: str, source: str) -> object:
     """Parse YAML or JSON text; errors name the source."""
+    kind = "JSON" if source.endswith(".json") else "YAML"
     try:
-        return yaml.safe_load(text) if not source.endswith(".json") else json.loads(text)
+        return yaml.safe_load(text) if kind == "YAML" else json.loads(text)
     except (yaml.YAMLError, json.JSONDecodeError) as exc:
-        raise ConfigError(
-            f"{source}: not valid {'JSON' if source.endswith('.json') else 'YAML'}: {exc}"
-        ) from None
+        raise ConfigError(f"{source}: not valid {kind}: {exc}") from None
+    except RecursionError:  # both parsers recurse per nesting level
+        raise ConfigError(f"{source}: not valid {kind}: nested too deeply") from None
 
 
 def load_model(model: type[M], path: str | Path) -> M:
@@ -366,6 +381,8 @@ def load_model(model: type[M], path: str | Path) -> M:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a UTF-8 text file") from None
+    except ValueError as exc:  # e.g. a NUL character in the name
+        raise ConfigError(f"{path!r}: cannot read: {exc}") from None
     raw = parse_text(text, str(path))
     return validate_model(model, raw, str(path))
 

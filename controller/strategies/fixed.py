@@ -6,7 +6,7 @@ import time
 
 from data.config import FixedGainsParams
 
-from .base import Gains, Observation, Strategy
+from .base import Gains, Observation, Strategy, StrategyStats
 
 
 class FixedGains(Strategy):
@@ -19,7 +19,8 @@ class FixedGains(Strategy):
         self._gains = Gains.uniform(params.stiffness, params.damping)
 
     def reset(self, observation: Observation) -> Gains:
-        """The fixed gains."""
+        """The fixed gains; counters start over."""
+        self.stats = StrategyStats()
         return self._gains
 
     def update(self, observation: Observation) -> Gains:

@@ -95,9 +95,7 @@ REFERENCE_MASS = 4.0
 #: K̄ reaches (r + 1/r)/2 times that at K = k_max, r = √(K̄/k_max): 2.07 for the paper's
 #: k_min/k_max = 1/15, so a cap of 3 leaves the stiffness range free and only stops runaway
 #: damping (e.g. when passivity would need D w² to cover a large stiffness step).
-DAMPING_CAP = 3.0
-#: Weight ρ of the proximal term ρ Σ_k ‖u_k − ū_k‖² on the scaled gains (see the docstring).
-PROXIMAL_WEIGHT = 0.1
+DAMPING_CAP = MPVAParams().damping_cap
 #: Loop period the problem is warmed up with [s]; the actual dt comes with each observation.
 REFERENCE_DT = 0.01
 
@@ -335,9 +333,8 @@ class MPVAStrategy(Strategy):
 
     backend: "direct" (default) solves through :class:`CompiledQP`; "cvxpy" calls
     ``problem.solve()`` each tick (same problem, slower; for cross-checks and the benchmark).
-    proximal: ρ of the proximal term (default: ``params.proximal`` if MPVAParams has that
-    field, else PROXIMAL_WEIGHT; 0 gives eq. 6 as written). The damping cap likewise comes from
-    ``params.damping_cap`` if present, else DAMPING_CAP.
+    proximal: ρ of the proximal term (default ``params.proximal``; 0 gives eq. 6 as written).
+    The damping cap is ``params.damping_cap`` times critical damping at k_max.
     Construction builds, compiles and warms up the problem (≈ 0.3 s), so no trial tick pays it.
 
     Beyond the Strategy interface: ``problem`` (the cvxpy problem, DPP), ``last_plan``
@@ -353,11 +350,11 @@ class MPVAStrategy(Strategy):
     ) -> None:
         super().__init__()
         if proximal is None:
-            proximal = getattr(params, "proximal", PROXIMAL_WEIGHT)
+            proximal = params.proximal
         self.proximal = float(proximal)
         if not (np.isfinite(self.proximal) and self.proximal >= 0):
             raise ValueError(f"MPVA proximal weight must be finite and >= 0, got {proximal}")
-        self.damping_cap = float(getattr(params, "damping_cap", DAMPING_CAP))
+        self.damping_cap = float(params.damping_cap)
         if not (np.isfinite(self.damping_cap) and self.damping_cap >= 1.0):
             raise ValueError(f"MPVA damping cap must be finite and >= 1, got {self.damping_cap}")
         if backend not in ("direct", "cvxpy"):
