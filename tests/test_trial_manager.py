@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 import uuid
 from pathlib import Path
 
@@ -130,9 +131,20 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         types = set(td.events["trial_type"])
         assert {"console_questionnaire", "console_command", "phase", "trial"} <= types, types
 
-        # Trial 2: abort mid-run; it is re-planned with the next run number.
+        # Trial 2: pause (the trial clock stops), resume, then abort mid-run; it is
+        # re-planned with the next run number.
         m.do("start")
         wait_until(lambda: m.snapshot().progress.t > 0.3, 20)
+        m.do("pause")
+        assert con.state() == "paused"
+        wait_until(lambda: m.snapshot().progress.phase == "paused", 5)
+        t_paused = m.snapshot().progress.t
+        time.sleep(0.5)
+        assert m.snapshot().progress.t == pytest.approx(t_paused, abs=0.02)
+        with pytest.raises(ManagerError, match="no running trial to pause"):
+            m.do("pause")
+        m.do("resume")
+        wait_until(lambda: m.snapshot().progress.t > t_paused + 0.2, 10)
         m.do("abort")
         wait_until(lambda: con.state() == "between", 20)
         snap = m.snapshot()
