@@ -349,6 +349,12 @@ class ConsoleApp:
         with self._pnf_lock:
             try:
                 result = self._pnf_build(settings)
+                used = [t for t in self.ledger.trials() if t.protocol == settings.name]
+                if used:
+                    raise ConfigError(
+                        f"protocol {settings.name} is used by {len(used)} planned or recorded "
+                        "trial(s); give the new path another protocol name"
+                    )
                 base = self.protocols.get(settings.timing_from).config
                 entry = self.protocols.add_points_protocol(
                     settings.name,
@@ -464,12 +470,13 @@ class ConsoleApp:
         while not self._quit.is_set():
             now = time.monotonic()
             try:
-                reviewing = self._review is not None
+                review = self._review
+                reviewing = review is not None
                 if now >= next_plot:
                     next_plot = now + plot_dt
-                    if reviewing and self._review_play:
-                        self._review_t = min(self._review.duration, self._review_t + plot_dt)  # type: ignore[union-attr]
-                        if self._review_t >= self._review.duration:  # type: ignore[union-attr]
+                    if review is not None and self._review_play:
+                        self._review_t = min(review.duration, self._review_t + plot_dt)
+                        if self._review_t >= review.duration:
                             self._review_play = False
                         self.dashboard.review.at(self._review_t)
                         self._show_review()
@@ -482,8 +489,6 @@ class ConsoleApp:
                     if not reviewing and frame is not None and self.live.version != seen_scene:
                         seen_scene = self.live.version
                         self.dashboard.scene.show_pose(frame_pose(frame))
-                        if self._mouse_on is False:
-                            self.dashboard.scene.move_handle(frame.ee.p)
                 if now >= next_status:
                     next_status = now + 0.5
                     self._refresh_status()
@@ -539,9 +544,11 @@ class ConsoleApp:
         assert m is not None
         snap = m.snapshot()
         subjects = tuple(self.ledger.subjects())
-        subject = snap.subject or self._selected_subject
+        subject = self._selected_subject  # what the experimenter picked last
         if subject not in subjects:
-            subject = subjects[-1] if subjects else None
+            subject = snap.subject if snap.subject in subjects else None
+        if subject is None and subjects:
+            subject = subjects[-1]
         sessions = tuple(self.ledger.sessions(subject)) if subject else ()
         labels = self._force_labels()
         fs = snap.force_source

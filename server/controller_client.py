@@ -259,6 +259,7 @@ class ControllerClient:
             except MessageError as exc:
                 self.stats.invalid += 1
                 self.stats.last_error = str(exc)
-                log.warning("invalid message: %s", exc)
+                if self.stats.invalid in (1, 10, 100) or self.stats.invalid % 1000 == 0:
+                    log.warning("invalid message (%d so far): %s", self.stats.invalid, exc)
             except Exception:  # a listener failed: keep ingesting
                 log.exception("listener failed on %s", kind)

@@ -60,6 +60,7 @@ class PnfPanel:
         self._presets = {TRANSFORM_IDENTITY: "", **presets}
         self._file_name = ""
         self._content = b""
+        self._timing_chosen = False
         gui.add_markdown(
             "Upload a CSV of wrist positions (camera frame; columns `x,y,z` or `t,x,y,z`, "
             "or named columns), then set the transform and the smoothing."
@@ -115,7 +116,8 @@ class PnfPanel:
         opts = tuple(names) or ("(none)",)
         if tuple(self.timing.options) != opts:
             self.timing.options = opts
-        if preferred in opts and self.timing.value != preferred:
+        if preferred in opts and not self._timing_chosen:
+            self._timing_chosen = True  # the default once; the experimenter's choice stays
             self.timing.value = preferred
 
     def _uploaded(self, event: viser.GuiEvent) -> None:
