@@ -356,6 +356,8 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
         loc = ""
         for part in err["loc"]:
             loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
+        if not loc.isprintable() or "'" in loc:  # a key from the input: keep one line per problem
+            loc = loc.encode("unicode_escape").decode("ascii").replace("'", "\\'")
         field = f"field '{loc}'" if loc else "value"
         lines.append(f"{source}: {field}: {err['msg']}")
     return "\n".join(lines)

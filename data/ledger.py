@@ -215,20 +215,48 @@ class Ledger:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _db_error(self, exc: sqlite3.Error) -> LedgerError:
+        """A database failure as a LedgerError naming the file (disk full, I/O error, ...)."""
+        text = str(exc)
+        if isinstance(exc, sqlite3.OperationalError) and "full" in text:
+            text += "; free space on the data folder's disk: rows already written are kept"
+        return LedgerError(f"{self.path}: ledger write failed: {text}")
+
+    def _rollback(self) -> None:
+        if self._db.in_transaction:
+            try:
+                self._db.execute("ROLLBACK")
+            except sqlite3.Error:
+                pass  # SQLite may already have rolled back (e.g. after SQLITE_FULL)
+
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction; any SQLite failure rolls it back and raises LedgerError."""
         with self._lock:
-            self._db.execute("BEGIN IMMEDIATE")
+            try:
+                self._db.execute("BEGIN IMMEDIATE")
+            except sqlite3.Error as exc:
+                raise self._db_error(exc) from None
             try:
                 yield self._db
+            except sqlite3.Error as exc:
+                self._rollback()
+                raise self._db_error(exc) from None
             except BaseException:
-                self._db.execute("ROLLBACK")
+                self._rollback()
                 raise
-            self._db.execute("COMMIT")
+            try:
+                self._db.execute("COMMIT")
+            except sqlite3.Error as exc:
+                self._rollback()
+                raise self._db_error(exc) from None
 
     def _query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
         with self._lock:
-            return self._db.execute(sql, params).fetchall()
+            try:
+                return self._db.execute(sql, params).fetchall()
+            except sqlite3.Error as exc:
+                raise LedgerError(f"{self.path}: ledger read failed: {exc}") from None
 
     # ---------------------------------------------------------------- subjects and sessions
 
@@ -527,7 +555,25 @@ class Ledger:
         scores: dict[str, Any],
         trial_id: int | None = None,
     ) -> int:
-        """Store one questionnaire: the raw answers and their scores (JSON); returns its id."""
+        """Store one questionnaire: the raw answers and their scores (JSON); returns its id.
+
+        Everything is checked before anything is written: a refused questionnaire (bad id,
+        unknown trial or a trial of another subject or session, answers that are not JSON)
+        registers nothing."""
+        _checked(validate_subject_id, subject_id)
+        _checked(validate_session_id, session_id)
+        try:
+            answers_json = json.dumps(answers, sort_keys=True, allow_nan=False)
+            scores_json = json.dumps(scores, sort_keys=True, allow_nan=False)
+        except (TypeError, ValueError, RecursionError) as exc:
+            raise LedgerError(f"questionnaire {instrument!r}: not JSON: {exc}") from None
+        if trial_id is not None:
+            trial = self.trial(trial_id)
+            if (trial.subject_id, trial.session_id) != (subject_id, session_id):
+                raise LedgerError(
+                    f"trial {trial_id} belongs to {trial.subject_id} {trial.session_id}, "
+                    f"not {subject_id} {session_id}"
+                )
         self.add_session(subject_id, session_id)
         with self._tx() as db:
             if trial_id is not None:
@@ -542,8 +588,8 @@ class Ledger:
                     trial_id,
                     instrument,
                     instrument_version,
-                    json.dumps(answers, sort_keys=True),
-                    json.dumps(scores, sort_keys=True),
+                    answers_json,
+                    scores_json,
                     _now(),
                 ),
             )

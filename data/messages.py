@@ -443,6 +443,8 @@ def decode_event(payload: bytes | str, source: str = "") -> PhaseEvent | TrialEv
         raw = json.loads(payload)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise MessageError(f"{source or 'event'}: payload is not valid JSON: {exc}") from None
+    except RecursionError:
+        raise MessageError(f"{source or 'event'}: payload is not valid JSON: too deep") from None
     try:
         return EventEnvelope.model_validate({"event": raw}).event
     except ValidationError as exc:

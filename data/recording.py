@@ -752,7 +752,7 @@ class TrialRecorder:
                 data = message.encode()
             else:
                 data = json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, RecursionError) as exc:  # one bad message: skip it
             self._reject(f"{topic}: message not JSON-serializable: {exc}")
             return
         self._add(topic, spec, data, t, seq)

@@ -436,6 +436,8 @@ def _parse_json(
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise PnfError(f"not valid JSON: {exc}") from None
+    except RecursionError:
+        raise PnfError("not valid JSON: nested too deeply") from None
     top: Mapping = doc if isinstance(doc, Mapping) else {}
     frames = doc.get("frames") if isinstance(doc, Mapping) else doc
     if not isinstance(frames, list):
@@ -707,6 +709,8 @@ def _calib_entries(text: str, name: str) -> dict[str, object]:
         raw = json.loads(text) if text.lstrip().startswith("{") else yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
         raise PnfError(f"{name}: not valid YAML/JSON: {exc}") from None
+    except RecursionError:
+        raise PnfError(f"{name}: not valid YAML/JSON: nested too deeply") from None
     if not isinstance(raw, Mapping):
         raise PnfError(f"{name}: a calibration is a mapping of K1, D1, K2, D2, R, T, image_size")
     out = {}

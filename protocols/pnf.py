@@ -203,12 +203,14 @@ class CameraTransform(BaseModel):
     def _from_file(cls, path: Path) -> CameraTransform:
         try:
             text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
+        except (OSError, ValueError) as exc:  # ValueError: undecodable, or a NUL in the name
             raise PnfError(f"transform file {path}: cannot read: {exc}") from None
         try:
             raw = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise PnfError(f"transform file {path}: not valid YAML/JSON: {exc}") from None
+        except RecursionError:
+            raise PnfError(f"transform file {path}: not valid YAML/JSON: too deep") from None
         if (
             isinstance(raw, Mapping)
             and "transform" in raw
@@ -1098,10 +1100,12 @@ def load_path_file(path: str | Path, workspace: Workspace | None = None) -> Poin
     path = Path(path)
     try:
         raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
+    except (OSError, ValueError) as exc:  # ValueError: undecodable, or a NUL in the name
         raise PnfError(f"{path}: cannot read: {exc}") from None
     except yaml.YAMLError as exc:
         raise PnfError(f"{path}: not valid YAML: {exc}") from None
+    except RecursionError:
+        raise PnfError(f"{path}: not valid YAML: nested too deeply") from None
     if isinstance(raw, Mapping) and "path" in raw:
         raw = raw["path"]
     try:
