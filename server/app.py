@@ -64,7 +64,7 @@ class ConsoleOptions:
     rig: str = "sim"
     zenoh: ZenohSettings = field(default_factory=lambda: ZenohSettings.for_role("console"))
     subjects_file: Path = DEFAULT_SUBJECTS
-    plot_hz: float = 12.0
+    plot_hz: float = 15.0
     scene_hz: float = 20.0
 
 
