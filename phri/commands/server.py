@@ -91,6 +91,14 @@ def serve(options: object, stop: threading.Event) -> int:
         print(f"phri: error: {exc}", file=sys.stderr)
         return 2
     dash, subj = app.urls
+    host = getattr(options, "host", "127.0.0.1")
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        print(
+            f"phri: warning: the pages are bound to {host}: anyone who can reach this address "
+            "can open the experimenter dashboard (there is no login)",
+            file=sys.stderr,
+            flush=True,
+        )
     print(f"phri console: dashboard {dash}  subject view {subj}", flush=True)
     try:
         while not stop.wait(0.5):
