@@ -196,6 +196,12 @@ def recover_file(path: str | Path) -> RecoveryReport:
             os.fsync(out.fileno())
         with tmp.open("rb") as check:
             make_reader(check).get_summary()  # the rewritten file must be readable by seeking
+    except OSError as exc:  # e.g. the disk is still full: say so, leave the original as it is
+        tmp.unlink(missing_ok=True)
+        raise RecoveryError(
+            f"{p}: cannot write the recovered file next to it: {exc.strerror or exc}; "
+            "left untouched (free space and recover again)"
+        ) from exc
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
