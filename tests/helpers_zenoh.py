@@ -139,9 +139,10 @@ class Collector:
 
 
 def stream_rate(frames: list[StateFrame]) -> float:
-    """Frames per second on the controller's own clock (t_ns stamps) [Hz]."""
+    """Ticks per second the controller published, on its own clock (t_ns stamps and sequence
+    numbers, so frames lost in transport do not count against the loop) [Hz]."""
     span = (frames[-1].t_ns - frames[0].t_ns) * 1e-9
-    return (len(frames) - 1) / span if span > 0 else 0.0
+    return (frames[-1].seq - frames[0].seq) / span if span > 0 else 0.0
 
 
 def seq_gaps(frames: list[StateFrame]) -> int:
