@@ -42,7 +42,12 @@ class ReferencePath:
             self._spline = CubicSpline(u, closed, bc_type="periodic")
         s = np.linspace(0.0, 1.0, TABLE_SIZE, endpoint=False)
         self.table_s = s
-        self.table_p = np.array([self.position(x) for x in s])
+        if self._spline is None:
+            self.table_p = self._a + np.outer(
+                (1.0 - np.cos(2.0 * math.pi * s)) / 2.0, self._b - self._a
+            )
+        else:
+            self.table_p = self._spline(s)
 
     def position(self, s: float) -> np.ndarray:
         """p(s) [m]."""
