@@ -1,1 +1,5 @@
-"""Control science and the headless controller process: robot, plant, admittance, strategies, loop, Zenoh node."""
+"""Control science and the headless controller process.
+
+Robot model, plant, admittance, interpretation, strategies, virtual subjects, the loop and its
+Zenoh node.
+"""
