@@ -5,4 +5,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-exec "${PYTHON:-python3}" -m phri demo "$@"
+. scripts/python.sh
+exec "$PY" -m phri demo "$@"

@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 want_test=0
 [ "${1:-}" = "--test" ] && want_test=1
 
-PY=${PYTHON:-python3}
+. scripts/python.sh
 if ! "$PY" -m pip --version >/dev/null 2>&1; then
   echo "setup: installing pip" >&2
   apt-get update -qq && apt-get install -y -qq python3-pip python3-venv

@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh --test
-PY=${PYTHON:-python3}
+. scripts/python.sh
 "$PY" -m ruff check .
 "$PY" -m ruff format --check .
 "$PY" -m pytest "$@"
