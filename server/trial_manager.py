@@ -769,17 +769,27 @@ class TrialManager:
             self._recorder = _EventsOnly(rec)  # type: ignore[assignment]
 
     def _close_recorder(self) -> None:
+        """Finish the open trial file. An ended trial's outcome (complete or aborted) goes into
+        the file's ``phri.outcome`` record, which `phri analyze` reads; an interrupted trial
+        (or one not ended) gets none, as a recovered file would."""
         active = self._active
         rec = self._recorder
         self._recorder = None
         target = rec.inner if isinstance(rec, _EventsOnly) else rec
-        if target is not None:
+        outcome: Literal["complete", "aborted"] | None = None
+        note = ""
+        if active is not None and active.ended and active.end_status in ("complete", "aborted"):
+            outcome = active.end_status  # type: ignore[assignment]
+            note = active.note
+        closed: list[TrialRecorder] = []
+        for r in (target, active.recorder if active is not None else None):
+            if r is None or any(r is c for c in closed):
+                continue
+            closed.append(r)
             try:
-                target.close()
+                r.close(outcome=outcome, note=note)
             except Exception:
                 log.exception("closing the recorder failed")
-        if active is not None and active.recorder is not None and active.recorder is not target:
-            active.recorder.close()
         if active is not None and active.ended:
             self._active = None
 

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import pytest
 
+from data.analysis import load_trials
 from data.config import SubjectSet, load_model
 from data.keys import Keys, ZenohSettings
 from data.ledger import Ledger
@@ -153,6 +154,18 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         snap = m.snapshot()
         assert snap.current.order_index == 1 and snap.current.status == "planned"
         assert snap.slots_done == 1
+
+        # The files say how each trial ended, so `phri analyze` takes the complete one and
+        # leaves the aborted one out unless asked for it.
+        assert read_trial(con.ledger.mcap_file(first)).outcome == "complete"
+        assert read_trial(con.ledger.mcap_file(snap.last)).outcome == "aborted"
+        loaded = load_trials(data_dir)
+        assert [(t.subject, t.strategy, t.run, t.outcome) for t in loaded.sources] == [
+            ("sub-02", "fha", 1, "complete")
+        ], loaded.skipped
+        assert any("trial aborted" in s for s in loaded.skipped), loaded.skipped
+        both = load_trials(data_dir, include=("complete", "aborted"))
+        assert sorted(t.outcome for t in both.sources) == ["aborted", "complete"]
     finally:
         con.close()
 
