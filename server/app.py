@@ -14,6 +14,7 @@ per message; viser's thread pool runs the widgets' callbacks, which only submit 
 
 from __future__ import annotations
 
+import functools
 import logging
 import socket
 import threading
@@ -28,6 +29,8 @@ import viser
 from data.config import ConfigError, LinePath, SubjectSet, load_model
 from data.keys import Keys, ZenohSettings
 from data.ledger import Ledger, LedgerError
+from data.messages import SafetyEvent
+from data.recording import TrialRecorder
 from protocols.loader import PROTOCOL_DIR
 from ui.dashboard import Dashboard
 from ui.pnf_panel import PnfSettings
@@ -35,6 +38,7 @@ from ui.status_panel import StatusInfo
 from ui.study_panel import NO_CHOICE, StudyView
 from ui.subject_view import PROMPTS, SubjectPrompt, SubjectView
 
+from .access import AccessGate, check_token, harden, is_loopback, new_token
 from .controller_client import ControllerClient, ControllerError, ControllerListener
 from .live import LiveBuffer, frame_pose
 from .protocol_library import ProtocolLibrary
@@ -66,6 +70,11 @@ class ConsoleOptions:
     subjects_file: Path = DEFAULT_SUBJECTS
     plot_hz: float = 15.0
     scene_hz: float = 20.0
+    #: Access token of the dashboard. None: none on loopback, a random one (printed at start)
+    #: when `host` is any other address. Given: required whatever the host.
+    token: str | None = None
+    #: [s] between flushes + fsyncs of a trial file: what a crash of the console can lose.
+    flush_interval: float = 0.25
 
 
 def _check_port(host: str, port: int, what: str) -> None:
@@ -83,6 +92,7 @@ def _check_port(host: str, port: int, what: str) -> None:
 def _viser(host: str, port: int, what: str) -> viser.ViserServer:
     _check_port(host, port, what)
     server = viser.ViserServer(host=host, port=port, verbose=False)
+    harden(server)  # before any client can send a share request
     if server.get_port() != port:  # viser moves to the next free port on a race
         server.stop()
         raise ConsoleError(f"{what} port {port} was taken while starting; choose another")
@@ -124,6 +134,19 @@ class ConsoleApp:
         self._shown_path: str | None = None
         self._mouse_on = False
         self._recovery_note = ""
+        self._resume: tuple[str, str] | None = None
+        self._last_safety: SafetyEvent | None = None
+        self._lost_at: float | None = None
+        try:
+            given = None if options.token is None else check_token(options.token)
+        except ValueError as exc:
+            raise ConsoleError(str(exc)) from None
+        #: The dashboard's access token (None: not required), and whether it was made here.
+        self.token: str | None = given or (None if is_loopback(options.host) else new_token())
+        self.token_generated = given is None and self.token is not None
+        self.gate: AccessGate | None = None
+        self._status_lock = threading.Lock()
+        self._ever_present = False
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -135,11 +158,7 @@ class ConsoleApp:
 
         outcomes = recover_data_dir(self.data_dir, self.ledger, progress=log.info)
         if outcomes:
-            ok = sum(1 for o in outcomes if o.report is not None)
-            self._recovery_note = (
-                f"start-up recovery: {ok} unfinished trial file(s) recovered, "
-                f"{len(outcomes) - ok} left as they were (see the log)"
-            )
+            self._recovery_note, self._resume = self._recovery_summary(outcomes)
         try:
             self.session = open_session(self.opt.zenoh)
         except ValueError as exc:
@@ -152,14 +171,18 @@ class ConsoleApp:
             self.subjects,
             rig=self.keys.rig,
             extra_metadata={"console": {"data_dir": str(self.data_dir.name)}},
+            recorder_factory=functools.partial(
+                TrialRecorder, flush_interval=self.opt.flush_interval
+            ),
         )
         self.client.listener = ControllerListener(
             on_frame=self._on_frame,
-            on_event=self.manager.on_event,
-            on_presence=self.manager.on_presence,
+            on_event=self._on_event,
+            on_presence=self._on_presence,
         )
         try:
             self.dashboard_server = _viser(self.opt.host, self.opt.port, "dashboard")
+            self.gate = AccessGate(self.dashboard_server, self.token, page="dashboard")
             self.subject_server = _viser(self.opt.host, self.opt.subject_port, "subject view")
         except ConsoleError:
             self.close()
@@ -177,6 +200,11 @@ class ConsoleApp:
         self.subject_view = SubjectView(self.subject_server, self.manager.submit_tlx)
         self.manager.start()
         self.client.start()
+        if self._resume is not None:
+            # Resume where the crash left off: open the recovered trial's session (the trial is
+            # interrupted in the ledger by now, so its plan slot comes next with a new run).
+            subject, session = self._resume
+            self.manager.submit("open_session", subject_id=subject, session_id=session)
         if self._recovery_note:
             self.manager.submit("note", text=self._recovery_note, error=False)
         self._refresh_lists()
@@ -222,6 +250,45 @@ class ConsoleApp:
         assert self.manager is not None
         self.manager.on_frame(frame)
 
+    def _on_event(self, event: Any) -> None:
+        if isinstance(event, SafetyEvent):
+            self._last_safety = event
+        assert self.manager is not None
+        self.manager.on_event(event)
+
+    def _on_presence(self, present: bool) -> None:
+        self._lost_at = None if present else time.monotonic()
+        self._ever_present = self._ever_present or present
+        assert self.manager is not None
+        self.manager.on_presence(present)
+        self._refresh_status()  # show it now, not at the next status tick
+
+    def _recovery_summary(self, outcomes: list[Any]) -> tuple[str, tuple[str, str] | None]:
+        """The start-up note about recovered files, and the session to resume (the last
+        recovered trial's)."""
+        parts: list[str] = []
+        resume = None
+        for o in outcomes:
+            trial = self.ledger.trial(o.trial_id) if o.trial_id is not None else None
+            name = Path(o.path).name
+            if trial is not None:
+                name = f"{trial.subject_id} {trial.session_id} run-{trial.run or 0:02d}"
+                resume = (trial.subject_id, trial.session_id)
+            if o.report is not None:
+                parts.append(
+                    f"{name}: {o.report.frames} frames ({o.report.kept_seconds:.1f} s) kept"
+                )
+            else:
+                parts.append(f"{name}: not recovered ({o.error})")
+        ok = sum(1 for o in outcomes if o.report is not None)
+        note = (
+            f"start-up recovery: {ok} of {len(outcomes)} unfinished trial file(s) recovered "
+            f"and marked interrupted - " + "; ".join(parts)
+        )
+        if resume is not None:
+            note += f". Session {resume[0]} {resume[1]} reopened at its first trial not done."
+        return note, resume
+
     # ---------------------------------------------------------------- actions
 
     def _notify(self, client: viser.ClientHandle | None, text: str, error: bool = True) -> None:
@@ -249,6 +316,12 @@ class ConsoleApp:
         fut.add_done_callback(done)
 
     def _on_action(self, name: str, args: dict, client: viser.ClientHandle | None) -> None:
+        if self.gate is not None and not self.gate.allowed(client):
+            # Locked clients' messages are dropped before viser handles them (server.access);
+            # this is the second line of that defence.
+            log.warning("action %s from a client without the access token refused", name)
+            self._notify(client, "enter the access token first")
+            return
         try:
             handler = getattr(self, f"_act_{name}", None)
             if handler is not None:
@@ -490,7 +563,7 @@ class ConsoleApp:
                         seen_scene = self.live.version
                         self.dashboard.scene.show_pose(frame_pose(frame))
                 if now >= next_status:
-                    next_status = now + 0.5
+                    next_status = now + 0.1  # the banner; the table goes at 2 Hz
                     self._refresh_status()
                 if now >= next_study:
                     next_study = now + 0.2
@@ -502,42 +575,66 @@ class ConsoleApp:
     def _refresh_status(self) -> None:
         c = self.client
         assert c is not None
+        with self._status_lock:
+            self.dashboard.status.show(self._status_info(c))
+
+    def _status_info(self, c: ControllerClient) -> StatusInfo:
+        """What the status box shows now: the controller's 2 Hz status, made fresher by the
+        100 Hz frames (hold) and the safety events (reasons)."""
         st = c.status if c.present else None
         rec = ""
         snap = self.manager.snapshot() if self.manager else None
         if snap is not None and snap.state in ("running", "paused", "stopping") and snap.current:
             rec = snap.current.mcap_path or ""
+        age = c.frame_age()
+        frame_age = None if age == float("inf") else age
+        ev = self._last_safety
+        last = ""
+        if ev is not None:
+            stamp = time.strftime("%H:%M:%S", time.localtime(ev.t_ns / 1e9))
+            last = f"{stamp} {ev.kind}: {ev.reason}"
+        common: dict[str, Any] = dict(
+            frames=c.stats.frames,
+            dropped=c.stats.dropped,
+            invalid=c.stats.invalid,
+            recording=rec,
+            frame_age=frame_age,
+            last_safety=last,
+            ever_connected=self._ever_present,
+            rig=self.keys.rig,
+        )
         if st is None:
-            info = StatusInfo(
-                connected=c.present,
-                frames=c.stats.frames,
-                dropped=c.stats.dropped,
-                invalid=c.stats.invalid,
-                recording=rec,
-            )
-        else:
-            lp = st.loop
-            info = StatusInfo(
-                connected=True,
-                rate_hz=lp.rate_hz,
-                overruns=lp.overruns,
-                missed=lp.missed,
-                jitter_p99_ms=lp.jitter_p99 * 1e3,
-                duration_p99_ms=lp.duration_p99 * 1e3,
-                trial_state=st.trial_state,
-                holding=st.holding,
-                hold_reason=st.hold_reason,
-                passive=st.passive,
-                force_source=st.force_source,
-                strategy=st.strategy,
-                protocol=st.protocol,
-                plant=st.plant,
-                frames=c.stats.frames,
-                dropped=c.stats.dropped,
-                invalid=c.stats.invalid,
-                recording=rec,
-            )
-        self.dashboard.status.show(info)
+            lost = None
+            if not c.present:
+                lost = time.monotonic() - self._lost_at if self._lost_at is not None else None
+            return StatusInfo(connected=c.present, lost_for=lost, **common)
+        lp = st.loop
+        holding, reason = st.holding, st.hold_reason
+        frame = self.live.latest
+        if frame is not None and frame_age is not None and frame_age < 0.5 and frame.holding:
+            holding = True  # frames say it at 100 Hz, the status at 2 Hz
+            if not reason and ev is not None and ev.holding:
+                reason = f"{ev.kind}: {ev.reason}"
+        passive_reason = ev.reason if ev is not None and ev.kind == "passivity" else ""
+        return StatusInfo(
+            connected=True,
+            rate_hz=lp.rate_hz,
+            overruns=lp.overruns,
+            missed=lp.missed,
+            jitter_p99_ms=lp.jitter_p99 * 1e3,
+            duration_p99_ms=lp.duration_p99 * 1e3,
+            trial_state=st.trial_state,
+            holding=holding,
+            hold_reason=reason,
+            passive=st.passive,
+            passive_reason=passive_reason,
+            plant_ok=st.plant_ok,
+            force_source=st.force_source,
+            strategy=st.strategy,
+            protocol=st.protocol,
+            plant=st.plant,
+            **common,
+        )
 
     def _refresh_study(self) -> None:
         m = self.manager

@@ -198,6 +198,7 @@ class TrialManager:
         self._active: _Active | None = None
         self._recorder: TrialRecorder | None = None  # read by the ingest thread
         self._progress = TrialProgress()
+        self._controller_was_lost = False
         self._thread: threading.Thread | None = None
         self._quit = threading.Event()
 
@@ -680,8 +681,11 @@ class TrialManager:
 
     def _do_presence(self, present: bool) -> str:
         if present:
-            self._update(message="controller connected", error=False)
+            if self._controller_was_lost:  # the first connection needs no message
+                self._controller_was_lost = False
+                self._update(message="controller connected again", error=False)
             return ""
+        self._controller_was_lost = True
         active = self._active
         if active is not None and not active.ended:
             self._end_active("interrupted", "the controller was lost during the trial")

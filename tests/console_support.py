@@ -290,8 +290,10 @@ class Stack:
         settle: float = 0.5,
         nice: int = 0,
         realtime: bool = True,
+        console_args: tuple[str, ...] = (),
     ) -> None:
         self.root = Path(root)
+        self.console_args = tuple(console_args)
         self.data = self.root / "data"
         write_short_protocol(self.data, period=period, settle=settle)
         # Timing for PNF trials: one slow lap (a ~1 m loop at < 0.5 m/s, the speed limit).
@@ -302,26 +304,40 @@ class Stack:
             self.zenoh_port, self.rig, self.root / "controller.log", nice=nice, realtime=realtime
         )
         try:
-            self.console = start_process(
-                [
-                    "server",
-                    "--port",
-                    str(self.port),
-                    "--subject-port",
-                    str(self.subject_port),
-                    "--data",
-                    str(self.data),
-                    "--rig",
-                    self.rig,
-                    "--zenoh-port",
-                    str(self.zenoh_port),
-                ],
-                self.root / "console.log",
-                "phri console: dashboard",
-            )
+            self.console = self.start_console()
         except BaseException:
             stop_process(self.controller)
             raise
+
+    def start_console(self, log_name: str = "console.log"):
+        """Start `phri server` for this stack (again, after a crash: same ports, same data)."""
+        self.console_log = self.root / log_name
+        self.console = start_process(
+            [
+                "server",
+                "--port",
+                str(self.port),
+                "--subject-port",
+                str(self.subject_port),
+                "--data",
+                str(self.data),
+                "--rig",
+                self.rig,
+                "--zenoh-port",
+                str(self.zenoh_port),
+                *self.console_args,
+            ],
+            self.console_log,
+            "phri console: dashboard",
+        )
+        return self.console
+
+    @property
+    def token(self) -> str:
+        """The dashboard's access token from the console's start banner."""
+        m = re.search(r"dashboard access token (\S+)", self.console_log.read_text())
+        assert m is not None, "the console printed no access token"
+        return m.group(1)
 
     @property
     def dashboard_url(self) -> str:
@@ -358,3 +374,138 @@ class Stack:
         rc_console = stop_process(self.console)
         rc_controller = stop_process(self.controller)
         return rc_console, rc_controller
+
+
+# --------------------------------------------------------------------------------------------
+# A raw viser client (no browser): what a modified or hostile page could send
+# --------------------------------------------------------------------------------------------
+
+
+class RawViserClient:
+    """Speaks viser's WebSocket protocol directly: keeps every GUI element the server sends
+    (shared and per-client, with their latest props) and sends any message, as a page that
+    ignores the UI (disabled buttons, modals, value ranges) could."""
+
+    def __init__(self, url: str, timeout: float = 20.0) -> None:
+        import threading
+
+        import msgspec
+        import viser
+        import zstandard
+        from websockets.sync.client import connect
+
+        self._msgpack = msgspec.msgpack
+        self._zstd = zstandard.ZstdDecompressor()
+        self.ws = connect(
+            url,
+            subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
+            max_size=None,
+            open_timeout=timeout,
+        )
+        self.gui: dict[str, dict] = {}  #: uuid -> {"type", "props", "value", "container"}
+        self.modals: dict[str, str] = {}  #: uuid -> title
+        self.types: set[str] = set()  #: every message type received
+        self._lock = threading.Lock()
+        self._closed = False
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+        # viser registers a client (and runs its connect callbacks) at its first camera report.
+        self.send(
+            "ViewerCameraMessage",
+            wxyz=(1.0, 0.0, 0.0, 0.0),
+            position=(1.0, 1.0, 1.0),
+            fov=1.3,
+            near=0.01,
+            far=100.0,
+            image_height=800,
+            image_width=1200,
+            look_at=(0.0, 0.0, 0.0),
+            up_direction=(0.0, 0.0, 1.0),
+        )
+
+    def _read(self) -> None:
+        while not self._closed:
+            try:
+                raw = self.ws.recv(timeout=0.5)
+            except TimeoutError:
+                continue
+            except Exception:
+                return
+            if not isinstance(raw, bytes | bytearray):
+                continue
+            n = int.from_bytes(raw[8:16], "little")
+            inner = self._zstd.decompress(bytes(raw[16 : 16 + n]))
+            batch = self._msgpack.decode(inner)
+            with self._lock:
+                for msg in batch.get("messages", ()):
+                    self._note(msg)
+
+    def _note(self, msg: dict) -> None:
+        kind = msg.get("type", "")
+        self.types.add(kind)
+        if kind == "GuiModalMessage":
+            self.modals[msg["uuid"]] = msg.get("title", "")
+        elif kind == "GuiCloseModalMessage":
+            self.modals.pop(msg.get("uuid", ""), None)
+        elif kind == "GuiRemoveMessage":
+            self.gui.pop(msg.get("uuid", ""), None)
+        elif kind == "GuiUpdateMessage":
+            el = self.gui.get(msg["uuid"])
+            if el is not None:
+                for k, v in msg.get("updates", {}).items():
+                    if k == "value":
+                        el["value"] = v
+                    else:
+                        el["props"][k] = v
+        elif kind.startswith("Gui") and "uuid" in msg and "props" in msg:
+            self.gui[msg["uuid"]] = {
+                "type": kind,
+                "props": dict(msg["props"]),
+                "value": msg.get("value"),
+                "container": msg.get("container_uuid"),
+            }
+
+    def send(self, kind: str, **fields: object) -> None:
+        """Send one message of type `kind` (viser's message class name)."""
+        self.ws.send(self._msgpack.encode({"type": kind, **fields}))
+
+    def elements(self, kind: str | None = None) -> dict[str, dict]:
+        """GUI elements seen so far (of one message type, e.g. 'GuiButtonMessage')."""
+        with self._lock:
+            return {
+                u: {**e, "props": dict(e["props"])}
+                for u, e in self.gui.items()
+                if kind is None or e["type"] == kind
+            }
+
+    def find(self, label: str, kind: str | None = None, timeout: float = 20.0) -> str:
+        """The uuid of the element labelled `label` (waits for it)."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            for u, e in self.elements(kind).items():
+                if e["props"].get("label") == label:
+                    return u
+            time.sleep(0.05)
+        raise AssertionError(f"no GUI element labelled {label!r} within {timeout} s")
+
+    def value(self, uuid: str) -> object:
+        """The latest value the server sent for an element."""
+        with self._lock:
+            return self.gui[uuid]["value"]
+
+    def set(self, uuid: str, value: object) -> None:
+        """Send a new value for an input (no range or type check, as a hostile page)."""
+        self.send("GuiUpdateMessage", uuid=uuid, updates={"value": value})
+
+    def click(self, uuid: str) -> None:
+        """Press a button (disabled or not)."""
+        self.send("GuiUpdateMessage", uuid=uuid, updates={"value": True})
+
+    def close(self) -> None:
+        """Close the connection."""
+        self._closed = True
+        try:
+            self.ws.close()
+        except Exception:
+            pass
+        self._thread.join(2.0)

@@ -1,19 +1,28 @@
 """The dashboard's status box: controller presence, loop rate and overruns, safety, force source.
 
-The console fills a :class:`StatusInfo` about twice a second; the panel renders it as HTML and
-offers the two controller-level buttons that are not part of a trial (release a safety hold,
-tare the F/T sensor).
+On top, a banner that cannot be missed says what needs the experimenter now: the controller
+lost (or silent), a safety hold and its reason, the passive fallback and its reason, the robot
+link lost. Below it, a table of figures. The console fills a :class:`StatusInfo` ten times a
+second; the banner is re-sent only when it changes, the table at most twice a second. Two
+controller-level buttons that are not part of a trial: release a safety hold, tare the F/T
+sensor.
 """
 
 from __future__ import annotations
 
 import html
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import viser
 
 Action = Callable[[str, dict, "viser.ClientHandle | None"], None]
+
+#: Seconds without a state frame after which a connected controller counts as silent.
+SILENT_AFTER = 0.5
+TABLE_PERIOD = 0.5  #: [s] between table updates
 
 
 @dataclass(frozen=True)
@@ -30,6 +39,8 @@ class StatusInfo:
     holding: bool = False
     hold_reason: str = ""
     passive: bool = False
+    passive_reason: str = ""  #: the passivity monitor's last reason, when known
+    plant_ok: bool = True
     force_source: str = "-"
     strategy: str = "-"
     protocol: str = "-"
@@ -38,6 +49,11 @@ class StatusInfo:
     dropped: int = 0
     invalid: int = 0
     recording: str = ""
+    frame_age: float | None = None  #: seconds since the last state frame (None: none yet)
+    lost_for: float | None = None  #: seconds since the controller went away (None: not lost)
+    last_safety: str = ""  #: the last safety event, e.g. "14:03:12 console_lost: ..."
+    ever_connected: bool = True  #: False until the controller was seen once
+    rig: str = ""
 
 
 def _badge(text: str, color: str) -> str:
@@ -47,14 +63,79 @@ def _badge(text: str, color: str) -> str:
     )
 
 
-def status_html(s: StatusInfo) -> str:
-    """The status box as HTML."""
+def _banner(kind: str, title: str, detail: str, color: str) -> str:
+    more = f'<div style="font-size:0.9em;margin-top:2px">{html.escape(detail)}</div>'
+    return (
+        f'<div data-testid="status-alert" data-kind="{kind}" style="background:{color};'
+        "color:white;border-radius:8px;padding:8px 10px;margin-bottom:6px;"
+        'font-family:sans-serif">'
+        f'<div style="font-size:1.25em;font-weight:700">{html.escape(title)}</div>'
+        + (more if detail else "")
+        + "</div>"
+    )
+
+
+def alert_html(s: StatusInfo) -> str:
+    """The banner: the most urgent of lost, silent, hold, robot link, passive; else a calm line."""
+    if not s.connected and not s.ever_connected:
+        rig = f" --rig {s.rig}" if s.rig else ""
+        return _banner(
+            "waiting",
+            "WAITING FOR THE CONTROLLER",
+            f"no controller{' on rig ' + s.rig if s.rig else ''} yet: start "
+            f"`phri controller{rig}` (or use `phri demo`).",
+            "#e67700",
+        )
     if not s.connected:
-        head = _badge("controller lost", "#c92a2a")
-    else:
-        head = _badge("controller connected", "#2b8a3e")
+        since = "" if s.lost_for is None else f" {s.lost_for:.0f} s ago"
+        return _banner(
+            "lost",
+            "CONTROLLER LOST",
+            f"its presence went away{since}. A trial that was running is marked interrupted "
+            "and what was recorded is kept. Check `phri controller`.",
+            "#c92a2a",
+        )
+    if s.frame_age is not None and s.frame_age > SILENT_AFTER:
+        return _banner(
+            "silent",
+            "NO DATA FROM THE CONTROLLER",
+            f"no state for {s.frame_age:.1f} s (network or controller stalled); the "
+            "controller holds the arm by itself when it loses the console.",
+            "#c92a2a",
+        )
     if s.holding:
-        safety = _badge("SAFETY HOLD", "#c92a2a") + " " + html.escape(s.hold_reason)
+        return _banner(
+            "hold",
+            "SAFETY HOLD",
+            f"{s.hold_reason or 'reason not given'}. The arm is held still; press Release "
+            "safety hold when it is safe to go on.",
+            "#c92a2a",
+        )
+    if not s.plant_ok:
+        return _banner(
+            "plant", "ROBOT LINK LOST", "the robot's state is not arriving (plant)", "#c92a2a"
+        )
+    if s.passive:
+        return _banner(
+            "passive",
+            "PASSIVE FALLBACK",
+            f"passive gains forced by the passivity monitor: {s.passive_reason or 'see events'}",
+            "#e67700",
+        )
+    return (
+        '<div data-testid="status-alert" data-kind="ok" style="font-family:sans-serif;'
+        'margin-bottom:4px">'
+        + _badge("controller connected", "#2b8a3e")
+        + " "
+        + _badge("safety ok", "#2b8a3e")
+        + "</div>"
+    )
+
+
+def status_html(s: StatusInfo) -> str:
+    """The table of figures as HTML."""
+    if s.holding:
+        safety = _badge("HOLD", "#c92a2a") + " " + html.escape(s.hold_reason)
     elif s.passive:
         safety = _badge("passive gains forced", "#e67700")
     else:
@@ -81,25 +162,32 @@ def status_html(s: StatusInfo) -> str:
         ("Plant", html.escape(s.plant)),
         ("Link", f"{s.frames} frames, {s.dropped} dropped, {s.invalid} invalid"),
     ]
+    if s.last_safety:
+        rows.append(("Last safety event", html.escape(s.last_safety)))
     if s.recording:
         rows.append(("Recording", html.escape(s.recording)))
     body = "".join(
-        f'<tr><td style="color:#868e96;padding-right:8px;white-space:nowrap">{k}</td>'
-        f"<td>{v}</td></tr>"
+        f'<tr><td style="color:#868e96;padding-right:8px;white-space:nowrap;'
+        f'vertical-align:top">{k}</td><td>{v}</td></tr>'
         for k, v in rows
     )
     return (
         f'<div data-testid="status" style="font-size:0.85em;font-family:sans-serif">'
-        f'<div style="margin-bottom:4px">{head}</div><table>{body}</table></div>'
+        f"<table>{body}</table></div>"
     )
 
 
 class StatusPanel:
-    """Status box and the release/tare buttons, in the current GUI container."""
+    """Status banner and table, and the release/tare buttons, in the current GUI container."""
 
     def __init__(self, gui: viser.GuiApi, on_action: Action) -> None:
-        self._html = gui.add_html(status_html(StatusInfo(connected=False)))
+        info = StatusInfo(connected=False)
+        self._alert = gui.add_html(alert_html(info))
+        self._html = gui.add_html(status_html(info))
+        self._last_alert = ""
         self._last = ""
+        self._table_at = 0.0
+        self._lock = threading.Lock()
         with gui.add_folder(None):
             self.release = gui.add_button("Release safety hold", color="orange", disabled=True)
             self.tare = gui.add_button("Tare F/T sensor", color="gray")
@@ -107,11 +195,18 @@ class StatusPanel:
         self.tare.on_click(lambda e: on_action("tare", {}, e.client))
 
     def show(self, info: StatusInfo) -> None:
-        """Render `info` (no message when nothing changed)."""
-        text = status_html(info)
-        if text != self._last:
-            self._last = text
-            self._html.content = text
-        disabled = not info.holding
-        if self.release.disabled != disabled:
-            self.release.disabled = disabled
+        """Render `info`: the banner when it changed, the table at most every TABLE_PERIOD."""
+        with self._lock:
+            alert = alert_html(info)
+            if alert != self._last_alert:
+                self._last_alert = alert
+                self._alert.content = alert
+            now = time.monotonic()
+            text = status_html(info)
+            if text != self._last and (now >= self._table_at or not info.connected):
+                self._table_at = now + TABLE_PERIOD
+                self._last = text
+                self._html.content = text
+            disabled = not info.holding
+            if self.release.disabled != disabled:
+                self.release.disabled = disabled

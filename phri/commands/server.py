@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -33,7 +34,17 @@ def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> 
     p.add_argument(
         "--host",
         default="127.0.0.1",
-        help="address both pages bind to (default 127.0.0.1: this machine only)",
+        help="address both pages bind to (default 127.0.0.1: this machine only); any other "
+        "address makes the dashboard ask for an access token",
+    )
+    p.add_argument(
+        "--token",
+        default=os.environ.get("PHRI_CONSOLE_TOKEN") or None,
+        metavar="TOKEN",
+        help="access token of the dashboard (12+ printable characters; default "
+        "$PHRI_CONSOLE_TOKEN, which keeps it out of the process list). Given, it is asked "
+        "whatever --host; not given and --host is not loopback, a random one is printed at "
+        "start",
     )
     p.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
     p.add_argument(
@@ -68,6 +79,14 @@ def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> 
             raise ValueError(f"{flag} {port} must be in 1..65535")
     if args.port == args.subject_port:
         raise ValueError(f"--port and --subject-port must differ (both {args.port})")
+    token = getattr(args, "token", None)
+    if token is not None:
+        from server.access import check_token
+
+        try:
+            check_token(token)
+        except ValueError as exc:
+            raise ValueError(f"--token: {exc}") from None
     settings = zenoh_settings if zenoh_settings is not None else console_settings(args)
     return ConsoleOptions(
         host=args.host,
@@ -77,6 +96,7 @@ def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> 
         rig=args.rig,
         zenoh=settings,  # type: ignore[arg-type]
         subjects_file=Path(args.subjects) if args.subjects else DEFAULT_SUBJECTS,
+        token=token,
     )
 
 
@@ -90,15 +110,23 @@ def serve(options: object, stop: threading.Event) -> int:
     except ConsoleError as exc:
         print(f"phri: error: {exc}", file=sys.stderr)
         return 2
+    from server.access import is_loopback
+
     dash, subj = app.urls
     host = getattr(options, "host", "127.0.0.1")
-    if host not in ("127.0.0.1", "localhost", "::1"):
+    if not is_loopback(host):
         print(
             f"phri: warning: the pages are bound to {host}: anyone who can reach this address "
-            "can open the experimenter dashboard (there is no login)",
+            "can open the subject view (prompts and questionnaires only) and, with the access "
+            "token, the experimenter dashboard; the pages are plain HTTP",
             file=sys.stderr,
             flush=True,
         )
+    if app.token_generated:
+        # The only place the token is ever written: this banner on stdout.
+        print(f"phri console: dashboard access token {app.token}", flush=True)
+    elif app.token is not None:
+        print("phri console: dashboard access token as given (--token)", flush=True)
     print(f"phri console: dashboard {dash}  subject view {subj}", flush=True)
     try:
         while not stop.wait(0.5):
