@@ -41,6 +41,11 @@ ROOT = "phri"
 DEFAULT_RIG = "sim"
 DEFAULT_PORT = 7447
 RIG_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
+#: Batches each link may queue at data priority (Zenoh's default is 2). The 100 Hz state goes out
+#: unbatched and dropped when its queue is full, so two batches lose frames whenever the sending
+#: side's Zenoh threads stall for a few milliseconds (measured by bench/load.py: about 0.2 % of
+#: the frames with MPVA on 2 busy cores, none with 16). Memory is allocated only when used.
+TX_QUEUE_DATA = 16
 
 #: Command names served under controller/cmd/<name> (see data.messages.COMMAND_REQUESTS).
 COMMANDS = (
@@ -242,6 +247,7 @@ class ZenohSettings(BaseModel):
             ("connect/endpoints", json.dumps(self.connect)),
             ("scouting/multicast/enabled", json.dumps(self.multicast)),
             ("transport/link/tx/lease", str(self.lease_ms)),
+            ("transport/link/tx/queue/size/data", str(TX_QUEUE_DATA)),
         ]
 
     def apply(self, config: _Insertable) -> _Insertable:

@@ -379,5 +379,18 @@ def test_trial_events_reach_the_file_before_the_kill(setup: Setup) -> None:
     assert started and events[0].data["seq"] == started[-1].seq
 
 
+def test_the_state_stream_rides_out_short_stalls() -> None:
+    """The controller's links queue 16 batches at data priority (Zenoh's default is 2): the
+    100 Hz state, sent unbatched and dropped when the queue is full, then survives stalls of the
+    sending threads (bench/load.py: ~0.2 % of frames lost with 2, none with 16)."""
+    from controller.zenoh_config import add_zenoh_arguments, make_config, settings_from_args
+
+    parser = argparse.ArgumentParser()
+    add_zenoh_arguments(parser)
+    for role in ("controller", "driver"):
+        cfg = make_config(settings_from_args(parser.parse_args([]), role))  # type: ignore[arg-type]
+        assert json.loads(cfg.get_json("transport/link/tx/queue/size/data")) >= 16
+
+
 if __name__ == "__main__":
     sys.exit(_recorder_main(sys.argv[1:]))
