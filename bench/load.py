@@ -7,7 +7,8 @@ the console records) and N tabs:
 - with a console (``--console URL`` of a running `phri server` whose controller is on
   ``--zenoh-port``, or ``--start-console`` to start one): N headless Chromium tabs on the
   dashboard through Playwright (``/usr/bin/chromium``), ``--subject-tabs`` more on the subject
-  view;
+  view, and one Zenoh subscriber as a reference (frames it has that the file lacks were lost on
+  the recorder's side);
 - without one: N Zenoh subscriber sessions (each its own connection) in a separate process,
   each validating every frame as the console's client does.
 
@@ -95,6 +96,13 @@ def missing(seqs: list[int]) -> list[int]:
     for a, b in zip(seqs, seqs[1:], strict=False):
         out.extend(range(a + 1, b))
     return out
+
+
+def _round_robin() -> None:  # runs in the child before exec
+    try:
+        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(10))
+    except (OSError, AttributeError):
+        pass
 
 
 def _wait_signal() -> None:
@@ -267,6 +275,12 @@ def main() -> int:
     ap.add_argument("--start-console", action="store_true", help="start `phri server` too")
     ap.add_argument("--attach", action="store_true", help="use a running controller")
     ap.add_argument("--controller-pid", type=int, default=None, help="its pid (for memory)")
+    ap.add_argument(
+        "--controller-rr",
+        action="store_true",
+        help="run the whole controller process at real-time round-robin priority 10, as "
+        "`phri demo` does (default: as `phri controller` alone: only its loop thread)",
+    )
     ap.add_argument("--zenoh-port", type=int, default=None)
     ap.add_argument(
         "--controller-zenoh-config",
@@ -305,7 +319,12 @@ def main() -> int:
             if args.controller_zenoh_config:
                 cmd += ["--zenoh-config", args.controller_zenoh_config,
                         "--listen", f"tcp/127.0.0.1:{port}"]  # fmt: skip
-            ctl = subprocess.Popen(cmd, cwd=ROOT, stderr=open(tmp / "controller.log", "wb"))  # noqa: SIM115
+            ctl = subprocess.Popen(
+                cmd,
+                cwd=ROOT,
+                stderr=open(tmp / "controller.log", "wb"),  # noqa: SIM115
+                preexec_fn=_round_robin if args.controller_rr else None,  # noqa: PLW1509
+            )
             procs.append(ctl)
             ctl_pid = ctl.pid
         session = zenoh.open(ZenohSettings.for_role("console", port).apply(zenoh.Config()))
@@ -319,7 +338,8 @@ def main() -> int:
             cmd = [sys.executable, "-m", "phri", "server", "--rig", keys.rig, "--zenoh-port",
                    str(port), "--port", str(web), "--subject-port", str(free_port()),
                    "--data", str(tmp / "phri-data"), "--log-level", "WARNING"]  # fmt: skip
-            srv = subprocess.Popen(cmd, cwd=ROOT, stderr=open(tmp / "console.log", "wb"))  # noqa: SIM115
+            log = open(tmp / "console.log", "wb")  # noqa: SIM115
+            srv = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
             procs.append(srv)
             console_pid = srv.pid
             console_url = f"http://127.0.0.1:{web}"
@@ -335,13 +355,13 @@ def main() -> int:
         rec = child("recorder", keys, port, "--out", str(tmp / "load.mcap"), log=tmp / "rec.log")
         procs.append(rec)
         wait_ready(rec, "recorder")
-        tabs_proc = None
         pages = []
-        if console_url is None:
-            tabs_proc = child("tabs", keys, port, "--tabs", str(args.tabs), log=tmp / "tabs.log")
-            procs.append(tabs_proc)
-            wait_ready(tabs_proc, "tabs")
-        else:
+        # Zenoh tabs; with a console, one such subscriber as a reference for where frames go.
+        n_zenoh = args.tabs if console_url is None else 1
+        tabs_proc = child("tabs", keys, port, "--tabs", str(n_zenoh), log=tmp / "tabs.log")
+        procs.append(tabs_proc)
+        wait_ready(tabs_proc, "tabs")
+        if console_url is not None:
             from playwright.sync_api import sync_playwright
 
             browser_ctx = sync_playwright().start()
@@ -398,7 +418,7 @@ def main() -> int:
         end = call(session, keys, "stop").status
         assert end is not None
 
-        tabs_out = finish(tabs_proc)["tabs"] if tabs_proc is not None else []
+        tabs_out = finish(tabs_proc)["tabs"]
         rec_out = finish(rec)["recorder"]
         from data.recording import read_trial
 

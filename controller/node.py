@@ -92,6 +92,37 @@ def make_realtime(priority: int = REALTIME_PRIORITY) -> bool:
     return True
 
 
+IO_PRIORITY = 5  # SCHED_RR priority of the process's other threads (Zenoh's I/O among them)
+
+
+def make_threads_realtime(priority: int = IO_PRIORITY) -> int:
+    """Give every thread of this process SCHED_RR `priority` (below the loop's); threads made
+    later by these inherit it. Returns how many threads were raised (0 where refused).
+
+    With only the loop thread real-time, other processes on a busy machine (the console,
+    browsers) preempt Zenoh's own threads for tens of milliseconds, and the state frames the
+    loop publishes on time are dropped at the controller's side (bench/load.py: 40 of 6000
+    with the console and four browser tabs on two cores; none with the whole process real-time,
+    as `phri demo` runs it).
+    """
+    if priority <= 0:
+        return 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return 0
+    raised = 0
+    for tid in tids:
+        try:
+            if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+                continue  # already real-time (e.g. started so by phri demo): leave it
+            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+            raised += 1
+        except (AttributeError, OSError):
+            continue
+    return raised
+
+
 class Ticker:
     """Absolute-deadline scheduler with accounting, for a periodic loop of period dt [s]."""
 
@@ -291,6 +322,8 @@ class ControllerNode:
             self._token,
         ]
         self._status = self._make_status()
+        if self.realtime_priority > 0:  # Zenoh's threads exist now: keep them from starving
+            make_threads_realtime(min(IO_PRIORITY, self.realtime_priority))
         self._thread = threading.Thread(target=self._run, name="phri-loop", daemon=True)
         self._thread.start()
 

@@ -31,7 +31,7 @@ from data.messages import (
     now_ns,
 )
 
-from .node import Ticker, make_realtime
+from .node import IO_PRIORITY, Ticker, make_realtime, make_threads_realtime
 from .plant import Plant
 
 log = logging.getLogger("phri.sim_robot")
@@ -100,6 +100,8 @@ class SimRobotServer:
             self._info_q,
             self._token,
         ]
+        if self.realtime_priority > 0:  # Zenoh's threads too (see node.make_threads_realtime)
+            make_threads_realtime(min(IO_PRIORITY, self.realtime_priority))
         self._thread = threading.Thread(target=self._run, name="phri-sim-robot", daemon=True)
         self._thread.start()
 

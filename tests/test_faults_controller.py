@@ -379,6 +379,26 @@ def test_trial_events_reach_the_file_before_the_kill(setup: Setup) -> None:
     assert started and events[0].data["seq"] == started[-1].seq
 
 
+def test_every_controller_thread_is_real_time(setup: Setup) -> None:
+    """Not only the loop: Zenoh's threads of a real-time controller are real-time too, or other
+    processes starve them and the frames published on time are dropped (bench/load.py)."""
+    import os
+
+    pid = setup.controller.popen.pid
+    policies = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            policies[int(tid)] = os.sched_getscheduler(int(tid))
+        except OSError:
+            continue
+    status = call(setup.session, setup.keys, "status").status
+    assert status is not None
+    if not status.realtime:
+        pytest.skip("real-time scheduling not permitted here (needs root or CAP_SYS_NICE)")
+    normal = [t for t, p in policies.items() if p not in (os.SCHED_FIFO, os.SCHED_RR)]
+    assert len(policies) > 5 and not normal, f"threads at normal priority: {normal} of {policies}"
+
+
 def test_the_state_stream_rides_out_short_stalls() -> None:
     """The controller's links queue 16 batches at data priority (Zenoh's default is 2): the
     100 Hz state, sent unbatched and dropped when the queue is full, then survives stalls of the
