@@ -5,6 +5,7 @@ from __future__ import annotations
 import random
 import re
 import threading
+import time
 
 import pytest
 import viser
@@ -132,3 +133,63 @@ def test_tlx_refuses_untouched_scales_then_stores_answers(subject_page) -> None:
     scores = score_tlx(resp)
     assert sum(scores.weights.values()) == 15
     assert scores.raw_tlx == pytest.approx(sum(expected.values()) / 6)
+
+
+def _notes(raw) -> str:
+    """The text of every markdown element the raw client sees (the form's messages)."""
+    return "\n".join(
+        str(e["props"].get("_markdown", "")) for e in raw.elements("GuiMarkdownMessage").values()
+    )
+
+
+def test_tampered_or_untouched_submissions_are_refused() -> None:
+    """A client that ignores the page (presses hidden buttons, sends slider values off the
+    0-100 / step-5 grid) gets refusals in the page, and nothing reaches the ledger callback."""
+    from tests.console_support import RawViserClient
+
+    port = free_port()
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    received: list[TlxResponse] = []
+    view = SubjectView(server, lambda r: received.append(r), rng=random.Random(5))
+    view.open_questionnaire("After block 1 of 4")
+    raw = RawViserClient(f"ws://127.0.0.1:{port}")
+    try:
+        submit = raw.find("Submit questionnaire")
+        raw.click(submit)  # hidden and nothing rated
+        wait_until(lambda: "Not submitted" in _notes(raw) and "not rated yet" in _notes(raw))
+        raw.click(raw.find("Continue to the comparisons"))
+        wait_until(lambda: "Please rate every scale first" in _notes(raw))
+
+        sliders = {key: raw.find(TITLES[key]) for key in SUBSCALES}
+        for uuid in sliders.values():
+            raw.set(uuid, 40)
+        wait_until(lambda: view.tlx.untouched == [])
+        raw.click(raw.find("Continue to the comparisons"))
+        wait_until(lambda: "Comparison 1 of 15" in _notes(raw))
+        titles = set(TITLES.values())
+        left = next(
+            u for u, e in raw.elements("GuiButtonMessage").items() if e["props"]["label"] in titles
+        )
+        for _ in range(len(PAIRS)):
+            pos = view.tlx._pos
+            raw.click(left)
+            wait_until(lambda p=pos: view.tlx._pos == p + 1)
+        wait_until(lambda: "Ready to submit" in _notes(raw))
+
+        for bad, why in ((37, "steps of 5, got 37"), (500, "got 500"), (-5, "got -5")):
+            raw.set(sliders["mental"], bad)
+            wait_until(lambda b=bad: view.tlx._sliders["mental"].value == b)
+            raw.click(submit)
+            wait_until(lambda w=why: w in _notes(raw))
+            assert received == [] and not view.tlx.submitted
+        raw.set(sliders["mental"], 45)
+        wait_until(lambda: view.tlx._sliders["mental"].value == 45)
+        raw.click(submit)
+        wait_until(lambda: len(received) == 1)
+        assert received[0].ratings == {**dict.fromkeys(SUBSCALES, 40), "mental": 45}
+        raw.click(submit)  # a second press stores nothing more
+        time.sleep(0.3)
+        assert len(received) == 1
+    finally:
+        raw.close()
+        server.stop()
