@@ -383,23 +383,28 @@ class ConsoleApp:
     def _pnf_build(self, s: PnfSettings) -> Any:
         from protocols.pnf import PnfError, pnf_path_from_file
 
-        if not s.content:
+        if not s.file_name:
             raise PnfError("upload a wrist CSV first")
+        if not s.content:
+            raise PnfError(f"{s.file_name}: the file is empty")
         try:
             timing = self.protocols.get(s.timing_from).config
             workspace = timing.workspace
         except ConfigError:
             workspace = None
-        return pnf_path_from_file(
-            s.content,
-            s.transform or None,
-            units=s.units,  # type: ignore[arg-type]
-            window=s.window,
-            order=s.order,
-            points=s.points,
-            workspace=workspace,
-            name=s.file_name or "upload.csv",
-        )
+        try:
+            return pnf_path_from_file(
+                s.content,
+                s.transform or None,
+                units=s.units,  # type: ignore[arg-type]
+                window=s.window,
+                order=s.order,
+                points=s.points,
+                workspace=workspace,
+                name=s.file_name,
+            )
+        except PnfError as exc:  # the reader names bytes "<upload>": name the file instead
+            raise PnfError(str(exc).replace("<upload>", s.file_name)) from None
 
     def _act_pnf_preview(self, client: Any, settings: PnfSettings) -> None:
         from protocols.pnf import PnfError

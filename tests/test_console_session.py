@@ -188,9 +188,9 @@ def _mm_text() -> str:
     return "\n".join(out) + "\n"
 
 
-def upload(page, tmp: Path, name: str, text: str) -> None:
+def upload(page, tmp: Path, name: str, text: str | bytes) -> None:
     f = tmp / name
-    f.write_text(text)
+    f.write_bytes(text if isinstance(text, bytes) else text.encode())
     page.locator('input[type="file"]').first.set_input_files(str(f))
     wait_for_text(page, f"File: {name}")
 
@@ -203,11 +203,13 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
     status_before = stack.status()
 
     cases = [
-        ("text.csv", BAD_CSVS["text.csv"][0], re.compile(r"line 32.*abc|abc.*line 32", re.S)),
+        ("text.csv", BAD_CSVS["text.csv"][0], re.compile(r"text.csv: line 32.*abc", re.S)),
         ("nan.csv", BAD_CSVS["nan.csv"][0], re.compile("NaN|not finite", re.I)),
         ("few.csv", BAD_CSVS["few.csv"][0], re.compile(r"only 5|at least 20|fewer", re.I)),
         ("cols.csv", BAD_CSVS["cols.csv"][0], re.compile("column", re.I)),
         ("millimetres.csv", _mm_text(), re.compile("mm|millimet", re.I)),
+        ("empty.csv", "", re.compile("empty.csv: the file is empty")),
+        ("photo.csv", b"\x89PNG\r\n\x1a\n\x00\xff\xfe" * 40, re.compile("photo.csv: not a UTF-8")),
         # The sample in the camera frame without its transform lies far outside the workspace.
         ("outside.csv", SAMPLE_CSV.read_text(), re.compile("workspace", re.I)),
     ]
