@@ -271,6 +271,7 @@ class ControllerNode:
         self._thread: threading.Thread | None = None
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="phri-prepare")
         self.console_present = False
+        self._console_beat: float | None = None
         self._seq = {"state": 0, "phase": 0, "trial": 0, "safety": 0, "status": 0}
         self._reply_seq = itertools.count(1)
         self._last_phase: tuple[str, int] | None = None
@@ -308,6 +309,7 @@ class ControllerNode:
         self._console_sub = s.liveliness().declare_subscriber(
             k.console_alive, self._on_console, history=True
         )
+        self._heartbeat_sub = s.declare_subscriber(k.console_heartbeat, self._on_heartbeat)
         self._queryable = s.declare_queryable(k.cmd_wildcard, self._on_query)
         self._token = s.liveliness().declare_token(k.controller_alive)
         self._entities = [
@@ -318,6 +320,7 @@ class ControllerNode:
             self._safety_pub,
             self._mouse_sub,
             self._console_sub,
+            self._heartbeat_sub,
             self._queryable,
             self._token,
         ]
@@ -353,6 +356,17 @@ class ControllerNode:
     def _on_console(self, sample: zenoh.Sample) -> None:
         # Zenoh merges tokens on one key: PUT when the first appears, DELETE when the last goes.
         self.console_present = sample.kind == zenoh.SampleKind.PUT
+        if not self.console_present:
+            self._console_beat = None  # a console that comes back may not beat
+
+    def _on_heartbeat(self, sample: zenoh.Sample) -> None:
+        self._console_beat = time.perf_counter()  # the loop's clock
+
+    def _console_alive(self, now: float) -> bool:
+        """The console's token is alive and, once it has beaten, its heartbeat is recent."""
+        beat = self._console_beat
+        timeout = self.safety.limits.console_timeout
+        return self.console_present and (beat is None or now - beat <= timeout)
 
     def _on_query(self, query: zenoh.Query) -> None:
         name = command_name(str(query.key_expr))
@@ -464,7 +478,7 @@ class ControllerNode:
         if hasattr(self.plant, "age"):
             age = self.plant.age()
         for trip in self.safety.check_watchdogs(
-            self.loop.trial_state, self.console_present, age, now
+            self.loop.trial_state, self._console_alive(now), age, now
         ):
             self._act(trip)
 
@@ -598,7 +612,7 @@ class ControllerNode:
             force_source=self.force_source_name,
             plant=self.plant_kind,
             plant_ok=plant_ok,
-            console_present=self.console_present,
+            console_present=self._console_alive(time.perf_counter()),
             console_watchdog=self.safety.limits.console_watchdog,
             realtime=self.realtime,
             loop=self.ticker.stats(),
@@ -732,7 +746,7 @@ class ControllerNode:
         loop = self.loop
         if loop.trial_state == "holding":
             raise CommandError(f"a safety hold is active ({loop.hold_reason}); release it first")
-        if self.safety.limits.console_watchdog and not self.console_present:
+        if self.safety.limits.console_watchdog and not self._console_alive(time.perf_counter()):
             raise CommandError(
                 f"no console presence on {self.keys.console_alive}; a trial needs the console "
                 "(or run the controller with --no-console-watchdog)"

@@ -52,6 +52,13 @@ class SafetyLimits(BaseModel):
         0.15, gt=0, allow_inf_nan=False, description="remote plant state older than this [s]"
     )
     console_watchdog: bool = Field(True, description="require the console during a trial")
+    console_timeout: float = Field(
+        0.15,
+        gt=0,
+        allow_inf_nan=False,
+        description="console heartbeat silence taken as the console lost [s] (once any beat "
+        "was seen; before that, and for consoles without heartbeat, the liveliness token decides)",
+    )
     passivity_power: float = Field(
         0.5, gt=0, allow_inf_nan=False, description="output power threshold [W]"
     )

@@ -11,6 +11,7 @@ Layout, for a rig name ``<rig>`` (default ``sim``)::
     phri/@v1/<rig>/controller/mouse          MouseTarget, put by the console (<= 100 Hz)
     phri/@v1/<rig>/controller/alive          liveliness token of the controller
     phri/@v1/<rig>/console/alive             liveliness token of the console
+    phri/@v1/<rig>/console/heartbeat         empty puts from the console every 50 ms
     phri/@v1/<rig>/driver/joint_state        DriverJointState, driver -> controller
     phri/@v1/<rig>/driver/wrench             DriverWrench, driver -> controller
     phri/@v1/<rig>/driver/cmd                DriverCommand, controller -> driver
@@ -40,6 +41,10 @@ VERSION = "@v1"
 ROOT = "phri"
 DEFAULT_RIG = "sim"
 DEFAULT_PORT = 7447
+#: The console puts an empty sample on console/heartbeat this often [s]. A liveliness token is
+#: only seen gone when the link lease expires (seconds after a cable is pulled); the heartbeat
+#: lets the controller see a lost console within SafetyLimits.console_timeout.
+HEARTBEAT_PERIOD = 0.05
 RIG_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
 #: Batches each link may queue at data priority (Zenoh's default is 2). The 100 Hz state goes out
 #: unbatched and dropped when its queue is full, so two batches lose frames whenever the sending
@@ -144,6 +149,11 @@ class Keys:
     def console_alive(self) -> str:
         """Liveliness token of the console."""
         return f"{self.prefix}/console/alive"
+
+    @property
+    def console_heartbeat(self) -> str:
+        """Empty puts from the console every HEARTBEAT_PERIOD: presence faster than the lease."""
+        return f"{self.prefix}/console/heartbeat"
 
     # driver (remote plant)
     @property

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from data.keys import Keys, ZenohSettings  # noqa: E402
+from data.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings  # noqa: E402
 from data.messages import (  # noqa: E402
     CommandReply,
     MessageError,
@@ -264,10 +264,13 @@ def _console_main(argv: list[str]) -> int:
     keys = Keys(args.rig)
     session = open_client(args.port)
     token = session.liveliness().declare_token(keys.console_alive)
+    beat = session.declare_publisher(keys.console_heartbeat)
     print("ready", flush=True)
     done = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: done.set())
-    done.wait()
+    while not done.wait(HEARTBEAT_PERIOD):
+        beat.put(b"")
+    beat.undeclare()
     token.undeclare()
     session.close()
     return 0

@@ -8,10 +8,11 @@ liveliness token, subscribes to the state and sends the commands. An observer on
 loopback sees what the controller does while the link is down.
 
 The link is cut mid-trial (netem loss 100 % where the kernel has netem, else the console side's
-veth is set down). Whole chain measured and checked: cut -> console token lost at the controller
-(the Zenoh link lease decides: default 2 s) -> safety hold within 200 ms of that -> stand-still;
-the stand-in sees the frames stop. The link is restored: both sides reconnect on their own (same
-processes), and a new trial runs. Namespaces are removed even when the test fails.
+veth is set down). Whole chain measured and checked: cut -> the console's heartbeat falls silent
+at the controller -> safety hold within 200 ms of the cut -> stand-still; the stand-in sees the
+frames stop; the console's liveliness token goes only when the link lease expires (default 2 s).
+The link is restored: both sides reconnect on their own (same processes), and a new trial runs.
+Namespaces are removed even when the test fails.
 
 Run as a script, this file is the stand-in (``console``) or the observer (``observer``); both
 print one line per event (``<what> <unix ns> ...``) and the stand-in takes commands on stdin
@@ -40,7 +41,7 @@ if str(ROOT) not in sys.path:
 import pytest  # noqa: E402
 import zenoh  # noqa: E402
 
-from data.keys import Keys, ZenohSettings  # noqa: E402
+from data.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings  # noqa: E402
 from data.messages import (  # noqa: E402
     CommandReply,
     MessageError,
@@ -53,15 +54,22 @@ from data.messages import (  # noqa: E402
 
 PORT = 7447
 STALL = 0.2  # s without frames after which the stand-in says the frames stopped
-HOLD_DEADLINE = 0.2  # s from the token loss to the hold (issue 4's watchdog requirement)
+HOLD_DEADLINE = 0.2  # s from the cut to the hold (the watchdog requirement)
 
 
 def _kind(sample: zenoh.Sample) -> str:
     return "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
 
 
+_SAY_LOCK = threading.Lock()
+
+
 def _say(*parts: object) -> None:
-    print(" ".join(str(p) for p in parts), flush=True)
+    """One whole line per event: threads must not interleave their output."""
+    line = " ".join(str(p) for p in parts) + "\n"
+    with _SAY_LOCK:
+        sys.stdout.write(line)
+        sys.stdout.flush()
 
 
 # --------------------------------------------------------------------------------------------
@@ -92,11 +100,18 @@ def _console(keys: Keys, endpoint: str) -> int:
         _say("controller", time.time_ns(), _kind(sample))
 
     token = session.liveliness().declare_token(keys.console_alive)
+    beat = session.declare_publisher(keys.console_heartbeat)
     subs = [
         session.declare_subscriber(keys.state, on_state),
         session.liveliness().declare_subscriber(keys.controller_alive, on_alive, history=True),
     ]
     quit_ = threading.Event()
+
+    def heartbeat() -> None:
+        while not quit_.wait(HEARTBEAT_PERIOD):
+            beat.put(b"")
+
+    threading.Thread(target=heartbeat, daemon=True).start()
 
     def watchdog() -> None:
         while not quit_.wait(0.02):
@@ -139,6 +154,7 @@ def _console(keys: Keys, endpoint: str) -> int:
     quit_.set()
     for s in subs:
         s.undeclare()
+    beat.undeclare()
     token.undeclare()
     session.close()
     return 0
@@ -403,23 +419,23 @@ def test_link_cut_mid_trial_holds_then_both_reconnect(net: Net, tmp_path: Path) 
 
         t_cut = time.time_ns()
         how = net.cut()
-        lost = int(observer.wait("console", t_cut, 30, kind="DELETE")[1])
         safety = observer.wait("safety", t_cut, 5, kind="console_lost")
         hold = observer.wait("holding", t_cut, 5)
         still = observer.wait("still", t_cut, 5)
         stopped = console.wait("stopped", t_cut, 10)
+        lost = int(observer.wait("console", t_cut, 30, kind="DELETE")[1])
         t_safety, t_hold, t_still = int(safety[1]), int(hold[1]), int(still[1])
         chain = {
             "cut": how,
-            "cut->token lost [s]": (lost - t_cut) / 1e9,
-            "token lost->safety event [ms]": (t_safety - lost) / 1e6,
-            "token lost->hold frame [ms]": (t_hold - lost) / 1e6,
+            "cut->safety event (heartbeat silent) [ms]": (t_safety - t_cut) / 1e6,
+            "cut->hold frame [ms]": (t_hold - t_cut) / 1e6,
+            "cut->token lost (link lease) [s]": (lost - t_cut) / 1e9,
             "hold->stand-still [ms]": (t_still - t_hold) / 1e6,
             "cut->stand-in saw frames stop [ms]": (int(stopped[1]) - t_cut) / 1e6,
             "last frame at the stand-in before the cut [ms]": (t_cut - int(stopped[2])) / 1e6,
         }
         assert hold[3] == "holding"
-        assert t_hold - lost <= HOLD_DEADLINE * 1e9, chain
+        assert t_hold - t_cut <= HOLD_DEADLINE * 1e9, chain
         assert t_still - t_hold <= 0.5e9, chain
         assert int(stopped[2]) <= t_cut + 0.1e9, chain  # frames stopped with the cut
 
