@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -68,7 +68,6 @@ class StrategyStats:
     failures: int = 0
     late: int = 0
     last_compute_time: float = 0.0
-    compute_times: list[float] = field(default_factory=list)
 
 
 class Strategy(ABC):

@@ -190,5 +190,4 @@ class FuzzyStrategy(Strategy):
         self.stats.updates += 1
         elapsed = time.perf_counter() - t0
         self.stats.last_compute_time = elapsed
-        self.stats.compute_times.append(elapsed)
         return gains

@@ -666,7 +666,6 @@ class MPVAStrategy(Strategy):
         self.stats.updates += 1
         elapsed = time.perf_counter() - t0
         self.stats.last_compute_time = elapsed
-        self.stats.compute_times.append(elapsed)
         return Gains(k.copy(), d.copy())
 
     def _solve_tick(
