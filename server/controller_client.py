@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import zenoh
 from pydantic import BaseModel
 
-from data.keys import Keys
+from data.keys import HEARTBEAT_PERIOD, Keys
 from data.messages import (
     CommandReply,
     MessageError,
@@ -111,11 +111,19 @@ class ControllerClient:
         )
         self._thread.start()
         self._token = s.liveliness().declare_token(k.console_alive)
+        self._heartbeat_pub = s.declare_publisher(
+            k.console_heartbeat, congestion_control=zenoh.CongestionControl.DROP, express=True
+        )
+        self._heartbeat = threading.Thread(
+            target=self._beat, name="phri-console-heartbeat", daemon=True
+        )
+        self._heartbeat.start()
         self._mouse_pub = s.declare_publisher(
             k.mouse, congestion_control=zenoh.CongestionControl.DROP, express=True
         )
         self._entities = [
             self._token,
+            self._heartbeat_pub,
             self._mouse_pub,
             s.declare_subscriber(k.state, lambda smp: self._enqueue("state", smp)),
             s.declare_subscriber(k.events, lambda smp: self._enqueue("event", smp)),
@@ -123,8 +131,18 @@ class ControllerClient:
             s.liveliness().declare_subscriber(k.controller_alive, self._on_alive, history=True),
         ]
 
+    def _beat(self) -> None:
+        """Tell the controller the console is here, every HEARTBEAT_PERIOD (its own thread, so
+        nothing the console does in its other threads can hold it up for long)."""
+        while not self._quit.wait(HEARTBEAT_PERIOD):
+            try:
+                self._heartbeat_pub.put(b"")
+            except Exception:  # the session is closing
+                return
+
     def close(self) -> None:
         """Undeclare everything (the console token first goes away with it) and stop."""
+        self._quit.set()
         for e in reversed(self._entities):
             try:
                 e.undeclare()  # type: ignore[attr-defined]
