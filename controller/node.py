@@ -248,8 +248,10 @@ class ControllerNode:
         subject_params: SubjectParams | None = None,
         status_period: float = 0.5,
         realtime_priority: int = 0,
+        robot_model: str = "",
     ) -> None:
         self.session = session
+        self.robot_model = robot_model  # MJCF text of the arm, served by robot_model
         self.keys = keys
         self.loop = loop
         self.plant = loop.plant
@@ -375,6 +377,13 @@ class ControllerNode:
             request = decode_request(name, payload)
         except MessageError as exc:
             self._reply(query, name, error=str(exc))
+            query.drop()
+            return
+        if name == "robot_model":  # read-only: answered here, off the loop thread
+            if self.robot_model:
+                self._reply(query, name, message=self.robot_model)
+            else:
+                self._reply(query, name, error="robot_model: this controller has no model text")
             query.drop()
             return
         if name == "stop":

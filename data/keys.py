@@ -65,6 +65,7 @@ COMMANDS = (
     "reset",
     "release",
     "status",
+    "robot_model",
 )
 
 

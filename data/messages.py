@@ -575,6 +575,7 @@ COMMAND_REQUESTS: dict[str, type[Request]] = {
     "reset": EmptyRequest,
     "release": EmptyRequest,
     "status": EmptyRequest,
+    "robot_model": EmptyRequest,
 }
 
 

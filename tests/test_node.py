@@ -335,3 +335,9 @@ def test_session_flags_and_config_file(tmp_path: Path) -> None:
                 parser.parse_args(["--zenoh-config", str(tmp_path / "none")]), "console"
             )
         )
+
+
+def test_robot_model_is_served_for_the_trial_files(rig: Rig) -> None:
+    rep = call(rig.session, rig.keys, "robot_model")
+    assert rep.ok
+    assert rep.message.startswith("<mujoco") and 'name="ee"' in rep.message

@@ -87,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.kinematics import Kinematics
     from controller.loop import ControlLoop
     from controller.node import REALTIME_PRIORITY, ControllerNode
+    from controller.robot import jaco2_mjcf
     from controller.safety import SafetyLimits, SafetyMonitor
     from controller.strategies import make_strategy
     from controller.subject import VirtualSubject, load_subjects
@@ -148,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
             force_source_name=f"subject:{subject.name}" if subject else "none",
             subject_params=subject,
             realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
+            robot_model=jaco2_mjcf(),
         )
         node.start()
         log.info(
