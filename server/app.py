@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import math
 import socket
 import threading
 import time
@@ -257,7 +258,7 @@ class ConsoleApp:
         self.manager.on_event(event)
 
     def _on_presence(self, present: bool) -> None:
-        self._lost_at = None if present else time.monotonic()
+        self._lost_at = None if present else time.time()
         self._ever_present = self._ever_present or present
         assert self.manager is not None
         self.manager.on_presence(present)
@@ -609,10 +610,10 @@ class ConsoleApp:
             rig=self.keys.rig,
         )
         if st is None:
-            lost = None
-            if not c.present:
-                lost = time.monotonic() - self._lost_at if self._lost_at is not None else None
-            return StatusInfo(connected=c.present, lost_for=lost, **common)
+            lost = ""
+            if not c.present and self._lost_at is not None:
+                lost = time.strftime("%H:%M:%S", time.localtime(self._lost_at))
+            return StatusInfo(connected=c.present, lost_at=lost, **common)
         lp = st.loop
         holding, reason = st.holding, st.hold_reason
         frame = self.live.latest
@@ -680,12 +681,25 @@ class ConsoleApp:
             trial_line=_trial_line(snap),
             suggested_subject=_suggest_subject(subjects),
             default_protocol="straight_line",
+            controller=self._controller_readiness(),
         )
         self.dashboard.study.show(view)
         self.dashboard.export.set_subjects(subjects)
         self._update_subject_view(snap)
         self._update_mouse(snap)
         self._update_path(snap)
+
+    def _controller_readiness(self) -> str:
+        """'ok', or why no trial can start: 'waiting', 'lost' or 'hold'."""
+        c = self.client
+        if c is None or not c.present:
+            return "lost" if self._ever_present else "waiting"
+        st = c.status
+        frame = self.live.latest
+        age = c.frame_age()
+        if (st is not None and st.holding) or (frame is not None and age < 0.5 and frame.holding):
+            return "hold"
+        return "ok"
 
     def _update_subject_view(self, snap: ManagerSnapshot) -> None:
         prompt = subject_prompt(snap)
@@ -764,9 +778,10 @@ def _trial_line(snap: ManagerSnapshot) -> str:
     if snap.state not in ("running", "paused", "stopping") or p.n_cycles == 0:
         return ""
     if p.cycle < 0:
-        return f"settling - t {p.t:.1f} s of {p.duration:.1f} s"
-    left = "" if p.cycle_left is None else f" - {p.cycle_left:.0f} s left in this cycle"
-    return f"cycle {p.cycle + 1} of {p.n_cycles}: {p.phase}{left} (t {p.t:.1f}/{p.duration:.0f} s)"
+        return f"settling - t {p.t:.1f} s (moving to the start of the path, then holding)"
+    left = "" if p.cycle_left is None else f" - {math.ceil(p.cycle_left)} s left in this cycle"
+    head = f"cycle {p.cycle + 1} of {p.n_cycles}: {p.phase}{left}"
+    return f"{head} (t {p.t:.1f} of {p.duration:.1f} s)"
 
 
 def subject_prompt(snap: ManagerSnapshot) -> SubjectPrompt:

@@ -166,6 +166,9 @@ class _Active:
     ended: bool = False
     end_status: str = ""
     note: str = ""
+    #: [s] the settling the controller actually used: the protocol's, or longer when the arm
+    #: started far from the path (its transit); known from the first frame of cycle 0.
+    settle: float | None = None
 
 
 class TrialManager:
@@ -260,14 +263,17 @@ class TrialManager:
             p = active.protocol.config
             left = None
             if frame.cycle >= 0:
-                into = (frame.t - p.settle) - frame.cycle * p.period
+                if active.settle is None:
+                    active.settle = max(p.settle, frame.t - frame.cycle * p.period)
+                into = (frame.t - active.settle) - frame.cycle * p.period
                 left = max(0.0, p.period - into)
+            settle = p.settle if active.settle is None else active.settle
             self._progress = TrialProgress(
                 t=frame.t,
                 phase=frame.phase if frame.trial_state != "paused" else "paused",
                 cycle=frame.cycle,
                 n_cycles=len(p.cycles),
-                duration=p.duration,
+                duration=settle + p.period * len(p.cycles),
                 cycle_left=left,
             )
 

@@ -119,6 +119,8 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
             alert = page.get_by_test_id("status-alert")
             wait_until(lambda: alert.get_attribute("data-kind") == "hold", 10)
             assert "console" in alert.inner_text().lower()
+            wait_for_text(page, "no trial can start during a safety hold")
+            assert button(page, "Start trial").is_disabled()
             screenshot(page, "faults_console_restarted")
             with Ledger(stack.data) as led:
                 rec_1 = led.trial(first.trial_id)
@@ -153,6 +155,8 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
             shown = (page.evaluate("window.__bannerAt") * 1_000_000 - t_kill_2) / NS
             assert shown < 1.0, f"the dashboard showed the controller lost after {shown:.2f} s"
             wait_for_text(page, "trial interrupted (the controller was lost during the trial)")
+            wait_for_text(page, "no trial can start: the controller is lost")
+            assert button(page, "Start trial").is_disabled()
             screenshot(page, "faults_controller_lost")
     finally:
         collector.close()

@@ -176,11 +176,14 @@ def test_tampered_or_untouched_submissions_are_refused() -> None:
             wait_until(lambda p=pos: view.tlx._pos == p + 1)
         wait_until(lambda: "Ready to submit" in _notes(raw))
 
-        for bad, why in ((37, "steps of 5, got 37"), (500, "got 500"), (-5, "got -5")):
+        for bad in (37, 500, -5):
+            why = f"Mental Demand is {bad}, but ratings go from 0 to 100 in steps of 5"
             raw.set(sliders["mental"], bad)
             wait_until(lambda b=bad: view.tlx._sliders["mental"].value == b)
             raw.click(submit)
             wait_until(lambda w=why: w in _notes(raw))
+            raw.click(raw.find("Continue to the comparisons"))  # back to the review
+            wait_until(lambda: "Ready to submit" in _notes(raw) or view.tlx._pos == 15)
             assert received == [] and not view.tlx.submitted
         raw.set(sliders["mental"], 45)
         wait_until(lambda: view.tlx._sliders["mental"].value == 45)

@@ -25,6 +25,9 @@ class ChartSpec:
     title: str
     series: tuple[tuple[str, str, str], ...]
     unit: str
+    #: A floor the y axis always shows (a distance is >= 0): without it, a nearly constant
+    #: small value gets an axis of three ticks all labelled 0.002.
+    y_floor: float | None = None
 
 
 CHARTS: tuple[ChartSpec, ...] = (
@@ -33,6 +36,7 @@ CHARTS: tuple[ChartSpec, ...] = (
         "Tracking error [m]",
         (("error", "|p_r - p|", "#1971c2"), ("dev", "|p_r - p_d|", "#f08c00")),
         "m",
+        y_floor=0.0,
     ),
     ChartSpec(
         "force",
@@ -93,7 +97,13 @@ class TrialPlots:
                 data=(data["t"], *(data[k] for k, _, _ in chart.series)),
                 series=series,
                 title=chart.title,
-                scales={"x": {"time": False, "auto": True}, "y": {"auto": True}},
+                scales={
+                    "x": {"time": False, "auto": True},
+                    "y": {"auto": True}
+                    if chart.y_floor is None
+                    else {"auto": True, "range": (chart.y_floor, None)},
+                },
+                axes=({"label": "time [s]", "labelSize": 14, "size": 34}, {}),
                 legend={"show": True, "live": False},
                 cursor={"show": False},
                 height=height,

@@ -50,7 +50,7 @@ class StatusInfo:
     invalid: int = 0
     recording: str = ""
     frame_age: float | None = None  #: seconds since the last state frame (None: none yet)
-    lost_for: float | None = None  #: seconds since the controller went away (None: not lost)
+    lost_at: str = ""  #: wall-clock time the controller went away, e.g. "14:03:12"
     last_safety: str = ""  #: the last safety event, e.g. "14:03:12 console_lost: ..."
     ever_connected: bool = True  #: False until the controller was seen once
     rig: str = ""
@@ -87,7 +87,7 @@ def alert_html(s: StatusInfo) -> str:
             "#e67700",
         )
     if not s.connected:
-        since = "" if s.lost_for is None else f" {s.lost_for:.0f} s ago"
+        since = f" at {s.lost_at}" if s.lost_at else ""
         return _banner(
             "lost",
             "CONTROLLER LOST",
@@ -132,9 +132,20 @@ def alert_html(s: StatusInfo) -> str:
     )
 
 
+def force_label(source: str) -> str:
+    """The controller's force source (``subject:S01``, ``mouse``, ``none``) in words."""
+    if source.startswith("subject:"):
+        return f"virtual subject {source.removeprefix('subject:')}"
+    return {"mouse": "mouse (be the subject)", "none": "nobody (real hand / F/T sensor)"}.get(
+        source, source
+    )
+
+
 def status_html(s: StatusInfo) -> str:
     """The table of figures as HTML."""
-    if s.holding:
+    if not s.connected:
+        safety = "-"
+    elif s.holding:
         safety = _badge("HOLD", "#c92a2a") + " " + html.escape(s.hold_reason)
     elif s.passive:
         safety = _badge("passive gains forced", "#e67700")
@@ -156,7 +167,7 @@ def status_html(s: StatusInfo) -> str:
         ),
         ("Safety", safety),
         ("Trial", html.escape(s.trial_state)),
-        ("Force source", html.escape(s.force_source)),
+        ("Force source now", html.escape(force_label(s.force_source))),
         ("Strategy", html.escape(s.strategy.upper())),
         ("Protocol", html.escape(s.protocol or "-")),
         ("Plant", html.escape(s.plant)),

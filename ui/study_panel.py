@@ -19,6 +19,25 @@ from data.ledger import TrialRecord
 Action = Callable[[str, dict, "viser.ClientHandle | None"], None]
 NO_CHOICE = "(none)"
 
+#: Why no trial can start, by StudyView.controller.
+BLOCKED = {
+    "waiting": "no trial can start: the controller is not connected yet",
+    "lost": "no trial can start: the controller is lost (see the Live panel)",
+    "hold": "no trial can start during a safety hold: press Release safety hold first",
+}
+
+#: How the trial manager's states read in the page.
+STATE_LABELS = {
+    "no_session": "no session open",
+    "ready": "ready to start",
+    "starting": "starting (configuring the controller)",
+    "running": "running",
+    "paused": "paused",
+    "stopping": "stopping",
+    "between": "between trials",
+    "complete": "session complete",
+}
+
 STATUS_COLORS = {
     "planned": "#868e96",
     "running": "#1971c2",
@@ -48,6 +67,7 @@ class StudyView:
     trial_line: str = ""  #: e.g. "Cycle 2 of 3 - assist - 4 s left"
     suggested_subject: str = "sub-01"
     default_protocol: str | None = None  #: selected when the dropdown holds no valid choice
+    controller: str = "ok"  #: "ok", or why no trial can start: "waiting", "lost", "hold"
     extra: dict[str, str] = field(default_factory=dict)
 
 
@@ -228,15 +248,16 @@ class StudyPanel:
                 )
             active = v.state in ("starting", "running", "paused", "stopping")
             pending = v.questionnaire is not None
+            blocked = v.controller != "ok"
             states = {
-                "start": not (v.state in ("ready", "between") and not pending),
+                "start": not (v.state in ("ready", "between") and not pending) or blocked,
                 "pause": v.state != "running",
                 "resume": v.state != "paused",
                 "abort": v.state not in ("running", "paused"),
                 "next": active or pending or v.session is None,
                 "plan": active,
                 "open": active,
-                "practice": active or pending or v.session is None,
+                "practice": active or pending or v.session is None or blocked,
             }
             for key, btn in (
                 ("start", self.start),
@@ -282,7 +303,7 @@ class StudyPanel:
             )
         elif head:
             lines.append(head)
-        lines.append(f"state: <b>{html.escape(v.state)}</b>")
+        lines.append(f"state: <b>{html.escape(STATE_LABELS.get(v.state, v.state))}</b>")
         if v.trial_line:
             lines.append(f'<span data-testid="countdown">{html.escape(v.trial_line)}</span>')
         if v.questionnaire:
@@ -290,6 +311,9 @@ class StudyPanel:
                 '<span style="color:#1864ab">waiting for the subject\'s questionnaire: '
                 f"{html.escape(v.questionnaire)}</span>"
             )
+        why = BLOCKED.get(v.controller)
+        if why and v.state not in ("running", "paused", "stopping"):
+            lines.append(f'<span data-testid="start-blocked" style="color:#c92a2a">{why}</span>')
         return (
             '<div data-testid="trial-info" style="font-size:0.9em;line-height:1.5">'
             + "<br>".join(lines)

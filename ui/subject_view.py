@@ -9,6 +9,7 @@ page are the questionnaire's. What the page shows is pushed by the console throu
 from __future__ import annotations
 
 import html
+import math
 import random
 import threading
 from dataclasses import dataclass
@@ -50,7 +51,11 @@ def prompt_html(prompt: SubjectPrompt) -> str:
     headline, detail, color = PROMPTS.get(prompt.phase, PROMPTS["idle"])
     extra = ""
     if prompt.n_cycles and prompt.cycle >= 0:
-        left = "" if prompt.cycle_left is None else f" &middot; {max(0.0, prompt.cycle_left):.0f} s"
+        left = (
+            ""
+            if prompt.cycle_left is None
+            else f" &middot; {math.ceil(max(0.0, prompt.cycle_left))} s left"
+        )
         extra = (
             f'<div style="font-size:1.6em;margin-top:0.4em">Cycle {prompt.cycle + 1} of '
             f"{prompt.n_cycles}{left}</div>"

@@ -257,6 +257,19 @@ class TlxForm:
                 )
                 self._show("scales")
                 return
+            off = [
+                (k, v)
+                for k, v in ((k, self._sliders[k].value) for k in SUBSCALES)
+                if isinstance(v, bool) or not 0 <= v <= 100 or v % RATING_STEP
+            ]
+            if off:  # only a page that bypasses the sliders can send such values
+                key, value = off[0]
+                self._say(
+                    f"Not submitted: {TITLES[key]} is {value}, but ratings go from 0 to 100 in "
+                    f"steps of {RATING_STEP}. Please move its slider."
+                )
+                self._show("scales")
+                return
             if len(self._choices) != len(PAIRS):
                 self._say("Not submitted: some comparisons are not answered yet.")
                 self._pos = min(
