@@ -202,6 +202,7 @@ class TrialManager:
         self._recorder: TrialRecorder | None = None  # read by the ingest thread
         self._progress = TrialProgress()
         self._controller_was_lost = False
+        self._robot_model: str | None = None  # the controller's MJCF ("" when it has none)
         self._thread: threading.Thread | None = None
         self._quit = threading.Event()
 
@@ -259,7 +260,9 @@ class TrialManager:
         if rec is not None and frame.trial_state in RECORDED_TRIAL_STATES:
             rec.write_frame(frame)
         active = self._active
-        if active is not None and not active.ended:
+        # Only the trial's own frames: before the start takes effect the controller still
+        # publishes idle frames that carry the last trial's clock.
+        if active is not None and not active.ended and frame.trial_state in RECORDED_TRIAL_STATES:
             p = active.protocol.config
             left = None
             if frame.cycle >= 0:
@@ -528,6 +531,9 @@ class TrialManager:
                     entry.path_text.encode(),
                 )
             )
+        model = self._robot_model_text()
+        if model:
+            attachments.append(("robot/model.mjcf.xml", "application/xml", model.encode()))
         try:
             recorder = self.recorder_factory(path, metadata, attachments)
         except RecorderError as exc:
@@ -559,6 +565,16 @@ class TrialManager:
         self._refresh_plan(state="running", current=started, last=None)
         kind = "practice trial" if practice else f"trial {started.order_index + 1}"
         return f"{kind} running: {strategy.name.upper()} on {entry.config.name}, run {started.run}"
+
+    def _robot_model_text(self) -> str:
+        """The controller's robot model (MJCF), asked once per connection; "" if it has none."""
+        if self._robot_model is None:
+            try:
+                self._robot_model = self.controller.call("robot_model", None, timeout=5.0).message
+            except Exception as exc:  # an older controller, or one without a model text
+                log.info("no robot model from the controller: %s", exc)
+                self._robot_model = ""
+        return self._robot_model
 
     def _force_request(self, source: ForceSourceChoice) -> ForceSourceRequest:
         if source.kind == "subject":
@@ -670,7 +686,9 @@ class TrialManager:
                 self._note("note", "passivity", event.reason)
                 self._update(message=f"passivity monitor: {event.reason}", error=True)
             return ""
-        if event.state == "running" and self._state() == "paused":
+        # Events come on their own (higher-priority) Zenoh lane and may arrive late: only a
+        # resume or a pause (by its previous state) flips paused/running, never a stale start.
+        if event.state == "running" and event.previous == "paused" and self._state() == "paused":
             self._update(state="running")
         elif event.state == "paused" and self._state() == "running":
             self._update(state="paused")
@@ -686,6 +704,7 @@ class TrialManager:
         return ""
 
     def _do_presence(self, present: bool) -> str:
+        self._robot_model = None  # ask the (maybe another) controller again
         if present:
             if self._controller_was_lost:  # the first connection needs no message
                 self._controller_was_lost = False

@@ -129,6 +129,7 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         assert td.trial["strategy"] == "fha" and td.trial["run"] == 1
         assert len(td.timeseries) > 150  # 2.5 s at 100 Hz
         assert set(td.timeseries["trial_state"]) <= {"running", "paused", "holding"}
+        assert td.attachments["robot/model.mjcf.xml"][1].lstrip().startswith(b"<mujoco")
         types = set(td.events["trial_type"])
         assert {"console_questionnaire", "console_command", "phase", "trial"} <= types, types
 
