@@ -32,6 +32,7 @@ from data.keys import Keys, ZenohSettings
 from data.ledger import Ledger, LedgerError
 from data.messages import SafetyEvent
 from data.recording import TrialRecorder
+from data.zenoh_session import open_session
 from protocols.loader import PROTOCOL_DIR
 from ui.dashboard import Dashboard
 from ui.pnf_panel import PnfSettings
@@ -45,7 +46,6 @@ from .live import LiveBuffer, frame_pose
 from .protocol_library import ProtocolLibrary
 from .review import TrialReview
 from .trial_manager import ForceSourceChoice, ManagerError, ManagerSnapshot, TrialManager
-from .zenoh_link import open_session
 
 log = logging.getLogger("phri.console")
 

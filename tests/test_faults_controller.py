@@ -403,7 +403,7 @@ def test_the_state_stream_rides_out_short_stalls() -> None:
     """The controller's links queue 16 batches at data priority (Zenoh's default is 2): the
     100 Hz state, sent unbatched and dropped when the queue is full, then survives stalls of the
     sending threads (bench/load.py: ~0.2 % of frames lost with 2, none with 16)."""
-    from controller.zenoh_config import add_zenoh_arguments, make_config, settings_from_args
+    from data.zenoh_session import add_zenoh_arguments, make_config, settings_from_args
 
     parser = argparse.ArgumentParser()
     add_zenoh_arguments(parser)

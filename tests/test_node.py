@@ -297,8 +297,8 @@ def test_killing_the_controller_drops_its_liveliness_token(tmp_path: Path) -> No
 def test_session_flags_and_config_file(tmp_path: Path) -> None:
     import argparse
 
-    from controller.zenoh_config import (
-        ZenohConfigError,
+    from data.zenoh_session import (
+        ZenohSessionError,
         add_zenoh_arguments,
         make_config,
         settings_from_args,
@@ -327,9 +327,9 @@ def test_session_flags_and_config_file(tmp_path: Path) -> None:
     assert json.loads(cfg.get_json("listen/endpoints")) == ["tcp/127.0.0.1:7601"]
     bad = tmp_path / "bad.json5"
     bad.write_text("{ mode: ")
-    with pytest.raises(ZenohConfigError, match="bad.json5"):
+    with pytest.raises(ZenohSessionError, match="bad.json5"):
         make_config(settings_from_args(parser.parse_args(["--zenoh-config", str(bad)]), "console"))
-    with pytest.raises(ZenohConfigError, match="not found"):
+    with pytest.raises(ZenohSessionError, match="not found"):
         make_config(
             settings_from_args(
                 parser.parse_args(["--zenoh-config", str(tmp_path / "none")]), "console"

@@ -17,10 +17,10 @@ from data.keys import Keys, ZenohSettings
 from data.ledger import Ledger
 from data.recording import read_trial
 from data.tlx import PAIRS, SUBSCALES, TlxResponse
+from data.zenoh_session import open_session
 from server.controller_client import ControllerClient, ControllerListener
 from server.protocol_library import ProtocolLibrary
 from server.trial_manager import ManagerError, TrialManager
-from server.zenoh_link import open_session
 from tests.console_support import (
     free_port,
     start_controller,

@@ -34,7 +34,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def add_controller_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `phri controller` (also used by other commands that embed it)."""
-    from controller.zenoh_config import add_zenoh_arguments
+    from data.zenoh_session import add_zenoh_arguments
 
     p.add_argument(
         "--plant",
@@ -91,9 +91,9 @@ def run(args: argparse.Namespace) -> int:
     from controller.safety import SafetyLimits, SafetyMonitor
     from controller.strategies import make_strategy
     from controller.subject import VirtualSubject, load_subjects
-    from controller.zenoh_config import ZenohConfigError, open_session, settings_from_args
     from data.config import LoopConfig
     from data.keys import Keys
+    from data.zenoh_session import ZenohSessionError, open_session, settings_from_args
 
     try:
         strategy_cfg = strategy_from_args(args.strategy, args.set)
@@ -105,12 +105,12 @@ def run(args: argparse.Namespace) -> int:
             limits = limits.model_copy(update={"console_watchdog": False})
         settings = settings_from_args(args, "controller")
         keys = Keys(args.rig)
-    except (ConfigError, ZenohConfigError, ValueError, ValidationError) as exc:
+    except (ConfigError, ZenohSessionError, ValueError, ValidationError) as exc:
         return fail(str(exc))
 
     try:
         session = open_session(settings)
-    except ZenohConfigError as exc:
+    except ZenohSessionError as exc:
         return fail(str(exc))
     log = logging.getLogger("phri.controller")
     plant = None

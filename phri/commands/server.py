@@ -64,15 +64,15 @@ def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> 
     )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     if zenoh:
-        from server.zenoh_link import add_zenoh_arguments
+        from data.zenoh_session import add_zenoh_arguments
 
         add_zenoh_arguments(p)
 
 
 def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> object:
     """ConsoleOptions from the parsed flags (ValueError with the flag's name when bad)."""
+    from data.zenoh_session import settings_from_args
     from server.app import DEFAULT_SUBJECTS, ConsoleOptions
-    from server.zenoh_link import console_settings
 
     for flag, port in (("--port", args.port), ("--subject-port", args.subject_port)):
         if not 1 <= port <= 65535:
@@ -87,7 +87,7 @@ def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> 
             check_token(token)
         except ValueError as exc:
             raise ValueError(f"--token: {exc}") from None
-    settings = zenoh_settings if zenoh_settings is not None else console_settings(args)
+    settings = zenoh_settings if zenoh_settings is not None else settings_from_args(args, "console")
     return ConsoleOptions(
         host=args.host,
         port=args.port,

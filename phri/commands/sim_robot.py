@@ -16,7 +16,7 @@ import time
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
-    from controller.zenoh_config import add_zenoh_arguments
+    from data.zenoh_session import add_zenoh_arguments
 
     p = subparsers.add_parser(
         "sim-robot",
@@ -59,8 +59,8 @@ def run(args: argparse.Namespace) -> int:
     from controller.mujoco_plant import MujocoPlant
     from controller.node import REALTIME_PRIORITY
     from controller.sim_robot import SimRobotServer
-    from controller.zenoh_config import ZenohConfigError, open_session, settings_from_args
     from data.keys import Keys
+    from data.zenoh_session import ZenohSessionError, open_session, settings_from_args
 
     from .common import fail
 
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         settings = settings_from_args(args, "driver")
         keys = Keys(args.rig)
         session = open_session(settings)
-    except (ZenohConfigError, ValueError, ValidationError) as exc:
+    except (ZenohSessionError, ValueError, ValidationError) as exc:
         return fail(str(exc))
     log = logging.getLogger("phri.sim_robot")
     server = None

@@ -1,9 +1,9 @@
-"""Opening the console's Zenoh session, and its command-line flags.
+"""Zenoh session setup shared by the controller, the robot driver and the console: settings ->
+zenoh.Config, the session, and the command-line flags every `phri` process takes.
 
-The settings record and its defaults live in :mod:`data.keys` (shared with the controller):
-by default the console is a peer that connects to the controller on ``tcp/127.0.0.1:7447``
-with multicast scouting off. The console does not import the controller package, so the few
-lines that turn settings into a ``zenoh.Config`` are here.
+The settings record and its per-role defaults live in :mod:`data.keys` (zenoh-free); this module
+adds what needs the zenoh package: building the ``zenoh.Config`` (optionally from a JSON5 Zenoh
+config file), opening the session and the flags.
 """
 
 from __future__ import annotations
@@ -13,31 +13,36 @@ from pathlib import Path
 
 import zenoh
 
-from data.keys import DEFAULT_PORT, DEFAULT_RIG, ZenohSettings, check_rig
+from data.keys import DEFAULT_PORT, DEFAULT_RIG, Role, ZenohSettings, check_rig
 
 
-class ZenohLinkError(ValueError):
-    """A Zenoh setting, file or endpoint that cannot be used; the message names it."""
+class ZenohSessionError(ValueError):
+    """A Zenoh config file or flag that cannot be used; the message names it."""
 
 
 def make_config(settings: ZenohSettings) -> zenoh.Config:
-    """The ``zenoh.Config`` of `settings` (a config file first, then the explicit settings)."""
+    """The zenoh.Config of `settings`.
+
+    With a config_file, the file is read first and only the settings given explicitly
+    (flags) override it; without one, every setting is applied.
+    """
     if settings.config_file:
         path = Path(settings.config_file)
         if not path.is_file():
-            raise ZenohLinkError(f"{path}: Zenoh config file not found")
+            raise ZenohSessionError(f"{path}: Zenoh config file not found")
         try:
             config = zenoh.Config.from_file(str(path))
-        except Exception as exc:  # zenoh raises its own error type with the parser's message
-            raise ZenohLinkError(f"{path}: not a valid Zenoh config: {exc}") from None
-        keys = {
+        except Exception as exc:  # zenoh raises ZError with the parser's message
+            raise ZenohSessionError(f"{path}: not a valid Zenoh config: {exc}") from None
+        explicit = settings.model_fields_set - {"config_file"}
+        field_keys = {
             "mode": "mode",
             "listen": "listen/endpoints",
             "connect": "connect/endpoints",
             "multicast": "scouting/multicast/enabled",
             "lease_ms": "transport/link/tx/lease",
         }
-        wanted = {keys[f] for f in settings.model_fields_set - {"config_file"}}
+        wanted = {field_keys[f] for f in explicit}
         items = [(k, v) for k, v in settings.items() if k in wanted]
     else:
         config = zenoh.Config()
@@ -46,25 +51,25 @@ def make_config(settings: ZenohSettings) -> zenoh.Config:
         try:
             config.insert_json5(key, value)
         except Exception as exc:
-            raise ZenohLinkError(f"Zenoh setting {key}={value}: {exc}") from None
+            raise ZenohSessionError(f"Zenoh setting {key}={value}: {exc}") from None
     return config
 
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:
-    """Open a Zenoh session; a failure names the mode and endpoints."""
+    """Open a Zenoh session with `settings`; a failure names the endpoints."""
     config = make_config(settings)
     try:
         return zenoh.open(config)
     except Exception as exc:
-        raise ZenohLinkError(
+        raise ZenohSessionError(
             f"cannot open a Zenoh session (mode {settings.mode}, listen {settings.listen}, "
             f"connect {settings.connect}): {exc}"
         ) from None
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser, *, rig: bool = True) -> None:
-    """--rig, --zenoh-port, --zenoh-mode, --listen, --connect, --multicast, --lease-ms,
-    --zenoh-config (the same flags as ``phri controller``)."""
+    """--rig (unless rig=False), --zenoh-port, --zenoh-mode, --listen, --connect, --multicast,
+    --lease-ms, --zenoh-config."""
     g = parser.add_argument_group("zenoh")
     if rig:
         g.add_argument("--rig", default=DEFAULT_RIG, help="rig name in the keys (default: sim)")
@@ -80,7 +85,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, rig: bool = True) ->
         action="append",
         default=None,
         metavar="ENDPOINT",
-        help="endpoint to listen on (repeatable); replaces the default",
+        help="endpoint to listen on, e.g. tcp/192.168.1.10:7447 (repeatable); replaces the default",
     )
     g.add_argument(
         "--connect",
@@ -96,11 +101,11 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, rig: bool = True) ->
     g.add_argument("--zenoh-config", default=None, metavar="FILE", help="Zenoh JSON5 config file")
 
 
-def console_settings(args: argparse.Namespace) -> ZenohSettings:
-    """The console's ZenohSettings from the flags of :func:`add_zenoh_arguments`."""
+def settings_from_args(args: argparse.Namespace, role: Role) -> ZenohSettings:
+    """ZenohSettings from the flags of :func:`add_zenoh_arguments` and the role's defaults."""
     check_rig(args.rig)
     if not 1 <= args.zenoh_port <= 65535:
-        raise ZenohLinkError(f"--zenoh-port {args.zenoh_port} must be in 1..65535")
+        raise ZenohSessionError(f"--zenoh-port {args.zenoh_port} must be in 1..65535")
     given: dict[str, object] = {}
     if args.zenoh_mode is not None:
         given["mode"] = args.zenoh_mode
@@ -115,10 +120,11 @@ def console_settings(args: argparse.Namespace) -> ZenohSettings:
     try:
         if args.zenoh_config:
             return ZenohSettings(config_file=args.zenoh_config, **given)  # type: ignore[arg-type]
-        defaults = ZenohSettings.for_role("console", args.zenoh_port)
+        defaults = ZenohSettings.for_role(role, args.zenoh_port)
         base: dict[str, object] = {"listen": defaults.listen, "connect": defaults.connect}
         if "listen" in given or "connect" in given:
+            # Explicit endpoints replace both defaults (a lab layout is given in full).
             base = {"listen": [], "connect": []}
         return ZenohSettings(**{**base, **given})  # type: ignore[arg-type]
     except ValueError as exc:
-        raise ZenohLinkError(f"Zenoh flags: {exc}") from None
+        raise ZenohSessionError(f"Zenoh flags: {exc}") from None
