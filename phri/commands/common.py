@@ -77,6 +77,17 @@ def strategy_from_args(name: str, overrides: list[str]) -> StrategyConfig:
     return strategy_config(name, **params)
 
 
+def setup_logging(level: str) -> None:
+    """Log lines with time, logger and level to stderr at `level` (INFO if unknown)."""
+    import logging
+
+    logging.basicConfig(
+        level=getattr(logging, str(level).upper(), logging.INFO),
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
+    )
+
+
 def fail(message: str) -> int:
     """Print an error for the user and return exit code 2."""
     print(f"phri: error: {message}", file=sys.stderr)

@@ -16,7 +16,13 @@ import time
 
 from data.config import STRATEGY_NAMES, ConfigError, load_model
 
-from .common import add_trial_options, fail, protocol_from_args, strategy_from_args
+from .common import (
+    add_trial_options,
+    fail,
+    protocol_from_args,
+    setup_logging,
+    strategy_from_args,
+)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -77,11 +83,7 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run until interrupted; exit code 2 on bad input, 1 when the plant cannot be reached."""
-    logging.basicConfig(
-        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
+    setup_logging(args.log_level)
     from pydantic import ValidationError
 
     from controller.kinematics import Kinematics

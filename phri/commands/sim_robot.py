@@ -9,9 +9,10 @@ from __future__ import annotations
 import argparse
 import logging
 import signal
-import sys
 import threading
 import time
+
+from .common import setup_logging
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -48,11 +49,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Serve until interrupted; exit code 2 on bad input."""
-    logging.basicConfig(
-        level=getattr(logging, str(args.log_level).upper(), logging.INFO),
-        format="%(asctime)s %(name)s %(levelname)s %(message)s",
-        stream=sys.stderr,
-    )
+    setup_logging(args.log_level)
     from pydantic import ValidationError
 
     from controller.kinematics import Kinematics
