@@ -8,6 +8,7 @@ import time
 
 import pytest
 
+from data.messages import LoopStats
 from tests.console_support import (
     Stack,
     browser,
@@ -21,6 +22,13 @@ from tests.console_support import (
 )
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+
+def timed_loop_stats(stack: Stack) -> tuple[LoopStats, float, float]:
+    """The controller's loop statistics and the monotonic times just before and after asking."""
+    start = time.monotonic()
+    loop = stack.status().loop
+    return loop, start, time.monotonic()
 
 
 def test_three_dashboards_two_subject_views_keep_the_loop_on_time(tmp_path) -> None:
@@ -57,14 +65,14 @@ def test_three_dashboards_two_subject_views_keep_the_loop_on_time(tmp_path) -> N
             # Window 2: the trial running, every tab following it. (It starts after the start
             # commands: the controller carries them out inside its ticks, which costs it an
             # overrun or two with or without browsers; see the console's report.)
-            before = stack.status().loop
+            before, _, before_end = timed_loop_stats(stack)
             for s in subjects:
                 wait_for_text(s, re.compile("Move with the robot|Hold the handle"), 20)
             for d in dashes:
                 wait_for_text(d, "waiting for the subject's questionnaire", 40)
             for s in subjects:
                 wait_for_text(s, "Block 1 of 4 finished", 20)
-            after = stack.status().loop
+            after, after_start, _ = timed_loop_stats(stack)
             screenshot(dashes[1], "tabs_dashboard_2")
             screenshot(subjects[1], "tabs_subject_2")
     finally:
@@ -72,7 +80,13 @@ def test_three_dashboards_two_subject_views_keep_the_loop_on_time(tmp_path) -> N
     assert idle1.ticks - idle0.ticks >= 290, (idle0, idle1)
     assert idle1.overruns - idle0.overruns == 0, (idle0, idle1)
     assert idle1.missed - idle0.missed == 0, (idle0, idle1)
+    # The window's length depends on how fast the pages showed the trial's start and end, so
+    # the tick count is checked against the window's own length: the ticks happened between the
+    # two replies, which came no closer together than the end of the first query and the start
+    # of the second one.
+    window = after_start - before_end
+    assert window >= 2.5, window  # the window covers most of the 4.5 s trial
     ticks = after.ticks - before.ticks
-    assert ticks >= 350, ticks  # most of the 4.5 s trial at 100 Hz
+    assert ticks >= 0.97 * 100.0 * window, (ticks, window)
     assert after.overruns - before.overruns == 0, (before, after)
     assert after.missed - before.missed == 0, (before, after)
