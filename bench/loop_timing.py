@@ -9,11 +9,17 @@ other processes on a shared machine inflate the tails.
 
     python bench/loop_timing.py                     # MPVA, 20 s of trial
     python bench/loop_timing.py --strategy fla --seconds 10
+    python bench/loop_timing.py --command-rounds 20  # also the ticks that carry commands out
+
+With --command-rounds N, N rounds of the commands that set a trial up (load_protocol, alternating
+the straight line and the PNF path; force_source with a virtual subject; start; stop) run first,
+and the longest tick of each round and the overruns they cost are printed.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import socket
@@ -51,16 +57,53 @@ def pct(x: np.ndarray, q: float) -> float:
     return float(np.percentile(x, q)) if x.size else float("nan")
 
 
+def command(client: zenoh.Session, keys: Keys, name: str, request: dict | None = None) -> None:
+    """Send one command and wait for its reply; a refusal stops the benchmark."""
+    payload = json.dumps(request or {})
+    for r in client.get(keys.cmd(name), payload=payload, timeout=30):
+        if r.ok is None:
+            raise SystemExit(f"{name} refused: {r.err.payload.to_string()}")
+
+
+def command_rounds(
+    node: ControllerNode, client: zenoh.Session, keys: Keys, rounds: int, subject: str
+) -> None:
+    """Time the ticks that carry out trial set-up commands and print them."""
+    protocols = [load_protocol(name) for name in ("straight_line", "pnf_d2")]
+    longest, overruns = [], 0
+    for i in range(rounds):
+        n0, o0 = node.ticker.ticks, node.ticker.overruns
+        protocol = protocols[i % 2]
+        command(client, keys, "load_protocol", {"protocol": protocol.model_dump(mode="json")})
+        command(client, keys, "force_source", {"kind": "subject", "subject": subject})
+        command(client, keys, "start")
+        time.sleep(0.2)
+        command(client, keys, "stop")
+        n1 = node.ticker.ticks
+        longest.append(max(list(node.ticker.durations)[-(n1 - n0) :]))
+        overruns += node.ticker.overruns - o0
+    ms = 1e3 * np.asarray(longest)
+    print(
+        f"command rounds: {rounds}; longest tick per round p50 {np.median(ms):.2f} ms, "
+        f"max {ms.max():.2f} ms; overruns in the rounds {overruns}"
+    )
+    command(client, keys, "load_protocol", {"protocol": protocols[0].model_dump(mode="json")})
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--strategy", default="mpva")
     ap.add_argument("--subject", default="S01")
     ap.add_argument("--seconds", type=float, default=20.0, help="trial time to measure [s]")
     ap.add_argument("--no-realtime", action="store_true", help="normal scheduling priority")
+    ap.add_argument(
+        "--command-rounds", type=int, default=0, help="rounds of set-up commands to time first"
+    )
     args = ap.parse_args()
 
     protocol = load_protocol("straight_line")
-    subject = load_subjects(SUBJECTS).get(args.subject)
+    subjects = load_subjects(SUBJECTS)
+    subject = subjects.get(args.subject)
     kin = Kinematics.jaco2()
     plant = MujocoPlant(ft_noise_std=0.2)
     config = LoopConfig()
@@ -85,6 +128,8 @@ def main() -> int:
         safety=safety,
         strategy_name=args.strategy,
         subject_params=subject,
+        subjects=subjects,
+        subject_factory=VirtualSubject,
         realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
     )
     n_ticks = int(args.seconds * config.rate_hz) + 200
@@ -92,6 +137,8 @@ def main() -> int:
     try:
         node.start()
         time.sleep(0.5)  # tare
+        if args.command_rounds:
+            command_rounds(node, client, keys, args.command_rounds, args.subject)
         for r in client.get(keys.cmd("start"), timeout=10):
             assert r.ok is not None, r.err.payload.to_string()
         t_start = time.perf_counter()

@@ -98,7 +98,6 @@ class ControlLoop:
         p, R = self.kinematics.fk(reading.q)
         self._hold_point = p
         self._R_ref = Rotation.from_matrix(R)
-        self.reference = ReferenceGenerator(self.protocol)
         self.trial_state = "idle"
         self.hold_reason = ""
         self.t = 0.0
@@ -118,7 +117,6 @@ class ControlLoop:
         reading = self.plant.read()
         p, _ = self.kinematics.fk(reading.q)
         p_d = self._hold_point + self.admittance.deviation
-        self.reference = ReferenceGenerator(self.protocol)
         self.reference.begin(p_d)
         self.admittance.deviation = p_d - self.reference.timed(0.0)[0]
         self.interpreter.reset()
@@ -171,10 +169,16 @@ class ControlLoop:
         self.strategy.close()
         self.strategy = strategy
 
-    def set_protocol(self, protocol: ProtocolConfig) -> None:
-        """Swap the protocol (not while a trial runs)."""
+    def set_protocol(
+        self, protocol: ProtocolConfig, reference: ReferenceGenerator | None = None
+    ) -> None:
+        """Swap the protocol (not while a trial runs). `reference`: its ReferenceGenerator if
+        already built (building one tabulates the path, which a caller can do off the loop)."""
         self._require_not_running("change the protocol")
+        if reference is not None and reference.protocol is not protocol:
+            raise ValueError("the reference given was built for another protocol")
         self.protocol = protocol
+        self.reference = reference or ReferenceGenerator(protocol)
 
     def set_force_source(self, source: ForceSource) -> None:
         """Who pushes the handle: a virtual subject, the mouse spring, or nobody."""

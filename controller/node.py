@@ -4,10 +4,11 @@ Threads. The loop thread owns the ControlLoop and the plant: it waits for each a
 (``time.perf_counter``: sleep, then a short spin that releases the GIL), drains the command queue,
 polls the latest-value keys (RingChannel(1)), runs the safety watchdogs, ticks the loop, steps the
 plant, checks the row against the limits and publishes the StateFrame. Zenoh's threads only
-validate requests and enqueue them (queryables), or set a flag (liveliness); building a strategy,
-which may compile a solver, runs on a worker thread and reaches the loop thread as a prepared
-object. Nothing in the loop thread waits on the network except a plant reset (an explicit
-command outside trials).
+validate requests and hand them on (queryables), or set a flag (liveliness). Commands other than
+stop and status pass, in order, through one preparation thread that builds what they need (a
+strategy and its solver, a path table, a virtual subject), so they reach the loop thread as
+prepared objects it only swaps in. Nothing in the loop thread waits on the network except a
+plant reset (an explicit command outside trials).
 
 Deadline accounting (:class:`Ticker`): each tick's start lateness (jitter) against its absolute
 deadline, its work time, overruns (work ending after the next deadline) and missed ticks (when
@@ -25,6 +26,7 @@ import itertools
 import logging
 import os
 import queue
+import sys
 import threading
 import time
 from collections import deque
@@ -60,6 +62,7 @@ from data.messages import (
 )
 
 from .force import ForceSource, NoForce, SpringForce
+from .reference import ReferenceGenerator
 from .safety import SafetyMonitor, SafetyTrip
 from .strategies import Strategy, make_strategy
 
@@ -210,6 +213,7 @@ class _RetryLaterError(Exception):
     """A command that can be carried out in a few ticks (e.g. once a tare has finished)."""
 
 
+GIL_SWITCH_INTERVAL = 0.0005  # s; see ControllerNode.start
 RETRY_FOR = 1.0  # s a deferred command waits before it is refused
 
 
@@ -219,9 +223,27 @@ class _Pending:
     request: Request | None
     query: zenoh.Query | None
     prepared: Any = None
-    apply: Callable[[], str] | None = None
     result: dict[str, Any] = field(default_factory=dict)
     first_try: float | None = None
+
+
+@dataclass
+class _PreparedProtocol:
+    """What load_protocol builds off the loop: the path table, and the virtual subject (built
+    for `subject_params`, the subject active then) on the new protocol."""
+
+    reference: ReferenceGenerator
+    subject_params: SubjectParams | None
+    subject: ForceSource | None
+
+
+@dataclass
+class _PreparedSubject:
+    """What force_source builds off the loop: the virtual subject on `protocol`."""
+
+    params: SubjectParams
+    protocol: ProtocolConfig
+    subject: ForceSource
 
 
 class ControllerNode:
@@ -289,6 +311,11 @@ class ControllerNode:
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         """Declare the keys and start the loop thread."""
+        # The loop thread shares the GIL with the preparation thread and Zenoh's callbacks; a
+        # thread that wants the GIL waits up to the switch interval (5 ms by default) for it,
+        # half a tick. A shorter interval bounds what another thread's Python work can cost a
+        # tick at the price of a little switching overhead.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL)
         s, k = self.session, self.keys
         self._state_pub = s.declare_publisher(
             k.state, congestion_control=zenoh.CongestionControl.DROP, express=True
@@ -386,13 +413,27 @@ class ControllerNode:
                 self._reply(query, name, error="robot_model: this controller has no model text")
             query.drop()
             return
-        if name == "stop":
-            self._stop_requested.set()
         pending = _Pending(name, request, query)
-        if name == "configure":
-            # Building a strategy may compile a solver: do it off the loop thread.
-            self._worker.submit(self._prepare_configure, pending)
+        if name in ("stop", "status"):  # a stop overtakes whatever is being prepared
+            if name == "stop":
+                self._stop_requested.set()
+            self._queue.put(pending)
             return
+        # Everything else goes through the one preparation thread, in the order it came: what a
+        # command builds (a strategy and its solver, a path table, a virtual subject) is built
+        # there, so the loop thread only swaps prepared objects in.
+        self._worker.submit(self._prepare, pending)
+
+    def _prepare(self, pending: _Pending) -> None:
+        preparer = getattr(self, f"_prepare_{pending.name}", None)
+        try:
+            if preparer is not None:
+                preparer(pending)
+        except (CommandError, ConfigError, ValueError, TypeError) as exc:
+            pending.result["error"] = f"{pending.name}: {exc}"
+        except Exception as exc:  # e.g. a solver that fails to build
+            log.exception("preparing %s failed", pending.name)
+            pending.result["error"] = f"{pending.name} failed: {type(exc).__name__}: {exc}"
         self._queue.put(pending)
 
     def _prepare_configure(self, pending: _Pending) -> None:
@@ -400,12 +441,34 @@ class ControllerNode:
         assert isinstance(req, ConfigureRequest)
         try:
             config = strategy_config(req.strategy, **req.params)
-            pending.prepared = (config.name, make_strategy(config))
         except (ConfigError, ValueError, TypeError) as exc:
-            pending.result["error"] = str(exc)
-        except Exception as exc:  # a solver that fails to build
-            pending.result["error"] = f"cannot build strategy {req.strategy!r}: {exc}"
-        self._queue.put(pending)
+            raise CommandError(str(exc)) from exc
+        pending.prepared = (config.name, make_strategy(config))
+
+    def _prepare_load_protocol(self, pending: _Pending) -> None:
+        req = pending.request
+        assert isinstance(req, LoadProtocolRequest)
+        params = self._subject_params  # the virtual subject follows the new protocol too
+        subject = None
+        if params is not None and self.subject_factory is not None:
+            subject = self.subject_factory(params, req.protocol)
+        pending.prepared = _PreparedProtocol(ReferenceGenerator(req.protocol), params, subject)
+
+    def _prepare_force_source(self, pending: _Pending) -> None:
+        req = pending.request
+        assert isinstance(req, ForceSourceRequest)
+        if req.kind != "subject":
+            return  # a spring or nothing: nothing worth preparing
+        if self.subject_factory is None:
+            raise CommandError("this controller has no virtual subjects")
+        params = req.subject_params
+        if params is None:
+            if self.subjects is None:
+                raise CommandError("no subjects file loaded: give subject_params")
+            params = self.subjects.get(str(req.subject))
+        protocol = self.loop.protocol
+        subject = self.subject_factory(params, protocol)
+        pending.prepared = _PreparedSubject(params, protocol, subject)
 
     def _reply(
         self,
@@ -713,12 +776,19 @@ class ControllerNode:
     def _cmd_load_protocol(self, p: _Pending) -> str:
         req = p.request
         assert isinstance(req, LoadProtocolRequest)
+        prepared = p.prepared
+        assert isinstance(prepared, _PreparedProtocol)
         self._not_in_trial("load a protocol")
         protocol = req.protocol
-        self.loop.set_protocol(protocol)
+        self.loop.set_protocol(protocol, prepared.reference)
         self.safety.set_workspace(protocol.workspace)
-        if self._subject_params is not None and self.subject_factory is not None:
-            self.loop.set_force_source(self.subject_factory(self._subject_params, protocol))
+        params = self._subject_params
+        if params is not None and self.subject_factory is not None:
+            subject = prepared.subject
+            if subject is None or prepared.subject_params is not params:
+                # the subject changed while this was prepared: build it here (rare, slower)
+                subject = self.subject_factory(params, protocol)
+            self.loop.set_force_source(subject)
         return (
             f"protocol {protocol.name} loaded: {len(protocol.cycles)} cycles of "
             f"{protocol.period:g} s ({protocol.duration:g} s)"
@@ -729,14 +799,12 @@ class ControllerNode:
         assert isinstance(req, ForceSourceRequest)
         self._not_in_trial("change the force source")
         if req.kind == "subject":
-            if self.subject_factory is None:
-                raise CommandError("this controller has no virtual subjects")
-            params = req.subject_params
-            if params is None:
-                if self.subjects is None:
-                    raise CommandError("no subjects file loaded: give subject_params")
-                params = self.subjects.get(str(req.subject))
-            source = self.subject_factory(params, self.loop.protocol)
+            prepared = p.prepared
+            assert isinstance(prepared, _PreparedSubject) and self.subject_factory is not None
+            params, source = prepared.params, prepared.subject
+            if prepared.protocol is not self.loop.protocol:
+                # a protocol arrived while this was prepared: build it here (rare, slower)
+                source = self.subject_factory(params, self.loop.protocol)
             self._subject_params = params
             name = f"subject:{params.name}"
         elif req.kind == "mouse":

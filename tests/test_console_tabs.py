@@ -62,9 +62,7 @@ def test_three_dashboards_two_subject_views_keep_the_loop_on_time(tmp_path) -> N
             button(dashes[2], "Start trial").click()  # any dashboard can run it
             for d in dashes:
                 wait_for_text(d, "state: running", 60)
-            # Window 2: the trial running, every tab following it. (It starts after the start
-            # commands: the controller carries them out inside its ticks, which costs it an
-            # overrun or two with or without browsers; see the console's report.)
+            # Window 2: the trial running, every tab following it.
             before, _, before_end = timed_loop_stats(stack)
             for s in subjects:
                 wait_for_text(s, re.compile("Move with the robot|Hold the handle"), 20)
