@@ -237,17 +237,17 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
     screenshot(page, "pnf_preview")
     button(page, "Validate and send to controller").click()
     wait_for_text(page, "Sent to the controller.", 30)
-    wait_until(lambda: stack.status().protocol == "pnf_pnf_d2_wrist", 10)
+    wait_until(lambda: stack.status().protocol == "pnf_d2_wrist", 10)
 
     # A PNF practice trial on that path runs to its end.
     page.get_by_role("tab", name="Study").click()
-    select_option(page, "Protocol", "pnf_pnf_d2_wrist")
+    select_option(page, "Protocol", "pnf_d2_wrist")
     button(page, "Run practice trial").click()
     wait_for_text(page, "state: running", 60)
     screenshot(page, "dashboard_pnf_running")
     wait_for_text(page, re.compile("trial complete: FLA"), 40)
     with Ledger(stack.data) as ledger:
-        pnf = [t for t in ledger.trials("sub-01") if t.protocol == "pnf_pnf_d2_wrist"]
+        pnf = [t for t in ledger.trials("sub-01") if t.protocol == "pnf_d2_wrist"]
         assert len(pnf) == 1 and pnf[0].status == "complete" and pnf[0].order_index is None
         td = read_trial(ledger.mcap_file(pnf[0]))
     assert any(name.startswith("path/") for name in td.attachments)

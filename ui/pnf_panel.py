@@ -40,10 +40,12 @@ class PnfSettings:
 
 
 def protocol_name_for(file_name: str) -> str:
-    """A protocol name from an uploaded file name: ``pnf_<stem>`` in [A-Za-z0-9_.-]."""
+    """A protocol name from an uploaded file name: ``pnf_<stem>`` in [A-Za-z0-9_.-] (the stem
+    alone when it already starts with ``pnf``)."""
     stem = re.sub(r"\.[^.]*$", "", file_name)
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("_.-") or "path"
-    return f"pnf_{stem}"[:64]
+    name = stem if stem.lower().startswith("pnf") else f"pnf_{stem}"
+    return name[:64]
 
 
 class PnfPanel:
