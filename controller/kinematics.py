@@ -130,7 +130,6 @@ class Kinematics:
         self.q_home: np.ndarray = self._check_q(q_home, "q_home").copy()
 
         self._q_cached: np.ndarray | None = None
-        self._J = np.zeros((6, self.nq))
 
     # ------------------------------------------------------------------ constructors
     @classmethod

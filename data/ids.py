@@ -115,16 +115,6 @@ def entity_label(name: str, what: str = "label") -> str:
     return label
 
 
-def subject_label(subject_id: str) -> str:
-    """The label part of a valid subject id (``sub-01`` -> ``01``)."""
-    return validate_subject_id(subject_id)[4:]
-
-
-def session_label(session_id: str) -> str:
-    """The label part of a valid session id (``ses-01`` -> ``01``)."""
-    return validate_session_id(session_id)[4:]
-
-
 def run_entity(run: int) -> str:
     """``run-NN`` for a valid run number (two digits at least)."""
     return f"run-{validate_run(run):02d}"

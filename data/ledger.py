@@ -43,8 +43,6 @@ LEDGER_FILE = "ledger.sqlite3"
 SCHEMA_VERSION = 1
 
 Status = Literal["planned", "running", "complete", "aborted", "interrupted"]
-STATUSES: tuple[str, ...] = ("planned", "running", "complete", "aborted", "interrupted")
-FINAL_STATUSES: tuple[str, ...] = ("complete", "aborted", "interrupted")
 
 
 class LedgerError(ValueError):

@@ -25,8 +25,6 @@ METRIC_COLUMNS: dict[str, str] = {
     "t_comp": "T_comp [s]",
 }
 
-ADAPTIVE = ("fva", "mpva")
-
 
 def cycle_rows(frame: pd.DataFrame) -> pd.DataFrame:
     """The rows of the assistive and resistive cycles."""
