@@ -29,6 +29,7 @@ import queue
 import sys
 import threading
 import time
+from abc import ABC, abstractmethod
 from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -201,6 +202,96 @@ class Ticker:
 
 
 # --------------------------------------------------------------------------------------------
+# The periodic thread and its keys (the node's and the simulated robot driver's)
+# --------------------------------------------------------------------------------------------
+
+
+class PeriodicService(ABC):
+    """One thread that ticks at a Ticker's absolute deadlines, and the Zenoh entities it serves.
+
+    The frame ControllerNode and controller.sim_robot.SimRobotServer share. `start` declares the
+    entities (`_declare`), raises the process's other threads (Zenoh's among them) to SCHED_RR
+    when `realtime_priority` > 0 and starts the thread. The thread takes SCHED_FIFO
+    `realtime_priority`, runs `_thread_started`, then calls `_tick(start)` once per period dt [s]
+    until `close`; a tick that raises goes to `_tick_failed` and the schedule goes on. `close`
+    joins the thread, runs `_stopped` and undeclares the entities, the last declared first.
+    """
+
+    thread_name = "phri-periodic"
+
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, dt: float, realtime_priority: int = 0
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.realtime_priority = realtime_priority
+        self.realtime = False  # whether the thread got its real-time priority
+        self.ticker = Ticker(dt)
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._entities: list[Any] = []
+
+    def start(self) -> None:
+        """Declare the keys and start the thread."""
+        self._entities = self._declare()
+        if self.realtime_priority > 0:  # Zenoh's threads exist now: keep them from starving
+            make_threads_realtime(min(IO_PRIORITY, self.realtime_priority))
+        self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the thread, then undeclare the keys."""
+        self._quit.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._stopped()
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        self._entities = []
+
+    @property
+    def alive(self) -> bool:
+        """Whether the thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    @abstractmethod
+    def _declare(self) -> list[Any]:
+        """Declare the publishers, subscribers, queryables and tokens; return them all."""
+
+    @abstractmethod
+    def _tick(self, start: float) -> None:
+        """One period's work; `start` is the tick's start on time.perf_counter [s]."""
+
+    def _tick_failed(self, exc: Exception) -> None:
+        """A tick raised `exc` (called inside the except clause)."""
+        log.exception("tick failed")
+
+    def _thread_started(self) -> None:
+        """In the thread, once before the first tick (a hook: nothing here)."""
+        return None
+
+    def _stopped(self) -> None:
+        """In close, after the thread has ended, before the keys are undeclared (a hook)."""
+        return None
+
+    def _run(self) -> None:
+        self.realtime = make_realtime(self.realtime_priority)
+        self._thread_started()
+        ticker = self.ticker
+        ticker.next = time.perf_counter()
+        while not self._quit.is_set():
+            start = ticker.wait()
+            try:
+                self._tick(start)
+            except Exception as exc:
+                self._tick_failed(exc)
+            ticker.done(start)
+
+
+# --------------------------------------------------------------------------------------------
 # The node
 # --------------------------------------------------------------------------------------------
 
@@ -246,14 +337,17 @@ class _PreparedSubject:
     subject: ForceSource
 
 
-class ControllerNode:
+class ControllerNode(PeriodicService):
     """Runs a ControlLoop at its rate and serves it over Zenoh for one rig.
 
     loop: a ControlLoop (already built around its plant); plant_kind: 'mujoco' or 'zenoh'
     (reported in the status); safety: the monitor; subjects: the named virtual subjects the
     'force_source' command can pick; subject_factory(params, protocol): builds a virtual subject
     (controller.subject.VirtualSubject); strategy_name: the loop's strategy at start.
+    realtime_priority: SCHED_FIFO priority of the loop thread (0: normal scheduling).
     """
+
+    thread_name = "phri-loop"
 
     def __init__(
         self,
@@ -272,9 +366,8 @@ class ControllerNode:
         realtime_priority: int = 0,
         robot_model: str = "",
     ) -> None:
-        self.session = session
+        super().__init__(session, keys, loop.dt, realtime_priority)
         self.robot_model = robot_model  # MJCF text of the arm, served by robot_model
-        self.keys = keys
         self.loop = loop
         self.plant = loop.plant
         self.plant_kind = plant_kind
@@ -285,14 +378,9 @@ class ControllerNode:
         self.force_source_name = force_source_name
         self._subject_params: SubjectParams | None = subject_params
         self.status_period = status_period
-        self.realtime_priority = realtime_priority
-        self.realtime = False
-        self.ticker = Ticker(loop.dt)
         self._queue: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
         self._retry: list[_Pending] = []
         self._stop_requested = threading.Event()
-        self._quit = threading.Event()
-        self._thread: threading.Thread | None = None
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="phri-prepare")
         self.console_present = False
         self._console_beat: float | None = None
@@ -304,7 +392,6 @@ class ControllerNode:
         self._cause = ""
         self._last_status_at = 0.0
         self._status: Status | None = None
-        self._entities: list[Any] = []
         self.frames_published = 0
         self.error: BaseException | None = None
 
@@ -316,6 +403,9 @@ class ControllerNode:
         # half a tick. A shorter interval bounds what another thread's Python work can cost a
         # tick at the price of a little switching overhead.
         sys.setswitchinterval(GIL_SWITCH_INTERVAL)
+        super().start()
+
+    def _declare(self) -> list[Any]:
         s, k = self.session, self.keys
         self._state_pub = s.declare_publisher(
             k.state, congestion_control=zenoh.CongestionControl.DROP, express=True
@@ -341,7 +431,8 @@ class ControllerNode:
         self._heartbeat_sub = s.declare_subscriber(k.console_heartbeat, self._on_heartbeat)
         self._queryable = s.declare_queryable(k.cmd_wildcard, self._on_query)
         self._token = s.liveliness().declare_token(k.controller_alive)
-        self._entities = [
+        self._status = self._make_status()
+        return [
             self._state_pub,
             self._status_pub,
             self._phase_pub,
@@ -353,33 +444,15 @@ class ControllerNode:
             self._queryable,
             self._token,
         ]
-        self._status = self._make_status()
-        if self.realtime_priority > 0:  # Zenoh's threads exist now: keep them from starving
-            make_threads_realtime(min(IO_PRIORITY, self.realtime_priority))
-        self._thread = threading.Thread(target=self._run, name="phri-loop", daemon=True)
-        self._thread.start()
 
-    def close(self) -> None:
-        """Stop the loop thread, command a stand-still, undeclare everything."""
-        self._quit.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
+    def _stopped(self) -> None:
+        """close, once the loop thread has ended: drop what waits to be prepared, command a
+        stand-still (the keys are undeclared next)."""
         self._worker.shutdown(wait=False, cancel_futures=True)
         try:
             self.plant.command(np.zeros(self.plant.dof))
         except Exception:
             pass
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:
-                pass
-        self._entities = []
-
-    @property
-    def alive(self) -> bool:
-        """Whether the loop thread runs."""
-        return self._thread is not None and self._thread.is_alive()
 
     # ------------------------------------------------------------------ Zenoh callbacks
     def _on_console(self, sample: zenoh.Sample) -> None:
@@ -496,44 +569,41 @@ class ControllerNode:
             log.warning("reply to %s failed: %s", name, exc)
 
     # ------------------------------------------------------------------ the loop thread
-    def _run(self) -> None:
-        self.realtime = make_realtime(self.realtime_priority)
+    def _thread_started(self) -> None:
         gc.collect()
         gc.freeze()  # keep the setup's objects out of the collector's way
-        loop, plant, ticker = self.loop, self.plant, self.ticker
-        dt = loop.dt
-        ticker.next = time.perf_counter()
-        while not self._quit.is_set():
-            start = ticker.wait()
-            try:
-                self._drain_commands()
-                self._poll_mouse()
-                self._watchdogs(start)
-                row = None
-                try:
-                    row = loop.tick()
-                    plant.step(dt)
-                except Exception as exc:
-                    self._plant_failure(exc)
-                if row is not None:
-                    for trip in self.safety.check_row(row, loop.trial_state):
-                        self._act(trip)
-                    work = time.perf_counter() - start
-                    self._publish(row, work)
-                self._events()
-                if start - self._last_status_at >= self.status_period:
-                    self._last_status_at = start
-                    self._status = self._make_status()
-                    self._status_pub.put(self._status.to_json())
-            except Exception as exc:  # keep the process up; report (once per cause) and hold
-                if repr(exc) != repr(self.error):
-                    log.exception("loop tick failed")
-                self.error = exc
-                try:
-                    loop.hold(f"internal error: {exc}")
-                except Exception:
-                    pass
-            ticker.done(start)
+
+    def _tick(self, start: float) -> None:
+        loop = self.loop
+        self._drain_commands()
+        self._poll_mouse()
+        self._watchdogs(start)
+        row = None
+        try:
+            row = loop.tick()
+            self.plant.step(loop.dt)
+        except Exception as exc:
+            self._plant_failure(exc)
+        if row is not None:
+            for trip in self.safety.check_row(row, loop.trial_state):
+                self._act(trip)
+            work = time.perf_counter() - start
+            self._publish(row, work)
+        self._events()
+        if start - self._last_status_at >= self.status_period:
+            self._last_status_at = start
+            self._status = self._make_status()
+            self._status_pub.put(self._status.to_json())
+
+    def _tick_failed(self, exc: Exception) -> None:
+        # keep the process up; report (once per cause) and hold
+        if repr(exc) != repr(self.error):
+            log.exception("loop tick failed")
+        self.error = exc
+        try:
+            self.loop.hold(f"internal error: {exc}")
+        except Exception:
+            pass
 
     def _plant_failure(self, exc: Exception) -> None:
         """The plant or the loop raised inside a tick: hold and say why (once per cause)."""

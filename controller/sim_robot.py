@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import logging
 import queue
-import threading
-import time
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import zenoh
@@ -31,18 +29,22 @@ from data.messages import (
     now_ns,
 )
 
-from .node import IO_PRIORITY, Ticker, make_realtime, make_threads_realtime
+from .node import PeriodicService
 from .plant import Plant
 
 log = logging.getLogger("phri.sim_robot")
 
+_M = TypeVar("_M", DriverCommand, DriverHumanForce)
 
-class SimRobotServer:
+
+class SimRobotServer(PeriodicService):
     """Serves `plant` (a simulator) on the driver keys of `keys.rig` at rate_hz.
 
     cmd_timeout: a command older than this [s] is replaced by zero joint velocity.
     realtime_priority: SCHED_FIFO priority of the simulation thread (0: normal scheduling).
     """
+
+    thread_name = "phri-sim-robot"
 
     def __init__(
         self,
@@ -55,30 +57,25 @@ class SimRobotServer:
         name: str = "mujoco-sim",
         realtime_priority: int = 0,
     ) -> None:
-        self.session = session
-        self.keys = keys
+        super().__init__(session, keys, 1.0 / rate_hz, realtime_priority)
         self.plant = plant
         self.dt = 1.0 / rate_hz
         self.rate_hz = rate_hz
         self.cmd_timeout = cmd_timeout
         self.name = name
-        self.realtime_priority = realtime_priority
-        self.ticker = Ticker(self.dt)
+        self._zero = np.zeros(plant.dof)
         self._resets: queue.SimpleQueue[tuple[zenoh.Query, DriverResetRequest]] = (
             queue.SimpleQueue()
         )
-        self._quit = threading.Event()
-        self._thread: threading.Thread | None = None
         self._seq = 0
         self._cmd_at = -np.inf
         self._force_at = -np.inf
         self._force_on = False
         self.commands_received = 0
         self.decode_errors = 0
-        self._entities: list[Any] = []
 
-    def start(self) -> None:
-        """Declare the driver keys and start the simulation thread."""
+    def _declare(self) -> list[Any]:
+        """The driver keys (start declares them, then starts the simulation thread)."""
         s, k = self.session, self.keys
         self._js_pub = s.declare_publisher(
             k.driver_joint_state, congestion_control=zenoh.CongestionControl.DROP, express=True
@@ -91,7 +88,7 @@ class SimRobotServer:
         self._reset_q = s.declare_queryable(k.driver_reset, self._on_reset)
         self._info_q = s.declare_queryable(k.driver_info, self._on_info)
         self._token = s.liveliness().declare_token(k.driver_alive)
-        self._entities = [
+        return [
             self._js_pub,
             self._w_pub,
             self._cmd_sub,
@@ -100,22 +97,6 @@ class SimRobotServer:
             self._info_q,
             self._token,
         ]
-        if self.realtime_priority > 0:  # Zenoh's threads too (see node.make_threads_realtime)
-            make_threads_realtime(min(IO_PRIORITY, self.realtime_priority))
-        self._thread = threading.Thread(target=self._run, name="phri-sim-robot", daemon=True)
-        self._thread.start()
-
-    def close(self) -> None:
-        """Stop the simulation and undeclare the keys."""
-        self._quit.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-        for e in reversed(self._entities):
-            try:
-                e.undeclare()
-            except Exception:
-                pass
-        self._entities = []
 
     # ------------------------------------------------------------------ queryables
     def _on_reset(self, query: zenoh.Query) -> None:
@@ -145,24 +126,17 @@ class SimRobotServer:
         query.drop()
 
     # ------------------------------------------------------------------ simulation thread
-    def _run(self) -> None:
-        make_realtime(self.realtime_priority)
-        plant, ticker = self.plant, self.ticker
-        zero = np.zeros(plant.dof)
-        ticker.next = time.perf_counter()
-        while not self._quit.is_set():
-            start = ticker.wait()
-            try:
-                self._do_resets()
-                self._take_command(start)
-                if start - self._cmd_at > self.cmd_timeout:
-                    plant.command(zero)
-                self._take_force(start)
-                plant.step(self.dt)
-                self._publish()
-            except Exception:
-                log.exception("simulation tick failed")
-            ticker.done(start)
+    def _tick(self, start: float) -> None:
+        self._do_resets()
+        self._take_command(start)
+        if start - self._cmd_at > self.cmd_timeout:
+            self.plant.command(self._zero)
+        self._take_force(start)
+        self.plant.step(self.dt)
+        self._publish()
+
+    def _tick_failed(self, exc: Exception) -> None:
+        log.exception("simulation tick failed")
 
     def _do_resets(self) -> None:
         while True:
@@ -180,19 +154,25 @@ class SimRobotServer:
             finally:
                 query.drop()
 
+    def _received(self, kind: type[_M], sample: zenoh.Sample, key: str) -> _M | None:
+        """`sample` of `key` decoded as `kind`; None (logged, counted in decode_errors) when it
+        does not decode or, a DriverCommand, has not one velocity per joint."""
+        try:
+            msg = decode(kind, sample.payload.to_bytes(), key)
+            if isinstance(msg, DriverCommand) and len(msg.dq) != self.plant.dof:
+                raise MessageError(f"{key}: {len(msg.dq)} joints, the arm has {self.plant.dof}")
+        except MessageError as exc:
+            self.decode_errors += 1
+            log.warning("%s", exc)
+            return None
+        return msg
+
     def _take_command(self, now: float) -> None:
         sample = self._cmd_sub.try_recv()
         if sample is None:
             return
-        try:
-            cmd = decode(DriverCommand, sample.payload.to_bytes(), self.keys.driver_cmd)
-            if len(cmd.dq) != self.plant.dof:
-                raise MessageError(
-                    f"{self.keys.driver_cmd}: {len(cmd.dq)} joints, the arm has {self.plant.dof}"
-                )
-        except MessageError as exc:
-            self.decode_errors += 1
-            log.warning("%s", exc)
+        cmd = self._received(DriverCommand, sample, self.keys.driver_cmd)
+        if cmd is None:
             return
         self.plant.command(np.array(cmd.dq))
         self._cmd_at = now
@@ -206,11 +186,8 @@ class SimRobotServer:
                 self.plant.apply_human_force(np.zeros(3))
                 self._force_on = False
             return
-        try:
-            msg = decode(DriverHumanForce, sample.payload.to_bytes(), self.keys.driver_human_force)
-        except MessageError as exc:
-            self.decode_errors += 1
-            log.warning("%s", exc)
+        msg = self._received(DriverHumanForce, sample, self.keys.driver_human_force)
+        if msg is None:
             return
         self.plant.apply_human_force(np.array(msg.f))
         self._force_at = now

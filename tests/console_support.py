@@ -10,13 +10,14 @@ import contextlib
 import os
 import re
 import shutil
-import socket
 import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+
+from tests.helpers_zenoh import free_ports  # n distinct free ports; also imported from here
 
 CHROMIUM = os.environ.get("PHRI_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -41,23 +42,7 @@ def need_browser() -> None:
 
 def free_port() -> int:
     """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def free_ports(n: int) -> list[int]:
-    """n distinct free ports (held open together while choosing)."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket()
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [int(s.getsockname()[1]) for s in socks]
-    finally:
-        for s in socks:
-            s.close()
+    return free_ports(1)[0]
 
 
 @contextlib.contextmanager

@@ -16,6 +16,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -197,34 +198,19 @@ def wait_alive(
     raise AssertionError(f"no liveliness token on {key} within {timeout} s:\n{proc.output()}")
 
 
+def phri_args(command: str, rig: str, port: int, *extra: str) -> list[str]:
+    """Command line of `phri <command>` on a rig and loopback Zenoh port."""
+    return [sys.executable, "-m", "phri", command, "--rig", rig, "--zenoh-port", str(port), *extra]
+
+
 def controller_args(rig: str, port: int, *extra: str) -> list[str]:
     """Command line of `phri controller` on a rig and loopback port."""
-    return [
-        sys.executable,
-        "-m",
-        "phri",
-        "controller",
-        "--rig",
-        rig,
-        "--zenoh-port",
-        str(port),
-        *extra,
-    ]
+    return phri_args("controller", rig, port, *extra)
 
 
 def sim_robot_args(rig: str, port: int, *extra: str) -> list[str]:
     """Command line of `phri sim-robot` connecting to the controller's port."""
-    return [
-        sys.executable,
-        "-m",
-        "phri",
-        "sim-robot",
-        "--rig",
-        rig,
-        "--zenoh-port",
-        str(port),
-        *extra,
-    ]
+    return phri_args("sim-robot", rig, port, *extra)
 
 
 def console_args(rig: str, port: int) -> list[str]:
@@ -248,6 +234,37 @@ def running(args: list[str], log: Path) -> Iterator[Proc]:
         yield proc
     finally:
         proc.stop()
+
+
+@dataclass
+class ControllerRig:
+    """A `phri controller` process and the test's own client session and collector on its rig."""
+
+    keys: Keys
+    port: int
+    session: zenoh.Session
+    collector: Collector
+    controller: Proc
+    tmp: Path
+
+
+@contextlib.contextmanager
+def controller_rig(tag: str, tmp: Path, *extra: str) -> Iterator[ControllerRig]:
+    """A controller (options `extra`) on a fresh rig named after `tag` and a free loopback port,
+    up once its liveliness token is seen; its log is tmp/controller.log. The collector, the
+    controller (SIGTERM) and the session are closed at the end."""
+    (port,) = free_ports(1)
+    keys = Keys(unique_rig(tag))
+    proc = Proc(controller_args(keys.rig, port, *extra), tmp / "controller.log")
+    session = open_client(port)
+    collector = Collector(session, keys)
+    try:
+        wait_alive(session, keys.controller_alive, proc)
+        yield ControllerRig(keys, port, session, collector, proc, tmp)
+    finally:
+        collector.close()
+        proc.stop()
+        session.close()
 
 
 # --------------------------------------------------------------------------------------------

@@ -22,13 +22,13 @@ SIGKILL of ``phri sim-robot`` under ``--plant zenoh`` is tested in tests/test_si
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import sys
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,14 +50,11 @@ from data.messages import (  # noqa: E402
 from data.recording import TrialRecorder, check_file, read_trial, trial_metadata  # noqa: E402
 from data.recovery import recover_data_dir  # noqa: E402
 from tests.helpers_zenoh import (  # noqa: E402
-    Collector,
+    ControllerRig,
     Proc,
     call,
-    controller_args,
-    free_ports,
+    controller_rig,
     open_client,
-    unique_rig,
-    wait_alive,
 )
 
 RATE = 100
@@ -159,31 +156,11 @@ def recorder_args(rig: str, port: int, out: Path, *extra: str) -> list[str]:
 # --------------------------------------------------------------------------------------------
 
 
-@dataclass
-class Setup:
-    keys: Keys
-    port: int
-    session: zenoh.Session
-    collector: Collector
-    controller: Proc
-    tmp: Path
-
-
 @pytest.fixture
-def setup(tmp_path: Path) -> Iterator[Setup]:
+def setup(tmp_path: Path) -> Iterator[ControllerRig]:
     """A controller with the console watchdog on, and the test's own client and collector."""
-    (port,) = free_ports(1)
-    keys = Keys(unique_rig("fault"))
-    ctl = Proc(controller_args(keys.rig, port, "--strategy", "fla"), tmp_path / "controller.log")
-    session = open_client(port)
-    collector = Collector(session, keys)
-    try:
-        wait_alive(session, keys.controller_alive, ctl)
-        yield Setup(keys, port, session, collector, ctl, tmp_path)
-    finally:
-        collector.close()
-        ctl.stop()
-        session.close()
+    with controller_rig("fault", tmp_path, "--strategy", "fla") as rig:
+        yield rig
 
 
 def wait_line(proc: Proc, prefix: str, timeout: float = 60.0) -> str:
@@ -199,7 +176,7 @@ def wait_line(proc: Proc, prefix: str, timeout: float = 60.0) -> str:
     raise AssertionError(f"no line {prefix!r} within {timeout} s:\n{proc.output()}")
 
 
-def start_trial(s: Setup, recorder: Proc) -> None:
+def start_trial(s: ControllerRig, recorder: Proc) -> None:
     """Wait for the recorder (as the console), then configure and start a trial."""
     wait_line(recorder, "ready")
     deadline = time.monotonic() + 60
@@ -213,7 +190,22 @@ def start_trial(s: Setup, recorder: Proc) -> None:
     wait_line(recorder, "recording")
 
 
-def running_frames(s: Setup) -> list[StateFrame]:
+@contextlib.contextmanager
+def recording_trial(
+    s: ControllerRig, out: Path, *extra: str, seconds: float = RUN_SECONDS
+) -> Iterator[Proc]:
+    """The recorder stand-in (options `extra`) writing `out`, and a trial it records, started and
+    run for `seconds` [s]; the recorder is stopped (if still up) at the end of the with-block."""
+    recorder = Proc(recorder_args(s.keys.rig, s.port, out, *extra), s.tmp / "rec.log")
+    try:
+        start_trial(s, recorder)
+        time.sleep(seconds)
+        yield recorder
+    finally:
+        recorder.stop()
+
+
+def running_frames(s: ControllerRig) -> list[StateFrame]:
     frames, _ = s.collector.snapshot()
     return [f for f in frames if f.trial_state == "running"]
 
@@ -223,20 +215,15 @@ def running_frames(s: Setup) -> list[StateFrame]:
 # --------------------------------------------------------------------------------------------
 
 
-def test_controller_sigkill_the_recorder_keeps_every_frame(setup: Setup) -> None:
+def test_controller_sigkill_the_recorder_keeps_every_frame(setup: ControllerRig) -> None:
     s = setup
     out = s.tmp / "sub-01_ses-01_task-straightline_acq-fla_run-01.mcap"
-    recorder = Proc(recorder_args(s.keys.rig, s.port, out, "--close-on-loss"), s.tmp / "rec.log")
-    try:
-        start_trial(s, recorder)
-        time.sleep(RUN_SECONDS)
+    with recording_trial(s, out, "--close-on-loss") as recorder:
         t_kill = time.time_ns()
         s.controller.kill()  # SIGKILL mid-trial
         lost_ns = int(wait_line(recorder, "lost ", 20).split()[1])
         closed = wait_line(recorder, "closed ", 20).split()
         assert recorder.popen.wait(20) == 0, recorder.output()
-    finally:
-        recorder.stop()
     detect = (lost_ns - t_kill) / 1e9
     assert detect < 1.0, f"the recorder saw the controller lost after {detect:.3f} s"
 
@@ -259,7 +246,7 @@ def test_controller_sigkill_the_recorder_keeps_every_frame(setup: Setup) -> None
     )
 
 
-def test_console_sigkill_holds_recovers_and_resumes(setup: Setup) -> None:
+def test_console_sigkill_holds_recovers_and_resumes(setup: ControllerRig) -> None:
     s = setup
     data = s.tmp / "phri-data"
     with Ledger(data) as led:
@@ -268,14 +255,9 @@ def test_console_sigkill_holds_recovers_and_resumes(setup: Setup) -> None:
         assert slot is not None
         trial = led.start_trial(slot.trial_id)
         path = led.mcap_file(trial)
-    recorder = Proc(recorder_args(s.keys.rig, s.port, path), s.tmp / "rec.log")
-    try:
-        start_trial(s, recorder)
-        time.sleep(RUN_SECONDS)
+    with recording_trial(s, path) as recorder:
         t_kill = time.time_ns()
         recorder.kill()  # SIGKILL of the console: its token and its recorder die with it
-    finally:
-        recorder.stop()
     s.collector.wait_for(lambda: s.collector.safety("console_lost"), 10, "console_lost")
     time.sleep(0.5)
     frames, _ = s.collector.snapshot()
@@ -319,24 +301,19 @@ def test_console_sigkill_holds_recovers_and_resumes(setup: Setup) -> None:
     )
 
 
-def test_power_loss_both_killed_the_file_is_recovered(setup: Setup) -> None:
+def test_power_loss_both_killed_the_file_is_recovered(setup: ControllerRig) -> None:
     s = setup
     data = s.tmp / "phri-data"
     with Ledger(data) as led:
         led.plan_session("sub-01", "ses-01", "straight_line", ["fla"])
         trial = led.start_trial(led.next_pending_trial("sub-01", "ses-01").trial_id)  # type: ignore[union-attr]
         path = led.mcap_file(trial)
-    recorder = Proc(recorder_args(s.keys.rig, s.port, path), s.tmp / "rec.log")
-    try:
-        start_trial(s, recorder)
-        time.sleep(RUN_SECONDS)
+    with recording_trial(s, path) as recorder:
         t_kill = time.time_ns()
         s.controller.popen.send_signal(signal.SIGKILL)
         recorder.popen.send_signal(signal.SIGKILL)
         s.controller.kill()
         recorder.kill()
-    finally:
-        recorder.stop()
     with Ledger(data) as led:
         outcomes = recover_data_dir(data, led)
         assert len(outcomes) == 1 and outcomes[0].report is not None, outcomes
@@ -356,18 +333,13 @@ def test_power_loss_both_killed_the_file_is_recovered(setup: Setup) -> None:
     )
 
 
-def test_trial_events_reach_the_file_before_the_kill(setup: Setup) -> None:
+def test_trial_events_reach_the_file_before_the_kill(setup: ControllerRig) -> None:
     """Events are published at higher priority than the state: the recorder has the trial's
     'running' event even when it dies right after the start."""
     s = setup
     out = s.tmp / "events.mcap"
-    recorder = Proc(recorder_args(s.keys.rig, s.port, out), s.tmp / "rec.log")
-    try:
-        start_trial(s, recorder)
-        time.sleep(0.8)  # longer than one flush interval
+    with recording_trial(s, out, seconds=0.8) as recorder:  # longer than one flush interval
         recorder.kill()
-    finally:
-        recorder.stop()
     from data.recovery import recover_file
 
     recover_file(out)
@@ -379,7 +351,7 @@ def test_trial_events_reach_the_file_before_the_kill(setup: Setup) -> None:
     assert started and events[0].data["seq"] == started[-1].seq
 
 
-def test_every_controller_thread_is_real_time(setup: Setup) -> None:
+def test_every_controller_thread_is_real_time(setup: ControllerRig) -> None:
     """Not only the loop: Zenoh's threads of a real-time controller are real-time too, or other
     processes starve them and the frames published on time are dropped (bench/load.py)."""
     import os

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -19,11 +18,12 @@ from data.keys import Keys
 from data.messages import PhaseEvent, SafetyEvent, StateFrame, TrialEvent
 from protocols.loader import load_protocol
 from tests.helpers_zenoh import (
-    Collector,
+    ControllerRig,
     Proc,
     call,
     console_args,
     controller_args,
+    controller_rig,
     free_ports,
     open_client,
     seq_gaps,
@@ -35,35 +35,14 @@ from tests.helpers_zenoh import (
 STREAM_SECONDS = 4.0
 
 
-@dataclass
-class Rig:
-    keys: Keys
-    port: int
-    session: zenoh.Session
-    collector: Collector
-    controller: Proc
-    tmp: Path
-
-
 @pytest.fixture(scope="module")
-def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
-    tmp = tmp_path_factory.mktemp("node")
-    (port,) = free_ports(1)
-    keys = Keys(unique_rig("node"))
-    proc = Proc(controller_args(keys.rig, port, "--strategy", "fla"), tmp / "controller.log")
-    session = open_client(port)
-    collector = Collector(session, keys)
-    try:
-        wait_alive(session, keys.controller_alive, proc)
-        yield Rig(keys, port, session, collector, proc, tmp)
-    finally:
-        collector.close()
-        proc.stop()
-        session.close()
+def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ControllerRig]:
+    with controller_rig("node", tmp_path_factory.mktemp("node"), "--strategy", "fla") as r:
+        yield r
 
 
 @pytest.fixture
-def console(rig: Rig) -> Iterator[Proc]:
+def console(rig: ControllerRig) -> Iterator[Proc]:
     """The stand-in console, present for the test (killed or stopped at its end)."""
     proc = Proc(console_args(rig.keys.rig, rig.port), rig.tmp / f"console{time.monotonic_ns()}.log")
     try:
@@ -80,12 +59,12 @@ def console(rig: Rig) -> Iterator[Proc]:
         proc.stop()
 
 
-def frames_between(rig: Rig, t0_ns: int, t1_ns: int) -> list[StateFrame]:
+def frames_between(rig: ControllerRig, t0_ns: int, t1_ns: int) -> list[StateFrame]:
     frames, _ = rig.collector.snapshot()
     return [f for f in frames if t0_ns <= f.t_ns <= t1_ns]
 
 
-def ensure_idle(rig: Rig) -> None:
+def ensure_idle(rig: ControllerRig) -> None:
     """Stop any trial, release any hold, so each test starts from idle/done."""
     call(rig.session, rig.keys, "stop")
     status = call(rig.session, rig.keys, "status").status
@@ -94,7 +73,7 @@ def ensure_idle(rig: Rig) -> None:
         assert call(rig.session, rig.keys, "release").ok
 
 
-def test_configure_start_stream_stop(rig: Rig, console: Proc) -> None:
+def test_configure_start_stream_stop(rig: ControllerRig, console: Proc) -> None:
     s, k = rig.session, rig.keys
     ensure_idle(rig)
     rep = call(s, k, "configure", json.dumps({"strategy": "fha"}))
@@ -139,7 +118,7 @@ def test_configure_start_stream_stop(rig: Rig, console: Proc) -> None:
     assert phases[0].phase == "settle" and phases[0].time_left > 30
 
 
-def test_bad_commands_get_errors_and_the_rate_holds(rig: Rig, console: Proc) -> None:
+def test_bad_commands_get_errors_and_the_rate_holds(rig: ControllerRig, console: Proc) -> None:
     s, k = rig.session, rig.keys
     ensure_idle(rig)
     assert call(s, k, "start").ok
@@ -176,7 +155,7 @@ def test_bad_commands_get_errors_and_the_rate_holds(rig: Rig, console: Proc) -> 
     assert call(s, k, "stop").ok
 
 
-def test_stop_wins_over_a_start_sent_with_it(rig: Rig, console: Proc) -> None:
+def test_stop_wins_over_a_start_sent_with_it(rig: ControllerRig, console: Proc) -> None:
     s, k = rig.session, rig.keys
     ensure_idle(rig)
     # Both queries leave at once; whichever tick they land in, the trial must end stopped.
@@ -192,7 +171,7 @@ def test_stop_wins_over_a_start_sent_with_it(rig: Rig, console: Proc) -> None:
     assert status is not None and status.trial_state in ("idle", "done")
 
 
-def test_pause_resume_and_reconfigure(rig: Rig, console: Proc) -> None:
+def test_pause_resume_and_reconfigure(rig: ControllerRig, console: Proc) -> None:
     s, k = rig.session, rig.keys
     ensure_idle(rig)
     proto = load_protocol("straight_line").model_dump()
@@ -230,7 +209,9 @@ def test_pause_resume_and_reconfigure(rig: Rig, console: Proc) -> None:
     ).ok
 
 
-def test_killing_the_console_during_a_trial_holds_and_reports(rig: Rig, console: Proc) -> None:
+def test_killing_the_console_during_a_trial_holds_and_reports(
+    rig: ControllerRig, console: Proc
+) -> None:
     s, k = rig.session, rig.keys
     ensure_idle(rig)
     assert call(s, k, "force_source", json.dumps({"kind": "subject", "subject": "S02"})).ok
@@ -337,7 +318,7 @@ def test_session_flags_and_config_file(tmp_path: Path) -> None:
         )
 
 
-def test_robot_model_is_served_for_the_trial_files(rig: Rig) -> None:
+def test_robot_model_is_served_for_the_trial_files(rig: ControllerRig) -> None:
     rep = call(rig.session, rig.keys, "robot_model")
     assert rep.ok
     assert rep.message.startswith("<mujoco") and 'name="ee"' in rep.message

@@ -1,12 +1,22 @@
-"""Options and helpers shared by the simulation commands."""
+"""Options and helpers shared by the simulation and process commands."""
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from data.config import ConfigError, ProtocolConfig, StrategyConfig, parse_text, strategy_config
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from data.keys import Keys
 
 SUBJECTS_FILE = (
     Path(__file__).resolve().parents[2] / "protocols" / "subjects" / "virtual_subjects.yaml"
@@ -92,3 +102,48 @@ def fail(message: str) -> int:
     """Print an error for the user and return exit code 2."""
     print(f"phri: error: {message}", file=sys.stderr)
     return 2
+
+
+def add_process_options(parser: argparse.ArgumentParser, thread: str) -> None:
+    """--duration, --no-realtime and --log-level of a long-running process whose periodic
+    thread is `thread` (e.g. 'loop thread'), as `phri controller` and `phri sim-robot` take."""
+    parser.add_argument(
+        "--duration", type=float, default=0.0, help="exit after this many seconds (0: run on)"
+    )
+    parser.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help=f"run the {thread} at normal priority (default: SCHED_FIFO where permitted)",
+    )
+    parser.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+
+
+def open_rig_session(args: argparse.Namespace, role: str) -> tuple[zenoh.Session, Keys]:
+    """The Zenoh session of the --zenoh-* options for `role` ('controller', 'driver', ...) and
+    the keys of --rig. Raises ZenohSessionError, ValueError or ValidationError on bad input."""
+    from data.keys import Keys
+    from data.zenoh_session import open_session, settings_from_args
+
+    settings = settings_from_args(args, role)
+    keys = Keys(args.rig)
+    return open_session(settings), keys
+
+
+def run_until_signal(duration: float, alive: Callable[[], bool] | None = None) -> bool:
+    """Block until SIGINT or SIGTERM, until `duration` [s] has passed (0: no limit) or until
+    `alive()` (asked at least once a second) turns false. False only in the last case."""
+    done = threading.Event()
+
+    def _on_signal(signum: int, frame: object) -> None:
+        done.set()
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    t_end = time.monotonic() + duration if duration > 0 else None
+    while not done.is_set():
+        done.wait(1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic())))
+        if t_end is not None and time.monotonic() >= t_end:
+            break
+        if alive is not None and not alive():
+            return False
+    return True

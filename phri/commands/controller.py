@@ -9,17 +9,17 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
-import time
 
 from data.config import STRATEGY_NAMES, ConfigError, load_model
 
 from .common import (
+    add_process_options,
     add_trial_options,
     fail,
+    open_rig_session,
     protocol_from_args,
+    run_until_signal,
     setup_logging,
     strategy_from_args,
 )
@@ -68,15 +68,7 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
         default=10.0,
         help="--plant zenoh: seconds to wait for the driver's first state (default 10)",
     )
-    p.add_argument(
-        "--duration", type=float, default=0.0, help="exit after this many seconds (0: run on)"
-    )
-    p.add_argument(
-        "--no-realtime",
-        action="store_true",
-        help="run the loop thread at normal priority (default: SCHED_FIFO where permitted)",
-    )
-    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_process_options(p, "loop thread")
     add_trial_options(p)
     add_zenoh_arguments(p)
 
@@ -94,8 +86,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.strategies import make_strategy
     from controller.subject import VirtualSubject, load_subjects
     from data.config import LoopConfig
-    from data.keys import Keys
-    from data.zenoh_session import ZenohSessionError, open_session, settings_from_args
+    from data.zenoh_session import ZenohSessionError
 
     try:
         strategy_cfg = strategy_from_args(args.strategy, args.set)
@@ -105,14 +96,12 @@ def run(args: argparse.Namespace) -> int:
         limits = load_model(SafetyLimits, args.safety) if args.safety else SafetyLimits()
         if args.no_console_watchdog:
             limits = limits.model_copy(update={"console_watchdog": False})
-        settings = settings_from_args(args, "controller")
-        keys = Keys(args.rig)
-    except (ConfigError, ZenohSessionError, ValueError, ValidationError) as exc:
+    except (ConfigError, ValueError, ValidationError) as exc:
         return fail(str(exc))
 
     try:
-        session = open_session(settings)
-    except ZenohSessionError as exc:
+        session, keys = open_rig_session(args, "controller")
+    except (ZenohSessionError, ValueError, ValidationError) as exc:
         return fail(str(exc))
     log = logging.getLogger("phri.controller")
     plant = None
@@ -164,22 +153,9 @@ def run(args: argparse.Namespace) -> int:
             keys.state,
             keys.cmd_wildcard,
         )
-        done = threading.Event()
-
-        def _on_signal(signum: int, frame: object) -> None:
-            done.set()
-
-        signal.signal(signal.SIGTERM, _on_signal)
-        signal.signal(signal.SIGINT, _on_signal)
-        t_end = time.monotonic() + args.duration if args.duration > 0 else None
-        while not done.is_set():
-            timeout = 1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic()))
-            done.wait(timeout)
-            if t_end is not None and time.monotonic() >= t_end:
-                break
-            if not node.alive:
-                log.error("loop thread ended: %s", node.error)
-                return 1
+        if not run_until_signal(args.duration, lambda: node.alive):
+            log.error("loop thread ended: %s", node.error)
+            return 1
         stats = node.ticker.stats()
         log.info(
             "controller down: %d ticks, %d overruns, %d missed, jitter p99 %.2f ms",

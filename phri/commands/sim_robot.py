@@ -8,11 +8,8 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
-import threading
-import time
 
-from .common import setup_logging
+from .common import add_process_options, fail, open_rig_session, run_until_signal, setup_logging
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -35,15 +32,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--ft-noise", type=float, default=0.0, help="F/T noise std [N] (default 0)")
     p.add_argument("--seed", type=int, default=0, help="F/T noise seed")
-    p.add_argument(
-        "--duration", type=float, default=0.0, help="exit after this many seconds (0: run on)"
-    )
-    p.add_argument(
-        "--no-realtime",
-        action="store_true",
-        help="run the simulation thread at normal priority (default: SCHED_FIFO where permitted)",
-    )
-    p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
+    add_process_options(p, "simulation thread")
     add_zenoh_arguments(p)
 
 
@@ -56,10 +45,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.mujoco_plant import MujocoPlant
     from controller.node import REALTIME_PRIORITY
     from controller.sim_robot import SimRobotServer
-    from data.keys import Keys
-    from data.zenoh_session import ZenohSessionError, open_session, settings_from_args
-
-    from .common import fail
+    from data.zenoh_session import ZenohSessionError
 
     if not 1.0 <= args.rate <= 1000.0:
         return fail(f"--rate {args.rate} must be within 1-1000 Hz")
@@ -68,9 +54,7 @@ def run(args: argparse.Namespace) -> int:
     if args.cmd_timeout <= 0:
         return fail("--cmd-timeout must be > 0 s")
     try:
-        settings = settings_from_args(args, "driver")
-        keys = Keys(args.rig)
-        session = open_session(settings)
+        session, keys = open_rig_session(args, "driver")
     except (ZenohSessionError, ValueError, ValidationError) as exc:
         return fail(str(exc))
     log = logging.getLogger("phri.sim_robot")
@@ -88,18 +72,7 @@ def run(args: argparse.Namespace) -> int:
         )
         server.start()
         log.info("sim-robot up: rig %s, driver keys under %s", keys.rig, keys.driver)
-        done = threading.Event()
-
-        def _on_signal(signum: int, frame: object) -> None:
-            done.set()
-
-        signal.signal(signal.SIGTERM, _on_signal)
-        signal.signal(signal.SIGINT, _on_signal)
-        t_end = time.monotonic() + args.duration if args.duration > 0 else None
-        while not done.is_set():
-            done.wait(1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic())))
-            if t_end is not None and time.monotonic() >= t_end:
-                break
+        run_until_signal(args.duration)
         return 0
     finally:
         if server is not None:
