@@ -22,7 +22,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from data.recording import TrialRecorder, read_trial, synthetic_frames  # noqa: E402
+from data.recording import TrialRecorder, read_trial  # noqa: E402
+from data.synthetic import synthetic_frames  # noqa: E402
 
 T0 = 1_765_000_000_000_000_000
 

@@ -26,8 +26,11 @@ the system) as log time, so the reader joins the parts back into frames and coun
 Metadata records: ``phri.trial`` (what the caller passes: subject, session, run, strategy and
 its parameters, protocol, virtual subject and seed, ...; every value JSON-encoded),
 ``phri.software`` (versions of Python and our dependencies) and ``phri.recording`` (format
-version, epoch, flush interval). Attachments: whatever the caller passes (protocol file, PNF path
-file, robot model).
+version, epoch, flush interval); at close, ``phri.outcome`` (how the trial ended: ``complete``,
+``aborted`` or ``interrupted``, with a note), which ``phri analyze`` selects trials by; a
+recovered file gets ``phri.recovery`` and, from the ledger, the ``phri.outcome`` its trial had
+(:mod:`data.recovery`). Attachments: whatever the caller passes (protocol file, PNF path file,
+robot model).
 
 Durability: the writer thread closes the chunk, flushes and fsyncs at least every
 ``flush_interval`` (default 0.5 s) and at every :meth:`TrialRecorder.mark_phase`, so a crash loses
@@ -43,14 +46,13 @@ import io
 import itertools
 import json
 import logging
-import math
 import os
 import platform
 import queue
 import struct
 import threading
 import time
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Literal
@@ -58,6 +60,7 @@ from typing import IO, Any, Literal
 import numpy as np
 import pandas as pd
 from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
@@ -73,10 +76,10 @@ from data.messages import (
     StateFrame,
     TrialEvent,
     TrialState,
-    from_row,
     schema_name,
     to_row,
 )
+from data.synthetic import synthetic_frames as synthetic_frames  # moved; re-exported for old users
 from data.timeseries import COLUMN_NAMES
 
 try:  # POSIX advisory lock: recovery must not touch a file that is still being written
@@ -129,6 +132,23 @@ SOFTWARE_PACKAGES: tuple[str, ...] = (
     "cvxpy",
     "clarabel",
 )
+
+
+#: How a trial ended, as its file's ``phri.outcome`` record says: run to its end (``complete``),
+#: stopped by the experimenter, a safety hold or the controller (``aborted``), or cut short by a
+#: lost controller or a crash of the console (``interrupted``; the data up to then is kept).
+Outcome = Literal["complete", "aborted", "interrupted"]
+OUTCOMES: tuple[str, ...] = ("complete", "aborted", "interrupted")
+#: Name of the metadata record that says how the trial ended.
+OUTCOME_RECORD = "phri.outcome"
+
+
+def outcome_metadata(outcome: str, note: str = "", **extra: Any) -> dict[str, str]:
+    """The ``phri.outcome`` record (JSON-encoded values): status, note, closed_ns [Unix ns] and
+    any extra keys. Raises ValueError for a status not in :data:`OUTCOMES`."""
+    if outcome not in OUTCOMES:
+        raise ValueError(f"outcome must be one of {', '.join(OUTCOMES)}, got {outcome!r}")
+    return encode_metadata({"status": outcome, "note": note, "closed_ns": time.time_ns(), **extra})
 
 
 class TrialFileError(ValueError):
@@ -626,22 +646,25 @@ class TrialRecorder:
 
     def close(
         self,
-        outcome: Literal["complete", "aborted"] | None = None,
+        outcome: Outcome | None = None,
         note: str = "",
         timeout: float = 30.0,
     ) -> RecorderStats:
-        """Write everything queued, then (with `outcome`) a ``phri.outcome`` metadata record
-        saying how the trial ended, then the summary and footer; fsync; release the file.
-        Idempotent. After a write error, closes without a footer (the file stays recoverable).
+        """Write everything queued, then (with `outcome`: ``complete``, ``aborted`` or
+        ``interrupted``) a ``phri.outcome`` metadata record saying how the trial ended, with
+        `note`, then the summary and footer; fsync; release the file. `timeout` [s] bounds the
+        wait for the writer thread. Idempotent. After a write error, closes without a footer
+        (the file stays recoverable). An unknown outcome raises ValueError and leaves the
+        recorder open.
         """
         if not self._closed:
+            record = None if outcome is None else outcome_metadata(outcome, note)
             self._closed = True
             self._accepting = False
             if self._thread.is_alive():
                 try:
-                    if outcome is not None:
-                        info = {"status": outcome, "note": note, "closed_ns": time.time_ns()}
-                        self._queue.put(("outcome", encode_metadata(info)), timeout=timeout)
+                    if record is not None:
+                        self._queue.put(("outcome", record), timeout=timeout)
                     self._queue.put(_CLOSE, timeout=timeout)
                 except queue.Full:
                     log.error("%s: recorder queue stuck; closing without footer", self.path)
@@ -674,7 +697,8 @@ class TrialRecorder:
                     if item[0] == "sync":
                         next_sync = 0.0
                     elif item[0] == "outcome":
-                        self._writer.add_metadata("phri.outcome", item[1])
+                        self._writer.flush()  # the last chunk first: the outcome closes the data
+                        self._writer.add_metadata(OUTCOME_RECORD, item[1])
                     else:
                         self._handle(item)
                 if time.monotonic() >= next_sync:
@@ -943,9 +967,10 @@ class TrialData:
 
     @property
     def outcome(self) -> str:
-        """How the trial ended: ``complete`` or ``aborted`` (recorded at close),
-        ``interrupted`` (the file was recovered), or ``unknown`` (closed without an outcome)."""
-        status = self.metadata.get("phri.outcome", {}).get("status")
+        """How the trial ended: ``complete``, ``aborted`` or ``interrupted`` as its
+        ``phri.outcome`` record says (written at close, or at recovery from the ledger);
+        without one, ``interrupted`` for a recovered file and ``unknown`` otherwise."""
+        status = self.metadata.get(OUTCOME_RECORD, {}).get("status")
         if status:
             return str(status)
         return "interrupted" if "phri.recovery" in self.metadata else "unknown"
@@ -987,6 +1012,30 @@ def read_trial(
     finally:
         if isinstance(source, str | Path):
             stream.close()
+
+
+def read_console_events(path: str | Path) -> list[ConsoleEvent]:
+    """The console events (/console/events) of a finished trial file, in log-time order.
+
+    Reads through the file's index, so only the chunks holding console events are decompressed
+    (cheap next to :func:`read_trial`). Raises :class:`TrialFileError` naming the file for a
+    missing, empty, non-MCAP, unfinished or corrupt file, or an event that is not a
+    :class:`ConsoleEvent`.
+    """
+    state = check_file(path)
+    if state != "finished":
+        raise TrialFileError(describe_state(path, state))
+    out: list[ConsoleEvent] = []
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f, validate_crcs=True)
+            for _, _, msg in reader.iter_messages(topics=[TOPIC_CONSOLE], log_time_order=True):
+                out.append(ConsoleEvent.model_validate_json(msg.data))
+    except ValidationError as exc:
+        raise TrialFileError(f"{path}: {TOPIC_CONSOLE}: not a console event: {exc}") from None
+    except Exception as exc:  # noqa: BLE001 - zstd, struct, CRC errors all mean corrupt
+        raise TrialFileError(f"{path}: corrupt MCAP file: {type(exc).__name__}: {exc}") from None
+    return out
 
 
 def _read(stream: IO[bytes], label: str, validate: bool) -> TrialData:
@@ -1208,94 +1257,3 @@ def events_frame(channels: Mapping[str, ChannelData], t0_ns: int, end_ns: int) -
             df.loc[idx, "duration"] = (nxt - t) / 1e9
     df["cycle"] = df["cycle"].astype("Int64")
     return df[cols]
-
-
-# --------------------------------------------------------------------------------------------
-# Synthetic trials (tests, benchmarks, demos): real StateFrames of a plausible line trial
-# --------------------------------------------------------------------------------------------
-
-
-def synthetic_frames(
-    n: int,
-    *,
-    rate_hz: float = 100.0,
-    t0_ns: int | None = None,
-    seq0: int = 0,
-    period: float = 6.0,
-    cycles: Sequence[str] = ("assist", "assist", "resist"),
-    settle: float = 1.0,
-    stiffness: float | None = None,
-    seed: int = 0,
-) -> Iterable[StateFrame]:
-    """Yield `n` StateFrames of a synthetic straight-line trial along y (a generator).
-
-    Not a simulation: kinematics follow a cosine path law, the 'subject' leads (assist) or holds
-    back (resist), stiffness is fixed (`stiffness`) or varies with the force, and the power terms
-    are computed from those numbers with the formulas of data/timeseries.py. Seeded: the same
-    arguments give the same frames (only t_ns differs unless given).
-    """
-    rng = np.random.default_rng(seed)
-    dt = 1.0 / rate_hz
-    t0 = time.time_ns() if t0_ns is None else t0_ns
-    start, end = np.array([0.4, -0.15, 0.4]), np.array([0.4, 0.15, 0.4])
-    mass = 4.0
-    q0 = np.array([3.192, 3.680, 0.0, 1.170, 0.050, 3.760, 3.142])
-    k_prev = None
-    for i in range(n):
-        t = i * dt
-        tc = t - settle
-        cycle = -1 if tc < 0 else int(tc // period)
-        phase = "settle" if tc < 0 else (cycles[cycle] if cycle < len(cycles) else "done")
-        s = 0.0 if tc < 0 else 0.5 * (1 - math.cos(2 * math.pi * tc / period))
-        ds = 0.0 if tc < 0 else math.pi / period * math.sin(2 * math.pi * tc / period)
-        p_r = start + s * (end - start)
-        v_r = ds * (end - start)
-        sign = 1.0 if phase == "assist" else (-1.0 if phase == "resist" else 0.0)
-        speed = float(np.linalg.norm(v_r))
-        dirn = v_r / speed if speed > 1e-9 else np.zeros(3)
-        fmag = 4.0 + 3.0 * abs(math.sin(2 * math.pi * tc / period)) if sign else 0.0
-        f = sign * fmag * dirn + rng.normal(0, 0.3, 3)
-        f_n = np.clip(np.abs(f) / 25.0, 0, 1)
-        k = (
-            np.full(3, stiffness)
-            if stiffness is not None
-            else np.clip(150.0 - sign * 8.0 * np.abs(f), 20.0, 300.0)
-        )
-        kdot = np.zeros(3) if k_prev is None else (k - k_prev) / dt
-        k_prev = k
-        d = 2 * np.sqrt(mass * k)
-        x_t = f / k  # quasi-static admittance deviation p_d - p_r
-        p_d = p_r + x_t
-        v_d = v_r + 0.02 * sign * dirn
-        p = p_d + rng.normal(0, 0.001, 3)
-        v_t = v_d - v_r
-        p_in = float(v_t @ f)
-        p_store = float(0.5 * x_t @ (kdot * x_t))
-        p_diss = float(v_t @ (d * v_t))
-        cos_theta = float(np.clip(f @ dirn / (np.linalg.norm(f) + 1e-12), -1, 1)) if speed else 0.0
-        q = q0 + 0.05 * math.sin(2 * math.pi * t / period) + rng.normal(0, 1e-4, 7)
-        row: dict[str, Any] = {"t": t, "cycle": cycle, "phase": phase}
-        for j in range(7):
-            row[f"q{j + 1}"] = q[j]
-            row[f"dq{j + 1}"] = 0.01 * math.cos(2 * math.pi * t / period)
-            row[f"dq_cmd{j + 1}"] = 0.01 * math.cos(2 * math.pi * t / period)
-        vecs = {
-            "p": p, "p_r": p_r, "v_r": v_r, "p_d": p_d, "v_d": v_d, "f": f, "f_raw": f + 1.5,
-            "K": k, "D": d, "Kdot": kdot, "K_t": k, "f_n": f_n,
-        }  # fmt: skip
-        for prefix, vals in vecs.items():
-            for a, v in zip("xyz", vals, strict=True):
-                row[f"{prefix}_{a}"] = float(v)
-        row.update(
-            cos_theta=cos_theta,
-            assist=1.0 if cos_theta > 0 else 0.0,
-            error=float(np.linalg.norm(p_r - p)),
-            p_in=p_in,
-            p_store=p_store,
-            p_diss=p_diss,
-            p_out=p_store - p_diss,
-            storage=float(0.5 * x_t @ (k * x_t)),
-            t_comp=2e-4 if stiffness is None else 1e-5,
-            safety=0.0,
-        )
-        yield from_row(row, t_ns=t0 + round(t * 1e9), seq=seq0 + i)

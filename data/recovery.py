@@ -15,6 +15,14 @@ What happens to the files (documented contract)::
 An empty file, a file that is not MCAP, or one cut before its MCAP header is complete is left
 untouched (not even renamed) and reported with a clear message. A file a recorder still holds
 open (flock) is skipped.
+
+How the trial ended: with the study ledger, :func:`recover_data_dir` writes the trial's ledger
+status into the recovered file as its ``phri.outcome`` record (as the recorder would have at
+close), so ``phri analyze`` treats the file as the ledger does. A trial the ledger lists as
+running was cut short: it becomes ``interrupted`` in both. A trial the ledger already has as
+complete (or aborted) keeps that status: the console stopped after the trial had ended, e.g.
+while the subject answered the NASA TLX (the recorder stays open for it), so only the
+questionnaire's events are missing, and every frame, flushed at the trial's end, is kept.
 """
 
 from __future__ import annotations
@@ -32,11 +40,15 @@ from mcap.writer import CompressionType, Writer
 
 from data.ledger import Ledger, LedgerError
 from data.recording import (
+    OUTCOME_RECORD,
     TOPIC_FRAME,
+    Outcome,
     TrialFileError,
     check_file,
+    decode_metadata,
     describe_state,
     file_in_use,
+    outcome_metadata,
     read_trial,
 )
 
@@ -53,7 +65,8 @@ class RecoveryReport:
 
     messages: messages kept; frames: ticks kept (/frame messages); kept_seconds: log-time span
     of the kept messages [s]; bytes_original / bytes_kept: size of the original file and the
-    offset up to which its records were complete; stopped: why reading stopped.
+    offset up to which its records were complete; stopped: why reading stopped; outcome: the
+    ``phri.outcome`` status the recovered file holds (kept from the original or added), or None.
     """
 
     path: str
@@ -67,14 +80,16 @@ class RecoveryReport:
     bytes_original: int
     bytes_kept: int
     stopped: str
+    outcome: str | None = None
 
     def summary(self) -> str:
         """One line for a log or a notification."""
         lost = self.bytes_original - self.bytes_kept
+        ended = f"; trial {self.outcome}" if self.outcome else ""
         return (
             f"{self.path}: recovered {self.messages} messages ({self.frames} frames, "
             f"{self.kept_seconds:.1f} s of data); {lost} trailing bytes were incomplete "
-            f"({self.stopped}); original kept as {Path(self.original).name}"
+            f"({self.stopped}); original kept as {Path(self.original).name}{ended}"
         )
 
 
@@ -87,12 +102,18 @@ def _partial_name(path: Path) -> Path:
     return cand
 
 
-def recover_file(path: str | Path) -> RecoveryReport:
+def recover_file(
+    path: str | Path, outcome: Outcome | None = None, note: str = ""
+) -> RecoveryReport:
     """Rewrite an unfinished MCAP file into a valid one (see the module docstring).
 
-    Raises :class:`RecoveryError` (file untouched) for a missing, empty, non-MCAP, already
-    finished, in-use or header-less file.
+    outcome: how the trial ended (``complete``, ``aborted``, ``interrupted``), written with
+    `note` as the file's ``phri.outcome`` record unless the original already holds one (the
+    writer died while finishing the file); None writes none, and readers then take the file
+    for ``interrupted``. Raises :class:`RecoveryError` (file untouched) for a missing, empty,
+    non-MCAP, already finished, in-use or header-less file; ValueError for an unknown outcome.
     """
+    added = None if outcome is None else outcome_metadata(outcome, note, source="recovery")
     p = Path(path)
     state = check_file(p)
     if state == "finished":
@@ -144,6 +165,16 @@ def recover_file(path: str | Path) -> RecoveryReport:
     first_ns: int | None = None
     last_ns: int | None = None
     frame_ch = {cid for cid, ch in channels.items() if ch.topic == TOPIC_FRAME}
+    kept_outcome = next(
+        (
+            str(decode_metadata(r.metadata).get("status"))
+            for r in items
+            if isinstance(r, Metadata) and r.name == OUTCOME_RECORD
+        ),
+        None,
+    )
+    if kept_outcome is not None:
+        added = None
     try:
         with tmp.open("xb") as out:
             w = Writer(out, compression=CompressionType.ZSTD)
@@ -191,6 +222,8 @@ def recover_file(path: str | Path) -> RecoveryReport:
                     "recovered_ns": str(time.time_ns()),
                 },
             )
+            if added is not None:
+                w.add_metadata(OUTCOME_RECORD, added)
             w.finish()
             out.flush()
             os.fsync(out.fileno())
@@ -221,6 +254,7 @@ def recover_file(path: str | Path) -> RecoveryReport:
         bytes_original=size,
         bytes_kept=kept_offset,
         stopped=stopped,
+        outcome=kept_outcome if added is None else outcome,
     )
 
 
@@ -250,12 +284,16 @@ def find_unfinished(data_dir: str | Path) -> list[Path]:
 @dataclass(frozen=True)
 class RecoveryOutcome:
     """One file handled by :func:`recover_data_dir`: its report, or the error that left it
-    untouched; trial_id is the ledger trial marked interrupted (if any)."""
+    untouched; trial_id: the ledger trial recorded in the file (None without a ledger or for a
+    file the ledger does not know); status: that trial's ledger status after recovery
+    (``interrupted`` when it was running; ``complete`` or ``aborted`` when the trial had ended
+    before the console stopped, e.g. during its questionnaire)."""
 
     path: str
     report: RecoveryReport | None
     error: str | None
     trial_id: int | None
+    status: str | None = None
 
 
 def recover_data_dir(
@@ -265,24 +303,42 @@ def recover_data_dir(
 ) -> list[RecoveryOutcome]:
     """Recover every unfinished trial file in `data_dir` (what the console runs on start).
 
-    With a :class:`data.ledger.Ledger`, each recovered trial is marked interrupted with how much
-    was kept; trials the ledger still lists as running whose file is missing or unrecoverable
-    are marked interrupted with nothing kept. `progress` gets one line per file.
+    With a :class:`data.ledger.Ledger`, each recovered file gets its trial's outcome: a trial
+    still running is marked interrupted with how much was kept, and its file says
+    ``interrupted``; a trial that had already ended keeps its ledger status (complete or
+    aborted), which its file then says too. Trials the ledger still lists as running whose file
+    is missing or unrecoverable are marked interrupted with nothing kept. `progress` gets one
+    line per file.
     """
     say = progress or (lambda _msg: None)
     outcomes: list[RecoveryOutcome] = []
     handled: set[int] = set()
     for path in find_unfinished(data_dir):
         trial = ledger.trial_by_path(path) if ledger is not None else None
+        ended = trial is not None and trial.status in ("complete", "aborted")
+        cut = trial is not None and trial.status in ("running", "interrupted")
+        outcome: Outcome | None = None
+        note = ""
+        if ended:
+            assert trial is not None
+            outcome = trial.status  # type: ignore[assignment]
+            note = (
+                f"the trial had ended ({trial.status}, from the ledger) when the console stopped "
+                "before closing its file" + (f"; {trial.note}" if trial.note else "")
+            )
+        elif cut:
+            outcome = "interrupted"
+            note = "the recording was cut short (the console stopped during the trial)"
         try:
-            report = recover_file(path)
+            report = recover_file(path, outcome, note)
         except (RecoveryError, OSError) as exc:
             say(f"{exc}")
             outcomes.append(RecoveryOutcome(str(path), None, str(exc), None))
             continue
         say(report.summary())
-        tid = None
-        if trial is not None and trial.status in ("running", "interrupted"):
+        tid = status = None
+        if cut:
+            assert trial is not None and ledger is not None
             ledger.mark_interrupted(
                 trial.trial_id,
                 message_count=report.messages,
@@ -290,9 +346,11 @@ def recover_data_dir(
                 note=f"recovered: {report.frames} frames, {report.kept_seconds:.1f} s kept; "
                 f"original in {Path(report.original).name}",
             )
+            handled.add(trial.trial_id)
+        if trial is not None and ledger is not None:
             tid = trial.trial_id
-            handled.add(tid)
-        outcomes.append(RecoveryOutcome(str(path), report, None, tid))
+            status = ledger.trial(tid).status
+        outcomes.append(RecoveryOutcome(str(path), report, None, tid, status))
     if ledger is not None:
         for trial in ledger.trials(status="running"):
             if trial.trial_id in handled or trial.mcap_path is None:

@@ -25,7 +25,15 @@ recovery has marked the unfinished trial interrupted by then).
 The NASA TLX is asked after each strategy block (the last planned trial before the strategy
 changes, or the last of the plan). The trial's recorder stays open, without frames, until the
 questionnaire is submitted or skipped, so the answers are also a console event in that
-trial's MCAP file.
+trial's MCAP file. Every file the manager closes says how its trial ended (``phri.outcome``:
+complete, aborted or interrupted).
+
+A TLX that was never answered is not lost silently: if the console stops while the subject is
+answering (a crash, a shutdown), the trial stays complete (start-up recovery keeps the ledger's
+status and writes it into the recovered file), and opening the session again asks for that
+block's TLX before the next trial can start, as long as no other trial of the session has run
+since. The late answers go to the ledger only (the trial's file is closed by then). The
+experimenter may skip it, as any TLX.
 """
 
 from __future__ import annotations
@@ -51,7 +59,15 @@ from data.messages import (
     StateFrame,
     TrialEvent,
 )
-from data.recording import RecorderError, TrialRecorder, trial_metadata
+from data.recording import (
+    OUTCOMES,
+    Outcome,
+    RecorderError,
+    TrialFileError,
+    TrialRecorder,
+    read_console_events,
+    trial_metadata,
+)
 from data.tlx import TlxResponse
 
 from .protocol_library import ProtocolEntry, ProtocolLibrary
@@ -203,6 +219,8 @@ class TrialManager:
         self._progress = TrialProgress()
         self._controller_was_lost = False
         self._robot_model: str | None = None  # the controller's MJCF ("" when it has none)
+        #: trials whose late TLX (asked on reopening the session) the experimenter skipped
+        self._tlx_skipped: set[int] = set()
         self._thread: threading.Thread | None = None
         self._quit = threading.Event()
 
@@ -354,6 +372,10 @@ class TrialManager:
         if self._state() in ACTIVE_STATES:
             raise ManagerError(f"cannot {what} while a trial is {self._state()}")
 
+    def _require_no_questionnaire(self) -> None:
+        if self._snap.questionnaire:
+            raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
+
     def _do_create_subject(self, subject_id: str) -> str:
         sid = validate_subject_id(subject_id.strip())
         known = sid in self.ledger.subjects()
@@ -371,6 +393,7 @@ class TrialManager:
         repetitions: int = 1,
     ) -> str:
         self._require_idle("plan a session")
+        self._require_no_questionnaire()
         sid = validate_subject_id(subject_id.strip())
         ses = validate_session_id(session_id.strip())
         if sid not in self.ledger.subjects():
@@ -387,6 +410,7 @@ class TrialManager:
 
     def _do_open_session(self, subject_id: str, session_id: str) -> str:
         self._require_idle("open another session")
+        self._require_no_questionnaire()
         sid = validate_subject_id(subject_id)
         ses = validate_session_id(session_id)
         if ses not in self.ledger.sessions(sid):
@@ -394,27 +418,68 @@ class TrialManager:
         return self._open(sid, ses)
 
     def _open(self, sid: str, ses: str) -> str:
+        """Open a session at its first plan slot not done; ask for a TLX it still owes."""
         self._close_recorder()
         nxt = self.ledger.next_pending_trial(sid, ses)
+        owed = self._owed_tlx(sid, ses)
         state: State = "ready" if nxt is not None else "complete"
+        extra: dict[str, Any] = {} if owed is None else {"last": owed}
         self._refresh_plan(
             subject=sid,
             session=ses,
             current=nxt,
             state=state,
-            questionnaire=None,
-            questionnaire_trial=None,
+            questionnaire=None if owed is None else self._tlx_title(owed),
+            questionnaire_trial=None if owed is None else owed.trial_id,
             practice=False,
+            **extra,
         )
+        late = ""
+        if owed is not None:
+            late = (
+                f"; the NASA TLX after run {owed.run} ({owed.strategy.upper()}) was never "
+                "submitted: the subject is asked for it now (or skip it)"
+            )
         if nxt is None:
-            return f"{sid} {ses}: every planned trial is complete"
+            return f"{sid} {ses}: every planned trial is complete{late}"
         done = self._snap.slots_done
         total = self._snap.slots
         resumed = " (resumed)" if done else ""
         return (
             f"{sid} {ses}{resumed}: trial {nxt.order_index + 1} of {total} is next "
-            f"({nxt.strategy.upper()} on {nxt.protocol})"
+            f"({nxt.strategy.upper()} on {nxt.protocol}){late}"
         )
+
+    def _owed_tlx(self, sid: str, ses: str) -> TrialRecord | None:
+        """The session's last trial if its NASA TLX is owed: it ended a strategy block as
+        complete, and no TLX was stored (ledger) or submitted or skipped (its file's console
+        events) for it: the console crashed, was shut down, or opened another session while the
+        subject was answering. Only the last trial run counts: once another trial of the
+        session has started, that block's questionnaire can no longer be asked."""
+        started = [t for t in self.ledger.trials(sid, ses) if t.run is not None]
+        if not started:
+            return None
+        last = max(started, key=lambda t: int(t.run or 0))
+        if last.status != "complete" or last.order_index is None or not self._block_ends(last):
+            return None
+        if last.trial_id in self._tlx_skipped:
+            return None
+        if any(q["trial_id"] == last.trial_id for q in self.ledger.questionnaires(sid, "nasa-tlx")):
+            return None
+        try:
+            events = read_console_events(self.ledger.mcap_file(last))
+        except (TrialFileError, LedgerError) as exc:
+            # Unreadable (e.g. not recovered yet): no sign of an answer, so ask for it.
+            log.warning("trial %s: cannot read its questionnaire events: %s", last.trial_id, exc)
+            events = []
+        if any(e.kind == "questionnaire" and e.name == "nasa-tlx" for e in events):
+            return None  # submitted or skipped while the trial's file was open
+        return last
+
+    def _tlx_title(self, record: TrialRecord) -> str:
+        """The title the subject sees on the TLX after `record`'s block."""
+        blocks = self._block_label(record)
+        return f"{blocks} finished" if blocks else f"After {record.strategy.upper()}: how was it?"
 
     def _do_set_force_source(self, kind: str, subject: str | None = None) -> str:
         if kind == "subject":
@@ -457,8 +522,10 @@ class TrialManager:
             raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
         if s.current is None or s.current.status not in ("planned", "running"):
             assert s.subject is not None and s.session is not None
-            self._open(s.subject, s.session)  # after a trial: go on to the next pending one
+            opened = self._open(s.subject, s.session)  # after a trial: the next pending one
             s = self._snap
+            if s.questionnaire:  # a TLX the session still owes comes first
+                raise ManagerError(opened)
             if s.current is None:
                 raise ManagerError("every planned trial is complete")
         return self._start_trial(s.current, practice=False)
@@ -642,6 +709,10 @@ class TrialManager:
         if not s.questionnaire:
             raise ManagerError("no questionnaire is pending")
         self._note("questionnaire", "nasa-tlx", "skipped by the experimenter", skipped=True)
+        if s.questionnaire_trial is not None and self._recorder is None:
+            # A late TLX (its trial's file is closed): remembered by this process only.
+            self._tlx_skipped.add(s.questionnaire_trial)
+            log.info("late TLX of trial %s skipped by the experimenter", s.questionnaire_trial)
         self._close_recorder()
         self._update(questionnaire=None, questionnaire_trial=None)
         return "questionnaire skipped"
@@ -741,11 +812,7 @@ class TrialManager:
         practice = active.record.order_index is None
         ask = status == "complete" and not practice and self._block_ends(record)
         if ask:
-            title = f"After {record.strategy.upper()}: how was it?"
-            blocks = self._block_label(record)
-            if blocks:
-                title = f"{blocks} finished"
-            self._update(questionnaire=title, questionnaire_trial=tid)
+            self._update(questionnaire=self._tlx_title(record), questionnaire_trial=tid)
         else:
             self._close_recorder()
         self._active = None if not ask else active
@@ -798,16 +865,16 @@ class TrialManager:
             self._recorder = _EventsOnly(rec)  # type: ignore[assignment]
 
     def _close_recorder(self) -> None:
-        """Finish the open trial file. An ended trial's outcome (complete or aborted) goes into
-        the file's ``phri.outcome`` record, which `phri analyze` reads; an interrupted trial
-        (or one not ended) gets none, as a recovered file would."""
+        """Finish the open trial file. An ended trial's outcome (complete, aborted or
+        interrupted) and its note go into the file's ``phri.outcome`` record, which
+        `phri analyze` selects trials by; a trial not ended gets none."""
         active = self._active
         rec = self._recorder
         self._recorder = None
         target = rec.inner if isinstance(rec, _EventsOnly) else rec
-        outcome: Literal["complete", "aborted"] | None = None
+        outcome: Outcome | None = None
         note = ""
-        if active is not None and active.ended and active.end_status in ("complete", "aborted"):
+        if active is not None and active.ended and active.end_status in OUTCOMES:
             outcome = active.end_status  # type: ignore[assignment]
             note = active.note
         closed: list[TrialRecorder] = []

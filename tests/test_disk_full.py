@@ -29,8 +29,9 @@ from pathlib import Path
 import pytest
 
 from data.ledger import Ledger, LedgerError
-from data.recording import TrialRecorder, check_file, read_trial, synthetic_frames, trial_metadata
+from data.recording import TrialRecorder, check_file, read_trial, trial_metadata
 from data.recovery import RecoveryError, recover_data_dir, recover_file
+from data.synthetic import synthetic_frames
 
 RATE = 100  # Hz
 PACE = 1.0 / RATE
@@ -234,3 +235,6 @@ def test_a_trial_on_a_disk_that_fills_up_end_to_end(small_fs: Path) -> None:
         if status == "interrupted":
             assert led.trial(trial.trial_id).message_count == report.messages
         assert check_file(led.mcap_file(trial)) == "finished"
+        # The file says what the ledger says, whichever of the two the full disk allowed.
+        assert outcomes[0].status == report.outcome == status
+        assert read_trial(led.mcap_file(trial)).outcome == status

@@ -24,11 +24,12 @@ from data.recording import (
     TrialFileError,
     TrialRecorder,
     check_file,
+    read_console_events,
     read_trial,
     sequence_stats,
-    synthetic_frames,
     trial_metadata,
 )
+from data.synthetic import synthetic_frames
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_765_000_000_000_000_000  # a fixed Unix time [ns]
@@ -267,7 +268,8 @@ def test_reader_refuses_bad_files_and_leaves_them(tmp_path, content, match):
 WRITE_ERROR_SCRIPT = textwrap.dedent(
     """
     import json, resource, signal, sys, time
-    from data.recording import TrialRecorder, synthetic_frames
+    from data.recording import TrialRecorder
+    from data.synthetic import synthetic_frames
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG
     errors = []
     rec = TrialRecorder(sys.argv[1], {"subject": "sub-01"}, flush_interval=0.05,
@@ -320,13 +322,58 @@ def test_write_error_is_reported_and_flushed_data_stays_valid(tmp_path):
 
 def test_outcome_is_recorded_at_close(tmp_path):
     frames = list(synthetic_frames(3, t0_ns=T0))
-    for outcome, expected in (("aborted", "aborted"), ("complete", "complete"), (None, "unknown")):
+    cases = [
+        ("aborted", "subject let go", "aborted"),
+        ("complete", "", "complete"),
+        ("interrupted", "the controller was lost during the trial", "interrupted"),
+        (None, "", "unknown"),
+    ]
+    for outcome, note, expected in cases:
         path = tmp_path / f"{expected}.mcap"
         rec = TrialRecorder(path, {})
         for f in frames:
             rec.write_frame(f)
-        rec.close(outcome=outcome, note="subject let go" if outcome == "aborted" else "")
+        rec.close(outcome=outcome, note=note)
         td = read_trial(path, validate=True)
         assert td.outcome == expected
-        if outcome == "aborted":
-            assert td.metadata["phri.outcome"]["note"] == "subject let go"
+        assert len(td.timeseries) == 3
+        if outcome is None:
+            assert "phri.outcome" not in td.metadata
+        else:
+            assert td.metadata["phri.outcome"]["note"] == note
+            assert td.metadata["phri.outcome"]["closed_ns"] > T0
+
+
+def test_an_unknown_outcome_is_refused_and_the_recorder_stays_open(tmp_path):
+    path = tmp_path / "trial.mcap"
+    rec = TrialRecorder(path, {})
+    with pytest.raises(ValueError, match="complete, aborted, interrupted, got 'crashed'"):
+        rec.close(outcome="crashed")  # type: ignore[arg-type]
+    assert rec.accepting and rec.write_frame(next(iter(synthetic_frames(1, t0_ns=T0))))
+    rec.close(outcome="aborted")
+    assert read_trial(path).outcome == "aborted"
+
+
+def test_console_events_are_read_through_the_index(tmp_path):
+    path = tmp_path / "trial.mcap"
+    rec = TrialRecorder(path, {}, chunk_size=4096)  # many chunks: most hold no console event
+    frames = list(synthetic_frames(300, t0_ns=T0))
+    for i, f in enumerate(frames):
+        rec.write_frame(f)
+        if i in (10, 150):
+            rec.console_event("prompt", f"p{i}", t=f.t, log_time_ns=f.t_ns, text="push")
+    rec.console_event("questionnaire", "nasa-tlx", log_time_ns=frames[-1].t_ns + 1, skipped=True)
+    assert check_file(path) == "unfinished"
+    with pytest.raises(TrialFileError, match="never finished"):
+        read_console_events(path)
+    rec.close(outcome="complete")
+    events = read_console_events(path)
+    assert [(e.kind, e.name) for e in events] == [
+        ("prompt", "p10"),
+        ("prompt", "p150"),
+        ("questionnaire", "nasa-tlx"),
+    ]
+    assert events[0].t == frames[10].t and events[2].data == {"skipped": True}
+    assert [e.name for e in events] == list(read_trial(path).events["value"])
+    with pytest.raises(TrialFileError, match="no such file"):
+        read_console_events(tmp_path / "missing.mcap")

@@ -18,9 +18,9 @@ from data.recording import (
     TrialRecorder,
     check_file,
     read_trial,
-    synthetic_frames,
 )
 from data.recovery import RecoveryError, find_unfinished, recover_data_dir, recover_file
+from data.synthetic import synthetic_frames
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_765_000_000_000_000_000
@@ -29,7 +29,8 @@ RATE = 100
 RECORD_100HZ = textwrap.dedent(
     """
     import sys, time
-    from data.recording import TrialRecorder, synthetic_frames
+    from data.recording import TrialRecorder
+    from data.synthetic import synthetic_frames
     rec = TrialRecorder(sys.argv[1], {"subject": "sub-01", "session": "ses-01", "run": 1},
                         [("protocol.yaml", "application/yaml", b"name: line_y")])
     start = time.monotonic()
@@ -214,6 +215,10 @@ def test_recover_data_dir_marks_the_ledger(tmp_path, finished, monkeypatch):
         assert ta.status == "interrupted" and ta.message_count == outcomes[0].report.messages > 0
         assert ta.kept_seconds == pytest.approx(outcomes[0].report.kept_seconds)
         assert "recovered" in ta.note
+        assert (outcomes[0].trial_id, outcomes[0].status) == (a.trial_id, "interrupted")
+        td = read_trial(led.mcap_file(a))
+        assert td.outcome == outcomes[0].report.outcome == "interrupted"
+        assert "cut short" in td.metadata["phri.outcome"]["note"]
         tb = led.trial(b.trial_id)
         assert (tb.status, tb.message_count, tb.kept_seconds) == ("interrupted", 0, 0.0)
         assert "no such file" in tb.note
@@ -222,3 +227,98 @@ def test_recover_data_dir_marks_the_ledger(tmp_path, finished, monkeypatch):
         assert led.mcap_file(c).read_bytes() == b""  # untouched
         assert any("recovered" in line for line in lines)
         assert recover_data_dir(data, led) == []  # nothing left to do
+
+
+def test_recover_file_writes_the_outcome_once(finished, tmp_path):
+    data = finished.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="outcome must be one of"):
+        recover_file(cut, "crashed")  # type: ignore[arg-type]
+    assert cut.read_bytes() == data[: len(data) // 2] and check_file(cut) == "unfinished"
+    report = recover_file(cut, "complete", "ended before the crash")
+    td = read_trial(cut, validate=True)
+    assert report.outcome == td.outcome == "complete"
+    assert td.metadata["phri.outcome"]["note"] == "ended before the crash"
+    assert td.metadata["phri.outcome"]["source"] == "recovery"
+    assert len(td.timeseries) == report.frames > 0
+
+    # A writer that died while finishing the file had already written its outcome: kept as is.
+    path = tmp_path / "closing.mcap"
+    with TrialRecorder(path, {}) as rec:
+        for f in synthetic_frames(30, t0_ns=T0):
+            rec.write_frame(f)
+        rec.close(outcome="aborted", note="stopped by the experimenter")
+    whole = path.read_bytes()
+    # Cut just after the outcome record: the recorder closed its last chunk before writing it.
+    path.write_bytes(whole[: whole.index(b"phri.outcome") + 200])
+    assert check_file(path) == "unfinished"
+    report = recover_file(path, "complete", "would be wrong")
+    td = read_trial(path)
+    assert report.outcome == td.outcome == "aborted"
+    assert td.metadata["phri.outcome"]["note"] == "stopped by the experimenter"
+    assert len(td.timeseries) == 30
+
+
+RECORD_THEN_WAIT = textwrap.dedent(
+    """
+    import sys, time
+    from data.recording import TrialRecorder, trial_metadata
+    from data.synthetic import synthetic_frames
+    rec = TrialRecorder(sys.argv[1], trial_metadata("sub-01", "ses-01", 1, "fla", "line"),
+                        flush_interval=1.0)
+    for frame in synthetic_frames(int(sys.argv[2]), t0_ns=time.time_ns(), period=1.0):
+        rec.write_frame(frame)
+    rec.mark_phase("trial_complete")  # as the trial manager does when the trial ends
+    while rec.stats().syncs < 2 or rec.stats().queued:
+        time.sleep(0.01)
+    print(rec.stats().written, flush=True)
+    rec.console_event("prompt", "nasa-tlx", text="the subject answers the TLX")
+    time.sleep(600)  # the recorder stays open for the questionnaire
+    """
+)
+
+
+def test_a_trial_that_ended_before_the_crash_stays_complete(tmp_path):
+    """SIGKILL while the recorder is open after the trial ended (the NASA TLX): the recovered
+    file says complete, as the ledger does, and keeps every frame; analysis takes it."""
+    from data.analysis import load_trials
+
+    data = tmp_path / "phri-data"
+    n = 2000
+    with Ledger(data) as led:
+        led.plan_session("sub-01", "ses-01", "line", ["fla"])
+        trial = led.start_trial(led.next_pending_trial("sub-01", "ses-01").trial_id)
+        path = led.mcap_file(trial)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", RECORD_THEN_WAIT, str(path), str(n)],
+            stdout=subprocess.PIPE,
+            text=True,
+            cwd=ROOT,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+        )
+        try:
+            written = int(proc.stdout.readline())
+            led.finish_trial(trial.trial_id, "complete", written, note="")
+            proc.send_signal(signal.SIGKILL)
+            proc.wait(10)
+        finally:
+            proc.kill()
+            proc.wait(10)
+        assert proc.returncode == -signal.SIGKILL and written == 9 * n + 1
+        assert check_file(path) == "unfinished"
+
+        (outcome,) = recover_data_dir(data, led)
+        assert (outcome.trial_id, outcome.status) == (trial.trial_id, "complete")
+        after = led.trial(trial.trial_id)
+        assert (after.status, after.message_count) == ("complete", written)
+        td = read_trial(path, validate=True)
+        assert td.outcome == outcome.report.outcome == "complete"
+        assert "from the ledger" in td.metadata["phri.outcome"]["note"]
+        assert list(td.timeseries["seq"]) == list(range(n))  # nothing lost
+        assert outcome.report.messages >= written
+        loaded = load_trials(data)
+        assert [(s.strategy, s.run, s.outcome, s.rows) for s in loaded.sources] == [
+            ("fla", 1, "complete", n)
+        ], loaded.skipped
+        assert recover_data_dir(data, led) == []

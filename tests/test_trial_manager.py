@@ -1,21 +1,29 @@
 """The console's trial state machine against a real `phri controller` process on loopback:
-plan, run, TLX, abort and rerun, resume after a restart, controller lost mid-trial."""
+plan, run, TLX, abort and rerun, resume after a restart, controller lost mid-trial, and the
+console killed (or shut down) while the subject answers the TLX."""
 
 from __future__ import annotations
 
+import json
 import os
+import select
 import signal
+import subprocess
+import sys
 import time
 import uuid
+import zipfile
 from pathlib import Path
 
 import pytest
 
 from data.analysis import load_trials
 from data.config import SubjectSet, load_model
+from data.export import export_subject, read_tsv
 from data.keys import Keys, ZenohSettings
 from data.ledger import Ledger
-from data.recording import read_trial
+from data.recording import check_file, read_trial
+from data.recovery import recover_data_dir
 from data.tlx import PAIRS, SUBSCALES, TlxResponse
 from data.zenoh_session import open_session
 from server.controller_client import ControllerClient, ControllerListener
@@ -29,7 +37,8 @@ from tests.console_support import (
     write_short_protocol,
 )
 
-SUBJECTS = Path(__file__).resolve().parents[1] / "protocols" / "subjects" / "virtual_subjects.yaml"
+ROOT = Path(__file__).resolve().parents[1]
+SUBJECTS = ROOT / "protocols" / "subjects" / "virtual_subjects.yaml"
 
 pytestmark = pytest.mark.slow
 
@@ -188,7 +197,142 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         assert snap.last.status == "interrupted", snap.message
         td = read_trial(con.ledger.mcap_file(snap.last))
         assert len(td.timeseries) > 30
+        # The file says so (no recovery involved): `phri analyze` leaves it out by default.
+        assert td.outcome == "interrupted" and "phri.recovery" not in td.metadata
+        assert "controller was lost" in td.metadata["phri.outcome"]["note"]
+        assert [s.run for s in load_trials(data_dir, include=("interrupted",)).sources] == [3]
         with pytest.raises(ManagerError, match="controller is not connected"):
             m.do("start")
     finally:
         con.close()
+
+
+def console_until_tlx(data_dir: str, port: str, rig: str) -> None:
+    """Child process of the crash test: run one block-ending trial, then, while the TLX is
+    pending and everything recorded is on disk, print what was recorded and wait (for SIGKILL)."""
+    con = Console(Path(data_dir), int(port), rig)
+    m = con.manager
+    m.do("create_subject", subject_id="sub-01")
+    m.do(
+        "plan_session",
+        subject_id="sub-01",
+        session_id="ses-01",
+        protocol="short_line",
+        strategies=["fla", "fha"],
+    )
+    m.do("start")
+    wait_until(lambda: m.snapshot().questionnaire is not None, 60)
+    rec = m._active.recorder  # the trial's recorder, kept open for the TLX
+    syncs = rec.stats().syncs
+    wait_until(lambda: rec.stats().syncs >= syncs + 2 and not rec.stats().queued, 30)
+    snap = m.snapshot()
+    frames = rec.stats().per_topic["/frame"]
+    print(json.dumps({"trial_id": snap.questionnaire_trial, "frames": frames}), flush=True)
+    time.sleep(600)
+
+
+def test_console_killed_during_the_tlx_keeps_the_trial_and_asks_again(rig) -> None:
+    data_dir, port, name, _proc = rig
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys; from tests.test_trial_manager import console_until_tlx as run; "
+            "run(*sys.argv[1:])",
+            str(data_dir),
+            str(port),
+            name,
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    try:
+        ready, _, _ = select.select([child.stdout], [], [], 120)
+        assert ready, "the console never reached the TLX"
+        line = child.stdout.readline()
+        assert line, f"the console exited with {child.poll()}"
+        recorded = json.loads(line)
+        child.send_signal(signal.SIGKILL)
+        child.wait(10)
+    finally:
+        child.kill()
+        child.wait(10)
+    assert child.returncode == -signal.SIGKILL
+
+    # Start-up recovery (as `phri server` runs it): the trial stays complete, in the file too,
+    # with every frame that was recorded.
+    with Ledger(data_dir) as led:
+        trial = led.trial(recorded["trial_id"])
+        assert trial.status == "complete" and trial.run == 1 and trial.strategy == "fla"
+        path = led.mcap_file(trial)
+        assert check_file(path) == "unfinished"
+        (outcome,) = recover_data_dir(data_dir, led)
+        assert (outcome.trial_id, outcome.status, outcome.error) == (
+            trial.trial_id,
+            "complete",
+            None,
+        )
+        after = led.trial(trial.trial_id)
+        assert (after.status, after.message_count) == ("complete", trial.message_count)
+    td = read_trial(path, validate=True)
+    assert td.outcome == "complete" and "phri.recovery" in td.metadata
+    assert len(td.timeseries) == outcome.report.frames == recorded["frames"] > 150
+    assert outcome.report.messages >= trial.message_count
+    phases = list(td.events.query("trial_type == 'console_phase'")["value"])
+    assert phases[-1] == "trial_complete"
+    assert "console_questionnaire" not in set(td.events["trial_type"])  # never answered
+
+    con = Console(data_dir, port, name)
+    m = con.manager
+    try:
+        # Reopening the session asks for the TLX that was never submitted, before trial 2.
+        msg = m.do("open_session", subject_id="sub-01", session_id="ses-01")
+        assert "TLX after run 1 (FLA) was never submitted" in msg, msg
+        snap = m.snapshot()
+        assert snap.questionnaire == "Block 1 of 2 finished"
+        assert snap.questionnaire_trial == trial.trial_id
+        assert snap.state == "ready" and snap.current.strategy == "fha"
+        with pytest.raises(ManagerError, match="questionnaire is pending"):
+            m.do("start")
+        with pytest.raises(ManagerError, match="questionnaire is pending"):
+            m.do("open_session", subject_id="sub-01", session_id="ses-01")
+        assert m.submit_tlx(tlx()) is None
+        (stored,) = con.ledger.questionnaires("sub-01", "nasa-tlx")
+        assert stored["trial_id"] == trial.trial_id
+        assert m.snapshot().questionnaire is None
+        assert "never submitted" not in m.do(
+            "open_session", subject_id="sub-01", session_id="ses-01"
+        )
+        assert m.snapshot().questionnaire is None
+
+        # Trial 2 ends the plan; the console is shut down while its TLX is pending.
+        m.do("start")
+        wait_until(lambda: m.snapshot().questionnaire is not None, 60)
+        second = m.snapshot().questionnaire_trial
+    finally:
+        con.close()
+    with Ledger(data_dir) as led:
+        assert read_trial(led.mcap_file(led.trial(second))).outcome == "complete"
+
+    con = Console(data_dir, port, name)
+    m = con.manager
+    try:
+        msg = m.do("open_session", subject_id="sub-01", session_id="ses-01")
+        assert "every planned trial is complete" in msg and "run 2 (FHA)" in msg, msg
+        assert m.snapshot().questionnaire_trial == second
+        assert m.do("skip_questionnaire") == "questionnaire skipped"
+        assert m.snapshot().questionnaire is None
+        m.do("open_session", subject_id="sub-01", session_id="ses-01")
+        assert m.snapshot().questionnaire is None and m.snapshot().state == "complete"
+    finally:
+        con.close()
+
+    # The export has the late TLX with its trial; analysis takes both complete trials.
+    result = export_subject(data_dir, "sub-01", progress=None)
+    with zipfile.ZipFile(result.path) as zf:
+        tlx_rows = read_tsv(zf.read("phenotype/nasatlx.tsv"))
+    assert list(zip(tlx_rows["run"], tlx_rows["acq"], strict=True)) == [(1, "fla")]
+    loaded = load_trials(data_dir)
+    assert sorted((s.strategy, s.run) for s in loaded.sources) == [("fha", 2), ("fla", 1)]
