@@ -168,7 +168,21 @@ class ZenohPlant(Plant):
             )
             if not ok
         ]
-        raise PlantError(f"no driver state within {timeout:g} s on: {', '.join(missing)}")
+        refused = f"; the last message was refused: {self.last_error}" if self.last_error else ""
+        raise PlantError(f"no driver state within {timeout:g} s on: {', '.join(missing)}{refused}")
+
+    def connect(self, timeout: float) -> DriverInfo | None:
+        """Wait for the driver's first state, then ask what it serves and check it drives as
+        many joints as the robot model has. Returns the driver's info (None if it serves no
+        driver/info); PlantError says what is missing or does not match."""
+        self.wait_for_state(timeout)
+        info = self.query_info()
+        if info is not None and info.dof != self.dof:
+            raise PlantError(
+                f"{self.keys.driver_info}: the driver {info.name!r} has {info.dof} joints, "
+                f"the robot model {self.dof}"
+            )
+        return info
 
     def query_info(self, timeout: float = 1.0) -> DriverInfo | None:
         """Ask the driver what it serves (None if it has no info queryable)."""

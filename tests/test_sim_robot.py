@@ -4,6 +4,7 @@ over real Zenoh sessions in separate processes on loopback."""
 from __future__ import annotations
 
 import json
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -227,3 +228,51 @@ def test_sigkill_of_the_sim_robot_holds_and_reports(remote: tuple) -> None:
         assert after[-1].trial_state == "idle"
     finally:
         sim2.stop()
+
+
+@pytest.mark.parametrize("mismatch", ["joint_state", "info"])
+def test_controller_refuses_a_driver_of_another_joint_count(tmp_path: Path, mismatch: str) -> None:
+    """A stand-in driver for a 6-joint arm: its joint states (or its driver/info) say so, and
+    `phri controller --plant zenoh` for the 7-joint Jaco-2 exits with an error naming it."""
+    (port,) = free_ports(1)
+    keys = Keys(unique_rig("dof"))
+    session = open_client(port)  # connects once the controller listens
+    dof = 6 if mismatch == "joint_state" else 7
+    info = DriverInfo(t_ns=now_ns(), seq=1, name="six-axis", dof=6, rate_hz=100, simulated=True)
+    stop = threading.Event()
+
+    def serve_info(query: zenoh.Query) -> None:
+        query.reply(query.key_expr, info.to_json())
+
+    def publish() -> None:
+        js_pub = session.declare_publisher(keys.driver_joint_state)
+        w_pub = session.declare_publisher(keys.driver_wrench)
+        seq = 0
+        while not stop.is_set():
+            seq += 1
+            js = DriverJointState(t_ns=now_ns(), seq=seq, q=[0.1] * dof, dq=[0.0] * dof)
+            js_pub.put(js.to_json())
+            w_pub.put(DriverWrench(t_ns=now_ns(), seq=seq, wrench=[0.0] * 6).to_json())
+            time.sleep(0.01)
+
+    info_q = session.declare_queryable(keys.driver_info, serve_info)
+    thread = threading.Thread(target=publish, daemon=True)
+    thread.start()
+    args = ["--plant", "zenoh", "--plant-wait", "5", "--no-console-watchdog"]
+    ctl = Proc(controller_args(keys.rig, port, *args), tmp_path / "controller.log")
+    try:
+        code = ctl.popen.wait(timeout=120)
+    finally:
+        stop.set()
+        thread.join(5)
+        ctl.stop()
+        info_q.undeclare()
+        session.close()
+    out = ctl.output()
+    assert code == 1, out
+    assert "Traceback" not in out
+    if mismatch == "joint_state":
+        assert f"{keys.driver_joint_state}: 6 joints, expected 7" in out, out
+        assert "the last message was refused" in out
+    else:
+        assert "the driver 'six-axis' has 6 joints, the robot model 7" in out, out

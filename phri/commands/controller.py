@@ -113,10 +113,22 @@ def run(args: argparse.Namespace) -> int:
 
             plant = ZenohPlant(session, keys, kin.nq, wait=args.plant_wait)
             try:
-                plant.wait_for_state(args.plant_wait)
+                info = plant.connect(args.plant_wait)
             except PlantError as exc:
                 print(f"phri: error: {exc} (is the driver of rig {keys.rig} up?)", file=sys.stderr)
                 return 1
+            if info is None:
+                log.info("driver of rig %s: state arriving; it serves no driver/info", keys.rig)
+            else:
+                log.info(
+                    "driver %r of rig %s: %d joints at %g Hz, %s, %s F/T sensor",
+                    info.name,
+                    keys.rig,
+                    info.dof,
+                    info.rate_hz,
+                    "simulated" if info.simulated else "real arm",
+                    "with" if info.has_ft else "without",
+                )
         else:
             from controller.mujoco_plant import MujocoPlant
 
