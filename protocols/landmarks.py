@@ -33,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -54,9 +54,13 @@ from protocols.pnf import (
     PnfError,
     PnfResult,
     SmoothingParams,
+    Table,
     _read_source,
-    _split_rows,
     build_pnf_path,
+    looks_like_data,
+    number_hint,
+    source_text,
+    split_table,
 )
 
 #: MediaPipe Pose landmark names, by index.
@@ -163,15 +167,37 @@ def _replace(rec: LandmarkRecording, **kw: object) -> LandmarkRecording:
     return LandmarkRecording(**d)
 
 
+def _expected(column: str) -> str:
+    """What a landmark or depth CSV column holds, for messages."""
+    if column in _T_MS:
+        return "a time in milliseconds"
+    if column in _T_S:
+        return "a time in seconds"
+    if column in ("frame", "frame_index"):
+        return "a frame number"
+    field = re.split(r"[_.]", column)[-1]
+    if field in ("visibility", "vis", "v", "presence"):
+        return "a visibility from 0 to 1"
+    if field == "depth":
+        return "a depth in metres"
+    if field in ("x", "y", "z"):
+        return f"the landmark's {field} coordinate"
+    return "a number"
+
+
 def _num(cell: str, line: int, column: str) -> float:
+    where = f"line {line}, column {column!r}"
     if cell == "":
-        raise PnfError(f"line {line}, column {column!r}: empty value")
+        raise PnfError(f"{where}: empty value; expected {_expected(column)}")
     try:
         v = float(cell)
     except ValueError:
-        raise PnfError(f"line {line}, column {column!r}: {cell[:20]!r} is not a number") from None
+        raise PnfError(
+            f"{where}: {cell[:20]!r} is not a number{number_hint(cell)}; expected "
+            f"{_expected(column)}"
+        ) from None
     if not math.isfinite(v):
-        raise PnfError(f"line {line}, column {column!r}: value is {cell!r}")
+        raise PnfError(f"{where}: value is {cell!r}; expected {_expected(column)}")
     return v
 
 
@@ -240,20 +266,68 @@ def _check_times(t: np.ndarray, labels: Sequence[str]) -> None:
         )
 
 
+def _csv_header(table: Table, what: str) -> list[str]:
+    """The lower-cased header of a landmark or depth CSV that has at least one data row."""
+    if not table.rows:
+        raise PnfError(f"no data: the file holds only comments or blank lines; {what}")
+    first_line, first = table.rows[0]
+    if looks_like_data(first):
+        raise PnfError(
+            f"line {first_line} holds numbers, not column names ({table.layout}); {what}"
+        )
+    if len(table.rows) < 2:
+        raise PnfError(f"only a header (line {first_line}), no data rows; {what}")
+    return [c.lower() for c in first]
+
+
+def _header_list(header: Sequence[str], table: Table) -> str:
+    shown = ", ".join(header[:8]) + (f", ... ({len(header)} in all)" if len(header) > 8 else "")
+    return f"the header (line {table.first_line}) has {shown}; {table.layout}"
+
+
+def _data_rows(table: Table, ncols: int) -> Iterator[tuple[int, list[str]]]:
+    """The rows after the header, each checked to have the header's ``ncols`` cells."""
+    for ln, cells in table.rows[1:]:
+        if len(cells) != ncols:
+            raise PnfError(
+                f"wrong column count: line {ln} has {len(cells)} values, the header has {ncols}"
+                + table.column_count_hint(len(cells), ncols, cells)
+            )
+        yield ln, cells
+
+
+def _frame_time(
+    cells: list[str],
+    ln: int,
+    header: list[str],
+    t_col: int | None,
+    t_factor: float,
+    f_col: int | None,
+    fps: float | None,
+) -> float:
+    """A row's time [s]: its time column, else its frame number over ``fps``."""
+    if t_col is not None:
+        return _num(cells[t_col], ln, header[t_col]) * t_factor
+    assert f_col is not None and fps is not None  # checked with the header
+    return _num(cells[f_col], ln, header[f_col]) / fps
+
+
 def _parse_csv(
     text: str, label: str, coords: Coords | None, fps: float | None
 ) -> LandmarkRecording:
-    rows = _split_rows(text)
-    if len(rows) < 2:
-        raise PnfError("no data rows (a header and at least one frame are needed)")
-    header = [c.lower() for c in rows[0][1]]
+    table = split_table(text, label)
+    header = _csv_header(
+        table,
+        "a landmark CSV has a header line and one row per landmark (long layout) or per frame "
+        "(wide layout)",
+    )
     if any(h in ("landmark", "landmark_id", "landmark_index") for h in header):
-        return _parse_csv_long(rows, header, label, coords or "image", fps)
-    return _parse_csv_wide(rows, header, label, coords or "image", fps)
+        return _parse_csv_long(table, header, label, coords or "image", fps)
+    return _parse_csv_wide(table, header, label, coords or "image", fps)
 
 
 def _parse_csv_long(
-    rows: list[tuple[int, list[str]]],
+    table: Table,
     header: list[str],
     label: str,
     coords: str,
@@ -264,7 +338,10 @@ def _parse_csv_long(
     t_col, t_factor = _time_column(header)
     f_col = col.get("frame", col.get("frame_index"))
     if t_col is None and f_col is None:
-        raise PnfError("no frame or timestamp column (frame, timestamp_ms or t)")
+        raise PnfError(
+            "no frame or timestamp column (frame, timestamp_ms or t); "
+            + _header_list(header, table)
+        )
     if t_col is None and fps is None:
         raise PnfError("no timestamp column (timestamp_ms or t): give the frame rate (fps)")
     need = {"x": "x", "y": "y", "z": "z"}
@@ -272,24 +349,17 @@ def _parse_csv_long(
     missing = [h for h in need if h not in col] + ([] if vis else ["visibility"])
     if missing:
         raise PnfError(
-            f"missing column(s) {', '.join(missing)}; a long landmark CSV has frame/timestamp_ms,"
-            " landmark, x, y, z, visibility"
+            f"missing column(s) {', '.join(missing)}: a long landmark CSV has frame/timestamp_ms,"
+            f" landmark, x, y, z, visibility; {_header_list(header, table)}"
         )
     d_col = col.get("depth")
-    ncols = len(header)
 
     frames: dict[str, dict] = {}
-    for ln, cells in rows[1:]:
-        if len(cells) != ncols:
-            raise PnfError(f"line {ln} has {len(cells)} values, the header has {ncols}")
+    for ln, cells in _data_rows(table, len(header)):
         key = cells[f_col] if f_col is not None else cells[t_col]
         fr = frames.get(key)
         if fr is None:
-            t = (
-                _num(cells[t_col], ln, header[t_col]) * t_factor
-                if t_col is not None
-                else _num(cells[f_col], ln, header[f_col]) / fps
-            )
+            t = _frame_time(cells, ln, header, t_col, t_factor, f_col, fps)
             fr = frames[key] = {"t": t, "line": ln, "lm": {}}
         elif t_col is not None and _num(cells[t_col], ln, header[t_col]) * t_factor != fr["t"]:
             raise PnfError(f"line {ln}: frame {key} has two different timestamps")
@@ -354,7 +424,7 @@ def _wide_column(h: str) -> tuple[int, str] | None:
 
 
 def _parse_csv_wide(
-    rows: list[tuple[int, list[str]]],
+    table: Table,
     header: list[str],
     label: str,
     coords: str,
@@ -370,14 +440,15 @@ def _parse_csv_wide(
         cols.setdefault(m[0], {})[_FIELDS[m[1]]] = j
     if not cols:
         raise PnfError(
-            "no landmark columns found; a landmark CSV is either long (frame, timestamp_ms, "
+            "no landmark columns found: a landmark CSV is either long (frame, timestamp_ms, "
             "landmark, x, y, z, visibility) or wide (timestamp_ms, nose_x, nose_y, nose_z, "
-            "nose_visibility, ...)"
+            f"nose_visibility, ...); {_header_list(header, table)}"
         )
     if t_col is None and (f_col is None or fps is None):
         raise PnfError(
             "no timestamp column (timestamp_ms or t)"
             + ("" if f_col is None else ": give the frame rate (fps)")
+            + f"; {_header_list(header, table)}"
         )
     _check_ids([("the header", set(cols))])
     for i in range(N_LANDMARKS):
@@ -386,11 +457,11 @@ def _parse_csv_wide(
             names = {"x": "x", "y": "y", "z": "z", "v": "visibility"}
             raise PnfError(
                 f"missing landmarks: no {', '.join(names[f] for f in lack)} column for "
-                f"{landmark_label(i)}"
+                f"{landmark_label(i)} (expected a column named {LANDMARK_NAMES[i]}_"
+                f"{names[lack[0]]}); {_header_list(header, table)}"
             )
     has_depth = any("d" in c for c in cols.values())
-    ncols = len(header)
-    F = len(rows) - 1
+    F = len(table.rows) - 1
     xyz = np.full((F, N_LANDMARKS, 3), np.nan)
     vis = np.zeros((F, N_LANDMARKS))
     depth = np.full((F, N_LANDMARKS), np.nan) if has_depth else None
@@ -398,15 +469,9 @@ def _parse_csv_wide(
     t = np.empty(F)
     labels = []
     all_lm = [j for c in cols.values() for f, j in c.items() if f != "d"]
-    for f, (ln, cells) in enumerate(rows[1:]):
-        if len(cells) != ncols:
-            raise PnfError(f"line {ln} has {len(cells)} values, the header has {ncols}")
+    for f, (ln, cells) in enumerate(_data_rows(table, len(header))):
         labels.append(f"line {ln}")
-        t[f] = (
-            _num(cells[t_col], ln, header[t_col]) * t_factor
-            if t_col is not None
-            else _num(cells[f_col], ln, header[f_col]) / fps
-        )
+        t[f] = _frame_time(cells, ln, header, t_col, t_factor, f_col, fps)
         if all(cells[j] == "" for j in all_lm):
             continue  # no pose detected in this frame
         det[f] = True
@@ -594,26 +659,25 @@ def load_depth_file(source: str | Path | bytes, rec: LandmarkRecording) -> Landm
     """Attach depths [m] from a depth CSV (``frame``/``timestamp_ms``/``t``, ``landmark``,
     ``depth``) to ``rec``; frames are matched by time (within 1 ms) or frame number."""
     text, fname, _ = _read_source(source)
-    rows = _split_rows(text)
-    if len(rows) < 2:
-        raise PnfError(f"{fname}: no data rows")
-    header = [c.lower() for c in rows[0][1]]
+    expected = "a depth file has the columns frame or timestamp_ms (or t), landmark, depth"
+    if not text.strip():
+        raise PnfError(f"{fname}: the file is empty; {expected}")
+    table = split_table(text, fname)
+    try:
+        header = _csv_header(table, expected)
+    except PnfError as exc:
+        raise PnfError(f"{fname}: {exc}") from None
     col = {h: i for i, h in enumerate(header)}
     lm_col = next((col[h] for h in ("landmark", "landmark_id", "landmark_index") if h in col), None)
     t_col, factor = _time_column(header)
     if lm_col is None or "depth" not in col or (t_col is None and "frame" not in col):
-        raise PnfError(
-            f"{fname}: a depth file has the columns frame or timestamp_ms (or t), landmark, "
-            f"depth; found {', '.join(header)}"
-        )
+        raise PnfError(f"{fname}: {expected}; {_header_list(header, table)}")
     depth = np.full((rec.n_frames, N_LANDMARKS), np.nan)
-    for ln, cells in rows[1:]:
-        if len(cells) != len(header):
-            raise PnfError(
-                f"{fname}: line {ln} has {len(cells)} values, the header has {len(header)}"
-            )
-        try:
+    try:
+        for ln, cells in _data_rows(table, len(header)):
             i = _landmark_id(cells[lm_col], ln)
+            if i >= N_LANDMARKS:
+                raise PnfError(f"line {ln}: landmark {i} out of range 0-32")
             d = _num(cells[col["depth"]], ln, "depth") if cells[col["depth"]] else math.nan
             if t_col is not None:
                 tv = _num(cells[t_col], ln, header[t_col]) * factor
@@ -624,11 +688,9 @@ def load_depth_file(source: str | Path | bytes, rec: LandmarkRecording) -> Landm
                 f = int(_num(cells[col["frame"]], ln, "frame"))
                 if not 0 <= f < rec.n_frames:
                     continue
-        except PnfError as exc:
-            raise PnfError(f"{fname}: {exc}") from None
-        if i >= N_LANDMARKS:
-            raise PnfError(f"{fname}: line {ln}: landmark {i} out of range 0-32")
-        depth[f, i] = d
+            depth[f, i] = d
+    except PnfError as exc:
+        raise PnfError(f"{fname}: {exc}") from None
     return _replace(rec, depth=depth)
 
 
@@ -1090,14 +1152,14 @@ def pnf_path_from_recordings(
         if len(recordings) == 2
         else ("world" if recordings[0].coords == "world" else "depth")
     )
-    src = (
+    src = source_text(
         f"pnf {tool} {files} ({mode}, {arm} arm, visibility >= {visibility}); "
-        f"{hw.counts['frames_kept']}/{hw.counts['frames']} frames kept; "
-        f"transform xyz={tf.describe()['xyz']} rpy_deg={tf.describe()['rpy_deg']}; "
-        f"savgol {smoothing.window}/{smoothing.order}; {points} points"
+        f"{hw.counts['frames_kept']}/{hw.counts['frames']} frames kept",
+        tf,
+        smoothing,
+        f"{points} points",
+        placement,
     )
-    if placement is not None and not placement.is_identity:
-        src += f"; placement {placement.model_dump(exclude_none=True)}"
     result = build_pnf_path(
         hw.points,
         tf,

@@ -42,6 +42,7 @@ from data.config import ConfigError, PointsPath, Workspace, format_validation_er
 
 Units = Literal["m", "cm", "mm"]
 UNIT_SCALE: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001}
+_UNIT_NAMES = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
 
 #: fewest wrist positions a recording must have (a Savitzky-Golay window needs room).
 MIN_RAW_POINTS = 20
@@ -455,12 +456,88 @@ def _axis_of(name: str) -> str | None:
     return None
 
 
-def _split_rows(text: str) -> list[tuple[int, list[str]]]:
-    """Non-blank, non-comment lines split into stripped cells, with 1-based line numbers."""
+#: Column separators, strongest first. Where ';' or a tab separates the columns, a ',' can only
+#: be a decimal mark (spreadsheets in many locales export '0,12;0,34'), so they win over ','.
+#: Hand-written rather than csv.Sniffer or pandas' sep=None: both choose ',' for a header-less
+#: '0,12;0,34;1,90' file and neither notices a decimal comma; reading one line at a time also
+#: keeps the line numbers that every error message names.
+_SEPARATORS = (";", "\t", ",")
+_SEPARATOR_NAMES = {";": "';'", "\t": "tabs", ",": "','", None: "spaces"}
+_COMMA_NUMBER = re.compile(r"[+-]?(?:\d+,\d*|,\d+)(?:[eE][+-]?\d+)?")
+_POINT_NUMBER = re.compile(r"[+-]?(?:\d+\.\d*|\.\d+)(?:[eE][+-]?\d+)?")
+#: digits with separators and signs only: a data line, not a header of column names.
+_NUMBERISH = re.compile(r"[\s\d.,;:|+\-eE]*\d[\s\d.,;:|+\-eE]*")
+
+
+@dataclass(frozen=True)
+class Table:
+    """A delimited text file split into cells: ``rows`` are (1-based line number, cells) of the
+    non-blank, non-comment lines; numbers written with a decimal comma are given with a point.
+    """
+
+    rows: list[tuple[int, list[str]]]
+    separator: str | None  #: ';', tab or ','; None: runs of white space
+    decimal_comma: bool  #: the file writes its numbers with ',' as the decimal mark
+    first_line: int  #: the line the separator was taken from
+
+    @property
+    def layout(self) -> str:
+        """How the file was read, for messages: "line 1 separates its columns with ';'"."""
+        if self.separator is None and self.rows and len(self.rows[0][1]) == 1:
+            return (
+                f"line {self.first_line} is one column: no separator (',', ';', tab or space) "
+                "was found in it"
+            )
+        mark = " (numbers with a decimal comma)" if self.decimal_comma else ""
+        return (
+            f"line {self.first_line} separates its columns with "
+            f"{_SEPARATOR_NAMES[self.separator]}{mark}"
+        )
+
+    def column_count_hint(self, got: int, want: int, cells: Sequence[str] = ()) -> str:
+        """What to say after "line N has `got` values, the header has `want`" (``cells``: the
+        line's)."""
+        hint = f"; {self.layout}"
+        other = next(
+            (d for d in _SEPARATORS if d != self.separator and any(d in c for c in cells)), None
+        )
+        if other is not None and other != ",":
+            hint += f", but this line holds {_SEPARATOR_NAMES[other]}: separate every line alike"
+        elif self.separator == "," and got > want:
+            hint += (
+                ": if the numbers use ',' as their decimal mark, separate the columns with ';' "
+                "or tabs"
+            )
+        return hint
+
+
+def _sniff_separator(first: str) -> str | None:
+    sep = next((d for d in _SEPARATORS if d in first), None)
+    tokens = first.split()
+    if sep == "," and len(tokens) > 1 and all(_COMMA_NUMBER.fullmatch(t) for t in tokens):
+        return None  # '0,12 0,34 1,90': spaces separate, ',' is the decimal mark
+    return sep
+
+
+def split_table(text: str, name: str = "<text>") -> Table:
+    """Split delimited text (',', ';', tab or white space; '#' comments and blank lines skipped)
+    into a :class:`Table`. The separator is the first of ';', tab, ',' found on the first line;
+    a number with a decimal comma ('0,5') is read as '0.5' (where ',' separates the columns,
+    only a quoted cell can hold one). A file mixing '0.5' and '0,5' is refused
+    (:class:`PnfError` naming both lines)."""
     lines = text.splitlines()
-    first = next((ln for ln in lines if ln.strip() and not ln.lstrip().startswith("#")), "")
-    delim = next((d for d in (",", ";", "\t") if d in first), None)
+    first_no, first = next(
+        (
+            (i, ln)
+            for i, ln in enumerate(lines, 1)
+            if ln.strip() and not ln.lstrip().startswith("#")
+        ),
+        (0, ""),
+    )
+    delim = _sniff_separator(first.strip())
     rows: list[tuple[int, list[str]]] = []
+    comma_at: tuple[int, str] | None = None
+    point_at: tuple[int, str] | None = None
     for i, line in enumerate(lines, start=1):
         s = line.strip()
         if not s or s.startswith("#"):
@@ -472,9 +549,47 @@ def _split_rows(text: str) -> list[tuple[int, list[str]]]:
             try:
                 cells = next(csv.reader(io.StringIO(s), delimiter=delim))
             except (csv.Error, StopIteration):
-                raise PnfError(f"line {i}: cannot split into columns") from None
-        rows.append((i, [c.strip().strip('"').strip("'").strip() for c in cells]))
-    return rows
+                raise PnfError(f"{name}: line {i}: cannot split into columns") from None
+        cells = [c.strip().strip('"').strip("'").strip() for c in cells]
+        for j, c in enumerate(cells):
+            if _COMMA_NUMBER.fullmatch(c):
+                comma_at = comma_at or (i, c)
+                cells[j] = c.replace(",", ".")
+            elif point_at is None and _POINT_NUMBER.fullmatch(c):
+                point_at = (i, c)
+        rows.append((i, cells))
+    if comma_at and point_at:
+        where = (
+            f"line {comma_at[0]} has {comma_at[1]!r} and {point_at[1]!r}"
+            if comma_at[0] == point_at[0]
+            else f"line {comma_at[0]} has {comma_at[1]!r}, line {point_at[0]} has {point_at[1]!r}"
+        )
+        raise PnfError(
+            f"{name}: mixed decimal marks: {where}; write every number with the same decimal mark"
+        )
+    return Table(
+        rows=rows, separator=delim, decimal_comma=comma_at is not None, first_line=first_no
+    )
+
+
+def looks_like_data(cells: Sequence[str]) -> bool:
+    """Whether a would-be header row holds only numbers and separators (no column names)."""
+    filled = [c for c in cells if c]
+    return bool(filled) and all(_NUMBERISH.fullmatch(c) for c in filled)
+
+
+def number_hint(cell: str) -> str:
+    """A hint for a cell that is not a number: a stray separator or thousands separators."""
+    for sep in (";", "\t"):
+        if sep in cell:
+            what = "a tab" if sep == "\t" else f"a {sep!r}"
+            return (
+                f" (it holds {what}: does this line separate its columns differently from the "
+                "first line?)"
+            )
+    if re.fullmatch(r"[+-]?\d{1,3}(?:[.,]\d{3})+(?:[.,]\d+)?", cell):
+        return " (write numbers without thousands separators, e.g. 1234.5)"
+    return ""
 
 
 def read_wrist_csv(
@@ -488,18 +603,31 @@ def read_wrist_csv(
     if units not in UNIT_SCALE:
         raise PnfError(f"units {units!r}: use one of m, cm, mm")
     text, name, digest = _read_source(source)
-    rows = _split_rows(text)
+    table = split_table(text, name)
+    rows = table.rows
     if not rows:
-        raise PnfError(f"{name}: no data (the file is empty)")
+        raise PnfError(f"{name}: no data (the file is empty or holds only comments)")
 
     first_line, first = rows[0]
     has_header = any(c and not _is_number(c) for c in first)
+    if has_header and looks_like_data(first):
+        shown = ", ".join(repr(c) for c in first[:6]) + (", ..." if len(first) > 6 else "")
+        raise PnfError(
+            f"{name}: line {first_line} holds numbers but not in columns this reader can "
+            f"split ({table.layout}; cells {shown}): separate the columns with ',' (decimal "
+            "point '.') or with ';' or tabs (decimal point or comma)"
+        )
     header = [c.lower() for c in first] if has_header else None
     data = rows[1:] if has_header else rows
     ncols = len(first)
 
-    t_idx, idx, used = _pick_columns(name, header, ncols, first_line, columns)
+    t_idx, idx, used = _pick_columns(name, header, ncols, first_line, columns, table)
 
+    if has_header and not data:
+        raise PnfError(
+            f"{name}: only a header (line {first_line}), no data rows; at least {min_points} "
+            "wrist positions are needed"
+        )
     if len(data) < min_points:
         raise PnfError(
             f"{name}: only {len(data)} data row(s); at least {min_points} wrist positions are "
@@ -510,17 +638,20 @@ def read_wrist_csv(
     line_no = np.empty(len(data), dtype=int)
     labels = used[-3:]
     t_label = used[0] if t_idx is not None else ""
+    expect_xyz = f"a position in {_UNIT_NAMES[units]}"
+    expect_t = f"a time in {'milliseconds' if t_label in _TIME_MS_NAMES else 'seconds'}"
     for k, (ln, cells) in enumerate(data):
         if len(cells) != ncols:
             what = "the header has" if has_header else f"line {first_line} has"
             raise PnfError(
                 f"{name}: wrong column count: line {ln} has {len(cells)} value(s), {what} {ncols}"
+                + table.column_count_hint(len(cells), ncols, cells)
             )
         line_no[k] = ln
         for j, (col, lab) in enumerate(zip(idx, labels, strict=True)):
-            pts[k, j] = _number(name, ln, lab, cells[col])
+            pts[k, j] = _number(name, ln, lab, cells[col], expect_xyz)
         if tt is not None:
-            tt[k] = _number(name, ln, t_label, cells[t_idx])
+            tt[k] = _number(name, ln, t_label, cells[t_idx], expect_t)
 
     if tt is not None:
         if t_label in _TIME_MS_NAMES:
@@ -551,6 +682,7 @@ def _pick_columns(
     ncols: int,
     first_line: int,
     columns: Sequence[str | int] | None,
+    table: Table,
 ) -> tuple[int | None, list[int], list[str]]:
     """(time index or None, x/y/z indices, names used)."""
     if columns is not None:
@@ -584,6 +716,7 @@ def _pick_columns(
         raise PnfError(
             f"{name}: wrong column count: line {first_line} has {ncols} value(s); a wrist CSV "
             "without a header has 3 columns (x,y,z) or 4 (t,x,y,z)"
+            + table.column_count_hint(ncols, 4, table.rows[0][1])
         )
 
     axes: dict[str, list[int]] = {"x": [], "y": [], "z": []}
@@ -598,8 +731,9 @@ def _pick_columns(
     for a, found_a in axes.items():
         if not found_a:
             raise PnfError(
-                f"{name}: no {a} column in the header ({', '.join(header)}); name the columns "
-                "t,x,y,z or x,y,z, or choose them with columns="
+                f"{name}: no {a} column in the header (line {first_line}: "
+                f"{', '.join(header)}; {table.layout}); name the columns t,x,y,z or x,y,z, or "
+                "choose them with columns="
             )
         if len(found_a) > 1:
             raise PnfError(
@@ -613,20 +747,23 @@ def _pick_columns(
     return None, idx, names
 
 
-def _number(name: str, line: int, column: str, cell: str) -> float:
+def _number(name: str, line: int, column: str, cell: str, expected: str = "a number") -> float:
     if cell == "":
-        raise PnfError(f"{name}: line {line}, column {column!r}: empty value")
+        raise PnfError(f"{name}: line {line}, column {column!r}: empty value; expected {expected}")
     try:
         v = float(cell)
     except ValueError:
         shown = cell if len(cell) <= 20 else cell[:20] + "..."
         raise PnfError(
             f"{name}: line {line}, column {column!r}: {shown!r} is not a number"
+            f"{number_hint(cell)}; expected {expected}"
         ) from None
     if math.isnan(v):
-        raise PnfError(f"{name}: line {line}, column {column!r}: value is NaN")
+        raise PnfError(f"{name}: line {line}, column {column!r}: value is NaN; expected {expected}")
     if math.isinf(v):
-        raise PnfError(f"{name}: line {line}, column {column!r}: value is infinite")
+        raise PnfError(
+            f"{name}: line {line}, column {column!r}: value is infinite; expected {expected}"
+        )
     return v
 
 
@@ -643,7 +780,7 @@ def _check_units(name: str, values: np.ndarray, units: str) -> None:
 
     if plausible(values, units):
         return
-    names = {"m": "metres", "cm": "centimetres", "mm": "millimetres"}
+    names = _UNIT_NAMES
     guess = next((u for u in ("mm", "cm", "m") if u != units and plausible(values, u)), None)
     hint = f"; this looks like {names[guess]}: use units '{guess}'" if guess else ""
     metres = values * UNIT_SCALE[units]
@@ -999,6 +1136,25 @@ def _name(names: Sequence[str] | None, i: int) -> str:
     return f"sample {i}"
 
 
+def source_text(
+    inputs: str,
+    transform: CameraTransform,
+    smoothing: SmoothingParams,
+    counts: str,
+    placement: Placement | None,
+) -> str:
+    """A path's ``source`` line: what was read, the transform, the smoothing, the counts and
+    the placement (when it changes the points)."""
+    d = transform.describe()
+    text = (
+        f"{inputs}; transform xyz={d['xyz']} rpy_deg={d['rpy_deg']}; "
+        f"savgol {smoothing.window}/{smoothing.order}; {counts}"
+    )
+    if placement is not None and not placement.is_identity:
+        text += f"; placement {placement.model_dump(exclude_none=True)}"
+    return text
+
+
 def pnf_path_from_file(
     csv_file: str | Path | bytes,
     transform: CameraTransform | object = None,
@@ -1022,14 +1178,13 @@ def pnf_path_from_file(
     smoothing = SmoothingParams.make(window, order)
     wrist = read_wrist_csv(csv_file, units=units, columns=columns)
     label = name or (Path(wrist.source).name if not wrist.source.startswith("<") else wrist.source)
-    src = (
-        f"pnf csv {label} sha256:{wrist.sha256[:12]}; units {units}; "
-        f"transform xyz={tf.describe()['xyz']} rpy_deg={tf.describe()['rpy_deg']}; "
-        f"savgol {smoothing.window}/{smoothing.order}; {len(wrist.points)} samples -> "
-        f"{points} points"
+    src = source_text(
+        f"pnf csv {label} sha256:{wrist.sha256[:12]}; units {units}",
+        tf,
+        smoothing,
+        f"{len(wrist.points)} samples -> {points} points",
+        placement,
     )
-    if placement is not None and not placement.is_identity:
-        src += f"; placement {placement.model_dump(exclude_none=True)}"
     try:
         result = build_pnf_path(
             wrist.points,
@@ -1155,4 +1310,6 @@ __all__ = [
     "resample_closed",
     "save_path_file",
     "smooth",
+    "source_text",
+    "split_table",
 ]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import cv2
@@ -490,6 +491,144 @@ def test_nothing_written_on_error(stereo, tmp_path, capsys):
     assert code == 2
     assert "leaves the robot workspace" in err and "Traceback" not in err
     assert not out.exists()
+
+
+# --------------------------------------------------------------------------------------------
+# Other separators and decimal marks, and malformed CSVs on disk
+# --------------------------------------------------------------------------------------------
+
+
+def as_spreadsheet(text: str, sep: str) -> str:
+    """A comma CSV of plain numbers as another locale's spreadsheet writes it: sep between the
+    columns, ',' as the decimal mark."""
+    return "\n".join(
+        sep.join(c.replace(".", ",") for c in ln.split(",")) for ln in text.split("\n")
+    )
+
+
+@pytest.mark.parametrize("sep", [";", "\t"])
+def test_landmark_and_depth_csvs_with_decimal_commas(tmp_path, sep):
+    s = synth(seed=5, n=60)
+    ref = write_long_csv(tmp_path / "ref.csv", s["t"], s["views"][0])
+    eu = tmp_path / "eu.csv"
+    eu.write_text(as_spreadsheet(ref.read_text(), sep))
+    a, b = lm.load_landmarks(ref), lm.load_landmarks(eu)
+    assert b.layout == "csv-long" and b.n_frames == a.n_frames == 57
+    np.testing.assert_array_equal(b.xyz, a.xyz)
+    np.testing.assert_array_equal(b.visibility, a.visibility)
+    np.testing.assert_array_equal(b.t, a.t)
+    rows = ["timestamp_ms,landmark,depth"]
+    rows += [f"{tt * 1000:.3f},16,{1.8 + 0.001 * f:.4f}" for f, tt in enumerate(s["t"])]
+    dfile = tmp_path / "depth.csv"
+    dfile.write_text(as_spreadsheet("\n".join(rows) + "\n", sep))
+    d = lm.load_depth_file(dfile, b).depth
+    assert d[0, 16] == pytest.approx(1.8) and d[10, 16] == pytest.approx(1.81)
+
+
+def _long_rows(n_frames: int = 25) -> list[str]:
+    rows = ["frame,timestamp_ms,landmark,x,y,z,visibility"]
+    for f in range(n_frames):
+        rows += [f"{f},{f * 33.3:.1f},{i},0.{40 + i},0.{30 + i},0.01,0.9" for i in range(33)]
+    return rows
+
+
+def _bad_csv(tmp_path, rows: list[str], pattern: str, name: str = "cam.csv") -> str:
+    f = tmp_path / name
+    f.write_text("\n".join(rows) + ("\n" if rows else ""))
+    with pytest.raises(PnfError, match=pattern) as info:
+        lm.load_landmarks(f)
+    assert str(info.value).startswith(f"{f}: "), str(info.value)
+    return str(info.value)
+
+
+def test_bad_landmark_csv_decimal_commas_with_comma_separator(tmp_path):
+    rows = [as_spreadsheet(r, ",") for r in _long_rows()]
+    _bad_csv(
+        tmp_path, rows,
+        r"wrong column count: line 2 has 12 values, the header has 7; line 1 separates its "
+        r"columns with ',': if the numbers use ',' as their decimal mark, separate the columns "
+        r"with ';' or tabs",
+    )  # fmt: skip
+
+
+def test_bad_landmark_csv_mixed_separators_and_marks(tmp_path):
+    rows = [as_spreadsheet(r, ";") for r in _long_rows()]
+    rows[40] = rows[40].replace(",", ".")
+    _bad_csv(tmp_path, rows, r"mixed decimal marks: line 2 has '0,0', line 41 has '33\.3'")
+    rows = _long_rows()
+    rows[40] = rows[40].replace(",", ";")
+    _bad_csv(tmp_path, rows, r"line 41 has 1 values, the header has 7; .*this line holds ';'")
+
+
+def test_bad_landmark_csv_header_missing_a_column(tmp_path):
+    rows = [r.rsplit(",", 1)[0] for r in _long_rows()]
+    _bad_csv(
+        tmp_path, rows,
+        r"missing column\(s\) visibility: a long landmark CSV has .*; the header \(line 1\) "
+        r"has frame, timestamp_ms, landmark, x, y, z; line 1 separates its columns with ','",
+    )  # fmt: skip
+    rows = [r.split(",", 2)[2] for r in _long_rows()]
+    _bad_csv(tmp_path, rows, r"no frame or timestamp column .*the header \(line 1\) has landmark")
+    cols = [f"{n}_{f}" for n in lm.LANDMARK_NAMES for f in ("x", "y", "z", "visibility")]
+    cols.remove("right_wrist_visibility")
+    wide = ["timestamp_ms," + ",".join(cols)] + [
+        f"{k * 33.3}," + ",".join(["0.5"] * len(cols)) for k in range(25)
+    ]
+    _bad_csv(
+        tmp_path, wide,
+        r"missing landmarks: no visibility column for right_wrist \(16\) \(expected a column "
+        r"named right_wrist_visibility\)",
+    )  # fmt: skip
+
+
+def test_bad_landmark_csv_text_in_a_number_column(tmp_path):
+    rows = _long_rows()
+    rows[5] = rows[5].replace(",0.01,", ",deep,")
+    _bad_csv(
+        tmp_path, rows,
+        r"line 6, column 'z': 'deep' is not a number; expected the landmark's z coordinate",
+    )  # fmt: skip
+    rows = _long_rows()
+    rows[7] = rows[7].replace(",0.9", ",high")
+    _bad_csv(tmp_path, rows, r"line 8, column 'visibility': 'high' .*visibility from 0 to 1")
+    rows = _long_rows()
+    rows[9] = "0,soon," + rows[9].split(",", 2)[2]
+    _bad_csv(tmp_path, rows, r"line 10, column 'timestamp_ms': 'soon' .*time in milliseconds")
+
+
+def test_bad_landmark_csv_empty_header_only_or_no_header(tmp_path):
+    _bad_csv(tmp_path, [], r"the file is empty")
+    _bad_csv(tmp_path, ["# pose export", ""], r"no data: the file holds only comments or blank")
+    _bad_csv(
+        tmp_path, _long_rows()[:1],
+        r"only a header \(line 1\), no data rows; a landmark CSV has a header line and one row",
+    )  # fmt: skip
+    _bad_csv(tmp_path, _long_rows()[1:], r"line 1 holds numbers, not column names")
+
+
+def test_bad_depth_file_names_the_depth_file(tmp_path, stereo):
+    rec = lm.load_landmarks(stereo["cam1"])
+    for text, pattern in (
+        ("", r"the file is empty; a depth file has the columns frame or timestamp_ms"),
+        ("timestamp_ms;landmark;depth\n", r"only a header \(line 1\)"),
+        ("timestamp_ms,lm,depth\n0,1,2\n", r"the header \(line 1\) has timestamp_ms, lm, depth"),
+        ("frame;landmark;depth\n0;16;1,8\n1;16;far\n", r"line 3, column 'depth': 'far' .*metres"),
+    ):  # fmt: skip
+        f = tmp_path / "depth.csv"
+        f.write_text(text)
+        with pytest.raises(PnfError, match=f"^{re.escape(str(f))}: .*{pattern}"):
+            lm.load_depth_file(f, rec)
+
+
+def test_cli_checks_the_shared_options_before_reading_inputs(tmp_path, capsys):
+    video = tmp_path / "v.mp4"
+    video.write_bytes(b"\0")
+    code = _cli("video", "--model", str(tmp_path / "missing.task"), str(video), "--window", "8")
+    printed = capsys.readouterr()
+    assert code == 2 and "window (8) must be odd" in printed.err
+    assert "pose landmarker" not in printed.out + printed.err  # the video was never opened
+    code = _cli("import", str(tmp_path / "none.csv"), "--transform", "1,2")
+    assert code == 2 and "transform '1,2': 2 numbers" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------------------------

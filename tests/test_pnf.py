@@ -198,6 +198,158 @@ def test_bad_files():
         load_wrist_csv(b"\n# nothing\n")
 
 
+# --------------------------------------------------------------------------------------------
+# Other separators and decimal marks (spreadsheet exports), and malformed files on disk
+# --------------------------------------------------------------------------------------------
+
+
+def spreadsheet_text(points: np.ndarray, sep: str, decimal: str, header: bool = True) -> str:
+    """t,x,y,z rows as a spreadsheet in another locale writes them, e.g. '0,0333;0,1725;...'."""
+    lines = [sep.join("txyz")] if header else []
+    for k, p in enumerate(points):
+        lines.append(sep.join(f"{v:.5f}".replace(".", decimal) for v in (k / 30, *p)))
+    return "\n".join(lines) + "\n"
+
+
+@pytest.mark.parametrize(
+    "sep, decimal, header",
+    [(";", ",", True), (";", ",", False), (";", ".", True), ("\t", ",", True),
+     ("\t", ",", False), (" ", ",", False), (" ", ",", True)],
+)  # fmt: skip
+def test_other_separators_and_decimal_commas_are_read(tmp_path, sep, decimal, header):
+    pts = camera_circle()
+    f = tmp_path / "export.csv"
+    f.write_text(spreadsheet_text(pts, sep, decimal, header))
+    w = read_wrist_csv(f)
+    np.testing.assert_allclose(w.points, pts, atol=1e-5)
+    np.testing.assert_allclose(w.time[:3], [0.0, 1 / 30, 2 / 30], atol=1e-5)
+    assert w.columns == ("t", "x", "y", "z") if header else w.columns[0] == "t"
+
+
+def test_stray_white_space_does_not_change_the_separator(tmp_path):
+    pts = camera_circle()
+    f = tmp_path / "padded.csv"
+    f.write_text("\n".join("\t" + ln + " \t" for ln in csv_text(pts).splitlines()) + "\n")
+    np.testing.assert_allclose(load_wrist_csv(f), pts, atol=1e-5)
+
+
+def test_quoted_decimal_commas_in_a_comma_file(tmp_path):
+    pts = camera_circle()
+    lines = ["t,x,y,z"] + [
+        ",".join(f'"{v:.5f}"'.replace(".", ",") for v in (k / 30, *p)) for k, p in enumerate(pts)
+    ]
+    f = tmp_path / "quoted.csv"
+    f.write_text("\n".join(lines) + "\n")
+    np.testing.assert_allclose(load_wrist_csv(f), pts, atol=1e-5)
+
+
+def _bad_file(tmp_path, text: str, pattern: str, name: str = "wrist.csv", **kw) -> str:
+    f = tmp_path / name
+    f.write_text(text)
+    with pytest.raises(PnfError, match=pattern) as info:
+        load_wrist_csv(f, **kw)
+    assert str(info.value).startswith(str(f)), str(info.value)
+    return str(info.value)
+
+
+def test_bad_decimal_commas_in_a_comma_separated_file(tmp_path):
+    text = spreadsheet_text(camera_circle(), ",", ",")
+    _bad_file(
+        tmp_path, text,
+        r"wrong column count: line 2 has \d+ value\(s\), the header has 4; line 1 separates its "
+        r"columns with ',': if the numbers use ',' as their decimal mark, separate the columns "
+        r"with ';' or tabs",
+    )  # fmt: skip
+    _bad_file(
+        tmp_path, spreadsheet_text(camera_circle(), ",", ",", header=False),
+        r"line 1 has \d+ value\(s\); a wrist CSV without a header has 3 columns .*decimal mark",
+    )  # fmt: skip
+
+
+def test_bad_mixed_decimal_marks(tmp_path):
+    lines = spreadsheet_text(camera_circle(), ";", ",").splitlines()
+    lines[7] = lines[7].replace(",", ".")
+    _bad_file(
+        tmp_path,
+        "\n".join(lines),
+        r"mixed decimal marks: line 2 has '0,00000', line 8 has '0\.20000'; write every number "
+        r"with the same decimal mark",
+    )
+
+
+def test_bad_one_line_with_another_separator(tmp_path):
+    lines = csv_text(camera_circle()).splitlines()
+    lines[9] = lines[9].replace(",", ";")
+    _bad_file(
+        tmp_path,
+        "\n".join(lines),
+        r"wrong column count: line 10 has 1 value\(s\), the header has 4; line 1 separates its "
+        r"columns with ',', but this line holds ';': separate every line alike",
+    )
+
+
+def test_bad_unknown_separator(tmp_path):
+    text = csv_text(camera_circle()).replace(",", "|")
+    _bad_file(
+        tmp_path, text,
+        r"no x column in the header \(line 1: t\|x\|y\|z; line 1 is one column: no separator",
+    )  # fmt: skip
+    _bad_file(
+        tmp_path, csv_text(camera_circle(), header=None).replace(",", "|"),
+        r"line 1 holds numbers but not in columns this reader can split .*'0\.0000\|",
+    )  # fmt: skip
+
+
+def test_bad_header_missing_a_column(tmp_path):
+    text = csv_text(camera_circle()).replace("t,x,y,z", "t,x,y", 1)
+    _bad_file(
+        tmp_path, text,
+        r"no z column in the header \(line 1: t, x, y; line 1 separates its columns with ','\); "
+        r"name the columns t,x,y,z or x,y,z",
+    )  # fmt: skip
+
+
+def test_bad_text_cell_on_disk(tmp_path):
+    lines = csv_text(camera_circle()).splitlines()
+    lines[4] = lines[4].rsplit(",", 1)[0] + ",far"
+    _bad_file(
+        tmp_path,
+        "\n".join(lines),
+        r"line 5, column 'z': 'far' is not a number; expected a position in millimetres",
+        units="mm",
+    )
+    lines = csv_text(camera_circle()).splitlines()
+    lines[4] = "soon" + lines[4][6:]
+    _bad_file(tmp_path, "\n".join(lines), r"line 5, column 't': 'soon' .*a time in seconds")
+    lines = spreadsheet_text(camera_circle(), ";", ",").splitlines()
+    lines[4] = lines[4].rsplit(";", 1)[0] + ";1.900,5"
+    _bad_file(tmp_path, "\n".join(lines), r"'1\.900,5' is not a number \(write numbers without "
+              r"thousands separators")  # fmt: skip
+
+
+def test_bad_empty_and_header_only_files(tmp_path):
+    _bad_file(tmp_path, "", r"no data \(the file is empty or holds only comments\)")
+    _bad_file(tmp_path, "# exported 2024-05-01\n\n", r"no data")
+    _bad_file(
+        tmp_path,
+        "# right wrist\nt;x;y;z\n",
+        r"only a header \(line 2\), no data rows; at least 20 wrist positions are needed",
+    )
+
+
+def test_cli_csv_reads_a_spreadsheet_export(tmp_path, capsys):
+    f = tmp_path / "export.csv"
+    f.write_text(spreadsheet_text(camera_circle(), ";", ","))
+    out = tmp_path / "eu.yaml"
+    assert _cli("csv", str(f), "--transform", "2.3,0,0.64,-100,0,90", "--out", str(out)) == 0
+    np.testing.assert_allclose(load_path_file(out).points[0], circle()[0], atol=0.01)
+    capsys.readouterr()
+    f.write_text(spreadsheet_text(camera_circle(), ",", ","))
+    assert _cli("csv", str(f), "--transform", "2.3,0,0.64,-100,0,90") == 2
+    err = capsys.readouterr().err
+    assert str(f) in err and "decimal mark" in err and "Traceback" not in err
+
+
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=400))
 def test_parser_never_crashes_on_text(text):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from data.config import ConfigError
@@ -19,9 +20,11 @@ from protocols.pnf import (
     DEFAULT_ORDER,
     DEFAULT_POINTS,
     DEFAULT_WINDOW,
+    CameraTransform,
     Placement,
     PnfError,
     PnfResult,
+    SmoothingParams,
     pnf_path_from_file,
     save_path_file,
 )
@@ -179,65 +182,74 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     _common(v)
 
 
-def _placement(args: argparse.Namespace) -> Placement:
-    return Placement.make(scale=args.scale, fit_extent=args.fit, target_center=args.center)
+# Each subcommand turns its inputs into a builder (a function returning a PnfResult) and the
+# keyword arguments naming those inputs; _make_path adds the options all three share.
+Builder = Callable[..., PnfResult]
 
 
-def _finish(result: PnfResult, args: argparse.Namespace, tool: str) -> int:
+def _shared_options(args: argparse.Namespace) -> dict[str, object]:
+    """The transform, placement, smoothing, resampling and validation options, checked before
+    any input is read (running the pose landmarker on a video takes minutes)."""
+    SmoothingParams.make(args.window, args.order)
+    return {
+        "transform": CameraTransform.parse(args.transform),
+        "placement": Placement.make(
+            scale=args.scale, fit_extent=args.fit, target_center=args.center
+        ),
+        "window": args.window,
+        "order": args.order,
+        "points": args.points,
+        "max_jump": args.max_jump,
+    }
+
+
+def _make_path(
+    args: argparse.Namespace, build: Builder, inputs: dict[str, object], options: dict[str, object]
+) -> int:
+    """Build the path, print the summary and write ``--out`` with provenance."""
+    result = build(**inputs, **options)
     print(result.report.summary())
     if args.out is None:
         print("path is valid; nothing written (give --out to write the path file)")
         return 0
-    out = save_path_file(result, args.out, tool=tool)
+    out = save_path_file(result, args.out, tool=f"phri pnf {args.pnf_command}")
     print(f"wrote {out} ({len(result.path.points)} points)")
     return 0
 
 
-def _run_csv(args: argparse.Namespace) -> int:
+def _landmark_inputs(args: argparse.Namespace) -> dict[str, object]:
+    return {
+        "arm": args.arm,
+        "visibility": args.visibility,
+        "max_reprojection": args.max_reprojection,
+        "tool": args.pnf_command,
+    }
+
+
+def _csv_inputs(args: argparse.Namespace) -> tuple[Builder, dict[str, object]]:
     print(f"reading {args.wrist_csv} ({args.units})")
     columns = None
     if args.columns:
         columns = [int(c) if c.strip().isdigit() else c.strip() for c in args.columns.split(",")]
-    result = pnf_path_from_file(
-        args.wrist_csv,
-        args.transform,
-        units=args.units,
-        columns=columns,
-        window=args.window,
-        order=args.order,
-        points=args.points,
-        placement=_placement(args),
-        max_jump=args.max_jump,
-    )
-    return _finish(result, args, "phri pnf csv")
+    return pnf_path_from_file, {"csv_file": args.wrist_csv, "units": args.units, "columns": columns}
 
 
-def _run_import(args: argparse.Namespace) -> int:
+def _import_inputs(args: argparse.Namespace) -> tuple[Builder, dict[str, object]]:
     from protocols.landmarks import pnf_path_from_landmarks
 
     print(f"reading {', '.join(map(str, args.landmarks))}")
-    result = pnf_path_from_landmarks(
-        args.landmarks,
-        calibration=args.calib,
-        depth_file=args.depth,
-        coords=args.coords,
-        fps=args.fps,
-        image_size=args.image_size,
-        arm=args.arm,
-        transform=args.transform,
-        placement=_placement(args),
-        visibility=args.visibility,
-        max_reprojection=args.max_reprojection,
-        window=args.window,
-        order=args.order,
-        points=args.points,
-        max_jump=args.max_jump,
-        tool="import",
-    )
-    return _finish(result, args, "phri pnf import")
+    return pnf_path_from_landmarks, {
+        "landmark_files": args.landmarks,
+        "calibration": args.calib,
+        "depth_file": args.depth,
+        "coords": args.coords,
+        "fps": args.fps,
+        "image_size": args.image_size,
+        **_landmark_inputs(args),
+    }
 
 
-def _run_video(args: argparse.Namespace) -> int:
+def _video_inputs(args: argparse.Namespace) -> tuple[Builder, dict[str, object]]:
     from protocols.landmarks import landmarks_from_video, load_calibration, pnf_path_from_recordings
 
     if len(args.videos) > 2:
@@ -254,28 +266,20 @@ def _run_video(args: argparse.Namespace) -> int:
 
         recs.append(landmarks_from_video(video, args.model, coords=coords, progress=progress))
         print()
-    result = pnf_path_from_recordings(
-        recs,
-        calib,
-        arm=args.arm,
-        transform=args.transform,
-        placement=_placement(args),
-        visibility=args.visibility,
-        max_reprojection=args.max_reprojection,
-        window=args.window,
-        order=args.order,
-        points=args.points,
-        max_jump=args.max_jump,
-        tool="video",
-    )
-    return _finish(result, args, "phri pnf video")
+    return pnf_path_from_recordings, {
+        "recordings": recs,
+        "calibration": calib,
+        **_landmark_inputs(args),
+    }
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `phri pnf <csv|import|video>`; 0 on success, 2 on bad input (message on stderr)."""
-    handlers = {"csv": _run_csv, "import": _run_import, "video": _run_video}
+    inputs = {"csv": _csv_inputs, "import": _import_inputs, "video": _video_inputs}
     try:
-        return handlers[args.pnf_command](args)
+        options = _shared_options(args)
+        build, source = inputs[args.pnf_command](args)
+        return _make_path(args, build, source, options)
     except (PnfError, ConfigError) as exc:
         print(f"\nerror: {exc}", file=sys.stderr)
         return 2
