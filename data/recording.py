@@ -79,7 +79,6 @@ from data.messages import (
     schema_name,
     to_row,
 )
-from data.synthetic import synthetic_frames as synthetic_frames  # moved; re-exported for old users
 from data.timeseries import COLUMN_NAMES
 
 try:  # POSIX advisory lock: recovery must not touch a file that is still being written

@@ -202,8 +202,9 @@ class ConsoleApp:
         self.manager.start()
         self.client.start()
         if self._resume is not None:
-            # Resume where the crash left off: open the recovered trial's session (the trial is
-            # interrupted in the ledger by now, so its plan slot comes next with a new run).
+            # Resume where the crash left off: open the recovered trial's session. A trial cut
+            # short is interrupted in the ledger by now, so its plan slot comes next with a new
+            # run; a trial that was complete (the crash hit its TLX) asks for that TLX first.
             subject, session = self._resume
             self.manager.submit("open_session", subject_id=subject, session_id=session)
         if self._recovery_note:
@@ -277,17 +278,21 @@ class ConsoleApp:
                 resume = (trial.subject_id, trial.session_id)
             if o.report is not None:
                 parts.append(
-                    f"{name}: {o.report.frames} frames ({o.report.kept_seconds:.1f} s) kept"
+                    f"{name}: {o.report.frames} frames ({o.report.kept_seconds:.1f} s) kept, "
+                    f"trial {o.status or 'not in the ledger'}"
                 )
             else:
                 parts.append(f"{name}: not recovered ({o.error})")
         ok = sum(1 for o in outcomes if o.report is not None)
         note = (
-            f"start-up recovery: {ok} of {len(outcomes)} unfinished trial file(s) recovered "
-            f"and marked interrupted - " + "; ".join(parts)
+            f"start-up recovery: {ok} of {len(outcomes)} unfinished trial file(s) recovered - "
+            + "; ".join(parts)
         )
         if resume is not None:
-            note += f". Session {resume[0]} {resume[1]} reopened at its first trial not done."
+            note += (
+                f". Session {resume[0]} {resume[1]} reopened: a TLX still owed is asked for, "
+                "then its first trial not done comes next."
+            )
         return note, resume
 
     # ---------------------------------------------------------------- actions

@@ -22,10 +22,10 @@ from data.recording import (
     EVENT_COLUMNS,
     TrialRecorder,
     read_trial,
-    synthetic_frames,
     trial_metadata,
 )
 from data.recovery import recover_file
+from data.synthetic import synthetic_frames
 from data.timeseries import COLUMN_NAMES, UNITS
 from data.tlx import PAIRS, SUBSCALES, TSV_COLUMNS, TlxResponse, score_tlx
 from phri.cli import main

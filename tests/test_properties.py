@@ -64,9 +64,9 @@ from data.recording import (
     RecorderError,
     TrialRecorder,
     read_trial,
-    synthetic_frames,
     trial_metadata,
 )
+from data.synthetic import synthetic_frames
 from data.tlx import PAIRS, SUBSCALES, TlxResponse, score_tlx
 from protocols import landmarks
 from protocols.loader import PROTOCOL_DIR, load_protocol
