@@ -358,8 +358,14 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
             loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
         if not loc.isprintable() or "'" in loc:  # a key from the input: keep one line per problem
             loc = loc.encode("unicode_escape").decode("ascii").replace("'", "\\'")
+        msg = err["msg"]
+        if err["type"] == "value_error":  # a validator's own message: drop pydantic's prefix
+            msg = msg.removeprefix("Value error, ")
+            if not loc:  # a rule on the whole record (e.g. two fields that must agree)
+                lines.append(f"{source}: {msg}")
+                continue
         field = f"field '{loc}'" if loc else "value"
-        lines.append(f"{source}: {field}: {err['msg']}")
+        lines.append(f"{source}: {field}: {msg}")
     return "\n".join(lines)
 
 

@@ -459,7 +459,8 @@ def test_decode_request_every_command(name: str, payload: bytes) -> None:
             assert f"unknown command {name!r}" in text
         else:
             assert all(line.startswith(f"command {name}: ") for line in text.splitlines()), text
-            assert "payload is not valid JSON" in text or "field '" in text or ": value: " in text
+            named = ("payload is not valid JSON", "field '", ": value: ", ": kind '")
+            assert any(n in text for n in named), text
         return
     assert isinstance(req, COMMAND_REQUESTS[name])
 
