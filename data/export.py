@@ -5,9 +5,12 @@ Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<stra
     dataset_description.json         Name, BIDSVersion, DatasetType, GeneratedBy
     README.md                        what is where
     participants.tsv / .json         participant_id (the pseudonym only)
-    phenotype/nasatlx.tsv / .json    one row per NASA TLX: participant_id, session_id, run,
-                                     acq, task, the six ratings, the 15 pairwise choices, the
-                                     six weights, raw and weighted TLX, instrument version
+    phenotype/nasatlx.tsv / .json    one row per NASA TLX asked after a trial, answered or
+                                     skipped, in the order they were stored: participant_id,
+                                     session_id, run, acq, task, response (answered | skipped),
+                                     submitted_at, time_after_trial, skip_reason, the six
+                                     ratings, the 15 pairwise choices, the six weights, raw and
+                                     weighted TLX, instrument version (all n/a when skipped)
     sourcedata/sub-01/ses-01/<stem>.mcap        the recorded trial, byte for byte
     sub-01/sub-01_trials.tsv         every trial of the ledger: session, run, order, strategy,
                                      protocol, status, data kept, file
@@ -20,7 +23,13 @@ Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<stra
                                      one row for the whole trial, one per mode (assist, resist)
 
 TSV files are tab-separated with a header, ``n/a`` for missing values, as BIDS asks.
-Absolute times (Unix ns) stay in the MCAP files only; the TSVs use trial time [s].
+Absolute times of frames and events (Unix ns) stay in the MCAP files only; the TSVs use trial
+time [s]. The one wall-clock time is ``submitted_at`` in ``phenotype/nasatlx.tsv`` (ISO 8601,
+UTC): when the ledger stored the answers or the experimenter's skip. With
+``time_after_trial`` (seconds from the end of the trial) it shows a TLX answered late, e.g. when
+the console was restarted while the subject was answering and the session reopened later.
+A skipped TLX is a row with ``response`` = ``skipped``, its ``skip_reason``, and ``n/a`` in every
+rating, choice, weight and score column: select ``response == "answered"`` for the scores.
 Nothing but pseudonyms enters the archive: ids are checked by :mod:`data.ids`.
 """
 
@@ -40,7 +49,7 @@ import numpy as np
 import pandas as pd
 
 from data.ids import UnsafeIdError, validate_subject_id
-from data.ledger import LEDGER_FILE, Ledger, TrialRecord
+from data.ledger import LEDGER_FILE, TLX_INSTRUMENT, Ledger, QuestionnaireSkip, TrialRecord
 from data.metrics import cycle_metrics, trial_metrics
 from data.recording import (
     EVENT_COLUMNS,
@@ -52,9 +61,9 @@ from data.recording import (
     software_versions,
 )
 from data.timeseries import NUMERIC_COLUMNS, TEXT_COLUMNS
+from data.tlx import SUBSCALES, TlxResponse, tsv_row
 from data.tlx import TSV_COLUMNS as TLX_COLUMNS
 from data.tlx import TSV_DESCRIPTIONS as TLX_DESCRIPTIONS
-from data.tlx import TlxResponse, tsv_row
 
 BIDS_VERSION = "1.9.0"
 NA = "n/a"
@@ -64,14 +73,34 @@ BEH_EXTRA_COLUMNS: list[tuple[str, str, str]] = [
     ("seq", "1", "controller tick counter (gaps mark lost ticks)"),
     ("trial_state", "", "controller trial state: running, paused, holding, done, idle"),
 ]
-#: Identifying columns of ``phenotype/nasatlx.tsv`` before the TLX columns.
+#: Columns of ``phenotype/nasatlx.tsv`` before the TLX columns: the trial it followed, and
+#: whether, when and why not it was answered.
 TLX_ID_COLUMNS: list[tuple[str, str]] = [
     ("participant_id", "subject pseudonym"),
     ("session_id", "session"),
     ("run", "run number of the trial the questionnaire followed (n/a if none)"),
     ("acq", "strategy of that trial"),
     ("task", "protocol of that trial"),
+    ("response", "answered, or skipped by the experimenter (every TLX column n/a)"),
+    (
+        "submitted_at",
+        "when the ledger stored the answers or the skip: ISO 8601 date and time, UTC",
+    ),
+    (
+        "time_after_trial",
+        "seconds from the end of the trial to submitted_at; a TLX answered or skipped late "
+        "(asked again when the session was reopened after a console restart) shows as a long "
+        "time (n/a if no trial or no end time)",
+    ),
+    ("skip_reason", "why the TLX was skipped, as recorded by the console (n/a if answered)"),
 ]
+#: Levels of the ``response`` column of ``phenotype/nasatlx.tsv``.
+TLX_RESPONSE_LEVELS = {
+    "answered": "the subject answered; the rating, choice, weight and score columns hold it",
+    "skipped": "the experimenter skipped the questionnaire; those columns are n/a",
+}
+#: ``phenotype/nasatlx.tsv`` columns with units, for the sidecar.
+TLX_UNITS = {"time_after_trial": "s"}
 TRIALS_COLUMNS: list[tuple[str, str]] = [
     ("session_id", "session"),
     ("run", "run number (n/a: never started)"),
@@ -185,6 +214,7 @@ def export_subject(
             raise ExportError(f"{data}: no subject {sid} in the ledger")
         trials = ledger.trials(subject_id=sid)
         questionnaires = ledger.questionnaires(sid)
+        skips = ledger.questionnaire_skips(sid, TLX_INSTRUMENT)
         files = {t.trial_id: ledger.mcap_file(t) for t in trials if t.mcap_path}
     out = Path(out_zip) if out_zip is not None else data / "exports" / f"{sid}.zip"
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -195,7 +225,7 @@ def export_subject(
     try:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
             _write_trials(zf, sid, trials, files, result, say)
-            _write_common(zf, sid, trials, questionnaires, result)
+            _write_common(zf, sid, trials, questionnaires, skips, result)
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
@@ -257,6 +287,7 @@ def _write_common(
     sid: str,
     trials: list[TrialRecord],
     questionnaires: list[dict[str, Any]],
+    skips: list[QuestionnaireSkip],
     result: ExportResult,
 ) -> None:
     version = software_versions().get("phri-console", "unknown")
@@ -281,29 +312,8 @@ def _write_common(
         _json({"participant_id": {"Description": "subject pseudonym (never a real identity)"}}),
         result,
     )
-    by_id = {t.trial_id: t for t in trials}
-    rows = []
-    for q in questionnaires:
-        if q["instrument"] != "nasa-tlx":
-            continue
-        t = by_id.get(q["trial_id"])
-        rows.append(
-            {
-                "participant_id": sid,
-                "session_id": q["session_id"],
-                "run": t.run if t else None,
-                "acq": t.strategy if t else None,
-                "task": t.protocol if t else None,
-                **tsv_row(TlxResponse.model_validate(q["answers"])),
-            }
-        )
-    cols = [c for c, _ in TLX_ID_COLUMNS] + TLX_COLUMNS
-    tlx = pd.DataFrame(rows, columns=cols)
-    tlx["run"] = tlx["run"].astype("Int64")
-    _add(zf, "phenotype/nasatlx.tsv", _tsv(tlx), result)
-    side = {c: {"Description": d} for c, d in TLX_ID_COLUMNS}
-    side.update({c: {"Description": TLX_DESCRIPTIONS[c]} for c in TLX_COLUMNS})
-    _add(zf, "phenotype/nasatlx.json", _json(side), result)
+    _add(zf, "phenotype/nasatlx.tsv", _tsv(tlx_table(sid, trials, questionnaires, skips)), result)
+    _add(zf, "phenotype/nasatlx.json", _json(tlx_sidecar()), result)
     exported = set(result.trials)
     listing = []
     for t in trials:
@@ -326,6 +336,68 @@ def _write_common(
     for c in ("run", "order_index", "message_count"):
         table[c] = table[c].astype("Int64")
     _add(zf, f"{sid}/{sid}_trials.tsv", _tsv(table), result)
+
+
+def _seconds_between(start: str | None, end: str) -> float | None:
+    """Seconds from ISO time `start` to ISO time `end` (None without a start)."""
+    if not start:
+        return None
+    delta = pd.Timestamp(end) - pd.Timestamp(start)
+    return round(delta.total_seconds(), 3)
+
+
+def tlx_table(
+    sid: str,
+    trials: list[TrialRecord],
+    questionnaires: list[dict[str, Any]],
+    skips: list[QuestionnaireSkip],
+) -> pd.DataFrame:
+    """``phenotype/nasatlx.tsv``: every NASA TLX answered or skipped, in the order stored."""
+    by_id = {t.trial_id: t for t in trials}
+    rows: list[tuple[str, int, dict[str, Any]]] = []
+
+    def ids(trial_id: int | None, session_id: str, at: str) -> dict[str, Any]:
+        t = by_id.get(trial_id) if trial_id is not None else None
+        return {
+            "participant_id": sid,
+            "session_id": session_id,
+            "run": t.run if t else None,
+            "acq": t.strategy if t else None,
+            "task": t.protocol if t else None,
+            "submitted_at": at,
+            "time_after_trial": _seconds_between(t.ended_at if t else None, at),
+        }
+
+    for q in questionnaires:
+        if q["instrument"] != TLX_INSTRUMENT:
+            continue
+        row = ids(q["trial_id"], q["session_id"], q["submitted_at"])
+        row.update(response="answered", skip_reason=None)
+        row.update(tsv_row(TlxResponse.model_validate(q["answers"])))
+        rows.append((q["submitted_at"], 0, row))
+    for k in skips:
+        row = ids(k.trial_id, k.session_id, k.skipped_at)
+        row.update(response="skipped", skip_reason=k.reason)
+        rows.append((k.skipped_at, 1, row))
+    rows.sort(key=lambda r: (r[0], r[1]))  # ISO 8601 UTC strings of one format sort as times
+    cols = [c for c, _ in TLX_ID_COLUMNS] + TLX_COLUMNS
+    table = pd.DataFrame([r for _, _, r in rows], columns=cols)
+    # Whole numbers stay whole next to the n/a of a skipped row.
+    ints = ["run"] + [f"{s}_{kind}" for s in SUBSCALES for kind in ("rating", "weight")]
+    for c in ints:
+        table[c] = table[c].astype("Int64")
+    return table
+
+
+def tlx_sidecar() -> dict[str, Any]:
+    """The JSON sidecar of ``phenotype/nasatlx.tsv``: every column's description (units and
+    levels where it has them)."""
+    side: dict[str, Any] = {c: {"Description": d} for c, d in TLX_ID_COLUMNS}
+    side.update({c: {"Description": TLX_DESCRIPTIONS[c]} for c in TLX_COLUMNS})
+    side["response"]["Levels"] = dict(TLX_RESPONSE_LEVELS)
+    for c, unit in TLX_UNITS.items():
+        side[c]["Units"] = unit
+    return side
 
 
 def read_tsv(data: bytes | str | Path | io.BytesIO) -> pd.DataFrame:

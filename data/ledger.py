@@ -12,6 +12,14 @@ A plan slot (``order_index``) is done once one of its attempts is complete;
 :meth:`Ledger.next_pending_trial` resumes a session at the first slot that is not, re-planning
 a slot whose last attempt was aborted or interrupted.
 
+Questionnaires are answered (``questionnaires``: raw answers and scores) or skipped by the
+experimenter (``questionnaire_skips``: the trial, the instrument and why), so a questionnaire
+that was skipped is known as such after any restart and is never asked for again.
+
+The schema is versioned (``meta.schema_version``, :data:`SCHEMA_VERSION`). Opening a ledger of
+an older version upgrades it in place, in one transaction (:data:`_MIGRATIONS`: version 1 had
+no ``questionnaire_skips``); a ledger of a newer version than this software knows is refused.
+
 Thread-safe: one connection shared under a lock (the console calls it from viser's thread
 pool); WAL journaling lets other processes (``phri export``, ``phri analyze``) read meanwhile.
 """
@@ -40,7 +48,9 @@ from data.ids import (
 
 DEFAULT_DATA_DIR = "phri-data"
 LEDGER_FILE = "ledger.sqlite3"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+#: The NASA TLX's instrument name in ``questionnaires`` and ``questionnaire_skips``.
+TLX_INSTRUMENT = "nasa-tlx"
 
 Status = Literal["planned", "running", "complete", "aborted", "interrupted"]
 
@@ -116,6 +126,34 @@ class TrialRecord:
         return trial_stem(self.subject_id, self.session_id, self.protocol, self.strategy, self.run)
 
 
+@dataclass(frozen=True)
+class QuestionnaireSkip:
+    """A questionnaire the experimenter skipped after a trial. Time: ISO 8601 UTC string."""
+
+    skip_id: int
+    trial_id: int
+    subject_id: str
+    session_id: str
+    instrument: str
+    reason: str
+    skipped_at: str
+
+
+#: What schema version 2 added: the questionnaire-skip table (one row per questionnaire the
+#: experimenter skipped, for the trial it followed) and an index of answers by trial.
+_V2_ADDITIONS = (
+    """CREATE TABLE IF NOT EXISTS questionnaire_skips (
+    skip_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    trial_id INTEGER NOT NULL REFERENCES trials(trial_id),
+    instrument TEXT NOT NULL,
+    reason TEXT NOT NULL,
+    skipped_at TEXT NOT NULL,
+    UNIQUE (trial_id, instrument)
+)""",
+    "CREATE INDEX IF NOT EXISTS questionnaires_by_trial ON questionnaires (trial_id, instrument)",
+)
+
+#: The full schema of a new ledger (the current version).
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS subjects (
@@ -162,7 +200,10 @@ CREATE TABLE IF NOT EXISTS questionnaires (
     submitted_at TEXT NOT NULL,
     FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
 );
-"""
+""" + "".join(f"{statement};\n" for statement in _V2_ADDITIONS)
+
+#: Statements that upgrade a ledger from schema version ``v`` to ``v + 1``, by ``v``.
+_MIGRATIONS: dict[int, tuple[str, ...]] = {1: _V2_ADDITIONS}
 
 _TRIAL_COLUMNS = (
     "trial_id, subject_id, session_id, order_index, run, strategy, protocol, status, mcap_path, "
@@ -185,20 +226,71 @@ class Ledger:
             self._db = sqlite3.connect(
                 self.path, check_same_thread=False, isolation_level=None, timeout=10.0
             )
+        except sqlite3.Error as exc:
+            raise LedgerError(f"{self.path}: cannot open the ledger: {exc}") from None
+        try:
+            self._open_schema()
+        except BaseException:
+            self._db.close()
+            raise
+
+    # ---------------------------------------------------------------- schema
+
+    def _open_schema(self) -> None:
+        """Create a new ledger's tables, upgrade an older one, refuse a newer one."""
+        try:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA foreign_keys=ON")
-            self._db.executescript(_SCHEMA)
-            row = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            version = self._schema_version()
+            if version is None:  # a new ledger (or one whose creation was cut short)
+                self._db.executescript(_SCHEMA)
+                self._db.execute(
+                    "INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
+                    (str(SCHEMA_VERSION),),
+                )
+                version = self._schema_version()
         except sqlite3.DatabaseError as exc:
             raise LedgerError(f"{self.path}: not a usable ledger database: {exc}") from None
-        if row is None:
-            self._db.execute(
-                "INSERT INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),)
-            )
-        elif int(row[0]) != SCHEMA_VERSION:
+        if version is not None and version < SCHEMA_VERSION:
+            self._migrate()
+            version = self._schema_version()
+        if version != SCHEMA_VERSION:
             raise LedgerError(
-                f"{self.path}: ledger schema version {row[0]}, this software reads {SCHEMA_VERSION}"
+                f"{self.path}: ledger schema version {version}, this software reads "
+                f"{SCHEMA_VERSION} (and upgrades older ones): use a newer phri-console"
             )
+
+    def _schema_version(self) -> int | None:
+        """The ledger's ``meta.schema_version``; None when it has none (a new database)."""
+        if not self._db.execute(
+            "SELECT 1 FROM sqlite_master WHERE type='table' AND name='meta'"
+        ).fetchone():
+            return None
+        row = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        if row is None:
+            return None
+        try:
+            return int(row[0])
+        except ValueError:
+            raise LedgerError(
+                f"{self.path}: meta.schema_version is {row[0]!r}, not a version number"
+            ) from None
+
+    def _migrate(self) -> None:
+        """Upgrade an older ledger to :data:`SCHEMA_VERSION`, one version at a time, in one
+        transaction: another process upgrading at the same moment waits, then finds it done;
+        a failure leaves the ledger as it was."""
+        with self._tx() as db:
+            version = self._schema_version()
+            if version is None or version >= SCHEMA_VERSION:
+                return  # upgraded meanwhile by another process
+            while version < SCHEMA_VERSION:
+                if version not in _MIGRATIONS:
+                    raise LedgerError(f"{self.path}: unknown ledger schema version {version}")
+                for statement in _MIGRATIONS[version]:
+                    db.execute(statement)
+                version += 1
+            db.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
 
     # ---------------------------------------------------------------- plumbing
 
@@ -605,7 +697,7 @@ class Ledger:
         self.record_questionnaire(
             subject_id,
             session_id,
-            "nasa-tlx",
+            TLX_INSTRUMENT,
             response.instrument_version,
             response.model_dump(mode="json"),
             scores.model_dump(mode="json"),
@@ -647,6 +739,76 @@ class Ledger:
                 }
             )
         return out
+
+    def record_questionnaire_skip(self, trial_id: int, instrument: str, reason: str) -> None:
+        """Record that the questionnaire `instrument` (e.g. ``nasa-tlx``) after trial
+        `trial_id` was skipped, and why (e.g. ``skipped by the experimenter``).
+
+        Refused (nothing written) for an unknown trial, an empty instrument or reason, a trial
+        that already has answers of that instrument, or one whose skip is already recorded."""
+        instrument = instrument.strip()
+        reason = reason.strip()
+        if not instrument:
+            raise LedgerError(f"questionnaire skip of trial {trial_id}: no instrument given")
+        if not reason:
+            raise LedgerError(f"questionnaire skip of trial {trial_id}: no reason given")
+        with self._tx() as db:
+            self._get(db, trial_id)
+            answered = db.execute(
+                "SELECT submitted_at FROM questionnaires WHERE trial_id=? AND instrument=? "
+                "ORDER BY questionnaire_id LIMIT 1",
+                (trial_id, instrument),
+            ).fetchone()
+            if answered is not None:
+                raise LedgerError(
+                    f"trial {trial_id}: its {instrument} was answered at {answered[0]}: "
+                    "it cannot be skipped"
+                )
+            skipped = db.execute(
+                "SELECT skipped_at FROM questionnaire_skips WHERE trial_id=? AND instrument=?",
+                (trial_id, instrument),
+            ).fetchone()
+            if skipped is not None:
+                raise LedgerError(
+                    f"trial {trial_id}: its {instrument} was already skipped at {skipped[0]}"
+                )
+            db.execute(
+                "INSERT INTO questionnaire_skips (trial_id, instrument, reason, skipped_at) "
+                "VALUES (?, ?, ?, ?)",
+                (trial_id, instrument, reason, _now()),
+            )
+
+    def questionnaire_skips(
+        self, subject_id: str | None = None, instrument: str | None = None
+    ) -> list[QuestionnaireSkip]:
+        """Recorded questionnaire skips (of one subject, of one instrument), in the order they
+        were recorded."""
+        where, params = [], []
+        if subject_id is not None:
+            where.append("t.subject_id=?")
+            params.append(subject_id)
+        if instrument is not None:
+            where.append("s.instrument=?")
+            params.append(instrument)
+        sql = (
+            "SELECT s.skip_id, s.trial_id, t.subject_id, t.session_id, s.instrument, s.reason, "
+            "s.skipped_at FROM questionnaire_skips s JOIN trials t ON t.trial_id = s.trial_id"
+        )
+        if where:
+            sql += " WHERE " + " AND ".join(where)
+        sql += " ORDER BY s.skip_id"
+        return [QuestionnaireSkip(*r) for r in self._query(sql, params)]
+
+    def questionnaire_settled(self, trial_id: int, instrument: str) -> bool:
+        """Whether the questionnaire `instrument` after trial `trial_id` was answered or
+        skipped (as the ledger knows)."""
+        rows = self._query(
+            "SELECT 1 FROM questionnaires WHERE trial_id=? AND instrument=? "
+            "UNION ALL SELECT 1 FROM questionnaire_skips WHERE trial_id=? AND instrument=? "
+            "LIMIT 1",
+            (trial_id, instrument, trial_id, instrument),
+        )
+        return bool(rows)
 
 
 def _checked(validate: Any, value: str) -> str:

@@ -33,7 +33,9 @@ answering (a crash, a shutdown), the trial stays complete (start-up recovery kee
 status and writes it into the recovered file), and opening the session again asks for that
 block's TLX before the next trial can start, as long as no other trial of the session has run
 since. The late answers go to the ledger only (the trial's file is closed by then). The
-experimenter may skip it, as any TLX.
+experimenter may skip it, as any TLX: every skip, late or not, is recorded in the ledger
+(``questionnaire_skips``, with its reason) and, while the trial's file is open, in the file too,
+so a skipped TLX is never asked for again, whatever the number of restarts.
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ from typing import Any, Literal, Protocol
 
 from data.config import ConfigError, StrategyConfig, SubjectParams, SubjectSet, strategy_config
 from data.ids import UnsafeIdError, validate_session_id, validate_subject_id
-from data.ledger import Ledger, LedgerError, TrialRecord
+from data.ledger import TLX_INSTRUMENT, Ledger, LedgerError, TrialRecord
 from data.messages import (
     CommandReply,
     ConfigureRequest,
@@ -79,6 +81,10 @@ State = Literal[
 ]
 ACTIVE_STATES = ("starting", "running", "paused", "stopping")
 RECORDED_TRIAL_STATES = ("running", "paused", "holding")
+#: Why a TLX was skipped, as the ledger and the trial file record it: asked right after its
+#: trial, or late (when its session was reopened, the trial's file closed).
+SKIP_REASON = "skipped by the experimenter"
+LATE_SKIP_REASON = "skipped by the experimenter when asked late, on reopening the session"
 
 
 class ManagerError(RuntimeError):
@@ -219,8 +225,6 @@ class TrialManager:
         self._progress = TrialProgress()
         self._controller_was_lost = False
         self._robot_model: str | None = None  # the controller's MJCF ("" when it has none)
-        #: trials whose late TLX (asked on reopening the session) the experimenter skipped
-        self._tlx_skipped: set[int] = set()
         self._thread: threading.Thread | None = None
         self._quit = threading.Event()
 
@@ -452,27 +456,26 @@ class TrialManager:
 
     def _owed_tlx(self, sid: str, ses: str) -> TrialRecord | None:
         """The session's last trial if its NASA TLX is owed: it ended a strategy block as
-        complete, and no TLX was stored (ledger) or submitted or skipped (its file's console
-        events) for it: the console crashed, was shut down, or opened another session while the
-        subject was answering. Only the last trial run counts: once another trial of the
-        session has started, that block's questionnaire can no longer be asked."""
+        complete, the ledger has neither answers nor a skip of its TLX, and its file's console
+        events show no TLX submitted or skipped (files from before the ledger recorded skips):
+        the console crashed, was shut down, or opened another session while the subject was
+        answering. Only the last trial run counts: once another trial of the session has
+        started, that block's questionnaire can no longer be asked."""
         started = [t for t in self.ledger.trials(sid, ses) if t.run is not None]
         if not started:
             return None
         last = max(started, key=lambda t: int(t.run or 0))
         if last.status != "complete" or last.order_index is None or not self._block_ends(last):
             return None
-        if last.trial_id in self._tlx_skipped:
-            return None
-        if any(q["trial_id"] == last.trial_id for q in self.ledger.questionnaires(sid, "nasa-tlx")):
-            return None
+        if self.ledger.questionnaire_settled(last.trial_id, TLX_INSTRUMENT):
+            return None  # answered or skipped (the ledger holds both)
         try:
             events = read_console_events(self.ledger.mcap_file(last))
         except (TrialFileError, LedgerError) as exc:
             # Unreadable (e.g. not recovered yet): no sign of an answer, so ask for it.
             log.warning("trial %s: cannot read its questionnaire events: %s", last.trial_id, exc)
             events = []
-        if any(e.kind == "questionnaire" and e.name == "nasa-tlx" for e in events):
+        if any(e.kind == "questionnaire" and e.name == TLX_INSTRUMENT for e in events):
             return None  # submitted or skipped while the trial's file was open
         return last
 
@@ -704,15 +707,20 @@ class TrialManager:
             raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
         return self._open(s.subject, s.session)
 
-    def _do_skip_questionnaire(self) -> str:
+    def _do_skip_questionnaire(self, reason: str | None = None) -> str:
+        """Skip the pending TLX: recorded in the ledger first (a refused write keeps it
+        pending), then in the trial's file if it is still open. `reason` replaces the default
+        text (:data:`SKIP_REASON`, or :data:`LATE_SKIP_REASON` for a late TLX)."""
         s = self._snap
         if not s.questionnaire:
             raise ManagerError("no questionnaire is pending")
-        self._note("questionnaire", "nasa-tlx", "skipped by the experimenter", skipped=True)
-        if s.questionnaire_trial is not None and self._recorder is None:
-            # A late TLX (its trial's file is closed): remembered by this process only.
-            self._tlx_skipped.add(s.questionnaire_trial)
-            log.info("late TLX of trial %s skipped by the experimenter", s.questionnaire_trial)
+        late = self._recorder is None  # asked on reopening the session: its file is closed
+        why = (reason or "").strip() or (LATE_SKIP_REASON if late else SKIP_REASON)
+        if s.questionnaire_trial is not None:
+            self.ledger.record_questionnaire_skip(s.questionnaire_trial, TLX_INSTRUMENT, why)
+        self._note("questionnaire", TLX_INSTRUMENT, why, skipped=True)
+        if late:
+            log.info("late TLX of trial %s skipped: %s", s.questionnaire_trial, why)
         self._close_recorder()
         self._update(questionnaire=None, questionnaire_trial=None)
         return "questionnaire skipped"
@@ -731,7 +739,7 @@ class TrialManager:
         if rec is not None:
             rec.console_event(
                 "questionnaire",
-                "nasa-tlx",
+                TLX_INSTRUMENT,
                 answers=response.model_dump(mode="json"),
                 scores=scores.model_dump(mode="json"),
                 trial_id=s.questionnaire_trial,

@@ -2,6 +2,7 @@
 
 import io
 import json
+import sqlite3
 import zipfile
 from pathlib import Path
 
@@ -11,12 +12,13 @@ import pytest
 from data.export import (
     BEH_EXTRA_COLUMNS,
     TLX_ID_COLUMNS,
+    TLX_RESPONSE_LEVELS,
     TRIALS_COLUMNS,
     ExportError,
     export_subject,
     read_tsv,
 )
-from data.ledger import Ledger
+from data.ledger import TLX_INSTRUMENT, Ledger
 from data.metrics import METRIC_COLUMNS, trial_metrics
 from data.recording import (
     EVENT_COLUMNS,
@@ -192,9 +194,11 @@ def test_nasatlx_participants_and_description(study):
     tlx_df = read_tsv(zf.read("phenotype/nasatlx.tsv"))
     assert list(tlx_df.columns) == [c for c, _ in TLX_ID_COLUMNS] + TSV_COLUMNS
     assert len(tlx_df) == 2 and set(tlx_df["participant_id"]) == {"sub-01"}
+    assert set(tlx_df["response"]) == {"answered"} and tlx_df["skip_reason"].isna().all()
     with Ledger(data) as led:
         qs = led.questionnaires("sub-01", "nasa-tlx")
     for (_, row), q in zip(tlx_df.iterrows(), qs, strict=True):
+        assert row["submitted_at"] == q["submitted_at"]
         resp = TlxResponse.model_validate(q["answers"])
         scores = score_tlx(resp)
         assert row["weighted_tlx"] == pytest.approx(scores.weighted_tlx)
@@ -213,6 +217,66 @@ def test_nasatlx_participants_and_description(study):
         assert "sub-02" not in name
         if not name.endswith(".mcap"):
             assert b"sub-02" not in zf.read(name), name
+
+
+def test_nasatlx_lists_skipped_questionnaires_and_submission_times(tmp_path):
+    data = tmp_path / "d"
+    with Ledger(data) as led:
+        led.plan_session("sub-04", "ses-01", "line_y", ["fla", "fha", "fva"])
+        first, _ = record(led, led.next_pending_trial("sub-04", "ses-01"), seed=1, n=120)
+        led.record_tlx("sub-04", "ses-01", tlx(3), trial_id=first.trial_id)
+        second, _ = record(led, led.next_pending_trial("sub-04", "ses-01"), seed=2, n=120)
+        led.record_questionnaire_skip(second.trial_id, TLX_INSTRUMENT, "subject felt unwell")
+        third, _ = record(led, led.next_pending_trial("sub-04", "ses-01"), seed=3, n=120)
+        # Answered late: the trial ended two hours before (the console was restarted meanwhile).
+        earlier = pd.Timestamp(led.trial(third.trial_id).ended_at) - pd.Timedelta(hours=2)
+        db = sqlite3.connect(led.path)
+        db.execute(
+            "UPDATE trials SET ended_at=? WHERE trial_id=?",
+            (earlier.isoformat(timespec="milliseconds"), third.trial_id),
+        )
+        db.commit()
+        db.close()
+        led.record_tlx("sub-04", "ses-01", tlx(5), trial_id=third.trial_id)
+        ended = {t.trial_id: t.ended_at for t in led.trials("sub-04")}
+        (skip,) = led.questionnaire_skips("sub-04")
+        answers = led.questionnaires("sub-04")
+    result = export_subject(data, "sub-04", tmp_path / "s.zip", progress=None)
+    zf = zipfile.ZipFile(result.path)
+    raw = zf.read("phenotype/nasatlx.tsv").decode()
+    df = read_tsv(raw.encode())
+    assert list(df.columns) == [c for c, _ in TLX_ID_COLUMNS] + TSV_COLUMNS
+    assert list(zip(df["run"], df["acq"], df["response"], strict=True)) == [
+        (first.run, "fla", "answered"),
+        (second.run, "fha", "skipped"),
+        (third.run, "fva", "answered"),
+    ]
+    assert list(df["submitted_at"]) == [
+        answers[0]["submitted_at"],
+        skip.skipped_at,
+        answers[1]["submitted_at"],
+    ]
+    skipped = df.iloc[1]
+    assert skipped["skip_reason"] == "subject felt unwell"
+    assert skipped[TSV_COLUMNS].isna().all()  # every rating, choice, weight, score: n/a
+    assert raw.splitlines()[2].split("\t")[len(TLX_ID_COLUMNS) :] == ["n/a"] * len(TSV_COLUMNS)
+    assert pd.isna(df.iloc[0]["skip_reason"]) and pd.isna(df.iloc[2]["skip_reason"])
+    # Ratings stay whole numbers next to the skipped row's n/a.
+    assert raw.splitlines()[1].split("\t")[len(TLX_ID_COLUMNS)] == str(tlx(3).ratings["mental"])
+    assert df.iloc[2]["weighted_tlx"] == pytest.approx(score_tlx(tlx(5)).weighted_tlx)
+    # Seconds from each trial's end to the answer or the skip; the late answer shows.
+    for (_, row), tid in zip(
+        df.iterrows(), (first.trial_id, second.trial_id, third.trial_id), strict=True
+    ):
+        expected = (pd.Timestamp(row["submitted_at"]) - pd.Timestamp(ended[tid])).total_seconds()
+        assert row["time_after_trial"] == pytest.approx(expected, abs=1e-3)
+    assert df.iloc[2]["time_after_trial"] > 3600 > df.iloc[0]["time_after_trial"] >= 0
+    side = json.loads(zf.read("phenotype/nasatlx.json"))
+    assert set(side) == set(df.columns)
+    assert side["response"]["Levels"] == TLX_RESPONSE_LEVELS
+    assert set(TLX_RESPONSE_LEVELS) == {"answered", "skipped"}
+    assert side["time_after_trial"]["Units"] == "s"
+    assert "skipped" in zf.read("README.md").decode()
 
 
 def test_unfinished_trial_is_skipped_with_a_message(tmp_path):

@@ -1,12 +1,21 @@
-"""The study ledger: run numbering, resume, status, questionnaires, threads, Latin squares."""
+"""The study ledger: run numbering, resume, status, questionnaires and their skips, schema
+upgrades, threads, Latin squares."""
 
 import itertools
+import sqlite3
 import threading
 from collections import Counter
 
 import pytest
 
-from data.ledger import Ledger, LedgerError, latin_square_order
+from data.ledger import (
+    LEDGER_FILE,
+    SCHEMA_VERSION,
+    TLX_INSTRUMENT,
+    Ledger,
+    LedgerError,
+    latin_square_order,
+)
 from data.tlx import PAIRS, SUBSCALES, TlxResponse
 
 STRATS = ["fla", "fha", "fva", "mpva"]
@@ -202,3 +211,212 @@ def test_trial_by_path_accepts_every_spelling(tmp_path, monkeypatch):
         for spelling in (f, f.resolve(), t.mcap_path, str(f)):
             assert led.trial_by_path(spelling).trial_id == t.trial_id
         assert led.trial_by_path(tmp_path / "elsewhere.mcap") is None
+
+
+def test_questionnaire_skips_survive_reopening(tmp_path):
+    data = tmp_path / "d"
+    with Ledger(data) as led:
+        a = led.start_trial(led.add_trial("sub-01", "ses-01", "line", "fla").trial_id)
+        b = led.start_trial(led.add_trial("sub-01", "ses-02", "line", "fha").trial_id)
+        other = led.start_trial(led.add_trial("sub-02", "ses-01", "line", "fla").trial_id)
+        led.record_questionnaire_skip(a.trial_id, TLX_INSTRUMENT, "  subject felt unwell ")
+        led.record_questionnaire_skip(b.trial_id, TLX_INSTRUMENT, "skipped by the experimenter")
+        led.record_questionnaire_skip(other.trial_id, "sus", "no time")
+    with Ledger(data) as led:
+        skips = led.questionnaire_skips("sub-01")
+        assert [(k.trial_id, k.session_id, k.instrument, k.reason) for k in skips] == [
+            (a.trial_id, "ses-01", TLX_INSTRUMENT, "subject felt unwell"),
+            (b.trial_id, "ses-02", TLX_INSTRUMENT, "skipped by the experimenter"),
+        ]
+        assert all(k.subject_id == "sub-01" and k.skipped_at.endswith("+00:00") for k in skips)
+        assert [k.trial_id for k in led.questionnaire_skips()] == [
+            a.trial_id,
+            b.trial_id,
+            other.trial_id,
+        ]
+        assert [k.trial_id for k in led.questionnaire_skips(instrument="sus")] == [other.trial_id]
+        assert led.questionnaire_skips("sub-03") == []
+        assert led.questionnaire_settled(a.trial_id, TLX_INSTRUMENT)
+        assert not led.questionnaire_settled(other.trial_id, TLX_INSTRUMENT)
+        assert led.questionnaires() == []  # a skip is not an answer
+
+
+def test_questionnaire_skip_refusals_write_nothing(ledger):
+    t = ledger.start_trial(ledger.add_trial("sub-01", "ses-01", "line", "fla").trial_id)
+    answered = ledger.start_trial(ledger.add_trial("sub-01", "ses-01", "line", "fha").trial_id)
+    ledger.record_tlx("sub-01", "ses-01", _tlx(), trial_id=answered.trial_id)
+    assert ledger.questionnaire_settled(answered.trial_id, TLX_INSTRUMENT)
+    with pytest.raises(LedgerError, match="unknown trial 999"):
+        ledger.record_questionnaire_skip(999, TLX_INSTRUMENT, "why")
+    with pytest.raises(LedgerError, match="no reason"):
+        ledger.record_questionnaire_skip(t.trial_id, TLX_INSTRUMENT, "  ")
+    with pytest.raises(LedgerError, match="no instrument"):
+        ledger.record_questionnaire_skip(t.trial_id, "", "why")
+    with pytest.raises(LedgerError, match="was answered at"):
+        ledger.record_questionnaire_skip(answered.trial_id, TLX_INSTRUMENT, "why")
+    assert ledger.questionnaire_skips() == []
+    ledger.record_questionnaire_skip(t.trial_id, TLX_INSTRUMENT, "first")
+    with pytest.raises(LedgerError, match="already skipped"):
+        ledger.record_questionnaire_skip(t.trial_id, TLX_INSTRUMENT, "second")
+    assert [k.reason for k in ledger.questionnaire_skips()] == ["first"]
+
+
+def _tlx() -> TlxResponse:
+    return TlxResponse(
+        ratings=dict.fromkeys(SUBSCALES, 40),
+        choices=tuple(p[1] for p in PAIRS),
+        touched=SUBSCALES,
+    )
+
+
+#: The tables of a schema-version-1 ledger, as the software before questionnaire skips wrote
+#: them (frozen here: the migration must keep reading such files).
+V1_SCHEMA = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE subjects (
+    subject_id TEXT PRIMARY KEY,
+    subject_index INTEGER NOT NULL UNIQUE,
+    created_at TEXT NOT NULL
+);
+CREATE TABLE sessions (
+    subject_id TEXT NOT NULL REFERENCES subjects(subject_id),
+    session_id TEXT NOT NULL,
+    created_at TEXT NOT NULL,
+    PRIMARY KEY (subject_id, session_id)
+);
+CREATE TABLE trials (
+    trial_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    subject_id TEXT NOT NULL,
+    session_id TEXT NOT NULL,
+    order_index INTEGER,
+    run INTEGER,
+    strategy TEXT NOT NULL,
+    protocol TEXT NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('planned','running','complete','aborted','interrupted')),
+    mcap_path TEXT UNIQUE,
+    planned_at TEXT NOT NULL,
+    started_at TEXT,
+    ended_at TEXT,
+    message_count INTEGER,
+    kept_seconds REAL,
+    lost_seconds REAL,
+    note TEXT NOT NULL DEFAULT '',
+    UNIQUE (subject_id, run),
+    FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
+);
+CREATE INDEX trials_by_session ON trials (subject_id, session_id, order_index);
+CREATE TABLE questionnaires (
+    questionnaire_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    subject_id TEXT NOT NULL,
+    session_id TEXT NOT NULL,
+    trial_id INTEGER REFERENCES trials(trial_id),
+    instrument TEXT NOT NULL,
+    instrument_version TEXT NOT NULL,
+    answers_json TEXT NOT NULL,
+    scores_json TEXT NOT NULL,
+    submitted_at TEXT NOT NULL,
+    FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
+);
+INSERT INTO meta VALUES ('schema_version', '1');
+INSERT INTO subjects VALUES ('sub-01', 0, '2026-01-05T09:00:00.000+00:00');
+INSERT INTO sessions VALUES ('sub-01', 'ses-01', '2026-01-05T09:00:00.000+00:00');
+INSERT INTO trials VALUES (1, 'sub-01', 'ses-01', 0, 1, 'fla', 'line', 'complete',
+    'sub-01/ses-01/sub-01_ses-01_task-line_acq-fla_run-01.mcap', '2026-01-05T09:00:01.000+00:00',
+    '2026-01-05T09:01:00.000+00:00', '2026-01-05T09:02:00.000+00:00', 6000, NULL, NULL, '');
+INSERT INTO trials VALUES (2, 'sub-01', 'ses-01', 1, 2, 'fha', 'line', 'complete',
+    'sub-01/ses-01/sub-01_ses-01_task-line_acq-fha_run-02.mcap', '2026-01-05T09:00:01.000+00:00',
+    '2026-01-05T09:05:00.000+00:00', '2026-01-05T09:06:00.000+00:00', 6000, NULL, NULL, '');
+INSERT INTO questionnaires VALUES (1, 'sub-01', 'ses-01', 1, 'nasa-tlx', 'v1', '{"a": 1}',
+    '{"raw_tlx": 40.0}', '2026-01-05T09:03:00.000+00:00');
+"""
+
+
+def make_v1_ledger(data_dir) -> None:
+    """A ledger file of schema version 1 with two complete trials and one TLX."""
+    data_dir.mkdir(parents=True, exist_ok=True)
+    db = sqlite3.connect(data_dir / LEDGER_FILE)
+    db.execute("PRAGMA journal_mode=WAL")
+    db.executescript(V1_SCHEMA)
+    db.close()
+
+
+def _tables(path) -> set[str]:
+    db = sqlite3.connect(path)
+    try:
+        return {r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    finally:
+        db.close()
+
+
+def test_a_version_1_ledger_is_upgraded_in_place(tmp_path):
+    data = tmp_path / "d"
+    make_v1_ledger(data)
+    assert "questionnaire_skips" not in _tables(data / LEDGER_FILE)
+    with Ledger(data) as led:
+        # Everything written before is read as it was.
+        assert led.subjects() == ["sub-01"]
+        assert [(t.run, t.strategy, t.status) for t in led.trials("sub-01")] == [
+            (1, "fla", "complete"),
+            (2, "fha", "complete"),
+        ]
+        (q,) = led.questionnaires("sub-01", TLX_INSTRUMENT)
+        assert (q["trial_id"], q["scores"], q["submitted_at"]) == (
+            1,
+            {"raw_tlx": 40.0},
+            "2026-01-05T09:03:00.000+00:00",
+        )
+        assert led.questionnaire_skips() == []
+        assert led.questionnaire_settled(1, TLX_INSTRUMENT)
+        assert not led.questionnaire_settled(2, TLX_INSTRUMENT)
+        led.record_questionnaire_skip(2, TLX_INSTRUMENT, "skipped by the experimenter")
+        # New rows continue the old numbering.
+        nxt = led.start_trial(led.add_trial("sub-01", "ses-01", "line", "fva").trial_id)
+        assert (nxt.trial_id, nxt.run) == (3, 3)
+    assert "questionnaire_skips" in _tables(data / LEDGER_FILE)
+    db = sqlite3.connect(data / LEDGER_FILE)
+    (version,) = db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+    db.close()
+    assert int(version) == SCHEMA_VERSION == 2
+    with Ledger(data) as led:  # the upgraded file opens as any current one
+        assert [(k.trial_id, k.reason) for k in led.questionnaire_skips("sub-01")] == [
+            (2, "skipped by the experimenter")
+        ]
+
+
+def test_concurrent_openers_upgrade_a_version_1_ledger_once(tmp_path):
+    data = tmp_path / "d"
+    make_v1_ledger(data)
+    errors, barrier = [], threading.Barrier(4)
+
+    def open_it():
+        try:
+            barrier.wait()
+            with Ledger(data) as led:
+                led.questionnaire_skips()
+        except Exception as exc:  # noqa: BLE001
+            errors.append(exc)
+
+    threads = [threading.Thread(target=open_it) for _ in range(4)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert not errors
+    with Ledger(data) as led:
+        assert len(led.trials()) == 2
+
+
+def test_a_newer_or_unreadable_schema_version_is_refused(tmp_path):
+    data = tmp_path / "d"
+    make_v1_ledger(data)
+    db = sqlite3.connect(data / LEDGER_FILE)
+    db.execute("UPDATE meta SET value='3' WHERE key='schema_version'")
+    db.commit()
+    with pytest.raises(LedgerError, match="schema version 3, this software reads 2"):
+        Ledger(data)
+    db.execute("UPDATE meta SET value='two' WHERE key='schema_version'")
+    db.commit()
+    db.close()
+    with pytest.raises(LedgerError, match="schema_version is 'two'"):
+        Ledger(data)
+    assert "questionnaire_skips" not in _tables(data / LEDGER_FILE)  # left as it was

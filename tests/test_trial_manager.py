@@ -1,6 +1,7 @@
 """The console's trial state machine against a real `phri controller` process on loopback:
-plan, run, TLX, abort and rerun, resume after a restart, controller lost mid-trial, and the
-console killed (or shut down) while the subject answers the TLX."""
+plan, run, TLX, abort and rerun, resume after a restart, controller lost mid-trial, the
+console killed (or shut down) while the subject answers the TLX, and skipped TLXs (recorded in
+the ledger, never asked again after restarts)."""
 
 from __future__ import annotations
 
@@ -21,14 +22,14 @@ from data.analysis import load_trials
 from data.config import SubjectSet, load_model
 from data.export import export_subject, read_tsv
 from data.keys import Keys, ZenohSettings
-from data.ledger import Ledger
+from data.ledger import TLX_INSTRUMENT, Ledger
 from data.recording import check_file, read_trial
 from data.recovery import recover_data_dir
 from data.tlx import PAIRS, SUBSCALES, TlxResponse
 from data.zenoh_session import open_session
 from server.controller_client import ControllerClient, ControllerListener
 from server.protocol_library import ProtocolLibrary
-from server.trial_manager import ManagerError, TrialManager
+from server.trial_manager import LATE_SKIP_REASON, ManagerError, TrialManager
 from tests.console_support import (
     free_port,
     start_controller,
@@ -324,15 +325,94 @@ def test_console_killed_during_the_tlx_keeps_the_trial_and_asks_again(rig) -> No
         assert m.snapshot().questionnaire_trial == second
         assert m.do("skip_questionnaire") == "questionnaire skipped"
         assert m.snapshot().questionnaire is None
+        # The late skip is in the ledger (the trial's file is closed: it cannot go there).
+        (skip,) = con.ledger.questionnaire_skips("sub-01")
+        assert (skip.trial_id, skip.instrument, skip.reason) == (
+            second,
+            TLX_INSTRUMENT,
+            LATE_SKIP_REASON,
+        )
         m.do("open_session", subject_id="sub-01", session_id="ses-01")
         assert m.snapshot().questionnaire is None and m.snapshot().state == "complete"
     finally:
         con.close()
+    with Ledger(data_dir) as led:  # the skip left the file as it was
+        events = read_trial(led.mcap_file(led.trial(second))).events
+    assert "console_questionnaire" not in set(events["trial_type"])
 
-    # The export has the late TLX with its trial; analysis takes both complete trials.
+    # After more restarts the skipped TLX is still not asked for.
+    for _ in range(2):
+        con = Console(data_dir, port, name)
+        m = con.manager
+        try:
+            msg = m.do("open_session", subject_id="sub-01", session_id="ses-01")
+            assert "never submitted" not in msg, msg
+            snap = m.snapshot()
+            assert snap.questionnaire is None and snap.questionnaire_trial is None
+            assert snap.state == "complete"
+            with pytest.raises(ManagerError, match="no questionnaire is pending"):
+                m.do("skip_questionnaire")
+        finally:
+            con.close()
+
+    # The export has the late TLX with its trial and the skipped one; analysis takes both
+    # complete trials.
     result = export_subject(data_dir, "sub-01", progress=None)
     with zipfile.ZipFile(result.path) as zf:
         tlx_rows = read_tsv(zf.read("phenotype/nasatlx.tsv"))
-    assert list(zip(tlx_rows["run"], tlx_rows["acq"], strict=True)) == [(1, "fla")]
+    assert list(zip(tlx_rows["run"], tlx_rows["acq"], tlx_rows["response"], strict=True)) == [
+        (1, "fla", "answered"),
+        (2, "fha", "skipped"),
+    ]
+    assert list(tlx_rows["submitted_at"]) == [stored["submitted_at"], skip.skipped_at]
+    assert list(tlx_rows["skip_reason"].fillna("")) == ["", LATE_SKIP_REASON]
+    assert (tlx_rows["time_after_trial"] > 0).all()
     loaded = load_trials(data_dir)
     assert sorted((s.strategy, s.run) for s in loaded.sources) == [("fha", 2), ("fla", 1)]
+
+
+def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) -> None:
+    data_dir, port, name, _proc = rig
+    con = Console(data_dir, port, name)
+    m = con.manager
+    try:
+        m.do("create_subject", subject_id="sub-03")
+        m.do(
+            "plan_session",
+            subject_id="sub-03",
+            session_id="ses-01",
+            protocol="short_line",
+            strategies=["fla", "fha"],
+        )
+        first = m.snapshot().current.strategy
+        m.do("start")
+        wait_until(lambda: m.snapshot().questionnaire is not None, 60)
+        trial = m.snapshot().questionnaire_trial
+        assert m.do("skip_questionnaire", reason="subject felt unwell") == "questionnaire skipped"
+        snap = m.snapshot()
+        assert snap.questionnaire is None and snap.state == "between"
+        assert [(k.trial_id, k.reason) for k in con.ledger.questionnaire_skips("sub-03")] == [
+            (trial, "subject felt unwell")
+        ]
+        assert con.ledger.questionnaires("sub-03") == []
+        assert m.submit_tlx(tlx()) == "no questionnaire is expected now"
+        with pytest.raises(ManagerError, match="no questionnaire is pending"):
+            m.do("skip_questionnaire")
+    finally:
+        con.close()
+    with Ledger(data_dir) as led:
+        td = read_trial(led.mcap_file(led.trial(trial)))
+    assert td.outcome == "complete"
+    skipped = td.events.query("trial_type == 'console_questionnaire'")
+    assert len(skipped) == 1 and "subject felt unwell" in skipped.iloc[0].to_json()
+
+    con = Console(data_dir, port, name)
+    m = con.manager
+    try:
+        msg = m.do("open_session", subject_id="sub-03", session_id="ses-01")
+        assert "never submitted" not in msg and m.snapshot().questionnaire is None, msg
+        snap = m.snapshot()
+        assert snap.state == "ready" and snap.current.strategy != first
+        assert len(con.ledger.questionnaire_skips("sub-03")) == 1
+    finally:
+        con.close()
