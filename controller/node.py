@@ -15,8 +15,9 @@ deadline, its work time, overruns (work ending after the next deadline) and miss
 more than two periods behind, the schedule skips ahead instead of bursting). All of it goes
 into each frame (TickTiming) and into the 2 Hz Status.
 
-A stop always wins: a stop request sets a flag read first in every tick, and any other command
-queued in the same tick is refused.
+A stop always wins: a stop request sets a flag read first in every tick, any other command
+queued in the same tick is refused, and so is every command that arrived before the stop and
+was still being prepared (commands are numbered as they arrive).
 """
 
 from __future__ import annotations
@@ -296,6 +297,15 @@ class PeriodicService(ABC):
 # --------------------------------------------------------------------------------------------
 
 
+def _normal_priority() -> None:
+    """Put the calling thread at ordinary scheduling (threads inherit their creator's real-time
+    priority; building a solver must not compete with the loop and Zenoh's I/O)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):  # not Linux, or not permitted: nothing to undo then
+        pass
+
+
 class CommandError(Exception):
     """A command that cannot be carried out now; the message says why."""
 
@@ -314,6 +324,7 @@ class _Pending:
     request: Request | None
     query: zenoh.Query | None
     prepared: Any = None
+    arrival: int = 0  #: order of arrival among all commands (0: made by the node itself)
     result: dict[str, Any] = field(default_factory=dict)
     first_try: float | None = None
 
@@ -381,7 +392,19 @@ class ControllerNode(PeriodicService):
         self._queue: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
         self._retry: list[_Pending] = []
         self._stop_requested = threading.Event()
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="phri-prepare")
+        self._worker = ThreadPoolExecutor(
+            max_workers=1, thread_name_prefix="phri-prepare", initializer=_normal_priority
+        )
+        # Arrival numbers: a stop refuses every command that arrived before it and is not done.
+        self._arrivals = itertools.count(1)
+        self._arrival_lock = threading.Lock()
+        self._last_stop = 0
+        # What the commands already handed to the preparation thread will have made of the
+        # loop, so each one is built for the state it will meet. The preparation thread keeps
+        # it; the loop thread puts it back to the loop's own state when such a command fails.
+        self._planned_protocol: ProtocolConfig = loop.protocol
+        self._planned_subject: SubjectParams | None = subject_params
+        self._switch_interval = sys.getswitchinterval()
         self.console_present = False
         self._console_beat: float | None = None
         self._seq = {"state": 0, "phase": 0, "trial": 0, "safety": 0, "status": 0}
@@ -402,6 +425,7 @@ class ControllerNode(PeriodicService):
         # thread that wants the GIL waits up to the switch interval (5 ms by default) for it,
         # half a tick. A shorter interval bounds what another thread's Python work can cost a
         # tick at the price of a little switching overhead.
+        self._switch_interval = sys.getswitchinterval()
         sys.setswitchinterval(GIL_SWITCH_INTERVAL)
         super().start()
 
@@ -449,6 +473,7 @@ class ControllerNode(PeriodicService):
         """close, once the loop thread has ended: drop what waits to be prepared, command a
         stand-still (the keys are undeclared next)."""
         self._worker.shutdown(wait=False, cancel_futures=True)
+        sys.setswitchinterval(self._switch_interval)
         try:
             self.plant.command(np.zeros(self.plant.dof))
         except Exception:
@@ -487,6 +512,10 @@ class ControllerNode(PeriodicService):
             query.drop()
             return
         pending = _Pending(name, request, query)
+        with self._arrival_lock:
+            pending.arrival = next(self._arrivals)
+            if name == "stop":
+                self._last_stop = pending.arrival
         if name in ("stop", "status"):  # a stop overtakes whatever is being prepared
             if name == "stop":
                 self._stop_requested.set()
@@ -521,16 +550,18 @@ class ControllerNode(PeriodicService):
     def _prepare_load_protocol(self, pending: _Pending) -> None:
         req = pending.request
         assert isinstance(req, LoadProtocolRequest)
-        params = self._subject_params  # the virtual subject follows the new protocol too
+        params = self._planned_subject  # the virtual subject follows the new protocol too
         subject = None
         if params is not None and self.subject_factory is not None:
             subject = self.subject_factory(params, req.protocol)
         pending.prepared = _PreparedProtocol(ReferenceGenerator(req.protocol), params, subject)
+        self._planned_protocol = req.protocol
 
     def _prepare_force_source(self, pending: _Pending) -> None:
         req = pending.request
         assert isinstance(req, ForceSourceRequest)
         if req.kind != "subject":
+            self._planned_subject = None
             return  # a spring or nothing: nothing worth preparing
         if self.subject_factory is None:
             raise CommandError("this controller has no virtual subjects")
@@ -539,9 +570,10 @@ class ControllerNode(PeriodicService):
             if self.subjects is None:
                 raise CommandError("no subjects file loaded: give subject_params")
             params = self.subjects.get(str(req.subject))
-        protocol = self.loop.protocol
+        protocol = self._planned_protocol
         subject = self.subject_factory(params, protocol)
         pending.prepared = _PreparedSubject(params, protocol, subject)
+        self._planned_subject = params
 
     def _reply(
         self,
@@ -789,6 +821,11 @@ class ControllerNode(PeriodicService):
             self._execute(p)
 
     def _finish(self, p: _Pending, message: str = "", error: str = "") -> None:
+        if error and p.name in ("load_protocol", "force_source"):
+            # Not carried out: what was planned on it is off; plan on what the loop has (a
+            # command prepared meanwhile on the plan is rebuilt here when it comes).
+            self._planned_protocol = self.loop.protocol
+            self._planned_subject = self._subject_params
         if p.query is None:
             return
         if not error:
@@ -801,6 +838,9 @@ class ControllerNode(PeriodicService):
         p.query = None
 
     def _execute(self, p: _Pending) -> None:
+        if p.name not in ("stop", "status") and p.arrival < self._last_stop:
+            self._finish(p, error=f"{p.name} refused: a stop arrived after it")
+            return
         if "error" in p.result:
             self._finish(p, error=p.result["error"])
             return

@@ -5,6 +5,10 @@ that ends up loaded, whatever the order of protocol and subject changes."""
 from __future__ import annotations
 
 import json
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import zenoh
@@ -16,7 +20,7 @@ from controller.node import ControllerNode
 from controller.safety import SafetyLimits, SafetyMonitor
 from controller.strategies import make_strategy
 from controller.subject import VirtualSubject, load_subjects
-from data.config import LoopConfig, strategy_config
+from data.config import LoopConfig, ProtocolConfig, SubjectParams, strategy_config
 from data.keys import Keys, ZenohSettings
 from data.messages import CommandReply, decode
 from protocols.loader import load_protocol
@@ -25,16 +29,31 @@ from tests.helpers_zenoh import free_ports, unique_rig
 SUBJECTS = Path(__file__).resolve().parents[1] / "protocols" / "subjects" / "virtual_subjects.yaml"
 
 
-def test_back_to_back_commands_run_in_order_on_prepared_objects() -> None:
+KIN = Kinematics.jaco2()
+LINE = load_protocol("straight_line")
+
+
+class Factory:
+    """VirtualSubject, noting the thread that builds each one."""
+
+    def __init__(self) -> None:
+        self.threads: list[str] = []
+
+    def __call__(self, params: SubjectParams, protocol: ProtocolConfig) -> VirtualSubject:
+        self.threads.append(threading.current_thread().name)
+        return VirtualSubject(params, protocol)
+
+
+@contextmanager
+def node_and_client(factory: Factory) -> Iterator[tuple[ControllerNode, zenoh.Session, Keys]]:
+    """A running node (FLA, straight line, console watchdog off) and a client on loopback."""
     (port,) = free_ports(1)
     keys = Keys(unique_rig("cmds"))
-    line, pnf = load_protocol("straight_line"), load_protocol("pnf_d2")
-    kin = Kinematics.jaco2()
     config = LoopConfig()
-    loop = ControlLoop(MujocoPlant(), kin, make_strategy(strategy_config("fla")), line, config)
+    loop = ControlLoop(MujocoPlant(), KIN, make_strategy(strategy_config("fla")), LINE, config)
     loop.reset()
     safety = SafetyMonitor(
-        SafetyLimits(console_watchdog=False), kin.q_lower, kin.q_upper, line.workspace, config.dt
+        SafetyLimits(console_watchdog=False), KIN.q_lower, KIN.q_upper, LINE.workspace, config.dt
     )
     server = zenoh.open(ZenohSettings.for_role("controller", port).apply(zenoh.Config()))
     client = zenoh.open(ZenohSettings.for_role("console", port).apply(zenoh.Config()))
@@ -45,8 +64,32 @@ def test_back_to_back_commands_run_in_order_on_prepared_objects() -> None:
         plant_kind="mujoco",
         safety=safety,
         subjects=load_subjects(SUBJECTS),
-        subject_factory=VirtualSubject,
+        subject_factory=factory,
     )
+    try:
+        node.start()
+        yield node, client, keys
+    finally:
+        node.close()
+        client.close()
+        server.close()
+
+
+def send_all(client: zenoh.Session, keys: Keys, sent: list[tuple[str, dict]]) -> list[CommandReply]:
+    """Send every command before reading any reply; the replies in the order sent."""
+    handlers = [
+        client.get(keys.cmd(name), payload=json.dumps(body), timeout=60) for name, body in sent
+    ]
+    replies = []
+    for (name, _), handler in zip(sent, handlers, strict=True):
+        reply = next(iter(handler))
+        sample = reply.ok if reply.ok is not None else reply.err
+        replies.append(decode(CommandReply, sample.payload.to_bytes(), name))
+    return replies
+
+
+def test_back_to_back_commands_run_in_order_on_prepared_objects() -> None:
+    pnf = load_protocol("pnf_d2")
     sent = [
         ("force_source", {"kind": "subject", "subject": "S02"}),
         ("load_protocol", {"protocol": pnf.model_dump(mode="json")}),
@@ -54,21 +97,14 @@ def test_back_to_back_commands_run_in_order_on_prepared_objects() -> None:
         ("force_source", {"kind": "subject", "subject": "S03"}),
         ("force_source", {"kind": "subject", "subject": "nobody"}),
     ]
-    try:
-        node.start()
-        # Every query leaves before any reply is read.
-        handlers = [
-            client.get(keys.cmd(name), payload=json.dumps(body), timeout=60) for name, body in sent
-        ]
-        replies = []
-        for (name, _), handler in zip(sent, handlers, strict=True):
-            reply = next(iter(handler))
-            sample = reply.ok if reply.ok is not None else reply.err
-            replies.append(decode(CommandReply, sample.payload.to_bytes(), name))
-    finally:
-        node.close()
-        client.close()
-        server.close()
+    factory = Factory()
+    with node_and_client(factory) as (node, client, keys):
+        replies = send_all(client, keys, sent)
+        loop = node.loop
+    # Every subject was built off the loop thread, each for the protocol it would meet.
+    assert factory.threads and all(t.startswith("phri-prepare") for t in factory.threads), (
+        factory.threads
+    )
     assert [r.ok for r in replies] == [True, True, True, True, False], replies
     assert "unknown subject 'nobody'" in replies[-1].error
     # Each reply's status shows the state after its own command, in the order sent.
@@ -76,8 +112,27 @@ def test_back_to_back_commands_run_in_order_on_prepared_objects() -> None:
     assert [r.status.protocol for r in replies] == ["straight_line"] + ["pnf_d2"] * 4
     assert [r.status.strategy for r in replies] == ["fla", "fla", "fva", "fva", "fva"]
     # The loop ends consistent: the reference and the subject follow the protocol loaded.
-    assert loop.protocol is not line and loop.protocol.name == "pnf_d2"
+    assert loop.protocol is not LINE and loop.protocol.name == "pnf_d2"
     assert loop.reference.protocol is loop.protocol
     subject = loop.force_source
     assert isinstance(subject, VirtualSubject)
     assert subject.params.name == "S03" and subject.protocol is loop.protocol
+
+
+def test_a_stop_refuses_a_start_sent_before_it_that_is_still_being_prepared() -> None:
+    """configure MPVA (its solver takes a while to build), start, stop, without waiting: the
+    start, queued behind the build, must not run after the stop."""
+    sent = [("configure", {"strategy": "mpva"}), ("start", {}), ("stop", {})]
+    with node_and_client(Factory()) as (node, client, keys):
+        replies = send_all(client, keys, sent)
+        time.sleep(0.2)
+        state = node.loop.trial_state
+    configure, start, stop = replies
+    assert stop.ok and state != "running", (stop, state)
+    # A stop cancels every command still pending when it arrives, the configure included.
+    assert configure.ok or "configure refused: a stop arrived after it" in configure.error
+    # Either the stop came first and refused the start, or the start ran and the stop ended it.
+    if start.ok:
+        assert "trial stopped" in stop.message, stop
+    else:
+        assert "start refused: a stop arrived after it" in start.error, start
