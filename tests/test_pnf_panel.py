@@ -12,6 +12,7 @@ from ui.pnf_panel import protocol_name_for
     [
         ("pnf_d2_wrist.csv", "pnf_d2_wrist"),
         ("PNF-D1 left.json", "PNF-D1_left"),
+        ("pnfoo.csv", "pnf_pnfoo"),
         ("wrist track (1).csv", "pnf_wrist_track_1"),
         ("../../etc/passwd", "pnf_path"),
         (".csv", "pnf_path"),

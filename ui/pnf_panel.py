@@ -41,10 +41,10 @@ class PnfSettings:
 
 def protocol_name_for(file_name: str) -> str:
     """A protocol name from an uploaded file name: ``pnf_<stem>`` in [A-Za-z0-9_.-] (the stem
-    alone when it already starts with ``pnf``)."""
+    alone when it already starts with ``pnf_`` or ``pnf-``)."""
     stem = re.sub(r"\.[^.]*$", "", file_name)
     stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem).strip("_.-") or "path"
-    name = stem if stem.lower().startswith("pnf") else f"pnf_{stem}"
+    name = stem if stem.lower().startswith(("pnf_", "pnf-")) else f"pnf_{stem}"
     return name[:64]
 
 
