@@ -252,3 +252,26 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
         td = read_trial(ledger.mcap_file(pnf[0]))
     assert any(name.startswith("path/") for name in td.attachments)
     assert len(td.timeseries) >= 600  # 6.5 s at 100 Hz
+
+
+def test_skip_a_questionnaire_with_a_reason(stack, dash) -> None:
+    """The next planned trial (FHA) ends its block; the experimenter skips the TLX and says why:
+    the ledger keeps the skip with that reason and the skip controls go away."""
+    page = dash
+    page.get_by_role("tab", name="Study").click()
+    button(page, "Start trial").click()
+    wait_for_text(page, "waiting for the subject's questionnaire", 60)
+    fill_text(page, "Skip reason", "subject asked for a break")
+    button(page, "Skip questionnaire").click()
+
+    def skips() -> list:
+        with Ledger(stack.data) as ledger:
+            return ledger.questionnaire_skips("sub-01")
+
+    wait_until(lambda: skips(), 20)
+    (skip,) = skips()
+    assert skip.reason == "subject asked for a break" and skip.instrument == "nasa-tlx"
+    with Ledger(stack.data) as ledger:
+        assert ledger.trial(skip.trial_id).strategy == "fha"
+    button(page, "Skip questionnaire").wait_for(state="hidden", timeout=15000)
+    assert not button(page, "Start trial").is_disabled()

@@ -141,6 +141,9 @@ class StudyPanel:
             self.resume = gui.add_button("Resume", color="teal", disabled=True)
             self.abort = gui.add_button("Abort trial", color="red", disabled=True)
             self.next = gui.add_button("Next trial", color="blue", disabled=True)
+            self.skip_reason = gui.add_text(
+                "Skip reason", "", hint="why the TLX is skipped (kept in the ledger)", visible=False
+            )
             self.skip = gui.add_button("Skip questionnaire", color="gray", visible=False)
             self.plan_table = gui.add_html(plan_html((), None))
             self.practice_strategy = gui.add_dropdown(
@@ -167,9 +170,13 @@ class StudyPanel:
             ("resume", self.resume),
             ("abort", self.abort),
             ("next", self.next),
-            ("skip_questionnaire", self.skip),
         ):
             btn.on_click(lambda e, n=name: self._act(n, {}, e.client))
+        self.skip.on_click(
+            lambda e: self._act(
+                "skip_questionnaire", {"reason": self.skip_reason.value.strip()}, e.client
+            )
+        )
         self.practice.on_click(
             lambda e: self._act(
                 "start_practice",
@@ -206,6 +213,13 @@ class StudyPanel:
         )
 
     # ---------------------------------------------------------------- rendering
+
+    def _show_skip(self, pending: object) -> None:
+        """The skip button and its reason field while a TLX is pending (the field cleared)."""
+        self.skip.visible = bool(pending)
+        self.skip_reason.visible = bool(pending)
+        if pending:
+            self.skip_reason.value = ""
 
     def _set(self, key: str, value: object, apply: Callable[[object], None]) -> None:
         if self._shown.get(key) != value:
@@ -270,7 +284,7 @@ class StudyPanel:
                 ("practice", self.practice),
             ):
                 self._set(f"dis:{key}", states[key], lambda d, b=btn: setattr(b, "disabled", d))
-            self._set("skip", pending, lambda p: setattr(self.skip, "visible", p))
+            self._set("skip", pending, self._show_skip)
             self._set(
                 "plan_table",
                 (v.plan, v.current),
