@@ -55,6 +55,15 @@ TLX_INSTRUMENT = "nasa-tlx"
 Status = Literal["planned", "running", "complete", "aborted", "interrupted"]
 
 
+def _where(**filters: Any) -> tuple[str, list[Any]]:
+    """A ``WHERE`` clause (with its leading space; empty without filters) matching every filter
+    that is not None, and its parameters. The keys are column names written in the code, never
+    user input."""
+    given = {col: val for col, val in filters.items() if val is not None}
+    clause = " AND ".join(f"{col}=?" for col in given)
+    return (f" WHERE {clause}" if clause else ""), list(given.values())
+
+
 class LedgerError(ValueError):
     """A ledger operation that cannot be done (unknown trial, wrong status, bad id)."""
 
@@ -597,18 +606,8 @@ class Ledger:
         status: str | None = None,
     ) -> list[TrialRecord]:
         """Trials, optionally filtered, ordered by subject, session, plan order and attempt."""
-        where, params = [], []
-        for col, val in (
-            ("subject_id", subject_id),
-            ("session_id", session_id),
-            ("status", status),
-        ):
-            if val is not None:
-                where.append(f"{col}=?")
-                params.append(val)
-        sql = f"SELECT {_TRIAL_COLUMNS} FROM trials"
-        if where:
-            sql += " WHERE " + " AND ".join(where)
+        where, params = _where(subject_id=subject_id, session_id=session_id, status=status)
+        sql = f"SELECT {_TRIAL_COLUMNS} FROM trials{where}"
         sql += " ORDER BY subject_id, session_id, order_index IS NULL, order_index, trial_id"
         return [TrialRecord(*r) for r in self._query(sql, params)]
 
@@ -709,20 +708,12 @@ class Ledger:
         self, subject_id: str | None = None, instrument: str | None = None
     ) -> list[dict[str, Any]]:
         """Stored questionnaires (answers and scores decoded), in submission order."""
-        where, params = [], []
-        if subject_id is not None:
-            where.append("subject_id=?")
-            params.append(subject_id)
-        if instrument is not None:
-            where.append("instrument=?")
-            params.append(instrument)
+        where, params = _where(subject_id=subject_id, instrument=instrument)
         sql = (
             "SELECT questionnaire_id, subject_id, session_id, trial_id, instrument, "
-            "instrument_version, answers_json, scores_json, submitted_at FROM questionnaires"
+            "instrument_version, answers_json, scores_json, submitted_at "
+            f"FROM questionnaires{where} ORDER BY questionnaire_id"
         )
-        if where:
-            sql += " WHERE " + " AND ".join(where)
-        sql += " ORDER BY questionnaire_id"
         out = []
         for r in self._query(sql, params):
             out.append(
@@ -783,20 +774,12 @@ class Ledger:
     ) -> list[QuestionnaireSkip]:
         """Recorded questionnaire skips (of one subject, of one instrument), in the order they
         were recorded."""
-        where, params = [], []
-        if subject_id is not None:
-            where.append("t.subject_id=?")
-            params.append(subject_id)
-        if instrument is not None:
-            where.append("s.instrument=?")
-            params.append(instrument)
+        where, params = _where(**{"t.subject_id": subject_id, "s.instrument": instrument})
         sql = (
             "SELECT s.skip_id, s.trial_id, t.subject_id, t.session_id, s.instrument, s.reason, "
             "s.skipped_at FROM questionnaire_skips s JOIN trials t ON t.trial_id = s.trial_id"
+            f"{where} ORDER BY s.skip_id"
         )
-        if where:
-            sql += " WHERE " + " AND ".join(where)
-        sql += " ORDER BY s.skip_id"
         return [QuestionnaireSkip(*r) for r in self._query(sql, params)]
 
     def questionnaire_settled(self, trial_id: int, instrument: str) -> bool:
