@@ -78,7 +78,9 @@ class ConsoleOptions:
     flush_interval: float = 0.25
 
 
-def _check_port(host: str, port: int, what: str) -> None:
+def check_port(host: str, port: int, what: str) -> None:
+    """ConsoleError naming the flag to change when `host`:`port` cannot be bound ("dashboard"
+    or "subject view" for `what`)."""
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -91,7 +93,7 @@ def _check_port(host: str, port: int, what: str) -> None:
 
 
 def _viser(host: str, port: int, what: str) -> viser.ViserServer:
-    _check_port(host, port, what)
+    check_port(host, port, what)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     harden(server)  # before any client can send a share request
     if server.get_port() != port:  # viser moves to the next free port on a race

@@ -102,7 +102,7 @@ def test_demo_refuses_bad_input(tmp_path) -> None:
     assert r.returncode == 2 and "must differ" in r.stderr
     r = demo("--zenoh-port", "70000")
     assert r.returncode == 2 and "--zenoh-port 70000" in r.stderr
-    # A busy dashboard port: the console refuses it and the controller child is stopped.
+    # A busy dashboard port: refused before the controller child is started.
     import socket
 
     zport, port, sport = free_ports(3)
@@ -122,5 +122,5 @@ def test_demo_refuses_bad_input(tmp_path) -> None:
         )
     assert r.returncode == 2, r.stdout + r.stderr
     assert f"dashboard port 127.0.0.1:{port} is not free" in r.stderr
-    assert "controller exited (0)" in r.stdout
+    assert "controller pid" not in r.stdout
     assert time.monotonic() - t0 < 120

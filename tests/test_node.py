@@ -322,3 +322,30 @@ def test_robot_model_is_served_for_the_trial_files(rig: ControllerRig) -> None:
     rep = call(rig.session, rig.keys, "robot_model")
     assert rep.ok
     assert rep.message.startswith("<mujoco") and 'name="ee"' in rep.message
+
+
+def test_sigterm_while_starting_up_exits_cleanly(tmp_path: Path) -> None:
+    """A stop that comes while the controller is still starting (its Zenoh port open, the plant
+    and loop being built, as when `phri demo` gives up at once) ends it cleanly: exit code 0,
+    not death by the signal."""
+    import signal
+    import socket
+
+    (port,) = free_ports(1)
+    args = controller_args(unique_rig("term"), port, "--no-console-watchdog")
+    proc = Proc(args, tmp_path / "controller.log")
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", port)) == 0:
+                    break
+            assert proc.popen.poll() is None, proc.output()
+            assert time.monotonic() < deadline, "the controller never listened"
+            time.sleep(0.01)
+        proc.popen.send_signal(signal.SIGTERM)
+        code = proc.popen.wait(timeout=60)
+    finally:
+        proc.stop()
+    assert code == 0, proc.output()
+    assert "Traceback" not in proc.output()

@@ -395,13 +395,16 @@ params = st.dictionaries(
 @MEDIUM
 @given(st.sampled_from(["fla", "fha", "fva", "mpva", "pid", " MPVA ", ""]), params)
 @example("fla", {"name": "fha"})
+@example("fla", {"fixed": {"'": None}})  # a quote in a field name
 def test_strategy_parameters(name: str, p: dict[str, Any]) -> None:
     try:
         cfg = strategy_config(name, **p)
     except ConfigError as exc:
         text = str(exc)
         assert "unknown strategy" in text or all(
-            re.match(r"^strategy \w+: (field '[^']+'|value): ", line) for line in text.splitlines()
+            # a field name from the input has its quotes and backslashes escaped
+            re.match(r"^strategy \w+: (field '(?:[^'\\]|\\.)+'|value): ", line)
+            for line in text.splitlines()
         ), text
         return
     assert isinstance(cfg, StrategyConfig)

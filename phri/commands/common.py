@@ -129,19 +129,28 @@ def open_rig_session(args: argparse.Namespace, role: str) -> tuple[zenoh.Session
     return open_session(settings), keys
 
 
-def run_until_signal(duration: float, alive: Callable[[], bool] | None = None) -> bool:
-    """Block until SIGINT or SIGTERM, until `duration` [s] has passed (0: no limit) or until
-    `alive()` (asked at least once a second) turns false. False only in the last case."""
-    done = threading.Event()
+def catch_stop_signals() -> threading.Event:
+    """From now on SIGINT and SIGTERM set the returned event instead of killing the process, so
+    a stop that comes while the process is still starting up ends it cleanly too."""
+    stop = threading.Event()
 
     def _on_signal(signum: int, frame: object) -> None:
-        done.set()
+        stop.set()
 
     signal.signal(signal.SIGTERM, _on_signal)
     signal.signal(signal.SIGINT, _on_signal)
+    return stop
+
+
+def run_until_signal(
+    stop: threading.Event, duration: float, alive: Callable[[], bool] | None = None
+) -> bool:
+    """Block until `stop` (see catch_stop_signals) is set, until `duration` [s] has passed
+    (0: no limit) or until `alive()` (asked at least once a second) turns false. False only in
+    the last case."""
     t_end = time.monotonic() + duration if duration > 0 else None
-    while not done.is_set():
-        done.wait(1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic())))
+    while not stop.is_set():
+        stop.wait(1.0 if t_end is None else max(0.0, min(1.0, t_end - time.monotonic())))
         if t_end is not None and time.monotonic() >= t_end:
             break
         if alive is not None and not alive():

@@ -16,6 +16,7 @@ from data.config import STRATEGY_NAMES, ConfigError, load_model
 from .common import (
     add_process_options,
     add_trial_options,
+    catch_stop_signals,
     fail,
     open_rig_session,
     protocol_from_args,
@@ -99,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError, ValidationError) as exc:
         return fail(str(exc))
 
+    stop = catch_stop_signals()
     try:
         session, keys = open_rig_session(args, "controller")
     except (ZenohSessionError, ValueError, ValidationError) as exc:
@@ -165,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
             keys.state,
             keys.cmd_wildcard,
         )
-        if not run_until_signal(args.duration, lambda: node.alive):
+        if not run_until_signal(stop, args.duration, lambda: node.alive):
             log.error("loop thread ended: %s", node.error)
             return 1
         stats = node.ticker.stats()

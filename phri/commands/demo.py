@@ -162,6 +162,14 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"phri: error: {exc}", file=sys.stderr)
         return 2
+    from server.app import ConsoleError, check_port
+
+    try:  # before the controller starts: a busy port fails at once, with nothing to stop
+        check_port(options.host, options.port, "dashboard")
+        check_port(options.host, options.subject_port, "subject view")
+    except ConsoleError as exc:
+        print(f"phri: error: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())

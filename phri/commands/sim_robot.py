@@ -9,7 +9,14 @@ from __future__ import annotations
 import argparse
 import logging
 
-from .common import add_process_options, fail, open_rig_session, run_until_signal, setup_logging
+from .common import (
+    add_process_options,
+    catch_stop_signals,
+    fail,
+    open_rig_session,
+    run_until_signal,
+    setup_logging,
+)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -53,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"--rate {args.rate}: the period must be a whole number of 1 ms physics steps")
     if args.cmd_timeout <= 0:
         return fail("--cmd-timeout must be > 0 s")
+    stop = catch_stop_signals()
     try:
         session, keys = open_rig_session(args, "driver")
     except (ZenohSessionError, ValueError, ValidationError) as exc:
@@ -72,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         )
         server.start()
         log.info("sim-robot up: rig %s, driver keys under %s", keys.rig, keys.driver)
-        run_until_signal(args.duration)
+        run_until_signal(stop, args.duration)
         return 0
     finally:
         if server is not None:
