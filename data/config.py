@@ -356,7 +356,8 @@ def format_validation_error(exc: ValidationError, source: str) -> str:
         loc = ""
         for part in err["loc"]:
             loc += f"[{part}]" if isinstance(part, int) else (f".{part}" if loc else str(part))
-        if not loc.isprintable() or "'" in loc:  # a key from the input: keep one line per problem
+        if not loc.isprintable() or "'" in loc or "\\" in loc:
+            # a key from the input: one line per problem, its quotes and backslashes escaped
             loc = loc.encode("unicode_escape").decode("ascii").replace("'", "\\'")
         msg = err["msg"]
         if err["type"] == "value_error":  # a validator's own message: drop pydantic's prefix

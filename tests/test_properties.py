@@ -186,7 +186,9 @@ def write_doc(folder: Path, name: str, doc: Any, fmt: str) -> Path | None:
 
 
 LINE = re.compile(
-    r"^(?P<src>.+?): (field '(?:[^'\\]|\\.)+'|value|not valid (YAML|JSON)|cannot read|not a UTF-8)"
+    r"^(?P<src>.+?): (field '(?:[^'\\]|\\.)+'|value|not valid (YAML|JSON)|cannot read|not a UTF-8"
+    # a rule on the whole file, in its own words
+    r"|path point \d+ .* lies outside the workspace)"
 )
 
 
@@ -208,6 +210,7 @@ def assert_clear(exc: Exception, source: str | Path) -> None:
 
 @MEDIUM
 @given(mutated(PROTOCOL), st.sampled_from(["yaml", "json"]))
+@example({**PROTOCOL, "path": {**PROTOCOL["path"], "start": [0.0, -0.2, 0.25]}}, "json")
 def test_protocol_files(workdir: Path, doc: dict[str, Any], fmt: str) -> None:
     path = write_doc(workdir, "protocol", doc, fmt)
     assume(path is not None)
@@ -241,6 +244,7 @@ def test_protocol_path_file_reference(workdir: Path, ref: str) -> None:
 
 @MEDIUM
 @given(mutated(SUBJECTS), st.sampled_from(["yaml", "json"]))
+@example({**SUBJECTS, "\\": 1}, "yaml")  # a backslash in a field name
 def test_subject_files(workdir: Path, doc: dict[str, Any], fmt: str) -> None:
     path = write_doc(workdir, "subjects", doc, fmt)
     assume(path is not None)
@@ -726,6 +730,7 @@ def test_ledger_recorder_and_export_refuse_unsafe_ids(
     every file they name stays inside the data folder; an unsafe id creates no file."""
     data = workdir / "ids-data"
     safe = _safe(subject, session)
+    subject_safe = _safe(subject, "ses-01")
 
     def files() -> list[str]:
         if not data.exists():
@@ -757,15 +762,17 @@ def test_ledger_recorder_and_export_refuse_unsafe_ids(
     try:
         result = export_subject(data, subject, progress=None)
     except ExportError:
-        assert not safe or subject not in known
+        assert not subject_safe or subject not in known
     else:
-        assert safe
+        # The export takes the subject only: an earlier example may have registered it.
+        assert subject_safe and subject in known
         assert_inside(data, result.path.relative_to(data))
         with zipfile.ZipFile(result.path) as zf:
             for name in zf.namelist():
                 assert_inside(Path("/zip"), name)
+        result.path.unlink()  # leave the data folder as the id checks below expect it
     if not safe:
-        assert files() == before
+        assert [f for f in files() if f != "exports"] == [f for f in before if f != "exports"]
 
 
 def _safe(subject: str, session: str) -> bool:
