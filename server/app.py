@@ -166,7 +166,7 @@ class ConsoleApp:
             self.session = open_session(self.opt.zenoh)
         except ValueError as exc:
             raise ConsoleError(str(exc)) from None
-        self.client = ControllerClient(self.session, self.keys)
+        self.client = ControllerClient(self.session, self.keys, heartbeat_settings=self.opt.zenoh)
         self.manager = TrialManager(
             self.ledger,
             self.client,

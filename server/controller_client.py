@@ -15,19 +15,16 @@ payload is counted and its error kept, never raised into Zenoh.
 from __future__ import annotations
 
 import logging
-import os
 import queue
-import re
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import zenoh
 from pydantic import BaseModel
 
-from data.keys import HEARTBEAT_PERIOD, Keys
+from data.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings
 from data.messages import (
     CommandReply,
     MessageError,
@@ -42,6 +39,8 @@ from data.messages import (
     now_ns,
 )
 
+from .heartbeat import HEARTBEAT_PRIORITY, HeartbeatProcess, child_settings, realtime_thread
+
 log = logging.getLogger("phri.console.controller")
 
 Event = PhaseEvent | TrialEvent | SafetyEvent
@@ -49,40 +48,6 @@ Event = PhaseEvent | TrialEvent | SafetyEvent
 DEFAULT_TIMEOUT = 5.0
 #: Commands whose reply may take long (a strategy build can compile a solver).
 SLOW_COMMANDS = {"configure": 60.0, "reset": 20.0}
-
-
-#: SCHED_RR priority of the heartbeat thread where permitted (below the controller's threads,
-#: 5 and 10, when both run on one machine). The controller holds the arm when the heartbeat is
-#: silent for 150 ms; at normal priority a console on a loaded two-core machine (browsers, a
-#: test suite) was starved that long and a trial stopped for nothing (tests/test_trial_manager.py
-#: failed 2 runs of 3 at load 13). The thread sleeps between puts: it costs others nothing.
-HEARTBEAT_PRIORITY = 4
-
-
-#: Zenoh's own runtime threads (the heartbeat's put leaves through them).
-_ZENOH_THREAD = re.compile(r"^(net|tx|rx|acc|app)-\d+$")
-
-
-def _realtime_thread(priority: int) -> bool:
-    """Give the calling thread, and Zenoh's runtime threads of this process, SCHED_RR
-    `priority` (Linux, root or CAP_SYS_NICE); False where refused (normal priority then).
-    The console's other threads (viser, the UI, the recorder) keep their normal priority."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))  # 0: this thread
-    except (AttributeError, OSError):
-        return False
-    try:
-        tids = os.listdir("/proc/self/task")
-    except OSError:
-        return True
-    for tid in tids:
-        try:
-            name = Path(f"/proc/self/task/{tid}/comm").read_text().strip()
-            if _ZENOH_THREAD.match(name) and os.sched_getscheduler(int(tid)) == os.SCHED_OTHER:
-                os.sched_setscheduler(int(tid), os.SCHED_RR, os.sched_param(priority))
-        except (OSError, ValueError):
-            continue
-    return True
 
 
 class ControllerError(RuntimeError):
@@ -122,6 +87,7 @@ class ControllerClient:
         listener: ControllerListener | None = None,
         *,
         queue_size: int = 4000,
+        heartbeat_settings: ZenohSettings | None = None,
     ) -> None:
         self.session = session
         self.keys = keys
@@ -137,7 +103,10 @@ class ControllerClient:
         self._quit = threading.Event()
         self._thread: threading.Thread | None = None
         self._mouse_pub: zenoh.Publisher | None = None
-        self.heartbeat_realtime = False  #: whether the heartbeat thread got real-time priority
+        #: The console's Zenoh settings: the heartbeat then beats from its own process
+        #: (server/heartbeat.py). None, or settings it cannot reuse: from a thread of this one.
+        self.heartbeat_settings = heartbeat_settings
+        self._heartbeat_process: HeartbeatProcess | None = None
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -149,13 +118,21 @@ class ControllerClient:
         )
         self._thread.start()
         self._token = s.liveliness().declare_token(k.console_alive)
+        child = child_settings(self.heartbeat_settings) if self.heartbeat_settings else None
         self._heartbeat_pub = s.declare_publisher(
             k.console_heartbeat, congestion_control=zenoh.CongestionControl.DROP, express=True
         )
-        self._heartbeat = threading.Thread(
-            target=self._beat, name="phri-console-heartbeat", daemon=True
-        )
-        self._heartbeat.start()
+        if child is not None:
+            self._heartbeat_process = HeartbeatProcess(child, k.console_heartbeat)
+            self._heartbeat_process.start()
+        else:
+            if self.heartbeat_settings is not None:
+                log.warning(
+                    "the console's Zenoh session only listens or comes from a config file: the "
+                    "heartbeat beats from a thread of the console, which a loaded machine can "
+                    "hold up past the controller's console_timeout"
+                )
+            threading.Thread(target=self._beat, name="phri-console-heartbeat", daemon=True).start()
         self._mouse_pub = s.declare_publisher(
             k.mouse, congestion_control=zenoh.CongestionControl.DROP, express=True
         )
@@ -170,9 +147,9 @@ class ControllerClient:
         ]
 
     def _beat(self) -> None:
-        """Tell the controller the console is here, every HEARTBEAT_PERIOD (its own thread, so
-        nothing the console does in its other threads can hold it up for long)."""
-        self.heartbeat_realtime = _realtime_thread(HEARTBEAT_PRIORITY)
+        """Tell the controller the console is here, every HEARTBEAT_PERIOD, from a thread of
+        this process (when no heartbeat process can be used)."""
+        realtime_thread(HEARTBEAT_PRIORITY)
         while not self._quit.wait(HEARTBEAT_PERIOD):
             try:
                 self._heartbeat_pub.put(b"")
@@ -182,6 +159,8 @@ class ControllerClient:
     def close(self) -> None:
         """Undeclare everything (the console token first goes away with it) and stop."""
         self._quit.set()
+        if self._heartbeat_process is not None:
+            self._heartbeat_process.close()
         for e in reversed(self._entities):
             try:
                 e.undeclare()  # type: ignore[attr-defined]

@@ -32,6 +32,13 @@ def _children(pid: int) -> list[int]:
     return [int(p) for p in out.stdout.split()]
 
 
+def _command(pid: int) -> str:
+    """'controller' for `python -m phri.cli controller ...`, 'server.heartbeat' for the
+    heartbeat process."""
+    args = Path(f"/proc/{pid}/cmdline").read_bytes().decode().split("\0")
+    return "controller" if "controller" in args else args[args.index("-m") + 1]
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -64,9 +71,11 @@ def test_demo_starts_both_and_stops_cleanly(tmp_path, sig) -> None:
         "phri console: dashboard",
     )
     try:
-        kids = _children(proc.pid)
-        assert len(kids) == 1, kids  # the controller
-        controller = kids[0]
+        wait_until(lambda: len(_children(proc.pid)) == 2, 30)
+        kids = {_command(pid): pid for pid in _children(proc.pid)}
+        # the controller and the console's heartbeat process (server/heartbeat.py)
+        assert sorted(kids) == ["controller", "server.heartbeat"], kids
+        controller = kids["controller"]
         with browser() as ctx:
             page = open_page(ctx, f"http://127.0.0.1:{port}", "controller connected")
             page.get_by_text("100.0 Hz").or_(page.get_by_text("99.9 Hz")).first.wait_for(
@@ -85,7 +94,7 @@ def test_demo_starts_both_and_stops_cleanly(tmp_path, sig) -> None:
     assert proc.returncode == 0, text[-3000:]
     assert "phri console: stopped" in text
     assert "controller down" in text and "phri demo: controller exited (0)" in text, text[-2000:]
-    wait_until(lambda: not _alive(controller), 5)
+    wait_until(lambda: not _alive(controller) and not _alive(kids["server.heartbeat"]), 5)
 
 
 def test_demo_refuses_bad_input(tmp_path) -> None:

@@ -50,7 +50,9 @@ class Console:
     def __init__(self, data_dir: Path, port: int, rig: str) -> None:
         self.ledger = Ledger(data_dir)
         self.session = open_session(ZenohSettings.for_role("console", port))
-        self.client = ControllerClient(self.session, Keys(rig))
+        self.client = ControllerClient(
+            self.session, Keys(rig), heartbeat_settings=ZenohSettings.for_role("console", port)
+        )
         self.manager = TrialManager(
             self.ledger,
             self.client,
