@@ -90,13 +90,36 @@ def slider_thumb(page: object, label: str) -> object:
     return page.locator(f'[id="{_label_for(page, label)}"] [role="slider"]').first  # type: ignore[attr-defined]
 
 
-def nudge_slider(page: object, label: str, steps: int) -> None:
-    """Move a slider by `steps` steps with the keyboard (negative: left)."""
+def nudge_slider(page: object, label: str, steps: int, timeout: float = 20.0) -> None:
+    """Move a slider by `steps` steps with the keyboard (negative: left), as a person watching
+    it would: one key press at a time, each until the slider shows its next value, and again
+    where a value came back late from the server and put it back a step. (Pressed in one burst
+    on a loaded machine, the slider once ended a step short.) The first press gives the step."""
     thumb = slider_thumb(page, label)
-    thumb.focus()
-    key = "ArrowRight" if steps > 0 else "ArrowLeft"
-    for _ in range(abs(steps)):
-        thumb.press(key)
+    thumb.focus()  # type: ignore[attr-defined]
+
+    def value() -> float:
+        return float(thumb.get_attribute("aria-valuenow"))  # type: ignore[attr-defined]
+
+    def press_and_wait(right: bool) -> None:
+        before = value()
+        thumb.press("ArrowRight" if right else "ArrowLeft")  # type: ignore[attr-defined]
+        until = time.monotonic() + 2.0
+        while value() == before and time.monotonic() < until:
+            time.sleep(0.02)
+        time.sleep(0.05)  # a late echo of the previous value shows by now
+
+    if steps == 0:
+        return
+    start = value()
+    press_and_wait(steps > 0)
+    step = abs(value() - start)
+    assert step > 0, f"slider {label!r} did not move from {start}"
+    target = start + steps * step
+    deadline = time.monotonic() + timeout
+    while value() != target:
+        assert time.monotonic() < deadline, f"slider {label!r} at {value()}, not {target}"
+        press_and_wait(value() < target)
 
 
 def row_of(page: object, label: str) -> object:
