@@ -119,9 +119,6 @@ class ControllerClient:
         self._thread.start()
         self._token = s.liveliness().declare_token(k.console_alive)
         child = child_settings(self.heartbeat_settings) if self.heartbeat_settings else None
-        self._heartbeat_pub = s.declare_publisher(
-            k.console_heartbeat, congestion_control=zenoh.CongestionControl.DROP, express=True
-        )
         if child is not None:
             self._heartbeat_process = HeartbeatProcess(child, k.console_heartbeat)
             self._heartbeat_process.start()
@@ -138,7 +135,6 @@ class ControllerClient:
         )
         self._entities = [
             self._token,
-            self._heartbeat_pub,
             self._mouse_pub,
             s.declare_subscriber(k.state, lambda smp: self._enqueue("state", smp)),
             s.declare_subscriber(k.events, lambda smp: self._enqueue("event", smp)),
@@ -149,12 +145,22 @@ class ControllerClient:
     def _beat(self) -> None:
         """Tell the controller the console is here, every HEARTBEAT_PERIOD, from a thread of
         this process (when no heartbeat process can be used)."""
+        pub = self.session.declare_publisher(
+            self.keys.console_heartbeat,
+            congestion_control=zenoh.CongestionControl.DROP,
+            express=True,
+        )
         realtime_thread(HEARTBEAT_PRIORITY)
-        while not self._quit.wait(HEARTBEAT_PERIOD):
+        try:
+            while not self._quit.wait(HEARTBEAT_PERIOD):
+                pub.put(b"")
+        except Exception:  # the session is closing
+            return
+        finally:
             try:
-                self._heartbeat_pub.put(b"")
-            except Exception:  # the session is closing
-                return
+                pub.undeclare()
+            except Exception:  # gone with the session
+                pass
 
     def close(self) -> None:
         """Undeclare everything (the console token first goes away with it) and stop."""

@@ -210,19 +210,24 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         con.close()
 
 
+def plan_two_blocks(m: TrialManager, subject: str) -> None:
+    """Create `subject` and plan ses-01 on short_line with an FLA and an FHA block."""
+    m.do("create_subject", subject_id=subject)
+    m.do(
+        "plan_session",
+        subject_id=subject,
+        session_id="ses-01",
+        protocol="short_line",
+        strategies=["fla", "fha"],
+    )
+
+
 def console_until_tlx(data_dir: str, port: str, rig: str) -> None:
     """Child process of the crash test: run one block-ending trial, then, while the TLX is
     pending and everything recorded is on disk, print what was recorded and wait (for SIGKILL)."""
     con = Console(Path(data_dir), int(port), rig)
     m = con.manager
-    m.do("create_subject", subject_id="sub-01")
-    m.do(
-        "plan_session",
-        subject_id="sub-01",
-        session_id="ses-01",
-        protocol="short_line",
-        strategies=["fla", "fha"],
-    )
+    plan_two_blocks(m, "sub-01")
     m.do("start")
     wait_until(lambda: m.snapshot().questionnaire is not None, 60)
     rec = m._active.recorder  # the trial's recorder, kept open for the TLX
@@ -378,14 +383,7 @@ def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) 
     con = Console(data_dir, port, name)
     m = con.manager
     try:
-        m.do("create_subject", subject_id="sub-03")
-        m.do(
-            "plan_session",
-            subject_id="sub-03",
-            session_id="ses-01",
-            protocol="short_line",
-            strategies=["fla", "fha"],
-        )
+        plan_two_blocks(m, "sub-03")
         first = m.snapshot().current.strategy
         m.do("start")
         wait_until(lambda: m.snapshot().questionnaire is not None, 60)
