@@ -70,7 +70,7 @@ class ControlLoop:
         self.dt = self.config.dt
         self.mass = self.config.admittance.mass
         self.admittance = Admittance(self.config.admittance)
-        self.interpreter = Interpreter(self.config.interpretation)
+        self.interpreter = Interpreter(self.config.interpretation, self.dt)
         self.clik = Clik(kinematics, self.config.clik, self.q_home)
         self.reference = ReferenceGenerator(protocol)
         self.trial_state: TrialState = "idle"
@@ -208,8 +208,8 @@ class ControlLoop:
             if self.t >= self.reference.duration:
                 self._freeze_reference()
                 self.trial_state = "done"
-        ref = self._reference_sample(p)
-        interp = self.interpreter.interpret(force, ref.v_nearest)
+        ref = self._reference_sample(p, v_ee)
+        interp = self.interpreter.interpret(force, ref.v_nearest, ref.v)
 
         t_comp = 0.0
         if self.trial_state == "running":
@@ -324,10 +324,10 @@ class ControlLoop:
         self.admittance.deviation = np.zeros(3)
         self.admittance.rate = self.admittance.rate + ref.v
 
-    def _reference_sample(self, p: np.ndarray) -> ReferenceSample:
+    def _reference_sample(self, p: np.ndarray, v: np.ndarray) -> ReferenceSample:
         zero = np.zeros(3)
         if self.trial_state in ("running", "paused"):
-            ref = self.reference.sample(self.t, p)
+            ref = self.reference.sample(self.t, p, v)
             if self.trial_state == "paused":
                 ref = ReferenceSample(ref.p, zero, zero, ref.v_nearest, ref.cycle, ref.phase)
             if self._rebase_velocity:

@@ -21,6 +21,14 @@ from data.config import LinePath, PointsPath, ProtocolConfig
 TABLE_SIZE = 2000  # samples of the nearest-point look-up table per cycle
 NEAREST_WINDOW = 0.15  # cycles searched around the current phase
 TRANSIT_SPEED = 0.1  # m/s, peak-ish speed of the move to the path start while settling
+#: Time scale [s] that weighs a velocity mismatch against a position mismatch when the nearest
+#: point is sought on the stroke the end effector moves along: a path point whose velocity differs
+#: from the end effector's by 0.1 m/s counts as 2 cm further away.
+STROKE_TIME = 0.2
+#: Tie-break weight [m² per cycle²] of the phase distance to the reference when the nearest point
+#: is sought on the reference's stroke: a phase 0.1 cycle away counts as 1 mm further away, which
+#: only decides between points at (nearly) the same place.
+PHASE_TIE = 1e-4
 
 
 class ReferencePath:
@@ -43,11 +51,12 @@ class ReferencePath:
         s = np.linspace(0.0, 1.0, TABLE_SIZE, endpoint=False)
         self.table_s = s
         if self._spline is None:
-            self.table_p = self._a + np.outer(
-                (1.0 - np.cos(2.0 * math.pi * s)) / 2.0, self._b - self._a
-            )
+            w = 2.0 * math.pi
+            self.table_p = self._a + np.outer((1.0 - np.cos(w * s)) / 2.0, self._b - self._a)
+            self.table_dp = np.outer(w * np.sin(w * s) / 2.0, self._b - self._a)
         else:
             self.table_p = self._spline(s)
+            self.table_dp = self._spline(s, 1)
 
     def position(self, s: float) -> np.ndarray:
         """p(s) [m]."""
@@ -66,12 +75,36 @@ class ReferencePath:
             )
         return self._spline(s), self._spline(s, 1), self._spline(s, 2)
 
-    def nearest(self, p: np.ndarray, s_guess: float, window: float = NEAREST_WINDOW) -> float:
-        """The phase in [s_guess - window, s_guess + window] whose point is nearest to p."""
+    def nearest(
+        self,
+        p: np.ndarray,
+        s_guess: float,
+        window: float = NEAREST_WINDOW,
+        velocity: np.ndarray | None = None,
+        period: float = 1.0,
+    ) -> float:
+        """The phase in [s_guess - window, s_guess + window] whose point is nearest to p.
+
+        Where the path passes the same place twice (the two strokes of the back-and-forth line,
+        p(s) = p(1 − s)), position alone cannot tell the strokes apart. Ties go to the phase
+        nearest s_guess (the reference's own stroke). Given the end effector's ``velocity``
+        [m/s] (and the cycle's ``period`` [s]), the point nearest in position and velocity,
+        ``|p(s) − p|² + τ² |ṗ(s) − v|²`` (τ = STROKE_TIME), gives the stroke the end effector
+        moves along, and of the two strokes the one further along the path is returned: a
+        leading hand that has turned the arm before the reference turns is on the next stroke
+        already, while a lagging hand that still pulls the arm along the previous stroke after
+        the reference turned acts against the reference's new stroke.
+        """
         ds = (self.table_s - s_guess + 0.5) % 1.0 - 0.5  # signed phase distance
         mask = np.abs(ds) <= window
+        ds = ds[mask]
         d2 = np.sum((self.table_p[mask] - p) ** 2, axis=1)
-        return float(self.table_s[mask][int(np.argmin(d2))])
+        i = int(np.argmin(d2 + PHASE_TIE * ds * ds))
+        if velocity is not None:
+            dv = self.table_dp[mask] / period - velocity
+            j = int(np.argmin(d2 + STROKE_TIME**2 * np.sum(dv * dv, axis=1)))
+            i = max(i, j, key=lambda k: ds[k])
+        return float(self.table_s[mask][i])
 
     def nearest_ahead(self, p: np.ndarray, s_now: float, ahead: float) -> float:
         """The phase in [s_now, s_now + ahead] nearest to p, as an unwrapped phase >= s_now."""
@@ -150,8 +183,9 @@ class ReferenceGenerator:
         p, dp, ddp = self.path.evaluate(s)
         return p, dp / self.period, ddp / self.period**2
 
-    def sample(self, t: float, p_ee: np.ndarray) -> ReferenceSample:
-        """The reference at trial time t for end-effector position p_ee."""
+    def sample(self, t: float, p_ee: np.ndarray, v_ee: np.ndarray | None = None) -> ReferenceSample:
+        """The reference at trial time t for end-effector position p_ee [m] (and velocity
+        v_ee [m/s], which picks the stroke of the nearest point; see ReferencePath.nearest)."""
         cycle, phase = self.cycle_at(t)
         if phase in ("settle", "hold"):
             p, v, a = self.timed(t)
@@ -171,6 +205,6 @@ class ReferenceGenerator:
             phase = self.protocol.cycles[cycle]
             return ReferenceSample(p, v, a, v.copy(), cycle, phase)
         p, dp, ddp = self.path.evaluate(s_timed)
-        s_near = self.path.nearest(p_ee, s_timed % 1.0)
+        s_near = self.path.nearest(p_ee, s_timed % 1.0, velocity=v_ee, period=self.period)
         v_near = self.path.evaluate(s_near)[1] / self.period
         return ReferenceSample(p, dp / self.period, ddp / self.period**2, v_near, cycle, phase)

@@ -21,6 +21,8 @@ NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]
 
 STRATEGY_NAMES = ("fla", "fha", "fva", "mpva")
+#: Virtual mass MPVA scales its damping with [kg] (AdmittanceConfig's default K_m).
+MPVA_REFERENCE_MASS = 4.0
 
 
 class ConfigError(ValueError):
@@ -62,6 +64,22 @@ class InterpretationConfig(Strict):
     )
     f_min: NonNegative = Field(0.0, description="f_min of the normalized force [N]")
     f_max: Positive = Field(25.0, description="f_max of the normalized force [N]")
+    min_reference_speed: NonNegative = Field(
+        0.04,
+        description="below this reference speed [m/s] the mode is held: near a turnaround the "
+        "reference gives no direction and a leading hand reverses its force first",
+    )
+
+    decision_force: NonNegative = Field(
+        1.0,
+        description="the force along the path [N] must exceed this for a tick to decide the "
+        "mode (above the hand's resting bias along the path, 1-3 N in all directions)",
+    )
+    mode_dwell: NonNegative = Field(
+        0.05,
+        description="time [s] of consecutive decisive ticks calling for the other mode before "
+        "the mode changes (0: at once)",
+    )
 
     @model_validator(mode="after")
     def _bounds(self) -> InterpretationConfig:
@@ -134,15 +152,97 @@ class FuzzyParams(StiffnessBounds):
     resolution: int = Field(101, ge=11, le=2001, description="output universe samples")
 
 
-class MPVAParams(StiffnessBounds):
-    """Model predictive variable admittance (section 3.B, eqs. 5-11)."""
+MPVAPreset = Literal["intent", "stiff_tracking", "paper_si"]
 
+#: Fields each MPVA preset sets (data/config.py MPVAParams documents the presets); a field given
+#: explicitly beside the preset wins. "paper_si"'s stiffness and damping weights depend on k_max
+#: and are filled in by MPVAParams itself.
+MPVA_PRESETS: dict[str, dict[str, float]] = {
+    "intent": {
+        "q": 0.1,
+        "q_n": 0.1,
+        "r_k": 0.1,
+        "r_d": 0.01,
+        "r_rate": 10.0,
+        "beta": 5.0,
+        "error_scale": 0.05,
+        "power_scale": 0.1,
+        "target_filter": 0.3,
+    },
+    "stiff_tracking": {
+        "q": 0.1,
+        "q_n": 0.1,
+        "r_k": 0.01,
+        "r_d": 0.01,
+        "r_rate": 0.0,
+        "beta": 5.0,
+        "error_scale": 0.05,
+        "power_scale": 0.1,
+        "target_filter": 0.0,
+    },
+    "paper_si": {
+        "q": 0.1,
+        "q_n": 0.1,
+        "r_rate": 0.0,
+        "beta": 5.0,
+        "error_scale": 1.0,
+        "power_scale": 1.0,
+        "target_filter": 0.0,
+    },
+}
+#: The fields a preset sets (the union over the presets).
+MPVA_PRESET_FIELDS = (
+    "q",
+    "q_n",
+    "r_k",
+    "r_d",
+    "r_rate",
+    "beta",
+    "error_scale",
+    "power_scale",
+    "target_filter",
+)
+
+
+class MPVAParams(StiffnessBounds):
+    """Model predictive variable admittance (section 3.B, eqs. 5-11).
+
+    The cost weighs scaled quantities: the error by ``error_scale`` (1 cm is 0.2 at 0.05 m), K
+    by k_max, D by the critical damping at k_max, the slack by ``power_scale``. How much
+    tracking a stiffness off its target buys is therefore a stated exchange rate, set by a
+    preset (explicit fields beside it win):
+
+    * ``intent`` (default): R_k = 0.1 makes 1 cm of predicted deviation worth ≈ 60 N/m of
+      stiffness off target; a stiffness-rate weight ``r_rate`` referenced to the applied K keeps
+      K̇ small without leaning on the proximal term and the passivity limit; the target's inputs
+      (φ, f_n) are low-passed over ``target_filter`` seconds so K_t does not chatter. Compliant
+      where the subject leads, stiff where it resists, as the paper's Fig. 3 shows.
+    * ``stiff_tracking``: the tuning before ``intent`` (R_k = 0.01, no rate weight, no filter):
+      1 cm is worth ≈ 190 N/m, so the optimum runs toward k_max and MPVA tracks like a stiff
+      admittance whatever the subject does. A legitimate operating point for accuracy.
+    * ``paper_si``: the paper's weights (Q = Q_n = 0.1, R_k = R_d = 0.01, β = 5) on raw SI
+      quantities (error in m, K in N/m, D in N s/m, slack in W). 1 cm is then worth ≈ 0.03 N/m:
+      tracking does nothing and K follows eq. (11)'s target alone, steps included.
+    """
+
+    preset: MPVAPreset = Field(
+        "intent", description="weight set: intent (default), stiff_tracking or paper_si"
+    )
     horizon: int = Field(20, ge=2, le=200, description="N_p, prediction steps")
     q: Positive = Field(0.1, description="Q, tracking weight (on scaled error)")
     q_n: Positive = Field(0.1, description="Q_n, terminal tracking weight (on scaled error)")
-    r_k: Positive = Field(0.01, description="R_k, stiffness-target weight (on scaled K)")
+    r_k: Positive = Field(0.1, description="R_k, stiffness-target weight (on scaled K)")
     r_d: Positive = Field(0.01, description="R_d, damping-target weight (on scaled D)")
+    r_rate: NonNegative = Field(
+        10.0,
+        description="stiffness-rate weight on the scaled change of K between consecutive gain "
+        "blocks, the first referenced to the applied K; 0: none (eq. 6 as written)",
+    )
     beta: Positive = Field(5.0, description="slack weight of the passivity constraint")
+    target_filter: NonNegative = Field(
+        0.3,
+        description="time constant [s] of the low-pass on eq. 11's inputs (phi, f_n); 0: none",
+    )
     solve_every: int = Field(1, ge=1, le=100, description="loop ticks between two MPC solves")
     block_size: int = Field(5, ge=1, le=50, description="move blocking: steps per gain block")
     error_scale: Positive = Field(0.05, description="error scale for the cost [m]")
@@ -160,6 +260,24 @@ class MPVAParams(StiffnessBounds):
         allow_inf_nan=False,
         description="damping cap as a multiple of critical damping at k_max",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _preset(cls, data: object) -> object:
+        """Fill the fields the preset sets and the caller did not give."""
+        if not isinstance(data, dict):
+            return data
+        name = data.get("preset", "intent")
+        if name not in MPVA_PRESETS:
+            return data  # the field's own validation names the valid presets
+        values = dict(MPVA_PRESETS[name])
+        if name == "paper_si":
+            k_max = data.get("k_max", 300.0)
+            if isinstance(k_max, int | float) and math.isfinite(k_max) and k_max > 0:
+                # Raw SI: R (K/k_max)² = 0.01 K², likewise for D with its scale 2√(m₀ k_max).
+                values["r_k"] = 0.01 * float(k_max) ** 2
+                values["r_d"] = 0.01 * 4.0 * MPVA_REFERENCE_MASS * float(k_max)
+        return {**values, **data}
 
     @model_validator(mode="after")
     def _blocks(self) -> MPVAParams:

@@ -59,7 +59,8 @@ def test_nearest_mode_only_advances():
 
 
 def test_interpretation_sign_deadband_and_hold():
-    interp = Interpreter(InterpretationConfig(force_deadband=1.0, f_min=0.0, f_max=20.0))
+    config = InterpretationConfig(force_deadband=1.0, f_min=0.0, f_max=20.0, mode_dwell=0.0)
+    interp = Interpreter(config)
     v = np.array([0.0, 0.1, 0.0])
     a = interp.interpret(np.array([0.0, 10.0, 0.0]), v)
     assert a.mode == "assist" and a.cos_theta == pytest.approx(1.0) and a.force_norm[1] == 0.5
@@ -67,8 +68,62 @@ def test_interpretation_sign_deadband_and_hold():
     assert r.mode == "resist" and r.cos_theta == pytest.approx(-1.0) and r.force_norm[1] == 1.0
     quiet = interp.interpret(np.array([0.5, 0.2, 0.0]), v)  # inside the deadband
     assert quiet.mode == "resist" and not quiet.active and quiet.force_norm.sum() == 0
+    interp.interpret(np.array([0.0, 10.0, 0.0]), v)
     ortho = interp.interpret(np.array([5.0, 0.0, 0.0]), v)
-    assert ortho.mode == "resist"  # orthogonal counts as resistive (cos <= 0)
+    # A force across the path gives no direction along it: cos θ = 0, the mode is held.
+    assert ortho.active and ortho.cos_theta == pytest.approx(0.0) and ortho.mode == "assist"
+
+
+def test_interpretation_holds_the_mode_while_the_reference_rests():
+    interp = Interpreter(InterpretationConfig(min_reference_speed=0.04, mode_dwell=0.0))
+    moving, turning = np.array([0.0, 0.1, 0.0]), np.array([0.0, 0.01, 0.0])
+    assert interp.interpret(np.array([0.0, 8.0, 0.0]), moving).mode == "assist"
+    # The reference point turns (1 cm/s): an opposing force does not switch the mode, even
+    # where the path near the arm still moves fast.
+    held = interp.interpret(np.array([0.0, -8.0, 0.0]), moving, turning)
+    assert held.mode == "assist" and held.cos_theta == pytest.approx(-1.0)
+    assert interp.interpret(np.array([0.0, -8.0, 0.0]), moving, moving).mode == "resist"
+
+
+def test_interpretation_needs_a_force_along_the_path_and_a_dwell_to_switch():
+    config = InterpretationConfig(decision_force=1.0, mode_dwell=0.05)
+    interp = Interpreter(config, dt=0.01)
+    v = np.array([0.0, 0.1, 0.0])
+    # Above the deadband but mostly across the path: 0.8 N along it does not decide.
+    weak = interp.interpret(np.array([3.0, -0.8, 0.0]), v)
+    assert weak.active and weak.cos_theta < 0 and weak.mode == "assist"
+    # A reversal shorter than the dwell (4 ticks of 10 ms < 50 ms) does not switch ...
+    modes = [interp.interpret(np.array([0.0, -5.0, 0.0]), v).mode for _ in range(4)]
+    assert modes == ["assist"] * 4
+    interp.interpret(np.array([0.0, 5.0, 0.0]), v)  # an agreeing tick restarts the count
+    modes = [interp.interpret(np.array([0.0, -5.0, 0.0]), v).mode for _ in range(5)]
+    # ... five consecutive ticks (50 ms) do.
+    assert modes == ["assist"] * 4 + ["resist"]
+
+
+def test_nearest_point_takes_the_stroke_further_along():
+    protocol = load_protocol("straight_line")
+    path = ReferenceGenerator(protocol).path
+    period = protocol.period
+    p_end = path.position(0.45)  # equal to p(0.55): the line's two strokes meet here
+    np.testing.assert_allclose(p_end, path.position(0.55), atol=1e-12)
+    v_out = path.evaluate(0.45)[1] / period  # outward stroke's velocity
+    # Without a velocity the tie goes to the reference's own stroke.
+    assert path.nearest(p_end, 0.47) == pytest.approx(0.45, abs=2e-3)
+    assert path.nearest(p_end, 0.53) == pytest.approx(0.55, abs=2e-3)
+    # A leading arm already on the way back (reference still outward): the return stroke.
+    assert path.nearest(p_end, 0.47, velocity=-v_out, period=period) == pytest.approx(
+        0.55, abs=2e-3
+    )
+    # A lagging arm still moving out after the reference turned: the reference's stroke, the
+    # one further along (the arm's force then opposes the reference's new direction).
+    assert path.nearest(p_end, 0.53, velocity=v_out, period=period) == pytest.approx(
+        0.55, abs=2e-3
+    )
+    # Mid-stroke both agree.
+    assert path.nearest(path.position(0.25), 0.2, velocity=v_out, period=period) == (
+        pytest.approx(0.25, abs=2e-3)
+    )
 
 
 def test_virtual_subject_pulls_ahead_then_holds_back_and_is_seeded():

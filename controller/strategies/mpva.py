@@ -84,13 +84,13 @@ import numpy as np
 import scipy.sparse as sp
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
 
-from data.config import MPVAParams
+from data.config import MPVA_REFERENCE_MASS, MPVAParams
 
 from .base import Gains, Observation, Strategy, StrategyStats
-from .target import critical_damping, target_stiffness
+from .target import TargetStiffness, critical_damping
 
 #: Virtual mass the damping scale is computed with [kg] (AdmittanceConfig's default K_m).
-REFERENCE_MASS = 4.0
+REFERENCE_MASS = MPVA_REFERENCE_MASS
 #: Damping cap as a multiple of the critical damping at k_max. The critical-damping tangent at
 #: K̄ reaches (r + 1/r)/2 times that at K = k_max, r = √(K̄/k_max): 2.07 for the paper's
 #: k_min/k_max = 1/15, so a cap of 3 leaves the stiffness range free and only stops runaway
@@ -384,6 +384,7 @@ class MPVAStrategy(Strategy):
         self.last_plan: MPVAPlan | None = None
         #: Target stiffness K_t of eq. (11) at the last solve [N/m], per axis.
         self.last_target: np.ndarray = np.full(3, params.k_max)
+        self.target = TargetStiffness(params.k_min, params.k_max, params.target_filter)
         self._build()
         self._clear_history(np.full(3, params.k_max), REFERENCE_MASS)
         self.compiled: CompiledQP | None = None
@@ -541,6 +542,15 @@ class MPVAStrategy(Strategy):
             first = n_track + 2 * nb
             rows[:, first + np.arange(nu), np.arange(nu)] = rp
             rows[:, first:, nu] = -rp * u_bar
+        # Stiffness-rate rows √r_rate (u_K,b − u_K,b−1), u_K,−1 the applied stiffness: K̇ costs
+        # directly, referenced to what is applied rather than to the linearization point.
+        if p.r_rate > 0:
+            rr = np.sqrt(p.r_rate)
+            rate = np.zeros((3, nb, nu + 1))
+            rate[:, blocks, blocks] = rr
+            rate[:, blocks[1:], blocks[:-1]] = -rr
+            rate[:, 0, nu] = -rr * self._k_applied / p.k_max
+            rows = np.concatenate([rows, rate], axis=1)
         r_fac = np.linalg.qr(rows, mode="r")  # (3, nu + 1, nu + 1): rows >= nu + 1 always
         values: dict[str, np.ndarray] = {}
         for i in range(3):
@@ -630,7 +640,7 @@ class MPVAStrategy(Strategy):
         self.solves = self.inaccurate = self.guarded = 0
         self.last_error = ""
         self.last_plan = None
-        k0 = target_stiffness(observation.interpretation, self.params.k_min, self.params.k_max)
+        k0 = self.target.reset(observation.interpretation)
         self.last_target = k0
         self._clear_history(k0, observation.mass)
         return Gains(self._k_applied.copy(), self._d_applied.copy())
@@ -652,6 +662,8 @@ class MPVAStrategy(Strategy):
             and np.isfinite(dt)
             and dt > 0
         )
+        if np.isfinite(dt) and dt > 0:
+            self.last_target = self.target.update(observation.interpretation, dt)
         if not finite:
             self.stats.failures += 1
             self.last_error = "non-finite observation (deviation, rate, force, mass or dt)"
@@ -682,8 +694,7 @@ class MPVAStrategy(Strategy):
         p = self.params
         # Ticks since the plan the nominal trajectory is shifted from was solved.
         self._plan_age = 1 if self._solve_due else min(self._plan_age + 1, self.horizon)
-        k_target = target_stiffness(observation.interpretation, p.k_min, p.k_max)
-        self.last_target = k_target
+        k_target = self.last_target
         self.solves += 1
         try:
             delta, w, jac = self._load(dev, rate, force, k_target, mass, dt)

@@ -33,6 +33,39 @@ def target_stiffness(interp: Interpretation, k_min: float, k_max: float) -> np.n
     return k_max - shift
 
 
+class TargetStiffness:
+    """Eq. (11) with its inputs low-passed: φ and f_n pass a first-order filter of time constant
+    ``time_constant`` [s] before the target is formed, so the target does not chatter with the
+    noise and tremor in the force (the mode itself comes held and debounced from the
+    interpretation). ``time_constant = 0`` gives eq. (11) on the raw inputs."""
+
+    def __init__(self, k_min: float, k_max: float, time_constant: float) -> None:
+        self.k_min, self.k_max = k_min, k_max
+        self.time_constant = time_constant
+        self._phi = 0.0
+        self._f_n = np.zeros(3)
+
+    def reset(self, interp: Interpretation) -> np.ndarray:
+        """Start from this interpretation (no filter history); its target [N/m]."""
+        self._phi = float(np.clip(interp.phi, 0.0, 1.0))
+        self._f_n = np.clip(np.asarray(interp.force_norm, dtype=float), 0.0, 1.0)
+        return self._target(interp)
+
+    def update(self, interp: Interpretation, dt: float) -> np.ndarray:
+        """The target for this tick's interpretation, dt [s] after the previous one [N/m]."""
+        a = 1.0 if self.time_constant <= 0 else dt / (self.time_constant + dt)
+        self._phi += a * (float(np.clip(interp.phi, 0.0, 1.0)) - self._phi)
+        f_n = np.clip(np.asarray(interp.force_norm, dtype=float), 0.0, 1.0)
+        self._f_n = self._f_n + a * (f_n - self._f_n)
+        return self._target(interp)
+
+    def _target(self, interp: Interpretation) -> np.ndarray:
+        filtered = Interpretation(
+            interp.cos_theta, self._phi, self._f_n.copy(), interp.mode, interp.active
+        )
+        return target_stiffness(filtered, self.k_min, self.k_max)
+
+
 def critical_damping(stiffness: np.ndarray | float, mass: float) -> np.ndarray:
     """Critical damping ``2 √(m K)`` [N s/m] for stiffness K [N/m] and virtual mass m [kg]."""
     return 2.0 * np.sqrt(mass * np.maximum(np.asarray(stiffness, dtype=float), 0.0))

@@ -11,7 +11,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from data.config import ConfigError, ProtocolConfig, StrategyConfig, parse_text, strategy_config
+from data.config import (
+    MPVA_PRESET_FIELDS,
+    ConfigError,
+    ProtocolConfig,
+    StrategyConfig,
+    parse_text,
+    strategy_config,
+)
 
 if TYPE_CHECKING:
     import zenoh
@@ -83,6 +90,9 @@ def strategy_from_args(name: str, overrides: list[str]) -> StrategyConfig:
     base = strategy_config(name)
     for group, fields in groups.items():
         current = getattr(base, "fixed_gains" if group == "fixed" else group).model_dump()
+        if group == "mpva" and "preset" in fields:
+            # A preset sets its own fields; only those given explicitly stay.
+            current = {k: v for k, v in current.items() if k not in MPVA_PRESET_FIELDS}
         params[group] = {**current, **fields}
     return strategy_config(name, **params)
 
