@@ -45,7 +45,7 @@ def run_trial(
     config = loop_config or LoopConfig()
     kin = Kinematics.jaco2()
     plant = MujocoPlant(ft_noise_std=ft_noise_std, seed=subject.seed)
-    strat = make_strategy(strategy)
+    strat = make_strategy(strategy, realtime=False)
     source = VirtualSubject(subject, protocol)
     loop = ControlLoop(plant, kin, strat, protocol, config, force_source=source)
     try:

@@ -319,6 +319,26 @@ def strategy_config(name: str, /, **params: object) -> StrategyConfig:
         raise ConfigError(format_validation_error(exc, f"strategy {key}")) from None
 
 
+def strategy_with(name: str, values: dict[str, object]) -> StrategyConfig:
+    """Strategy `name` with ``GROUP.FIELD`` values (groups fixed, fuzzy, mpva) applied over its
+    defaults. An MPVA preset among the values sets its own fields first; fields given beside it
+    win."""
+    groups: dict[str, dict[str, object]] = {}
+    for key, value in values.items():
+        group, dot, field = key.strip().partition(".")
+        if not dot or group not in ("fixed", "fuzzy", "mpva") or not field:
+            raise ConfigError(f"{key!r}: expected GROUP.FIELD with GROUP one of fixed, fuzzy, mpva")
+        groups.setdefault(group, {})[field] = value
+    base = strategy_config(name)
+    params: dict[str, object] = {}
+    for group, fields in groups.items():
+        current = (base.fixed_gains if group == "fixed" else getattr(base, group)).model_dump()
+        if group == "mpva" and "preset" in fields:
+            current = {k: v for k, v in current.items() if k not in MPVA_PRESET_FIELDS}
+        params[group] = {**current, **fields}
+    return strategy_config(name, **params)
+
+
 # --------------------------------------------------------------------------------------------
 # Virtual subjects
 # --------------------------------------------------------------------------------------------

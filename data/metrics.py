@@ -1,14 +1,20 @@
 """Trial metrics of the paper's Tables I and II, computed with pandas from the time series.
 
-RMSE and MAE of the tracking error |p_r - p| [m]; mean interaction force |f| [N]; mean |dK/dt|
-(over time and the three axes) [N/(m s)]; input power p_in and output power p_out, mean and max
-[W]; T_comp, mean time per gain update [s]. Only the cycles count (settling and hold are left out).
+RMSE and MAE of the tracking error |p_r - p| [m]; mean interaction force |f| [N]; |dK/dt|
+[N/(m s)] two ways: ``kdot``, the mean over every tick and all three axes of the per-tick
+change (what the 100 Hz loop applies), and ``kdot_path``, the mean on the axis of motion of K
+low-passed at 2 Hz (how the paper most likely measured it, from its figures' K on the axis its
+subjects moved along: a per-tick value counts every small step, a figure's trace does not);
+mean stiffness on the axis of motion [N/m]; input power p_in and output power p_out, mean and
+max [W]; T_comp, mean time per gain update [s]. Only the cycles count (settling and hold are
+left out). The axis of motion is the axis along which the reference moves most.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+from scipy.signal import butter, sosfiltfilt
 
 from .timeseries import vector
 
@@ -17,7 +23,9 @@ METRIC_COLUMNS: dict[str, str] = {
     "mae": "MAE [m]",
     "error_std": "error STD [m]",
     "force": "F [N]",
-    "kdot": "|Kdot| [N/(m s)]",
+    "kdot": "|Kdot| all axes, per tick [N/(m s)]",
+    "kdot_path": "|Kdot| axis of motion, 2 Hz [N/(m s)]",
+    "k_path": "K axis of motion [N/m]",
     "p_in_mean": "P_in mean [W]",
     "p_in_max": "P_in max [W]",
     "p_out_mean": "P_out mean [W]",
@@ -26,14 +34,61 @@ METRIC_COLUMNS: dict[str, str] = {
 }
 
 
+KDOT_LABELS = (METRIC_COLUMNS["kdot"], METRIC_COLUMNS["kdot_path"])
+
+
 def cycle_rows(frame: pd.DataFrame) -> pd.DataFrame:
     """The rows of the assistive and resistive cycles."""
     return frame[frame["phase"].isin(["assist", "resist"])]
 
 
-def _metrics(rows: pd.DataFrame) -> dict[str, float]:
+#: Cut-off of the low-pass K is read through for ``kdot_path`` [Hz].
+KDOT_CUTOFF_HZ = 2.0
+
+
+def motion_axis(frame: pd.DataFrame) -> str:
+    """The axis ("x", "y" or "z") along which the reference moves most in these rows."""
+    spread = frame[vector("p_r")].std().to_numpy()
+    return "xyz"[int(np.argmax(np.nan_to_num(spread)))]
+
+
+def path_stiffness_rate(rows: pd.DataFrame, axis: str) -> float:
+    """Mean |dK/dt| on one axis of K low-passed at KDOT_CUTOFF_HZ (zero phase) [N/(m s)]."""
+    k = rows[f"K_{axis}"].to_numpy(dtype=float)
+    t = rows["t"].to_numpy(dtype=float)
+    if len(k) < 16:
+        return float("nan")
+    dt = float(np.median(np.diff(t)))
+    sos = butter(2, KDOT_CUTOFF_HZ, fs=1.0 / dt, output="sos")
+    smooth = sosfiltfilt(sos, k)
+    return float(np.mean(np.abs(np.gradient(smooth, dt))))
+
+
+#: Reference speed [m/s] from which "the reference moves" for the intent shares (the
+#: interpretation's default min_reference_speed: slower, the mode is held).
+MOVING_SPEED = 0.04
+
+
+def intent_shares(frame: pd.DataFrame) -> dict[str, float]:
+    """Share of the ticks classified assist in the assist cycles (``intent_assist``) and resist
+    in the resist cycles (``intent_resist``), counting ticks where the reference moves at
+    MOVING_SPEED or more on the axis of motion; NaN for a mode the trial does not ask for."""
+    rows = cycle_rows(frame)
+    axis = motion_axis(rows) if not rows.empty else "y"
+    moving = np.abs(rows[f"v_r_{axis}"].to_numpy()) >= MOVING_SPEED
+    phase = rows["phase"].to_numpy()
+    assist = rows["assist"].to_numpy()
+    out = {}
+    for name, flag in (("assist", 1.0), ("resist", 0.0)):
+        mask = (phase == name) & moving
+        out[f"intent_{name}"] = float(np.mean(assist[mask] == flag)) if mask.any() else np.nan
+    return out
+
+
+def _metrics(rows: pd.DataFrame, axis: str | None = None) -> dict[str, float]:
     if rows.empty:
         return dict.fromkeys(METRIC_COLUMNS, float("nan"))
+    axis = axis or motion_axis(rows)
     err = rows["error"].to_numpy()
     force = np.linalg.norm(rows[vector("f")].to_numpy(), axis=1)
     return {
@@ -42,6 +97,8 @@ def _metrics(rows: pd.DataFrame) -> dict[str, float]:
         "error_std": float(np.std(err)),
         "force": float(np.mean(force)),
         "kdot": float(np.mean(np.abs(rows[vector("Kdot")].to_numpy()))),
+        "kdot_path": path_stiffness_rate(rows, axis),
+        "k_path": float(rows[f"K_{axis}"].mean()),
         "p_in_mean": float(rows["p_in"].mean()),
         "p_in_max": float(rows["p_in"].max()),
         "p_out_mean": float(rows["p_out"].mean()),
@@ -58,7 +115,8 @@ def trial_metrics(frame: pd.DataFrame) -> dict[str, float]:
 def cycle_metrics(frame: pd.DataFrame) -> pd.DataFrame:
     """Metrics per mode asked of the subject (assist, resist): one row each."""
     rows = cycle_rows(frame)
-    out = {phase: _metrics(part) for phase, part in rows.groupby("phase", sort=True)}
+    axis = motion_axis(rows) if not rows.empty else "y"
+    out = {phase: _metrics(part, axis) for phase, part in rows.groupby("phase", sort=True)}
     return pd.DataFrame.from_dict(out, orient="index").rename_axis("phase")
 
 
@@ -85,7 +143,7 @@ def to_markdown(table: pd.DataFrame, digits: int = 3) -> str:
         cells = []
         for name in header:
             value = row[name]
-            if name == METRIC_COLUMNS["kdot"] and strategy in ("fla", "fha"):
+            if name in KDOT_LABELS and strategy in ("fla", "fha"):
                 cells.append("N/A")
             elif isinstance(value, float):
                 cells.append("N/A" if np.isnan(value) else f"{value:.{digits}f}")

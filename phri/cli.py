@@ -10,6 +10,7 @@ import sys
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("simulate", "run one simulated trial and print its metrics"),
     "study": ("study", "run every strategy on every virtual subject: Tables I/II and figures"),
+    "sweep": ("sweep", "explore a strategy's parameters across virtual subjects (Pareto set)"),
     "controller": ("controller", "run the headless 100 Hz controller on Zenoh"),
     "sim-robot": ("sim_robot", "serve the simulated arm over Zenoh as a robot driver would"),
     "server": ("server", "run the experiment console (dashboard and subject view)"),

@@ -117,9 +117,7 @@ def test_nearest_point_takes_the_stroke_further_along():
     )
     # A lagging arm still moving out after the reference turned: the reference's stroke, the
     # one further along (the arm's force then opposes the reference's new direction).
-    assert path.nearest(p_end, 0.53, velocity=v_out, period=period) == pytest.approx(
-        0.55, abs=2e-3
-    )
+    assert path.nearest(p_end, 0.53, velocity=v_out, period=period) == pytest.approx(0.55, abs=2e-3)
     # Mid-stroke both agree.
     assert path.nearest(path.position(0.25), 0.2, velocity=v_out, period=period) == (
         pytest.approx(0.25, abs=2e-3)

@@ -7,8 +7,10 @@ from data.config import StrategyConfig
 from .base import Gains, Interpretation, Observation, Strategy, StrategyStats
 
 
-def make_strategy(config: StrategyConfig) -> Strategy:
-    """The strategy named in `config` with its validated parameters."""
+def make_strategy(config: StrategyConfig, realtime: bool = True) -> Strategy:
+    """The strategy named in `config` with its validated parameters. ``realtime=False`` (a
+    simulated trial) keeps results independent of wall-clock time: MPVA then counts a late
+    solve instead of discarding it."""
     if config.name in ("fla", "fha"):
         from .fixed import FixedGains
 
@@ -20,7 +22,7 @@ def make_strategy(config: StrategyConfig) -> Strategy:
     if config.name == "mpva":
         from .mpva import MPVAStrategy
 
-        return MPVAStrategy(config.mpva)
+        return MPVAStrategy(config.mpva, enforce_deadline=realtime)
     raise ValueError(f"no strategy {config.name!r}")  # unreachable: StrategyConfig validates it
 
 

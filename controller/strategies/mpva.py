@@ -335,6 +335,8 @@ class MPVAStrategy(Strategy):
     ``problem.solve()`` each tick (same problem, slower; for cross-checks and the benchmark).
     proximal: ρ of the proximal term (default ``params.proximal``; 0 gives eq. 6 as written).
     The damping cap is ``params.damping_cap`` times critical damping at k_max.
+    enforce_deadline: discard solves slower than ``params.max_solve_time`` (default; off for
+    simulated trials, which must be reproducible whatever the machine's load).
     Construction builds, compiles and warms up the problem (≈ 0.3 s), so no trial tick pays it.
 
     Beyond the Strategy interface: ``problem`` (the cvxpy problem, DPP), ``last_plan``
@@ -346,9 +348,17 @@ class MPVAStrategy(Strategy):
     name = "mpva"
 
     def __init__(
-        self, params: MPVAParams, backend: Backend = "direct", proximal: float | None = None
+        self,
+        params: MPVAParams,
+        backend: Backend = "direct",
+        proximal: float | None = None,
+        enforce_deadline: bool = True,
     ) -> None:
         super().__init__()
+        #: Discard a solve slower than max_solve_time (real time). Off in simulated trials,
+        #: whose results must not depend on how busy the machine was: a late solve is then
+        #: counted in ``stats.late`` and used.
+        self.enforce_deadline = enforce_deadline
         if proximal is None:
             proximal = params.proximal
         self.proximal = float(proximal)
@@ -711,7 +721,8 @@ class MPVAStrategy(Strategy):
         if wall > p.max_solve_time:
             self.stats.late += 1
             self.last_error = f"solve took {wall * 1e3:.2f} ms > {p.max_solve_time * 1e3:.2f} ms"
-            return self._hold(mass)
+            if self.enforce_deadline:
+                return self._hold(mass)
         self.inaccurate += int(inaccurate)
         u = np.concatenate([ks, ds], axis=1)
         k_plan = (ks * p.k_max) @ self._blocking.T

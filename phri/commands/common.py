@@ -12,22 +12,53 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from data.config import (
-    MPVA_PRESET_FIELDS,
     ConfigError,
     ProtocolConfig,
     StrategyConfig,
     parse_text,
-    strategy_config,
+    strategy_with,
 )
 
 if TYPE_CHECKING:
     import zenoh
 
+    from controller.runner import Engine
     from data.keys import Keys
 
 SUBJECTS_FILE = (
     Path(__file__).resolve().parents[2] / "protocols" / "subjects" / "virtual_subjects.yaml"
 )
+
+
+def add_engine_options(parser: argparse.ArgumentParser) -> None:
+    """--workers, --scheduler, --scheduler-file, --retries: where simulated trials run."""
+    parser.add_argument(
+        "--workers", type=int, default=0, help="local worker processes (default: all cores)"
+    )
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the trials on a Dask cluster, e.g. tcp://lab-server:8786 (default: local pool)",
+    )
+    parser.add_argument(
+        "--scheduler-file", metavar="FILE", help="a Dask scheduler file (instead of --scheduler)"
+    )
+    parser.add_argument(
+        "--retries",
+        type=int,
+        default=2,
+        help="times a trial is run again when its worker dies (default 2)",
+    )
+
+
+def engine_from_args(args: argparse.Namespace) -> Engine:
+    """The trial engine the options name; ConfigError on a bad combination."""
+    from controller.runner import Engine
+
+    try:
+        return Engine.from_options(args.workers, args.scheduler, args.scheduler_file, args.retries)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def add_trial_options(parser: argparse.ArgumentParser) -> None:
@@ -77,7 +108,7 @@ def protocol_from_args(args: argparse.Namespace) -> ProtocolConfig:
 
 def strategy_from_args(name: str, overrides: list[str]) -> StrategyConfig:
     """A strategy config with --set overrides (`group.field=value`)."""
-    groups: dict[str, dict[str, object]] = {}
+    values: dict[str, object] = {}
     for item in overrides:
         key, sep, value = item.partition("=")
         group, dot, field = key.strip().partition(".")
@@ -85,16 +116,8 @@ def strategy_from_args(name: str, overrides: list[str]) -> StrategyConfig:
             raise ConfigError(
                 f"--set {item!r}: expected GROUP.FIELD=VALUE with GROUP one of fixed, fuzzy, mpva"
             )
-        groups.setdefault(group, {})[field] = parse_text(value, "--set")
-    params: dict[str, object] = {}
-    base = strategy_config(name)
-    for group, fields in groups.items():
-        current = getattr(base, "fixed_gains" if group == "fixed" else group).model_dump()
-        if group == "mpva" and "preset" in fields:
-            # A preset sets its own fields; only those given explicitly stay.
-            current = {k: v for k, v in current.items() if k not in MPVA_PRESET_FIELDS}
-        params[group] = {**current, **fields}
-    return strategy_config(name, **params)
+        values[key.strip()] = parse_text(value, "--set")
+    return strategy_with(name, values)
 
 
 def setup_logging(level: str) -> None:

@@ -7,7 +7,14 @@ from pathlib import Path
 
 from data.config import STRATEGY_NAMES, ConfigError
 
-from .common import add_trial_options, fail, protocol_from_args, strategy_from_args
+from .common import (
+    add_engine_options,
+    add_trial_options,
+    engine_from_args,
+    fail,
+    protocol_from_args,
+    strategy_from_args,
+)
 
 
 def parse_subjects(spec: str, known: list[str]) -> list[str]:
@@ -52,9 +59,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         help=f"comma-separated (default {','.join(STRATEGY_NAMES)})",
     )
     p.add_argument("--table1-subject", help="subject of Table I and Fig. 3 (default: the first)")
-    p.add_argument("--workers", type=int, default=0, help="worker processes (default: all cores)")
     p.add_argument("--out", default="out/study", help="output folder (default out/study)")
     add_trial_options(p)
+    add_engine_options(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,10 +81,9 @@ def run(args: argparse.Namespace) -> int:
         strategies = [strategy_from_args(n, args.set) for n in names]
         if args.table1_subject and args.table1_subject not in [s.name for s in subjects]:
             raise ConfigError(f"--table1-subject {args.table1_subject!r} is not in the study")
+        engine = engine_from_args(args)
     except ConfigError as exc:
         return fail(str(exc))
-    if args.workers < 0:
-        return fail("--workers must be 0 (all cores) or more")
 
     out = Path(args.out)
     total = len(subjects) * len(strategies)
@@ -86,8 +92,8 @@ def run(args: argparse.Namespace) -> int:
             protocol,
             strategies,
             subjects,
-            workers=args.workers or None,
             ft_noise_std=args.ft_noise,
+            engine=engine,
             progress=lambda label: (bar.set_postfix_str(label), bar.update(1)),
         )
     series = out / "series"
