@@ -30,6 +30,7 @@ from .interpretation import Interpreter
 from .plant import Plant, PlantReading
 from .reference import ReferenceGenerator, ReferenceSample
 from .strategies.base import Gains, Interpretation, Observation, Strategy
+from .strategies.target import critical_damping
 
 TrialState = Literal["idle", "running", "paused", "done", "holding"]
 
@@ -37,11 +38,6 @@ TARE_SAMPLES = 20  # F/T readings averaged by a tare
 HOLD_STIFFNESS = 400.0  # N/m to the hold point
 HOLD_DAMPING = 2000.0  # N s/m reached by the end of the hold ramp
 HOLD_RAMP = 0.1  # s to ramp the damping up to HOLD_DAMPING
-
-
-def critical_damping(mass: float, stiffness: np.ndarray) -> np.ndarray:
-    """2 sqrt(m K) [N s/m]."""
-    return 2.0 * np.sqrt(mass * np.maximum(stiffness, 0.0))
 
 
 class ControlLoop:
@@ -224,7 +220,7 @@ class ControlLoop:
             gains = self._gains
         if self.passive_only and self.trial_state != "holding":
             K = self._K_prev.copy()
-            gains = Gains(K, np.maximum(gains.damping, critical_damping(self.mass, K)))
+            gains = Gains(K, np.maximum(gains.damping, critical_damping(K, self.mass)))
         K_dot = (gains.stiffness - self._K_prev) / dt
         adm = self.admittance
         power = power_terms(
@@ -244,7 +240,7 @@ class ControlLoop:
         self.plant.apply_human_force(f_human)
         self.ticks += 1
 
-        k_t = getattr(self.strategy, "last_target", None)
+        k_t = self.strategy.last_target
         row: dict[str, float | str] = {"t": self.t, "cycle": float(ref.cycle)}
         for name, vec in (("q", q), ("dq", dq), ("dq_cmd", dq_cmd)):
             for j, value in enumerate(vec):

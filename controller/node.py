@@ -385,7 +385,7 @@ class ControllerNode(PeriodicService):
         self.safety = safety
         self.subjects = subjects
         self.subject_factory = subject_factory
-        self.strategy_name = strategy_name or getattr(loop.strategy, "name", "")
+        self.strategy_name = strategy_name or loop.strategy.name
         self.force_source_name = force_source_name
         self._subject_params: SubjectParams | None = subject_params
         self.status_period = status_period
@@ -648,9 +648,7 @@ class ControllerNode(PeriodicService):
             self.loop.hold(f"plant_error: {reason}")
 
     def _watchdogs(self, now: float) -> None:
-        age = None
-        if hasattr(self.plant, "age"):
-            age = self.plant.age()
+        age = self.plant.age()
         for trip in self.safety.check_watchdogs(
             self.loop.trial_state, self._console_alive(now), age, now
         ):
@@ -672,7 +670,7 @@ class ControllerNode(PeriodicService):
             value=trip.value,
             limit=trip.limit,
             holding=loop.trial_state == "holding",
-            passive=bool(getattr(loop, "passive_only", False)),
+            passive=loop.passive_only,
         )
         log.warning("safety %s: %s", trip.kind, trip.reason)
         self._safety_pub.put(ev.to_json())
@@ -769,8 +767,8 @@ class ControllerNode(PeriodicService):
 
     def _make_status(self) -> Status:
         loop = self.loop
-        age = getattr(self.plant, "age", None)
-        plant_ok = True if age is None else age() <= self.safety.limits.plant_timeout
+        age = self.plant.age()
+        plant_ok = True if age is None else age <= self.safety.limits.plant_timeout
         self._seq["status"] += 1
         return Status(
             t_ns=now_ns(),
@@ -780,7 +778,7 @@ class ControllerNode(PeriodicService):
             t=loop.t,
             holding=loop.trial_state == "holding",
             hold_reason=loop.hold_reason,
-            passive=bool(getattr(loop, "passive_only", False)),
+            passive=loop.passive_only,
             strategy=self.strategy_name,
             protocol=loop.protocol.name,
             force_source=self.force_source_name,
@@ -938,9 +936,10 @@ class ControllerNode(PeriodicService):
                 f"no console presence on {self.keys.console_alive}; a trial needs the console "
                 "(or run the controller with --no-console-watchdog)"
             )
-        if hasattr(self.plant, "age") and self.plant.age() > self.safety.limits.plant_timeout:
+        age = self.plant.age()
+        if age is not None and age > self.safety.limits.plant_timeout:
             raise CommandError("the remote plant's state is not arriving")
-        if getattr(loop, "tare_pending", False):
+        if loop.tare_pending:
             raise _RetryLaterError("a tare is still collecting samples (keep hands off the handle)")
         loop.start()
         self.safety.reset()
@@ -986,7 +985,7 @@ class ControllerNode(PeriodicService):
         loop = self.loop
         if loop.trial_state != "holding":
             raise CommandError(f"no safety hold to release (trial is {loop.trial_state})")
-        age = self.plant.age() if hasattr(self.plant, "age") else None
+        age = self.plant.age()
         if age is not None and age > self.safety.limits.plant_timeout:
             raise CommandError("cannot release: the remote plant's state is still not arriving")
         reason = loop.hold_reason
@@ -1000,7 +999,7 @@ class ControllerNode(PeriodicService):
             kind="released",
             reason=f"hold released ({reason})",
             holding=False,
-            passive=bool(getattr(loop, "passive_only", False)),
+            passive=loop.passive_only,
         )
         self._safety_pub.put(ev.to_json())
         return "hold released; the arm idles"

@@ -52,3 +52,9 @@ class Plant(ABC):
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release the plant (stop the arm, close connections)."""
+
+    def age(self) -> float | None:
+        """Seconds since the plant's latest sample arrived (inf: none yet), for a plant fed
+        over a link (the safety watchdog holds the arm when it grows); None for a plant in
+        this process, whose samples cannot go stale."""
+        return None

@@ -21,8 +21,9 @@ NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]
 
 STRATEGY_NAMES = ("fla", "fha", "fva", "mpva")
-#: Virtual mass MPVA scales its damping with [kg] (AdmittanceConfig's default K_m).
-MPVA_REFERENCE_MASS = 4.0
+#: The paper's translational virtual mass K_m [kg]: AdmittanceConfig's default, and the mass
+#: the strategies scale their damping with before a trial tells them the actual one.
+DEFAULT_VIRTUAL_MASS = 4.0
 
 
 class ConfigError(ValueError):
@@ -44,7 +45,9 @@ class AdmittanceConfig(Strict):
     """Virtual inertia and the constant rotational admittance (eq. 2); translational K/D come
     from the strategy."""
 
-    mass: Positive = Field(4.0, description="K_m, translational virtual inertia [kg]")
+    mass: Positive = Field(
+        DEFAULT_VIRTUAL_MASS, description="K_m, translational virtual inertia [kg]"
+    )
     rot_inertia: Positive = Field(0.5, description="rotational virtual inertia [kg m^2]")
     rot_damping: Positive = Field(8.0, description="rotational damping [N m s/rad]")
     rot_stiffness: Positive = Field(20.0, description="rotational stiffness [N m/rad]")
@@ -276,7 +279,7 @@ class MPVAParams(StiffnessBounds):
             if isinstance(k_max, int | float) and math.isfinite(k_max) and k_max > 0:
                 # Raw SI: R (K/k_max)² = 0.01 K², likewise for D with its scale 2√(m₀ k_max).
                 values["r_k"] = 0.01 * float(k_max) ** 2
-                values["r_d"] = 0.01 * 4.0 * MPVA_REFERENCE_MASS * float(k_max)
+                values["r_d"] = 0.01 * 4.0 * DEFAULT_VIRTUAL_MASS * float(k_max)
         return {**values, **data}
 
     @model_validator(mode="after")

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from data.config import DEFAULT_VIRTUAL_MASS
 from data.messages import StateFrame, from_row
 
 
@@ -41,7 +42,7 @@ def synthetic_frames(
     dt = 1.0 / rate_hz
     t0 = time.time_ns() if t0_ns is None else t0_ns
     start, end = np.array([0.4, -0.15, 0.4]), np.array([0.4, 0.15, 0.4])
-    mass = 4.0
+    mass = DEFAULT_VIRTUAL_MASS
     q0 = np.array([3.192, 3.680, 0.0, 1.170, 0.050, 3.760, 3.142])
     k_prev = None
     for i in range(n):

@@ -341,6 +341,17 @@ def test_late_solve_is_discarded_and_counted(recorded: list[Observation]) -> Non
     assert strategy.stats.last_compute_time > 0
 
 
+def test_late_solve_is_counted_and_used_in_simulated_time(recorded: list[Observation]) -> None:
+    on_time = MPVAStrategy(MPVAParams())
+    late = MPVAStrategy(MPVAParams(max_solve_time=1e-7), enforce_deadline=False)
+    for s in (on_time, late):
+        s.reset(recorded[0])
+    for o in recorded[:30]:
+        a, b = on_time.update(o), late.update(o)
+        np.testing.assert_array_equal(a.stiffness, b.stiffness)
+    assert late.stats.late == 30 and on_time.stats.late == 0
+
+
 def test_non_finite_observation_holds_gains(recorded: list[Observation]) -> None:
     strategy = MPVAStrategy(MPVAParams(max_solve_time=1.0))
     strategy.reset(recorded[0])
@@ -442,3 +453,54 @@ def test_bad_proximal_weight_is_refused() -> None:
         MPVAStrategy(MPVAParams(), proximal=-1.0)
     with pytest.raises(ValueError, match="backend"):
         MPVAStrategy(MPVAParams(), backend="osqp")  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------------------------
+# Presets, the stiffness-rate weight, the filtered target
+# --------------------------------------------------------------------------------------------
+
+
+def test_presets_set_their_weights_and_explicit_fields_win() -> None:
+    assert MPVAParams().preset == "intent" and MPVAParams().r_k == 0.1
+    stiff = MPVAParams(preset="stiff_tracking")
+    assert (stiff.r_k, stiff.r_rate, stiff.target_filter) == (0.01, 0.0, 0.0)
+    assert MPVAParams(preset="stiff_tracking", r_k=0.05).r_k == 0.05
+    si = MPVAParams(preset="paper_si")
+    # The paper's R_k = 0.01 on K in N/m is 0.01 k_max² on K/k_max; Q on the error in m.
+    assert si.r_k == pytest.approx(0.01 * 300**2) and si.error_scale == 1.0
+    assert MPVAParams(preset="paper_si", k_max=200).r_k == pytest.approx(0.01 * 200**2)
+    with pytest.raises(ValidationError, match="preset"):
+        MPVAParams(preset="soft")  # type: ignore[arg-type]
+
+
+def test_set_preset_on_the_command_line_replaces_the_defaults_weights() -> None:
+    from phri.commands.common import strategy_from_args
+
+    assert strategy_from_args("mpva", ["mpva.preset=stiff_tracking"]).mpva.r_k == 0.01
+    both = strategy_from_args("mpva", ["mpva.preset=stiff_tracking", "mpva.q=0.3"]).mpva
+    assert (both.r_k, both.q, both.preset) == (0.01, 0.3, "stiff_tracking")
+    # Without a preset, --set changes one field of the default preset.
+    assert strategy_from_args("mpva", ["mpva.q=0.3"]).mpva.r_k == 0.1
+
+
+def test_rate_weight_makes_a_target_step_smooth() -> None:
+    """A mode change steps eq. 11's target from ≈ k_min to ≈ k_max; the rate weight spreads
+    the stiffness's rise over many ticks instead of following it at once."""
+
+    def rise(params: MPVAParams) -> tuple[float, float]:
+        s = MPVAStrategy(params)
+        at_rest = Interpretation(1.0, 1.0, np.full(3, 0.2), "assist", True)
+        resist = Interpretation(-1.0, 1.0, np.full(3, 0.2), "resist", True)
+        zero = np.zeros(3)
+        obs = Observation(0.0, DT, zero, zero, zero, zero, at_rest, MASS)
+        s.reset(obs)
+        ks = [s.update(obs).stiffness[1] for _ in range(20)]
+        obs = Observation(0.0, DT, zero, zero, zero, zero, resist, MASS)
+        ks += [s.update(obs).stiffness[1] for _ in range(100)]
+        steps = np.abs(np.diff(ks))
+        return float(steps.max()), float(ks[-1])
+
+    smooth_step, smooth_end = rise(MPVAParams(r_rate=10.0, target_filter=0.0))
+    sharp_step, sharp_end = rise(MPVAParams(r_rate=0.0, target_filter=0.0))
+    assert sharp_end > 250 and smooth_end > 150  # both head for the resist target
+    assert smooth_step < 0.5 * sharp_step

@@ -77,6 +77,9 @@ class Strategy(ABC):
 
     def __init__(self) -> None:
         self.stats = StrategyStats()
+        #: The target stiffness K_t [N/m] per axis the strategy steers toward (eq. 11), for
+        #: strategies that have one (MPVA); None for the others.
+        self.last_target: np.ndarray | None = None
 
     @abstractmethod
     def reset(self, observation: Observation) -> Gains:

@@ -70,7 +70,7 @@ import time
 
 import numpy as np
 
-from data.config import FuzzyParams
+from data.config import DEFAULT_VIRTUAL_MASS, FuzzyParams
 
 from .base import Gains, Observation, Strategy, StrategyStats
 from .target import critical_damping
@@ -124,7 +124,7 @@ class FuzzyStrategy(Strategy):
         # For each output set, a (27,) mask of the rules concluding it.
         self._rule_masks = np.stack([flat == j for j in range(3)])  # (3, 27)
         mid = np.full(3, k_min + half)
-        self._last = Gains(mid, critical_damping(mid, 4.0))
+        self._last = Gains(mid, critical_damping(mid, DEFAULT_VIRTUAL_MASS))
 
     def stiffness(self, deviation: np.ndarray, force: np.ndarray, cos_theta: float) -> np.ndarray:
         """Defuzzified stiffness per axis [N/m] for deviation δ [m], force f [N] and cos θ."""
@@ -171,7 +171,9 @@ class FuzzyStrategy(Strategy):
         gains = self._gains(observation)
         if gains is None:
             mass = (
-                observation.mass if np.isfinite(observation.mass) and observation.mass > 0 else 4.0
+                observation.mass
+                if np.isfinite(observation.mass) and observation.mass > 0
+                else DEFAULT_VIRTUAL_MASS
             )
             k = np.full(3, 0.5 * (self.params.k_min + self.params.k_max))
             gains = Gains(k, critical_damping(k, mass))

@@ -22,6 +22,7 @@ constant over blocks of ``block_size`` steps (move blocking, nb = N / block_size
          + R_d Σ_k ((D_k − D_t(K_k))/d_s)²                         damping target: critical
          + β Σ_b (s_b/p_s)²                                        passivity slack
          + ρ Σ_k ‖u_k − ū_k‖²                                      proximal (RTI), ρ = 0.1
+         + r_rate Σ_b ((K_b − K_{b−1})/k_max)², K_{−1} applied     stiffness rate
     s.t. k_min ≤ K_b ≤ k_max                                       eq. (8)
          D_b ≥ 2√(m K̄_b) + √(m/K̄_b)(K_b − K̄_b)                    eq. (9), tangent
          D_b ≤ 3 · 2√(m k_max)                                     a cap: never unbounded
@@ -33,6 +34,20 @@ slack by ``power_scale`` p_s. The variables the solver sees are K/k_max, D/d_s a
 order one; Q, Q_n, R_k, R_d and β weigh these scaled quantities.
 
 Choices, and why:
+
+* The exchange rate between tracking and the stiffness target is a stated choice (presets in
+  :class:`data.config.MPVAParams`). With the ``intent`` default (R_k = 0.1) 1 cm of predicted
+  deviation is worth ≈ 60 N/m of stiffness off target, so where the subject leads (eq. 11's
+  target ≈ k_min) MPVA gives up part of the target for tracking and settles near FVA's accuracy
+  at about FVA's force, and where it resists (target ≈ k_max) it is stiff. With the former
+  R_k = 0.01 (``stiff_tracking``) 1 cm is worth ≈ 190 N/m and the optimum runs toward k_max
+  whatever the subject does: only the passivity limit on increases kept K below it.
+* The stiffness-rate term (``r_rate``) is not in eq. (6). It prices K̇ itself, referenced to the
+  stiffness applied now, so a step of the target (a mode change) is followed smoothly instead of
+  in one tick; the proximal term only keeps the solution near the linearization point and the
+  passivity constraint only limits increases. ``r_rate = 0`` gives eq. (6) as written.
+* The target's inputs φ and f_n are low-passed (``target_filter``, :class:`TargetStiffness`) so
+  that force noise and tremor do not make K_t chatter.
 
 * Passivity is the dimensionally consistent form of the paper's analysis, eq. (13): storage
   ½ δ² K̇ with K̇ ≈ ΔK/dt against dissipation D w² (design-notes §2). With move blocking K changes
@@ -84,13 +99,13 @@ import numpy as np
 import scipy.sparse as sp
 from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
 
-from data.config import MPVA_REFERENCE_MASS, MPVAParams
+from data.config import DEFAULT_VIRTUAL_MASS, MPVAParams
 
 from .base import Gains, Observation, Strategy, StrategyStats
 from .target import TargetStiffness, critical_damping
 
 #: Virtual mass the damping scale is computed with [kg] (AdmittanceConfig's default K_m).
-REFERENCE_MASS = MPVA_REFERENCE_MASS
+REFERENCE_MASS = DEFAULT_VIRTUAL_MASS
 #: Damping cap as a multiple of the critical damping at k_max. The critical-damping tangent at
 #: K̄ reaches (r + 1/r)/2 times that at K = k_max, r = √(K̄/k_max): 2.07 for the paper's
 #: k_min/k_max = 1/15, so a cap of 3 leaves the stiffness range free and only stops runaway

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..admittance import power_terms
 from .base import Interpretation
 
 
@@ -71,28 +72,6 @@ def critical_damping(stiffness: np.ndarray | float, mass: float) -> np.ndarray:
     return 2.0 * np.sqrt(mass * np.maximum(np.asarray(stiffness, dtype=float), 0.0))
 
 
-def power_terms(
-    deviation: np.ndarray,
-    deviation_rate: np.ndarray,
-    stiffness_prev: np.ndarray,
-    stiffness: np.ndarray,
-    damping: np.ndarray,
-    dt: float,
-) -> tuple[float, float]:
-    """Storage and dissipated power of one tick [W], summed over the axes.
-
-    Storage ``½ Σ δ² K̇`` with ``K̇ ≈ (K − K_prev)/dt``, dissipation ``Σ D δ̇²``; δ [m] and
-    δ̇ [m/s] are the deviation and its rate at the tick where the gains K [N/m], D [N s/m]
-    take effect. The output power is their difference.
-    """
-    d = np.asarray(deviation, dtype=float)
-    w = np.asarray(deviation_rate, dtype=float)
-    k_dot = (np.asarray(stiffness, dtype=float) - np.asarray(stiffness_prev, dtype=float)) / dt
-    storage = float(0.5 * np.sum(d * d * k_dot))
-    dissipated = float(np.sum(np.asarray(damping, dtype=float) * w * w))
-    return storage, dissipated
-
-
 def output_power(
     deviation: np.ndarray,
     deviation_rate: np.ndarray,
@@ -101,8 +80,9 @@ def output_power(
     damping: np.ndarray,
     dt: float,
 ) -> float:
-    """Output power ``P_out = ½ δᵀ K̇ δ − δ̇ᵀ D δ̇`` of one tick [W]; > 0 means energy injected."""
-    storage, dissipated = power_terms(
-        deviation, deviation_rate, stiffness_prev, stiffness, damping, dt
-    )
-    return storage - dissipated
+    """Output power ``P_out = ½ δᵀ K̇ δ − δ̇ᵀ D δ̇`` of one tick [W], K̇ ≈ (K − K_prev)/dt;
+    > 0 means energy injected (the loop's own power_terms, at zero force)."""
+    k_dot = (np.asarray(stiffness, dtype=float) - np.asarray(stiffness_prev, dtype=float)) / dt
+    zero = np.zeros(3)
+    terms = power_terms(1.0, deviation, deviation_rate, zero, stiffness, damping, k_dot)
+    return terms.p_out

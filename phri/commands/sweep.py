@@ -117,6 +117,12 @@ def run(args: argparse.Namespace) -> int:
         bar.close()
         print(f"\nsweep: interrupted; finished trials are kept in {out / 'results'}")
         return 130
+    except Exception as exc:  # noqa: BLE001 - a trial's error ends the sweep with a message
+        bar.close()
+        return fail(
+            f"a trial failed ({type(exc).__name__}: {exc}); the trials finished before it are "
+            f"kept in {out / 'results'} and a rerun starts from them"
+        )
     finally:
         bar.close()
     parameters = sorted({n for s in settings for n in s.params})
