@@ -12,7 +12,7 @@ from tests.golden.make_golden import STRATEGIES, golden_series, path_of
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_series_equal_the_golden_ones(strategy):
-    golden = pd.read_csv(path_of(strategy))
+    golden = pd.read_parquet(path_of(strategy))
     now = golden_series(strategy)
     assert list(now.columns) == list(golden.columns)
     assert len(now) == len(golden)

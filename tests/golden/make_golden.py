@@ -42,10 +42,10 @@ def golden_series(strategy: str):
 
 def path_of(strategy: str) -> Path:
     """Where a strategy's golden series is kept."""
-    return HERE / f"{PROTOCOL.name}_{strategy}_{SUBJECT}.csv.gz"
+    return HERE / f"{PROTOCOL.name}_{strategy}_{SUBJECT}.parquet"
 
 
 if __name__ == "__main__":
     for name in STRATEGIES:
-        golden_series(name).to_csv(path_of(name), index=False, float_format="%.17g")
+        golden_series(name).to_parquet(path_of(name), index=False, compression="zstd")
         print("written", path_of(name))
