@@ -41,8 +41,8 @@ import numpy as np
 import zenoh
 
 from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet, strategy_config
-from data.keys import Keys, command_name
-from data.messages import (
+from data.wire.keys import Keys, command_name
+from data.wire.messages import (
     CommandReply,
     ConfigureRequest,
     ForceSourceRequest,

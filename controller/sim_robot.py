@@ -16,8 +16,8 @@ from typing import Any, TypeVar
 import numpy as np
 import zenoh
 
-from data.keys import Keys
-from data.messages import (
+from data.wire.keys import Keys
+from data.wire.messages import (
     DriverCommand,
     DriverHumanForce,
     DriverInfo,

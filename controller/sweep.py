@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from data.analysis.metrics import cycle_metrics, intent_shares, trial_metrics
 from data.config import (
     ConfigError,
     FixedGainsParams,
@@ -32,7 +33,6 @@ from data.config import (
     strategy_config,
     strategy_with,
 )
-from data.metrics import cycle_metrics, intent_shares, trial_metrics
 
 from .runner import Engine, TrialOutcome, TrialSpec, run_trials, software_version
 

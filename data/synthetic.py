@@ -1,7 +1,7 @@
 """Synthetic state streams for benchmarks and tests.
 
-:func:`synthetic_frames` yields real :class:`data.messages.StateFrame` records of a plausible
-straight-line trial (built through ``data.messages.from_row``, so every column of
+:func:`synthetic_frames` yields real :class:`data.wire.messages.StateFrame` records of a plausible
+straight-line trial (built through ``data.wire.messages.from_row``, so every column of
 data/timeseries.py is filled), without a simulator: what the recorder, the recovery, the exporter
 and the analysis are tested and benchmarked with when no controller runs.
 """
@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from data.config import DEFAULT_VIRTUAL_MASS
-from data.messages import StateFrame, from_row
+from data.wire.messages import StateFrame, from_row
 
 
 def synthetic_frames(

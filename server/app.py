@@ -28,11 +28,11 @@ import numpy as np
 import viser
 
 from data.config import ConfigError, LinePath, SubjectSet, load_model
-from data.keys import Keys, ZenohSettings
-from data.ledger import Ledger, LedgerError
-from data.messages import SafetyEvent
-from data.recording import TrialRecorder
-from data.zenoh_session import open_session
+from data.study.ledger import Ledger, LedgerError
+from data.trialfiles.recording import TrialRecorder
+from data.wire.keys import Keys, ZenohSettings
+from data.wire.messages import SafetyEvent
+from data.wire.session import open_session
 from protocols.loader import PROTOCOL_DIR
 from ui.dashboard import Dashboard
 from ui.pnf_panel import PnfSettings
@@ -155,7 +155,7 @@ class ConsoleApp:
 
     def start(self) -> None:
         """Recover unfinished trials, connect to the controller, serve both pages."""
-        from data.recovery import recover_data_dir
+        from data.trialfiles.recovery import recover_data_dir
 
         logging.getLogger("websockets").setLevel(logging.WARNING)
 
@@ -481,7 +481,7 @@ class ConsoleApp:
         self.dashboard.review.set_trials(list(labels)[::-1])
 
     def _act_review_open(self, client: Any, label: str) -> None:
-        from data.recording import TrialFileError
+        from data.trialfiles.recording import TrialFileError
 
         tid = self._review_labels.get(label)
         if tid is None:
@@ -524,7 +524,7 @@ class ConsoleApp:
         d.plots.update(r.window(self._review_t))
 
     def _act_export(self, client: Any, subject_id: str) -> None:
-        from data.export import ExportError, export_subject
+        from data.study.export import ExportError, export_subject
 
         if subject_id in ("(none)", NO_CHOICE):
             self.dashboard.export.say("pick a subject first", error=True)

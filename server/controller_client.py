@@ -1,4 +1,4 @@
-"""The console's side of the controller's Zenoh interface (key layout v1, :mod:`data.keys`).
+"""The console's side of the controller's Zenoh interface (key layout v1, :mod:`data.wire.keys`).
 
 - declares the console's liveliness token (``console/alive``): the controller's watchdog holds
   the arm when it disappears during a trial;
@@ -7,7 +7,7 @@
 - sends commands as queries (:meth:`ControllerClient.call`) and the mouse spring target.
 
 Zenoh's callbacks only put the raw payload on a bounded queue; one ingest thread decodes and
-validates each payload (:func:`data.messages.decode`) and hands the records to the listener,
+validates each payload (:func:`data.wire.messages.decode`) and hands the records to the listener,
 in arrival order. A full queue (the console falling behind) drops and counts; an invalid
 payload is counted and its error kept, never raised into Zenoh.
 """
@@ -24,8 +24,8 @@ from dataclasses import dataclass, field
 import zenoh
 from pydantic import BaseModel
 
-from data.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings
-from data.messages import (
+from data.wire.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings
+from data.wire.messages import (
     CommandReply,
     MessageError,
     MouseTarget,

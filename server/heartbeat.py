@@ -29,7 +29,7 @@ import threading
 import time
 from pathlib import Path
 
-from data.keys import HEARTBEAT_PERIOD, ZenohSettings
+from data.wire.keys import HEARTBEAT_PERIOD, ZenohSettings
 
 log = logging.getLogger("phri.console.heartbeat")
 
@@ -170,7 +170,7 @@ def beat(
     `stall_limit` [s]; return at end of input (the console closed the pipe or died)."""
     import zenoh
 
-    from data.zenoh_session import open_session
+    from data.wire.session import open_session
 
     session = open_session(settings)
     try:

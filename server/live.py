@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from data.messages import StateFrame
+from data.wire.messages import StateFrame
 from ui.plots import SERIES_KEYS
 from ui.scene import ScenePose
 

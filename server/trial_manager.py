@@ -16,7 +16,7 @@ States::
         running/paused --controller lost--> between (trial interrupted)
         between --next--> ready | complete
 
-A planned trial's slot counts as done once an attempt is complete (:mod:`data.ledger`); an
+A planned trial's slot counts as done once an attempt is complete (:mod:`data.study.ledger`); an
 aborted or interrupted attempt is re-planned with the next run number, so "start" reruns it
 and "next" moves past the block's questionnaire to the next pending slot. Opening a session
 resumes it at the first slot that is not done (after a crash too: the console's start-up
@@ -49,9 +49,19 @@ from dataclasses import dataclass, field, replace
 from typing import Any, Literal, Protocol
 
 from data.config import ConfigError, StrategyConfig, SubjectParams, SubjectSet, strategy_config
-from data.ids import UnsafeIdError, validate_session_id, validate_subject_id
-from data.ledger import TLX_INSTRUMENT, Ledger, LedgerError, TrialRecord
-from data.messages import (
+from data.study.ids import UnsafeIdError, validate_session_id, validate_subject_id
+from data.study.ledger import TLX_INSTRUMENT, Ledger, LedgerError, TrialRecord
+from data.study.tlx import TlxResponse
+from data.trialfiles.recording import (
+    OUTCOMES,
+    Outcome,
+    RecorderError,
+    TrialFileError,
+    TrialRecorder,
+    read_console_events,
+    trial_metadata,
+)
+from data.wire.messages import (
     CommandReply,
     ConfigureRequest,
     ForceSourceRequest,
@@ -61,16 +71,6 @@ from data.messages import (
     StateFrame,
     TrialEvent,
 )
-from data.recording import (
-    OUTCOMES,
-    Outcome,
-    RecorderError,
-    TrialFileError,
-    TrialRecorder,
-    read_console_events,
-    trial_metadata,
-)
-from data.tlx import TlxResponse
 
 from .protocol_library import ProtocolEntry, ProtocolLibrary
 

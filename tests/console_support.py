@@ -359,8 +359,8 @@ class Stack:
         """The controller's Status, asked over Zenoh from this (test) process."""
         import zenoh
 
-        from data.keys import Keys, ZenohSettings
-        from data.messages import CommandReply, decode
+        from data.wire.keys import Keys, ZenohSettings
+        from data.wire.messages import CommandReply, decode
 
         conf = ZenohSettings.for_role("client", self.zenoh_port).apply(zenoh.Config())
         with zenoh.open(conf) as s:

@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from data.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings  # noqa: E402
-from data.messages import (  # noqa: E402
+from data.wire.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings  # noqa: E402
+from data.wire.messages import (  # noqa: E402
     CommandReply,
     MessageError,
     SafetyEvent,

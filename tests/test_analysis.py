@@ -8,10 +8,10 @@ import pandas as pd
 import pytest
 from test_export import build_study
 
-from data.analysis import AnalysisError, analyze, load_trials
-from data.export import export_subject
-from data.messages import frames_to_dataframe
-from data.metrics import trial_metrics
+from data.analysis.metrics import trial_metrics
+from data.analysis.recorded import AnalysisError, analyze, load_trials
+from data.study.export import export_subject
+from data.wire.messages import frames_to_dataframe
 from phri.cli import main
 
 

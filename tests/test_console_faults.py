@@ -24,9 +24,9 @@ import time
 
 import pytest
 
-from data.keys import Keys
-from data.ledger import Ledger
-from data.recording import check_file, read_trial
+from data.study.ledger import Ledger
+from data.trialfiles.recording import check_file, read_trial
+from data.wire.keys import Keys
 from tests.console_support import (
     Stack,
     browser,

@@ -35,8 +35,8 @@ class EePosition:
     def __init__(self, stack: Stack) -> None:
         import zenoh
 
-        from data.keys import Keys, ZenohSettings
-        from data.messages import StateFrame, decode
+        from data.wire.keys import Keys, ZenohSettings
+        from data.wire.messages import StateFrame, decode
 
         self.p: np.ndarray | None = None
         self._lock = threading.Lock()

@@ -28,8 +28,8 @@ from pathlib import Path
 import pytest
 import viser
 
-from data.ledger import Ledger
-from data.recording import read_trial
+from data.study.ledger import Ledger
+from data.trialfiles.recording import read_trial
 from server.access import TokenChecker, check_token, is_loopback
 from tests.console_support import (
     RawViserClient,

@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from data.ledger import Ledger
-from data.recording import read_trial
-from data.tlx import PAIRS, SUBSCALES, TITLES
+from data.study.ledger import Ledger
+from data.study.tlx import PAIRS, SUBSCALES, TITLES
+from data.trialfiles.recording import read_trial
 from tests.console_support import (
     Stack,
     browser,

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import pytest
 
-from data.ledger import Ledger, LedgerError
-from data.recording import TrialRecorder, check_file, read_trial, trial_metadata
-from data.recovery import RecoveryError, recover_data_dir, recover_file
+from data.study.ledger import Ledger, LedgerError
 from data.synthetic import synthetic_frames
+from data.trialfiles.recording import TrialRecorder, check_file, read_trial, trial_metadata
+from data.trialfiles.recovery import RecoveryError, recover_data_dir, recover_file
 
 RATE = 100  # Hz
 PACE = 1.0 / RATE

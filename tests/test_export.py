@@ -9,7 +9,8 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from data.export import (
+from data.analysis.metrics import METRIC_COLUMNS, trial_metrics
+from data.study.export import (
     BEH_EXTRA_COLUMNS,
     TLX_ID_COLUMNS,
     TLX_RESPONSE_LEVELS,
@@ -18,18 +19,17 @@ from data.export import (
     export_subject,
     read_tsv,
 )
-from data.ledger import TLX_INSTRUMENT, Ledger
-from data.metrics import METRIC_COLUMNS, trial_metrics
-from data.recording import (
+from data.study.ledger import TLX_INSTRUMENT, Ledger
+from data.study.tlx import PAIRS, SUBSCALES, TSV_COLUMNS, TlxResponse, score_tlx
+from data.synthetic import synthetic_frames
+from data.timeseries import COLUMN_NAMES, UNITS
+from data.trialfiles.recording import (
     EVENT_COLUMNS,
     TrialRecorder,
     read_trial,
     trial_metadata,
 )
-from data.recovery import recover_file
-from data.synthetic import synthetic_frames
-from data.timeseries import COLUMN_NAMES, UNITS
-from data.tlx import PAIRS, SUBSCALES, TSV_COLUMNS, TlxResponse, score_tlx
+from data.trialfiles.recovery import recover_file
 from phri.cli import main
 
 T0 = 1_765_000_000_000_000_000

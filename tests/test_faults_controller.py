@@ -2,8 +2,8 @@
 
 A stand-in console (this file run as a script: ``python tests/test_faults_controller.py recorder
 ...``) declares the console's liveliness token, subscribes to the controller's state and events
-and feeds a data.recording.TrialRecorder, as the console's recorder does. The test process
-drives the controller (commands) and watches the stream with its own subscriber, so what the
+and feeds a data.trialfiles.recording.TrialRecorder, as the console's recorder does. The test
+process drives the controller (commands) and watches the stream with its own subscriber, so what the
 file holds can be compared with what the controller published.
 
 Faults tried:
@@ -38,17 +38,17 @@ if str(ROOT) not in sys.path:
 import pytest  # noqa: E402
 import zenoh  # noqa: E402
 
-from data.keys import Keys  # noqa: E402
-from data.ledger import Ledger  # noqa: E402
-from data.messages import (  # noqa: E402
+from data.study.ledger import Ledger  # noqa: E402
+from data.trialfiles.recording import TrialRecorder, check_file, read_trial, trial_metadata  # noqa: E402
+from data.trialfiles.recovery import recover_data_dir  # noqa: E402
+from data.wire.keys import Keys  # noqa: E402
+from data.wire.messages import (  # noqa: E402
     MessageError,
     StateFrame,
     TrialEvent,
     decode,
     decode_event,
 )
-from data.recording import TrialRecorder, check_file, read_trial, trial_metadata  # noqa: E402
-from data.recovery import recover_data_dir  # noqa: E402
 from tests.helpers_zenoh import (  # noqa: E402
     ControllerRig,
     Proc,
@@ -340,7 +340,7 @@ def test_trial_events_reach_the_file_before_the_kill(setup: ControllerRig) -> No
     out = s.tmp / "events.mcap"
     with recording_trial(s, out, seconds=0.8) as recorder:  # longer than one flush interval
         recorder.kill()
-    from data.recovery import recover_file
+    from data.trialfiles.recovery import recover_file
 
     recover_file(out)
     td = read_trial(out)
@@ -375,7 +375,7 @@ def test_the_state_stream_rides_out_short_stalls() -> None:
     """The controller's links queue 16 batches at data priority (Zenoh's default is 2): the
     100 Hz state, sent unbatched and dropped when the queue is full, then survives stalls of the
     sending threads (bench/load.py: ~0.2 % of frames lost with 2, none with 16)."""
-    from data.zenoh_session import add_zenoh_arguments, make_config, settings_from_args
+    from data.wire.session import add_zenoh_arguments, make_config, settings_from_args
 
     parser = argparse.ArgumentParser()
     add_zenoh_arguments(parser)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import zenoh
 
-from data.keys import Keys, ZenohSettings
+from data.wire.keys import Keys, ZenohSettings
 from server.heartbeat import HeartbeatProcess, child_settings
 from tests.helpers_zenoh import free_ports, unique_rig
 
@@ -85,7 +85,7 @@ def test_the_heartbeat_ends_with_a_killed_console(tmp_path: Path) -> None:
     script.write_text(
         "import sys, time\n"
         f"sys.path.insert(0, {str(ROOT)!r})\n"
-        "from data.keys import ZenohSettings\n"
+        "from data.wire.keys import ZenohSettings\n"
         "from server.heartbeat import HeartbeatProcess\n"
         f"hb = HeartbeatProcess(ZenohSettings.for_role('console', {port}), {key!r})\n"
         "hb.start()\n"

@@ -2,7 +2,7 @@
 
 import pytest
 
-from data.ids import (
+from data.study.ids import (
     UnsafeIdError,
     entity_label,
     run_entity,

@@ -8,7 +8,7 @@ from collections import Counter
 
 import pytest
 
-from data.ledger import (
+from data.study.ledger import (
     LEDGER_FILE,
     SCHEMA_VERSION,
     TLX_INSTRUMENT,
@@ -16,7 +16,7 @@ from data.ledger import (
     LedgerError,
     latin_square_order,
 )
-from data.tlx import PAIRS, SUBSCALES, TlxResponse
+from data.study.tlx import PAIRS, SUBSCALES, TlxResponse
 
 STRATS = ["fla", "fha", "fva", "mpva"]
 

@@ -12,8 +12,8 @@ from controller.simulation import run_trial
 from controller.strategies import make_strategy
 from controller.strategies.base import Gains, Observation, Strategy
 from controller.subject import VirtualSubject, load_subjects
+from data.analysis.metrics import trial_metrics
 from data.config import ClikConfig, ProtocolConfig, strategy_config
-from data.metrics import trial_metrics
 from phri.commands.common import SUBJECTS_FILE
 from protocols.loader import load_protocol
 

@@ -14,8 +14,9 @@ from controller.loop import ControlLoop
 from controller.mujoco_plant import MujocoPlant
 from controller.strategies import make_strategy
 from data.config import LoopConfig, strategy_config
-from data.keys import COMMANDS, Keys, ZenohSettings
-from data.messages import (
+from data.timeseries import COLUMN_NAMES
+from data.wire.keys import COMMANDS, Keys, ZenohSettings
+from data.wire.messages import (
     COMMAND_REQUESTS,
     FRAME_PARTS,
     MESSAGE_TYPES,
@@ -39,7 +40,6 @@ from data.messages import (
     schema_name,
     to_row,
 )
-from data.timeseries import COLUMN_NAMES
 from protocols.loader import load_protocol
 
 

@@ -41,8 +41,8 @@ if str(ROOT) not in sys.path:
 import pytest  # noqa: E402
 import zenoh  # noqa: E402
 
-from data.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings  # noqa: E402
-from data.messages import (  # noqa: E402
+from data.wire.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings  # noqa: E402
+from data.wire.messages import (  # noqa: E402
     CommandReply,
     MessageError,
     SafetyEvent,

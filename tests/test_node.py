@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from data.keys import Keys
-from data.messages import PhaseEvent, SafetyEvent, StateFrame, TrialEvent
+from data.wire.keys import Keys
+from data.wire.messages import PhaseEvent, SafetyEvent, StateFrame, TrialEvent
 from protocols.loader import load_protocol
 from tests.helpers_zenoh import (
     ControllerRig,
@@ -278,7 +278,7 @@ def test_killing_the_controller_drops_its_liveliness_token(tmp_path: Path) -> No
 def test_session_flags_and_config_file(tmp_path: Path) -> None:
     import argparse
 
-    from data.zenoh_session import (
+    from data.wire.session import (
         ZenohSessionError,
         add_zenoh_arguments,
         make_config,

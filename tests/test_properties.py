@@ -6,9 +6,10 @@ only.
 Covered: protocol, subject and safety files (data.config.load_model / protocols.loader /
 controller.subject), PNF path files and camera transforms (the wrist-CSV and landmark parsers
 have their own property tests in test_pnf.py and test_landmarks.py), strategy parameters
-(data.config.strategy_config), every command payload (data.messages.decode_request, and a live
-controller: random payloads on each queryable), NASA TLX submissions (data.tlx, the ledger),
-and the ids that name files (data.ids, data.ledger, data.recording, data.export).
+(data.config.strategy_config), every command payload (data.wire.messages.decode_request, and a live
+controller: random payloads on each queryable), NASA TLX submissions (data.study.tlx, the ledger),
+and the ids that name files (data.study.ids, data.study.ledger, data.trialfiles.recording,
+data.study.export).
 """
 
 from __future__ import annotations
@@ -43,31 +44,31 @@ from data.config import (
     parse_text,
     strategy_config,
 )
-from data.export import ExportError, export_subject
-from data.ids import (
+from data.study.export import ExportError, export_subject
+from data.study.ids import (
     UnsafeIdError,
     entity_label,
     trial_stem,
     validate_session_id,
     validate_subject_id,
 )
-from data.keys import COMMANDS, Keys
-from data.ledger import Ledger, LedgerError
-from data.messages import (
+from data.study.ledger import Ledger, LedgerError
+from data.study.tlx import PAIRS, SUBSCALES, TlxResponse, score_tlx
+from data.synthetic import synthetic_frames
+from data.trialfiles.recording import (
+    RecorderError,
+    TrialRecorder,
+    read_trial,
+    trial_metadata,
+)
+from data.wire.keys import COMMANDS, Keys
+from data.wire.messages import (
     COMMAND_REQUESTS,
     ConfigureRequest,
     MessageError,
     decode_event,
     decode_request,
 )
-from data.recording import (
-    RecorderError,
-    TrialRecorder,
-    read_trial,
-    trial_metadata,
-)
-from data.synthetic import synthetic_frames
-from data.tlx import PAIRS, SUBSCALES, TlxResponse, score_tlx
 from protocols import landmarks
 from protocols.loader import PROTOCOL_DIR, load_protocol
 from protocols.pnf import CameraTransform, PnfError, load_path_file
@@ -374,7 +375,7 @@ def test_camera_transforms(spec: Any) -> None:
 
 PARAM_GROUPS = {"fixed": ("stiffness", "damping"), "fuzzy": (), "mpva": ()}
 for _group, _model in (("fuzzy", "FuzzyParams"), ("mpva", "MPVAParams")):
-    from data import config as _cfg
+    import data.config as _cfg
 
     PARAM_GROUPS[_group] = tuple(getattr(_cfg, _model).model_fields)
 numbers = st.one_of(

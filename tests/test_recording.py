@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel
 
-from data.messages import PhaseEvent, SafetyEvent, TrialEvent, to_row
-from data.recording import (
+from data.synthetic import synthetic_frames
+from data.trialfiles.recording import (
     EVENT_TOPICS,
     FRAME_TOPICS,
     PART_TOPICS,
@@ -29,7 +29,7 @@ from data.recording import (
     sequence_stats,
     trial_metadata,
 )
-from data.synthetic import synthetic_frames
+from data.wire.messages import PhaseEvent, SafetyEvent, TrialEvent, to_row
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_765_000_000_000_000_000  # a fixed Unix time [ns]
@@ -268,7 +268,7 @@ def test_reader_refuses_bad_files_and_leaves_them(tmp_path, content, match):
 WRITE_ERROR_SCRIPT = textwrap.dedent(
     """
     import json, resource, signal, sys, time
-    from data.recording import TrialRecorder
+    from data.trialfiles.recording import TrialRecorder
     from data.synthetic import synthetic_frames
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG
     errors = []
@@ -294,7 +294,7 @@ WRITE_ERROR_SCRIPT = textwrap.dedent(
 
 
 def test_write_error_is_reported_and_flushed_data_stays_valid(tmp_path):
-    from data.recovery import recover_file
+    from data.trialfiles.recovery import recover_file
 
     path = tmp_path / "full.mcap"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}

@@ -12,15 +12,15 @@ from pathlib import Path
 
 import pytest
 
-from data.ledger import Ledger
-from data.recording import (
+from data.study.ledger import Ledger
+from data.synthetic import synthetic_frames
+from data.trialfiles.recording import (
     TOPIC_CONSOLE,
     TrialRecorder,
     check_file,
     read_trial,
 )
-from data.recovery import RecoveryError, find_unfinished, recover_data_dir, recover_file
-from data.synthetic import synthetic_frames
+from data.trialfiles.recovery import RecoveryError, find_unfinished, recover_data_dir, recover_file
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_765_000_000_000_000_000
@@ -29,7 +29,7 @@ RATE = 100
 RECORD_100HZ = textwrap.dedent(
     """
     import sys, time
-    from data.recording import TrialRecorder
+    from data.trialfiles.recording import TrialRecorder
     from data.synthetic import synthetic_frames
     rec = TrialRecorder(sys.argv[1], {"subject": "sub-01", "session": "ses-01", "run": 1},
                         [("protocol.yaml", "application/yaml", b"name: line_y")])
@@ -263,7 +263,7 @@ def test_recover_file_writes_the_outcome_once(finished, tmp_path):
 RECORD_THEN_WAIT = textwrap.dedent(
     """
     import sys, time
-    from data.recording import TrialRecorder, trial_metadata
+    from data.trialfiles.recording import TrialRecorder, trial_metadata
     from data.synthetic import synthetic_frames
     rec = TrialRecorder(sys.argv[1], trial_metadata("sub-01", "ses-01", 1, "fla", "line"),
                         flush_interval=1.0)
@@ -282,7 +282,7 @@ RECORD_THEN_WAIT = textwrap.dedent(
 def test_a_trial_that_ended_before_the_crash_stays_complete(tmp_path):
     """SIGKILL while the recorder is open after the trial ended (the NASA TLX): the recovered
     file says complete, as the ledger does, and keeps every frame; analysis takes it."""
-    from data.analysis import load_trials
+    from data.analysis.recorded import load_trials
 
     data = tmp_path / "phri-data"
     n = 2000

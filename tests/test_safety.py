@@ -22,9 +22,9 @@ from controller.safety import SafetyLimits, SafetyMonitor
 from controller.strategies import make_strategy
 from controller.strategies.base import Gains, Observation, Strategy
 from data.config import LoopConfig, strategy_config
-from data.keys import Keys, ZenohSettings
-from data.messages import MouseTarget, now_ns
 from data.timeseries import COLUMN_NAMES, joints, vector
+from data.wire.keys import Keys, ZenohSettings
+from data.wire.messages import MouseTarget, now_ns
 from protocols.loader import load_protocol
 from tests.helpers_zenoh import Collector, free_ports, unique_rig
 

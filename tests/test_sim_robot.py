@@ -14,8 +14,8 @@ import pytest
 import zenoh
 
 from controller.kinematics import Kinematics
-from data.keys import Keys, ZenohSettings
-from data.messages import (
+from data.wire.keys import Keys, ZenohSettings
+from data.wire.messages import (
     DriverCommand,
     DriverInfo,
     DriverJointState,

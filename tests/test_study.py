@@ -11,9 +11,9 @@ import pytest
 
 from controller.study import run_study
 from controller.subject import load_subjects
+from data.analysis.metrics import cycle_metrics, intent_shares, trial_metrics
+from data.analysis.report import write_report
 from data.config import SubjectParams, strategy_config
-from data.metrics import cycle_metrics, intent_shares, trial_metrics
-from data.report import write_report
 from phri.commands.common import SUBJECTS_FILE
 from protocols.loader import load_protocol
 

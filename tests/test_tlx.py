@@ -3,7 +3,7 @@
 import pytest
 from pydantic import ValidationError
 
-from data.tlx import (
+from data.study.tlx import (
     INSTRUMENT_VERSION,
     PAIRS,
     SUBSCALES,

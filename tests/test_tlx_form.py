@@ -10,7 +10,7 @@ import time
 import pytest
 import viser
 
-from data.tlx import PAIRS, SUBSCALES, TITLES, TlxResponse, score_tlx
+from data.study.tlx import PAIRS, SUBSCALES, TITLES, TlxResponse, score_tlx
 from tests.console_support import (
     browser,
     button,

@@ -18,15 +18,15 @@ from pathlib import Path
 
 import pytest
 
-from data.analysis import load_trials
+from data.analysis.recorded import load_trials
 from data.config import SubjectSet, load_model
-from data.export import export_subject, read_tsv
-from data.keys import Keys, ZenohSettings
-from data.ledger import TLX_INSTRUMENT, Ledger
-from data.recording import check_file, read_trial
-from data.recovery import recover_data_dir
-from data.tlx import PAIRS, SUBSCALES, TlxResponse
-from data.zenoh_session import open_session
+from data.study.export import export_subject, read_tsv
+from data.study.ledger import TLX_INSTRUMENT, Ledger
+from data.study.tlx import PAIRS, SUBSCALES, TlxResponse
+from data.trialfiles.recording import check_file, read_trial
+from data.trialfiles.recovery import recover_data_dir
+from data.wire.keys import Keys, ZenohSettings
+from data.wire.session import open_session
 from server.controller_client import ControllerClient, ControllerListener
 from server.protocol_library import ProtocolLibrary
 from server.trial_manager import LATE_SKIP_REASON, ManagerError, TrialManager

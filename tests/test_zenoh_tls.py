@@ -26,7 +26,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from data.keys import Keys
+from data.wire.keys import Keys
 from tests.helpers_zenoh import (
     STARTUP_TIMEOUT,
     Collector,

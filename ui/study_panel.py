@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import viser
 
 from data.config import STRATEGY_NAMES
-from data.ledger import TrialRecord
+from data.study.ledger import TrialRecord
 
 Action = Callable[[str, dict, "viser.ClientHandle | None"], None]
 NO_CHOICE = "(none)"

@@ -9,10 +9,10 @@ Three steps, one visible at a time:
    "which of the two contributed more to your workload?";
 3. a review with the Submit button.
 
-The instrument's subscales, anchors and pairs come from :mod:`data.tlx`; this module only shows
-them and collects the answers into a :class:`data.tlx.TlxResponse`. What happens on submission
-(scoring, storage) is the caller's ``on_submit``; it returns an error text to show, or None.
-Viser runs callbacks on a thread pool: every state change here happens under one lock.
+The instrument's subscales, anchors and pairs come from :mod:`data.study.tlx`; this module only
+shows them and collects the answers into a :class:`data.study.tlx.TlxResponse`. What happens on
+submission (scoring, storage) is the caller's ``on_submit``; it returns an error text to show, or
+None. Viser runs callbacks on a thread pool: every state change here happens under one lock.
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from collections.abc import Callable
 import viser
 from pydantic import ValidationError
 
-from data.tlx import ANCHORS, PAIRS, RATING_STEP, SUBSCALES, TITLES, TlxResponse
+from data.study.tlx import ANCHORS, PAIRS, RATING_STEP, SUBSCALES, TITLES, TlxResponse
 
 #: The question asked for each subscale (Hart & Staveland's rating-scale definitions).
 QUESTIONS: dict[str, str] = {

@@ -1,7 +1,7 @@
 """`phri analyze ARCHIVE_OR_DATA_DIR [--out DIR]`: Tables I/II and Figs. 3/4 from MCAP files.
 
 Reads the recorded trial files (a data folder, an export zip or folder, or one .mcap file),
-never a running process, and writes the same report as `phri study` (data/report.py).
+never a running process, and writes the same report as `phri study` (data/analysis/report.py).
 """
 
 from __future__ import annotations
@@ -33,8 +33,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Analyse; exit code 2 when the source is unusable or holds no trial to analyse."""
-    from data.analysis import AnalysisError, analyze
-    from data.metrics import to_markdown
+    from data.analysis.metrics import to_markdown
+    from data.analysis.recorded import AnalysisError, analyze
 
     include = [s.strip() for s in args.include.split(",") if s.strip()]
     try:

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     import zenoh
 
     from controller.runner import Engine
-    from data.keys import Keys
+    from data.wire.keys import Keys
 
 SUBJECTS_FILE = (
     Path(__file__).resolve().parents[2] / "protocols" / "subjects" / "virtual_subjects.yaml"
@@ -154,8 +154,8 @@ def add_process_options(parser: argparse.ArgumentParser, thread: str) -> None:
 def open_rig_session(args: argparse.Namespace, role: str) -> tuple[zenoh.Session, Keys]:
     """The Zenoh session of the --zenoh-* options for `role` ('controller', 'driver', ...) and
     the keys of --rig. Raises ZenohSessionError, ValueError or ValidationError on bad input."""
-    from data.keys import Keys
-    from data.zenoh_session import open_session, settings_from_args
+    from data.wire.keys import Keys
+    from data.wire.session import open_session, settings_from_args
 
     settings = settings_from_args(args, role)
     keys = Keys(args.rig)

@@ -2,7 +2,7 @@
 
 Runs the control loop against the in-process MuJoCo arm (default) or a remote driver
 (`--plant zenoh`, the keys of controller/DRIVER.md), publishes state every tick and serves the
-commands of data.messages.COMMAND_REQUESTS until SIGINT/SIGTERM (or --duration).
+commands of data.wire.messages.COMMAND_REQUESTS until SIGINT/SIGTERM (or --duration).
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def add_controller_arguments(p: argparse.ArgumentParser) -> None:
     """The options of `phri controller` (also used by other commands that embed it)."""
-    from data.zenoh_session import add_zenoh_arguments
+    from data.wire.session import add_zenoh_arguments
 
     p.add_argument(
         "--plant",
@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.strategies import make_strategy
     from controller.subject import VirtualSubject, load_subjects
     from data.config import LoopConfig
-    from data.zenoh_session import ZenohSessionError
+    from data.wire.session import ZenohSessionError
 
     try:
         strategy_cfg = strategy_from_args(args.strategy, args.set)

@@ -148,7 +148,7 @@ def stop_controller(proc: subprocess.Popen, timeout: float = 15.0) -> int:
 
 def run(args: argparse.Namespace) -> int:
     """Run both until SIGINT/SIGTERM; exit code 2 on bad input, 1 if the controller fails."""
-    from data.keys import ZenohSettings
+    from data.wire.keys import ZenohSettings
 
     logging.basicConfig(
         level=getattr(logging, str(args.log_level).upper(), logging.INFO),

@@ -1,6 +1,6 @@
 """`phri export --subject sub-01 [--data DIR] [--out FILE]`: one subject's BIDS-like zip.
 
-The layout is documented in data/export.py. Progress is printed per trial; trials whose file
+The layout is documented in data/study/export.py. Progress is printed per trial; trials whose file
 cannot be exported (unfinished, missing, corrupt) are listed and left out.
 """
 
@@ -31,8 +31,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Export; exit code 2 on bad input (unsafe id, no ledger, unknown subject)."""
-    from data.export import ExportError, export_subject
-    from data.ledger import default_data_dir
+    from data.study.export import ExportError, export_subject
+    from data.study.ledger import default_data_dir
 
     data = args.data or default_data_dir()
     try:

@@ -29,7 +29,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> None:
     """The console's options (shared with `phri demo`)."""
-    from data.ledger import default_data_dir
+    from data.study.ledger import default_data_dir
 
     p.add_argument(
         "--host",
@@ -64,14 +64,14 @@ def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> 
     )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     if zenoh:
-        from data.zenoh_session import add_zenoh_arguments
+        from data.wire.session import add_zenoh_arguments
 
         add_zenoh_arguments(p)
 
 
 def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> object:
     """ConsoleOptions from the parsed flags (ValueError with the flag's name when bad)."""
-    from data.zenoh_session import settings_from_args
+    from data.wire.session import settings_from_args
     from server.app import DEFAULT_SUBJECTS, ConsoleOptions
 
     for flag, port in (("--port", args.port), ("--subject-port", args.subject_port)):

@@ -21,7 +21,7 @@ from .common import (
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
-    from data.zenoh_session import add_zenoh_arguments
+    from data.wire.session import add_zenoh_arguments
 
     p = subparsers.add_parser(
         "sim-robot",
@@ -52,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.mujoco_plant import MujocoPlant
     from controller.node import REALTIME_PRIORITY
     from controller.sim_robot import SimRobotServer
-    from data.zenoh_session import ZenohSessionError
+    from data.wire.session import ZenohSessionError
 
     if not 1.0 <= args.rate <= 1000.0:
         return fail(f"--rate {args.rate} must be within 1-1000 Hz")

@@ -33,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.simulation import run_trial
     from controller.subject import load_subjects
-    from data.metrics import cycle_metrics, trial_metrics
+    from data.analysis.metrics import cycle_metrics, trial_metrics
 
     try:
         strategy = strategy_from_args(args.strategy, args.set)

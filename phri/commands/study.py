@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.study import run_study
     from controller.subject import load_subjects
-    from data.report import write_report
+    from data.analysis.report import write_report
 
     try:
         protocol = protocol_from_args(args)
@@ -101,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
     for (subject, strategy, _), frame in trials.items():
         frame.to_csv(series / f"{protocol.name}_{strategy}_{subject}.csv", index=False)
     report = write_report(trials, out, args.table1_subject, label=protocol.name)
-    from data.metrics import to_markdown
+    from data.analysis.metrics import to_markdown
 
     print(f"\nTable I ({args.table1_subject or subjects[0].name}):")
     print(to_markdown(report.table1))

@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.subject import load_subjects
     from controller.sweep import expand, parse_grid, parse_ranges, plan_sweep, run_sweep
-    from data.sweep_report import write_sweep_report
+    from data.analysis.sweep import write_sweep_report
 
     try:
         strategy = args.strategy.strip().lower()

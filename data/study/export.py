@@ -18,8 +18,8 @@ Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<stra
                                      seq, trial_state); the sidecar gives every column's
                                      description and unit, SamplingFrequency, task, strategy
     sub-01/ses-01/beh/<stem>_events.tsv / .json onset, duration, trial_type, value, cycle,
-                                     source, detail (data.recording.EVENT_COLUMNS)
-    sub-01/ses-01/beh/<stem>_metrics.tsv        Table I metrics (data.metrics) of the trial:
+                                     source, detail (data.trialfiles.recording.EVENT_COLUMNS)
+    sub-01/ses-01/beh/<stem>_metrics.tsv        Table I metrics (data.analysis.metrics), trial:
                                      one row for the whole trial, one per mode (assist, resist)
 
 TSV files are tab-separated with a header, ``n/a`` for missing values, as BIDS asks.
@@ -30,7 +30,7 @@ UTC): when the ledger stored the answers or the experimenter's skip. With
 the console was restarted while the subject was answering and the session reopened later.
 A skipped TLX is a row with ``response`` = ``skipped``, its ``skip_reason``, and ``n/a`` in every
 rating, choice, weight and score column: select ``response == "answered"`` for the scores.
-Nothing but pseudonyms enters the archive: ids are checked by :mod:`data.ids`.
+Nothing but pseudonyms enters the archive: ids are checked by :mod:`data.study.ids`.
 """
 
 from __future__ import annotations
@@ -48,10 +48,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from data.ids import UnsafeIdError, validate_subject_id
-from data.ledger import LEDGER_FILE, TLX_INSTRUMENT, Ledger, QuestionnaireSkip, TrialRecord
-from data.metrics import cycle_metrics, trial_metrics
-from data.recording import (
+from data.analysis.metrics import cycle_metrics, trial_metrics
+from data.study.ids import UnsafeIdError, validate_subject_id
+from data.study.ledger import LEDGER_FILE, TLX_INSTRUMENT, Ledger, QuestionnaireSkip, TrialRecord
+from data.study.tlx import SUBSCALES, TlxResponse, tsv_row
+from data.study.tlx import TSV_COLUMNS as TLX_COLUMNS
+from data.study.tlx import TSV_DESCRIPTIONS as TLX_DESCRIPTIONS
+from data.timeseries import NUMERIC_COLUMNS, TEXT_COLUMNS
+from data.trialfiles.recording import (
     EVENT_COLUMNS,
     TrialData,
     TrialFileError,
@@ -60,10 +64,6 @@ from data.recording import (
     read_trial,
     software_versions,
 )
-from data.timeseries import NUMERIC_COLUMNS, TEXT_COLUMNS
-from data.tlx import SUBSCALES, TlxResponse, tsv_row
-from data.tlx import TSV_COLUMNS as TLX_COLUMNS
-from data.tlx import TSV_DESCRIPTIONS as TLX_DESCRIPTIONS
 
 BIDS_VERSION = "1.9.0"
 NA = "n/a"

@@ -1,6 +1,6 @@
 """Analysis of recorded trials: the MCAP files (never a process's memory) into pandas, then the
-study report of :mod:`data.report` (Table I per subject, Table II per strategy, the per-trial
-and per-cycle assist/resist tables, Figs. 3 and 4): the same code ``phri study`` uses.
+study report of :mod:`data.analysis.report` (Table I per subject, Table II per strategy, the
+per-trial and per-cycle assist/resist tables, Figs. 3 and 4): the same code ``phri study`` uses.
 
 Sources: a data folder (every ``*.mcap`` under it), an unzipped export (its ``sourcedata/``),
 an export zip (the MCAP files under ``sourcedata/`` in it), or one ``.mcap`` file.
@@ -23,7 +23,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from data.recording import TrialData, TrialFileError, read_trial
+from data.trialfiles.recording import TrialData, TrialFileError, read_trial
 
 _STEM = re.compile(
     r"(?P<subject>sub-[A-Za-z0-9]+)_(?P<session>ses-[A-Za-z0-9]+)_task-(?P<protocol>[A-Za-z0-9]+)"
@@ -183,7 +183,7 @@ def load_trials(
 class AnalysisResult:
     """The report's tables and files, the per-subject table, the sources and the skipped."""
 
-    report: object  # data.report.Report
+    report: object  # data.analysis.report.Report
     per_subject: pd.DataFrame
     loaded: LoadedTrials
     files: list[Path]
@@ -199,8 +199,8 @@ def analyze(
     """Load the trials of `source` and write the study report to `out_dir`: per_trial,
     per_cycle, table1, table2, assist_resist (CSV + Markdown), per_subject (means per subject
     and strategy), sources.csv (which file each trial came from) and fig3/fig4 PNGs."""
-    from data.metrics import summary_table, to_markdown
-    from data.report import write_report
+    from data.analysis.metrics import summary_table, to_markdown
+    from data.analysis.report import write_report
 
     loaded = load_trials(source, include, progress)
     if not loaded.series:

@@ -15,8 +15,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from data.timeseries import vector  # noqa: E402
+
 from .metrics import cycle_rows  # noqa: E402
-from .timeseries import vector  # noqa: E402
 
 COLORS = {"fla": "#1f77b4", "fha": "#d62728", "fva": "#2ca02c", "mpva": "#9467bd"}
 MODE_SHADE = {"assist": "#e8f4e8", "resist": "#fbe9e7"}
@@ -69,7 +70,7 @@ def figure_3(
 def figure_4(per_trial: pd.DataFrame, path: str | Path, title: str = "") -> Path:
     """Per subject and strategy: mean error with its std, mean and max input power, max output
     power. `per_trial` has one row per trial with columns subject, strategy and the metrics of
-    data.metrics (mae is the mean of the error norm, error_std its spread)."""
+    data.analysis.metrics (mae is the mean of the error norm, error_std its spread)."""
     path = Path(path)
     subjects = list(dict.fromkeys(per_trial["subject"]))
     strategies = list(dict.fromkeys(per_trial["strategy"]))

@@ -11,7 +11,7 @@ The controller publishes one :class:`StateFrame` per tick: it holds the per-tick
 splits it into one MCAP channel per part (:data:`FRAME_PARTS`); :func:`to_row` / :func:`from_row`
 map a frame to and from the flat row of :mod:`data.timeseries`, and :func:`frames_to_dataframe`
 builds the trial table. Events (phase, trial state, safety) and status have their own keys
-(:mod:`data.keys`).
+(:mod:`data.wire.keys`).
 
 Commands are Zenoh queries whose payload is a request record (or empty) and whose reply is a
 :class:`CommandReply`; :data:`COMMAND_REQUESTS` names every command and its request type.

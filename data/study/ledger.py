@@ -1,7 +1,7 @@
 """The study ledger: subjects, sessions, planned and recorded trials, questionnaire answers.
 
 An embedded SQLite database, ``ledger.sqlite3`` in the data folder (default ``./phri-data``,
-or ``$PHRI_DATA_DIR``). It holds pseudonyms only (checked by :mod:`data.ids`); the key to real
+or ``$PHRI_DATA_DIR``). It holds pseudonyms only (checked by :mod:`data.study.ids`); the key to real
 identities must never enter it.
 
 A *trial* row is one attempt at one slot of a session's plan. Its status moves
@@ -37,7 +37,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
 
-from data.ids import (
+from data.study.ids import (
     UnsafeIdError,
     entity_label,
     trial_stem,
@@ -687,8 +687,9 @@ class Ledger:
     def record_tlx(
         self, subject_id: str, session_id: str, response: Any, trial_id: int | None = None
     ) -> Any:
-        """Score a :class:`data.tlx.TlxResponse`, store answers and scores; returns the scores."""
-        from data.tlx import TlxResponse, score_tlx
+        """Score a :class:`data.study.tlx.TlxResponse`, store answers and scores; returns the
+        scores."""
+        from data.study.tlx import TlxResponse, score_tlx
 
         if not isinstance(response, TlxResponse):
             raise LedgerError(f"record_tlx needs a TlxResponse, got {type(response).__name__}")

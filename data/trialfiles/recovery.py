@@ -38,8 +38,8 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from data.ledger import Ledger, LedgerError
-from data.recording import (
+from data.study.ledger import Ledger, LedgerError
+from data.trialfiles.recording import (
     OUTCOME_RECORD,
     TOPIC_FRAME,
     Outcome,
@@ -303,7 +303,7 @@ def recover_data_dir(
 ) -> list[RecoveryOutcome]:
     """Recover every unfinished trial file in `data_dir` (what the console runs on start).
 
-    With a :class:`data.ledger.Ledger`, each recovered file gets its trial's outcome: a trial
+    With a :class:`data.study.ledger.Ledger`, each recovered file gets its trial's outcome: a trial
     still running is marked interrupted with how much was kept, and its file says
     ``interrupted``; a trial that had already ended keeps its ledger status (complete or
     aborted), which its file then says too. Trials the ledger still lists as running whose file

@@ -1,9 +1,9 @@
 """Zenoh session setup shared by the controller, the robot driver and the console: settings ->
 zenoh.Config, the session, and the command-line flags every `phri` process takes.
 
-The settings record and its per-role defaults live in :mod:`data.keys` (zenoh-free); this module
-adds what needs the zenoh package: building the ``zenoh.Config`` (optionally from a JSON5 Zenoh
-config file), opening the session and the flags.
+The settings record and its per-role defaults live in :mod:`data.wire.keys` (zenoh-free); this
+module adds what needs the zenoh package: building the ``zenoh.Config`` (optionally from a JSON5
+Zenoh config file), opening the session and the flags.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import zenoh
 
-from data.keys import DEFAULT_PORT, DEFAULT_RIG, Role, ZenohSettings, check_rig
+from data.wire.keys import DEFAULT_PORT, DEFAULT_RIG, Role, ZenohSettings, check_rig
 
 
 class ZenohSessionError(ValueError):

@@ -17,8 +17,8 @@ File layout (JSON messages, each channel with a JSON schema, zstd chunks)::
     /safety                    SafetyEvent
     /console/events            ConsoleEvent       phases, prompts, commands, questionnaires
 
-Each :class:`data.messages.StateFrame` is split into the per-tick channels (one per part of
-``data.messages.FRAME_PARTS``; the desired motion travels with the reference in
+Each :class:`data.wire.messages.StateFrame` is split into the per-tick channels (one per part of
+``data.wire.messages.FRAME_PARTS``; the desired motion travels with the reference in
 ``ReferencePoses``, as the controller publishes it). Every message of one frame carries the
 frame's ``seq`` as its MCAP sequence number and its ``t_ns`` (Unix epoch ns, the one epoch of
 the system) as log time, so the reader joins the parts back into frames and counts gaps.
@@ -29,12 +29,13 @@ its parameters, protocol, virtual subject and seed, ...; every value JSON-encode
 version, epoch, flush interval); at close, ``phri.outcome`` (how the trial ended: ``complete``,
 ``aborted`` or ``interrupted``, with a note), which ``phri analyze`` selects trials by; a
 recovered file gets ``phri.recovery`` and, from the ledger, the ``phri.outcome`` its trial had
-(:mod:`data.recovery`). Attachments: whatever the caller passes (protocol file, PNF path file,
-robot model).
+(:mod:`data.trialfiles.recovery`). Attachments: whatever the caller passes (protocol file, PNF
+path file, robot model).
 
 Durability: the writer thread closes the chunk, flushes and fsyncs at least every
 ``flush_interval`` (default 0.5 s) and at every :meth:`TrialRecorder.mark_phase`, so a crash loses
-at most the last interval; :mod:`data.recovery` turns such an unfinished file into a valid one.
+at most the last interval; :mod:`data.trialfiles.recovery` turns such an unfinished file into a
+valid one.
 """
 
 from __future__ import annotations
@@ -66,8 +67,9 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel, Field, ValidationError
 
-from data.ids import validate_session_id, validate_subject_id
-from data.messages import (
+from data.study.ids import validate_session_id, validate_subject_id
+from data.timeseries import COLUMN_NAMES
+from data.wire.messages import (
     FRAME_PARTS,
     Finite,
     PhaseEvent,
@@ -79,7 +81,6 @@ from data.messages import (
     schema_name,
     to_row,
 )
-from data.timeseries import COLUMN_NAMES
 
 try:  # POSIX advisory lock: recovery must not touch a file that is still being written
     import fcntl
@@ -159,7 +160,7 @@ class RecorderError(RuntimeError):
 
 
 # --------------------------------------------------------------------------------------------
-# Records the recorder adds to those of data/messages.py
+# Records the recorder adds to those of data/wire/messages.py
 # --------------------------------------------------------------------------------------------
 
 
@@ -388,7 +389,8 @@ def describe_state(path: str | Path, state: FileState) -> str:
     return {
         "finished": f"{path}: a finished MCAP file",
         "unfinished": f"{path}: MCAP file was never finished (no footer: the recording was "
-        "interrupted); recover it with data.recovery.recover_file (the console does so on start)",
+        "interrupted); recover it with data.trialfiles.recovery.recover_file (the console does so "
+        "on start)",
         "empty": f"{path}: file is empty (zero bytes), not a trial recording",
         "not_mcap": f"{path}: not an MCAP file (it does not start with the MCAP magic bytes)",
         "missing": f"{path}: no such file",
@@ -430,7 +432,7 @@ class TrialRecorder:
     The file is created exclusively (an existing file is never overwritten) and locked (flock)
     while open. A write error (disk full, I/O error) is kept in :attr:`error` and passed to
     ``on_error`` (called from the writer thread); the recorder then stops accepting messages and
-    what was flushed before stays readable through :mod:`data.recovery`.
+    what was flushed before stays readable through :mod:`data.trialfiles.recovery`.
     """
 
     def __init__(
@@ -943,7 +945,7 @@ class TrialData:
     metadata: every metadata record by name, values JSON-decoded (``trial`` is ``phri.trial``).
     attachments: name -> (media type, bytes). channels: topic -> :class:`ChannelData` in file
     order. timeseries: one row per frame (columns of data/timeseries.py + t_ns, seq,
-    trial_state), rebuilt through ``data.messages`` (``StateFrame`` then ``to_row``).
+    trial_state), rebuilt through ``data.wire.messages`` (``StateFrame`` then ``to_row``).
     events: every event channel, one row per event (see :func:`events_frame`).
     sequences: per-topic :class:`SequenceStats`. incomplete_frames: frame seqs that lacked a part.
     """

@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 from scipy.signal import butter, sosfiltfilt
 
-from .timeseries import vector
+from data.timeseries import vector
 
 METRIC_COLUMNS: dict[str, str] = {
     "rmse": "RMSE [m]",

@@ -1,8 +1,8 @@
 """A sweep's report: per-setting means, the Pareto set on RMSE vs force, its figure, a summary.
 
 Input: the sweep's trial table (one row per trial: ``setting``, ``role`` sweep/baseline,
-``label``, the parameter columns and the metric columns of data/metrics.py plus ``k_assist``,
-``k_resist``, ``intent_assist``, ``intent_resist``, ``failures``, ``late``).
+``label``, the parameter columns and the metric columns of data/analysis/metrics.py plus
+``k_assist``, ``k_resist``, ``intent_assist``, ``intent_resist``, ``failures``, ``late``).
 """
 
 from __future__ import annotations
