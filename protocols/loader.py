@@ -11,7 +11,8 @@ from pathlib import Path
 
 from data.config import ConfigError, ProtocolConfig, parse_text, validate_model
 
-from .pnf import PnfError, load_path_file
+from .pnf.path_file import load_path_file
+from .pnf.settings import PnfError
 
 PROTOCOL_DIR = Path(__file__).resolve().parent
 

@@ -190,7 +190,7 @@ class ConsoleApp:
         except ConsoleError:
             self.close()
             raise
-        from protocols.generate_sample_pnf import SAMPLE_TRANSFORM
+        from protocols.pnf.settings import SAMPLE_TRANSFORM
 
         xyz, rpy = SAMPLE_TRANSFORM["xyz"], SAMPLE_TRANSFORM["rpy_deg"]
         presets = {"sample D2 camera (protocols/paths)": ", ".join(f"{v:g}" for v in [*xyz, *rpy])}
@@ -389,7 +389,8 @@ class ConsoleApp:
     # ---------------------------------------------------------------- PNF
 
     def _pnf_build(self, s: PnfSettings) -> Any:
-        from protocols.pnf import PnfError, pnf_path_from_file
+        from protocols.pnf.build import pnf_path_from_file
+        from protocols.pnf.settings import PnfError
 
         if not s.file_name:
             raise PnfError("upload a wrist CSV first")
@@ -415,7 +416,7 @@ class ConsoleApp:
             raise PnfError(str(exc).replace("<upload>", s.file_name)) from None
 
     def _act_pnf_preview(self, client: Any, settings: PnfSettings) -> None:
-        from protocols.pnf import PnfError
+        from protocols.pnf.settings import PnfError
 
         d = self.dashboard
         with self._pnf_lock:
@@ -429,7 +430,8 @@ class ConsoleApp:
             d.pnf.show_result(result.report.summary())
 
     def _act_pnf_use(self, client: Any, settings: PnfSettings) -> None:
-        from protocols.pnf import PnfError, path_file_text
+        from protocols.pnf.path_file import path_file_text
+        from protocols.pnf.settings import PnfError
 
         d = self.dashboard
         with self._pnf_lock:

@@ -15,8 +15,16 @@ from hypothesis import strategies as st
 
 from data.config import Workspace
 from phri.commands import pnf as pnf_cmd
-from protocols import landmarks as lm
-from protocols.pnf import CameraTransform, Placement, PnfError, load_path_file
+from protocols.pnf.calibration import StereoCalibration, load_calibration
+from protocols.pnf.from_landmarks import (
+    landmarks_from_video,
+    pnf_path_from_landmarks,
+    pnf_path_from_recordings,
+)
+from protocols.pnf.landmark_files import HIP, LANDMARK_NAMES, WRIST, load_depth_file, load_landmarks
+from protocols.pnf.path_file import load_path_file
+from protocols.pnf.settings import CameraTransform, Placement, PnfError
+from protocols.pnf.wrist_3d import hip_relative_wrist
 
 W, H = 1280, 720
 FPS = 30.0
@@ -67,8 +75,8 @@ def synth(seed: int = 1, noise_px: float = 0.7, n: int = 300, arm: str = "right"
     body = HIP0 + rng.normal(0, 0.15, (33, 3)) * [1, 2, 0.3] + [0, -0.4, 0]
     X = np.repeat(body[None], n, axis=0) + rng.normal(0, 0.002, (n, 33, 3))
     hip = true_hip(t)
-    X[:, lm.HIP[arm]] = hip
-    X[:, lm.WRIST[arm]] = hip + true_rel(t)
+    X[:, HIP[arm]] = hip
+    X[:, WRIST[arm]] = hip + true_rel(t)
     views = []
     for K, D, R, T in ((K1, D1, np.eye(3), np.zeros(3)), (K2, D2, R21, T21)):
         uv, _ = cv2.projectPoints(X.reshape(-1, 3), cv2.Rodrigues(R)[0], T, K, D)
@@ -77,7 +85,7 @@ def synth(seed: int = 1, noise_px: float = 0.7, n: int = 300, arm: str = "right"
         vis = rng.uniform(0.85, 0.999, (n, 33))
         views.append({"uv": uv, "z": z, "vis": vis, "det": np.ones(n, bool)})
     # camera 2 loses the wrist for a while (low visibility); both views drop some frames
-    views[1]["vis"][100:112, lm.WRIST[arm]] = rng.uniform(0.05, 0.3, len(t[100:112]))
+    views[1]["vis"][100:112, WRIST[arm]] = rng.uniform(0.05, 0.3, len(t[100:112]))
     views[0]["det"][[f for f in (40, 41, 42, 200) if f < n]] = False
     views[1]["det"][[f for f in (41, 250, 251) if f < n]] = False
     return {"t": t, "views": views, "X": X}
@@ -152,14 +160,14 @@ def stereo(tmp_path_factory) -> dict:
 
 
 def test_stereo_recovers_known_wrist_path(stereo):
-    calib = lm.load_calibration(stereo["calib"])
-    assert isinstance(calib, lm.StereoCalibration)
+    calib = load_calibration(stereo["calib"])
+    assert isinstance(calib, StereoCalibration)
     assert calib.baseline == pytest.approx(0.30, abs=1e-9)
-    recs = [lm.load_landmarks(stereo["cam1"]), lm.load_landmarks(stereo["cam2"])]
+    recs = [load_landmarks(stereo["cam1"]), load_landmarks(stereo["cam2"])]
     assert recs[0].layout == "csv-long" and recs[1].layout == "json"
     assert recs[0].n_frames == 296 and recs[1].n_frames == 300
 
-    hw = lm.hip_relative_wrist(recs, calib, arm="right")
+    hw = hip_relative_wrist(recs, calib, arm="right")
     c = hw.counts
     # 300 frames; view 1 has no rows for its 4 undetected frames, so 296 pair up; view 2 lost
     # 2 more of those (250, 251); 12 frames with a barely visible wrist in view 2.
@@ -177,7 +185,7 @@ def test_stereo_recovers_known_wrist_path(stereo):
     raw_err = np.linalg.norm(tf.apply(hw.points) - truth_base(hw.t), axis=1)
     assert np.sqrt(np.mean(raw_err**2)) < TOL_RAW_RMS
 
-    res = lm.pnf_path_from_recordings(recs, calib, arm="right", transform=TRANSFORM)
+    res = pnf_path_from_recordings(recs, calib, arm="right", transform=TRANSFORM)
     err = np.linalg.norm(res.smoothed - truth_base(hw.t), axis=1)
     assert np.sqrt(np.mean(err**2)) < TOL_SMOOTH_RMS
     assert err.max() < TOL_SMOOTH_MAX
@@ -191,23 +199,23 @@ def test_stereo_recovers_known_wrist_path(stereo):
 
 
 def test_wrong_arm_or_swapped_views_are_not_silently_accepted(stereo):
-    calib = lm.load_calibration(stereo["calib"])
-    recs = [lm.load_landmarks(stereo["cam2"]), lm.load_landmarks(stereo["cam1"])]
+    calib = load_calibration(stereo["calib"])
+    recs = [load_landmarks(stereo["cam2"]), load_landmarks(stereo["cam1"])]
     with pytest.raises(PnfError, match="triangulation failed|camera 1"):
-        lm.hip_relative_wrist(recs, calib, arm="right", max_reprojection=5.0)
+        hip_relative_wrist(recs, calib, arm="right", max_reprojection=5.0)
 
 
 def _noise_free(tmp_path: Path, arm: str = "right") -> tuple[list, object, object]:
     s = synth(seed=2, noise_px=0.0, arm=arm)
     c1 = write_long_csv(tmp_path / "c1.csv", s["t"], s["views"][0])
     c2 = write_json(tmp_path / "c2.json", s["t"], s["views"][1])
-    calib = lm.load_calibration(write_calib(tmp_path / "c.yaml"))
-    return [lm.load_landmarks(c1), lm.load_landmarks(c2)], calib, s
+    calib = load_calibration(write_calib(tmp_path / "c.yaml"))
+    return [load_landmarks(c1), load_landmarks(c2)], calib, s
 
 
 def test_triangulation_is_exact_without_noise(tmp_path):
     recs, calib, s = _noise_free(tmp_path)
-    hw = lm.hip_relative_wrist(recs, calib, arm="right")
+    hw = hip_relative_wrist(recs, calib, arm="right")
     assert hw.counts["reprojection_px_median"] < 0.01
     kept = np.isin(np.round(hw.t * FPS), np.round(recs[0].t * FPS))
     err = np.linalg.norm(hw.points - (HIP0 + true_rel(hw.t)), axis=1)
@@ -218,17 +226,17 @@ def test_triangulation_is_exact_without_noise(tmp_path):
 
 def test_left_arm_uses_left_landmarks(tmp_path):
     recs, calib, _ = _noise_free(tmp_path, arm="left")
-    hw = lm.hip_relative_wrist(recs, calib, arm="left")
+    hw = hip_relative_wrist(recs, calib, arm="left")
     err = np.linalg.norm(hw.points - (HIP0 + true_rel(hw.t)), axis=1)
     assert np.median(err) < 0.002
-    hw_right = lm.hip_relative_wrist(recs, calib, arm="right")  # random body points there
+    hw_right = hip_relative_wrist(recs, calib, arm="right")  # random body points there
     assert np.median(np.linalg.norm(hw_right.points - (HIP0 + true_rel(hw.t)), axis=1)) > 0.05
 
 
 def test_hip_sway_is_removed(tmp_path):
     """The hip moves by 2 cm; the wrist relative to it must not."""
     recs, calib, _ = _noise_free(tmp_path)
-    hw = lm.hip_relative_wrist(recs, calib, arm="right")
+    hw = hip_relative_wrist(recs, calib, arm="right")
     with_sway = HIP0 + true_rel(hw.t) + (true_hip(hw.t) - HIP0)
     err_rel = np.linalg.norm(hw.points - (HIP0 + true_rel(hw.t)), axis=1)
     err_sway = np.linalg.norm(hw.points - with_sway, axis=1)
@@ -260,7 +268,7 @@ def test_path_file_with_provenance_and_cli_import(stereo, capsys):
 
 def test_placement_scales_reach_into_workspace(stereo):
     target = (0.45, 0.05, 0.40)
-    res = lm.pnf_path_from_landmarks(
+    res = pnf_path_from_landmarks(
         [stereo["cam1"], stereo["cam2"]],
         calibration=stereo["calib"],
         transform=TRANSFORM,
@@ -287,7 +295,7 @@ def test_world_coordinates_single_camera(tmp_path):
     p = write_json(tmp_path / "world.json", s["t"], view, coords="world", image_size=None)
     # world landmarks are hip-centred: the path is placed with a target centre
     target = (0.5, 0.0, 0.35)
-    res = lm.pnf_path_from_landmarks(
+    res = pnf_path_from_landmarks(
         p, transform=TRANSFORM, placement=Placement.make(target_center=target)
     )
     np.testing.assert_allclose(res.report.center, target, atol=0.005)
@@ -305,7 +313,7 @@ def test_single_camera_with_depth(tmp_path):
     p = write_long_csv(tmp_path / "rgbd.csv", s["t"], s["views"][0], depth=depth)
     calib = tmp_path / "mono.json"
     calib.write_text(json.dumps({"K": K1.tolist(), "D": D1.tolist(), "image_size": [W, H]}))
-    res = lm.pnf_path_from_landmarks(p, calibration=calib, transform=TRANSFORM)
+    res = pnf_path_from_landmarks(p, calibration=calib, transform=TRANSFORM)
     assert res.report.extra["mode"] == "depth"
     assert res.report.extra["frames_kept"] == 296
     dense = truth_base(np.linspace(0, PERIOD, 4001))
@@ -318,13 +326,13 @@ def test_depth_file_instead_of_column(tmp_path):
     p = write_long_csv(tmp_path / "rgb.csv", s["t"], s["views"][0])
     rows = ["timestamp_ms,landmark,depth"]
     for f, tt in enumerate(s["t"]):
-        for i in (lm.WRIST["right"], lm.HIP["right"]):
+        for i in (WRIST["right"], HIP["right"]):
             rows.append(f"{tt * 1000:.3f},{i},{s['X'][f, i, 2]:.5f}")
     dfile = tmp_path / "depth.csv"
     dfile.write_text("\n".join(rows) + "\n")
     calib = tmp_path / "mono.yaml"
     calib.write_text(f"K: {K1.tolist()}\nD: {D1.tolist()}\nimage_size: [{W}, {H}]\n")
-    res = lm.pnf_path_from_landmarks(p, calibration=calib, depth_file=dfile, transform=TRANSFORM)
+    res = pnf_path_from_landmarks(p, calibration=calib, depth_file=dfile, transform=TRANSFORM)
     assert res.report.extra["frames_kept"] == 296
 
 
@@ -332,7 +340,7 @@ def test_wide_csv_layout(tmp_path):
     s = synth(seed=6, n=60)
     v = s["views"][0]
     cols = ["timestamp_ms"] + [
-        f"{name}_{f}" for name in lm.LANDMARK_NAMES for f in ("x", "y", "z", "visibility")
+        f"{name}_{f}" for name in LANDMARK_NAMES for f in ("x", "y", "z", "visibility")
     ]
     lines = [",".join(cols)]
     for f, tt in enumerate(s["t"]):
@@ -346,7 +354,7 @@ def test_wide_csv_layout(tmp_path):
         lines.append(",".join(cells))
     p = tmp_path / "wide.csv"
     p.write_text("\n".join(lines) + "\n")
-    rec = lm.load_landmarks(p)
+    rec = load_landmarks(p)
     assert rec.layout == "csv-wide" and rec.n_frames == 60
     assert rec.detected.sum() == 60 - 3  # frames 40, 41, 42 carry no pose
     np.testing.assert_allclose(rec.xyz[0, 16, :2], v["uv"][0, 16] / [W, H], atol=1e-6)
@@ -377,7 +385,7 @@ def _frames_json(n=40, count=33, **over) -> dict:
 
 def test_bad_wrong_landmark_count():
     with pytest.raises(PnfError, match=r"wrong landmark count: frame 0 has 17 landmarks.*33"):
-        lm.load_landmarks(json.dumps(_frames_json(count=17)).encode())
+        load_landmarks(json.dumps(_frames_json(count=17)).encode())
 
 
 def test_bad_wrong_landmark_count_long_csv(tmp_path):
@@ -385,7 +393,7 @@ def test_bad_wrong_landmark_count_long_csv(tmp_path):
     for f in range(30):
         lines += [f"{f},{f * 33},{i},0.5,0.5,0,0.9" for i in range(21)]
     with pytest.raises(PnfError, match="wrong landmark count: every frame has 21 landmarks"):
-        lm.load_landmarks(("\n".join(lines) + "\n").encode(), name="hands.csv")
+        load_landmarks(("\n".join(lines) + "\n").encode(), name="hands.csv")
 
 
 def test_bad_missing_landmarks(stereo):
@@ -395,18 +403,18 @@ def test_bad_missing_landmarks(stereo):
     with pytest.raises(
         PnfError, match=r"cam1\.csv: missing landmarks: frame 5 .*right_wrist \(16\)"
     ):
-        lm.load_landmarks(("\n".join(text) + "\n").encode(), name="cam1.csv")
+        load_landmarks(("\n".join(text) + "\n").encode(), name="cam1.csv")
     doc = _frames_json()
     del doc["frames"][3]["landmarks"][15]["visibility"]
     with pytest.raises(PnfError, match=r"missing landmarks: frame 3, landmark left_wrist"):
-        lm.load_landmarks(json.dumps(doc).encode())
+        load_landmarks(json.dumps(doc).encode())
 
 
 def test_bad_non_monotonic_timestamps():
     doc = _frames_json()
     doc["frames"][7]["timestamp_ms"] = doc["frames"][5]["timestamp_ms"]
     with pytest.raises(PnfError, match=r"timestamps do not increase: frame 7 at 166.5 ms"):
-        lm.load_landmarks(json.dumps(doc).encode(), name="cam.json")
+        load_landmarks(json.dumps(doc).encode(), name="cam.json")
 
 
 def test_bad_visibility_too_low_throughout(stereo):
@@ -414,42 +422,42 @@ def test_bad_visibility_too_low_throughout(stereo):
     for fr in doc["frames"]:
         for item in fr["landmarks"]:
             item["visibility"] = 0.2
-    rec2 = lm.load_landmarks(json.dumps(doc).encode(), name="dark.json")
-    rec1 = lm.load_landmarks(stereo["cam1"])
-    calib = lm.load_calibration(stereo["calib"])
+    rec2 = load_landmarks(json.dumps(doc).encode(), name="dark.json")
+    rec1 = load_landmarks(stereo["cam1"])
+    calib = load_calibration(stereo["calib"])
     with pytest.raises(PnfError, match=r"visibility too low throughout.*right wrist.*0\.5"):
-        lm.hip_relative_wrist([rec1, rec2], calib)
+        hip_relative_wrist([rec1, rec2], calib)
 
 
 def test_bad_calibration_image_size(stereo, tmp_path):
-    rec1 = lm.load_landmarks(stereo["cam1"], image_size=(640, 480))
-    rec2 = lm.load_landmarks(stereo["cam2"])
-    calib = lm.load_calibration(stereo["calib"])
+    rec1 = load_landmarks(stereo["cam1"], image_size=(640, 480))
+    rec2 = load_landmarks(stereo["cam2"])
+    calib = load_calibration(stereo["calib"])
     with pytest.raises(
         PnfError, match=r"calibration does not match the image size.*640x480.*1280x720"
     ):
-        lm.hip_relative_wrist([rec1, rec2], calib)
+        hip_relative_wrist([rec1, rec2], calib)
     # a calibration made for 1920x1080 whose principal point lies outside its stated 640x480
     bad = write_calib(tmp_path / "small.yaml", size=(640, 480))
     with pytest.raises(PnfError, match=r"does not match its image size.*\(640, 362\).*640x480"):
-        lm.load_calibration(bad)
+        load_calibration(bad)
 
 
 def test_bad_calibration_contents(tmp_path):
     with pytest.raises(PnfError, match="looks like millimetres"):
-        lm.load_calibration(write_calib(tmp_path / "mm.yaml", T=T21 * 1000))
+        load_calibration(write_calib(tmp_path / "mm.yaml", T=T21 * 1000))
     p = tmp_path / "norot.json"
     p.write_text(json.dumps({"K1": K1.tolist(), "K2": K2.tolist(), "R": [[1, 0, 0], [0, 2, 0],
                  [0, 0, 1]], "T": [0.3, 0, 0], "image_size": [W, H]}))  # fmt: skip
     with pytest.raises(PnfError, match="R is not a rotation"):
-        lm.load_calibration(p)
+        load_calibration(p)
     p.write_text(json.dumps({"K1": K1.tolist(), "R": np.eye(3).tolist(), "T": [0.3, 0, 0],
                              "image_size": [W, H]}))  # fmt: skip
     with pytest.raises(PnfError, match="lacks K2"):
-        lm.load_calibration(p)
+        load_calibration(p)
     p.write_text(json.dumps({"K": K1.tolist()}))
     with pytest.raises(PnfError, match="no image_size"):
-        lm.load_calibration(p)
+        load_calibration(p)
 
 
 def test_bad_pixel_coordinates_declared_normalized():
@@ -459,12 +467,12 @@ def test_bad_pixel_coordinates_declared_normalized():
             item["x"] *= W
             item["y"] *= H
     with pytest.raises(PnfError, match="look like pixel coordinates"):
-        lm.load_landmarks(json.dumps(doc).encode())
+        load_landmarks(json.dumps(doc).encode())
 
 
 def test_bad_path_outside_workspace(stereo):
     with pytest.raises(PnfError, match="leaves the robot workspace"):
-        lm.pnf_path_from_landmarks(
+        pnf_path_from_landmarks(
             [stereo["cam1"], stereo["cam2"]],
             calibration=stereo["calib"],
             transform={"xyz": [3.5, -0.1, 0.6], "rpy_deg": [-90, 0, 90]},  # 1.2 m too far
@@ -472,13 +480,13 @@ def test_bad_path_outside_workspace(stereo):
 
 
 def test_bad_inputs_for_the_mode(stereo):
-    rec1 = lm.load_landmarks(stereo["cam1"])
+    rec1 = load_landmarks(stereo["cam1"])
     with pytest.raises(PnfError, match="need the camera's intrinsics"):
-        lm.hip_relative_wrist([rec1], None)
+        hip_relative_wrist([rec1], None)
     with pytest.raises(PnfError, match="need a stereo calibration"):
-        lm.hip_relative_wrist([rec1, rec1], None)
+        hip_relative_wrist([rec1, rec1], None)
     with pytest.raises(PnfError, match="arm 'up'"):
-        lm.hip_relative_wrist([rec1], None, arm="up")
+        hip_relative_wrist([rec1], None, arm="up")
 
 
 def test_nothing_written_on_error(stereo, tmp_path, capsys):
@@ -512,7 +520,7 @@ def test_landmark_and_depth_csvs_with_decimal_commas(tmp_path, sep):
     ref = write_long_csv(tmp_path / "ref.csv", s["t"], s["views"][0])
     eu = tmp_path / "eu.csv"
     eu.write_text(as_spreadsheet(ref.read_text(), sep))
-    a, b = lm.load_landmarks(ref), lm.load_landmarks(eu)
+    a, b = load_landmarks(ref), load_landmarks(eu)
     assert b.layout == "csv-long" and b.n_frames == a.n_frames == 57
     np.testing.assert_array_equal(b.xyz, a.xyz)
     np.testing.assert_array_equal(b.visibility, a.visibility)
@@ -521,7 +529,7 @@ def test_landmark_and_depth_csvs_with_decimal_commas(tmp_path, sep):
     rows += [f"{tt * 1000:.3f},16,{1.8 + 0.001 * f:.4f}" for f, tt in enumerate(s["t"])]
     dfile = tmp_path / "depth.csv"
     dfile.write_text(as_spreadsheet("\n".join(rows) + "\n", sep))
-    d = lm.load_depth_file(dfile, b).depth
+    d = load_depth_file(dfile, b).depth
     assert d[0, 16] == pytest.approx(1.8) and d[10, 16] == pytest.approx(1.81)
 
 
@@ -536,7 +544,7 @@ def _bad_csv(tmp_path, rows: list[str], pattern: str, name: str = "cam.csv") -> 
     f = tmp_path / name
     f.write_text("\n".join(rows) + ("\n" if rows else ""))
     with pytest.raises(PnfError, match=pattern) as info:
-        lm.load_landmarks(f)
+        load_landmarks(f)
     assert str(info.value).startswith(f"{f}: "), str(info.value)
     return str(info.value)
 
@@ -569,7 +577,7 @@ def test_bad_landmark_csv_header_missing_a_column(tmp_path):
     )  # fmt: skip
     rows = [r.split(",", 2)[2] for r in _long_rows()]
     _bad_csv(tmp_path, rows, r"no frame or timestamp column .*the header \(line 1\) has landmark")
-    cols = [f"{n}_{f}" for n in lm.LANDMARK_NAMES for f in ("x", "y", "z", "visibility")]
+    cols = [f"{n}_{f}" for n in LANDMARK_NAMES for f in ("x", "y", "z", "visibility")]
     cols.remove("right_wrist_visibility")
     wide = ["timestamp_ms," + ",".join(cols)] + [
         f"{k * 33.3}," + ",".join(["0.5"] * len(cols)) for k in range(25)
@@ -607,7 +615,7 @@ def test_bad_landmark_csv_empty_header_only_or_no_header(tmp_path):
 
 
 def test_bad_depth_file_names_the_depth_file(tmp_path, stereo):
-    rec = lm.load_landmarks(stereo["cam1"])
+    rec = load_landmarks(stereo["cam1"])
     for text, pattern in (
         ("", r"the file is empty; a depth file has the columns frame or timestamp_ms"),
         ("timestamp_ms;landmark;depth\n", r"only a header \(line 1\)"),
@@ -617,7 +625,7 @@ def test_bad_depth_file_names_the_depth_file(tmp_path, stereo):
         f = tmp_path / "depth.csv"
         f.write_text(text)
         with pytest.raises(PnfError, match=f"^{re.escape(str(f))}: .*{pattern}"):
-            lm.load_depth_file(f, rec)
+            load_depth_file(f, rec)
 
 
 def test_cli_checks_the_shared_options_before_reading_inputs(tmp_path, capsys):
@@ -640,7 +648,7 @@ def test_video_missing_model_file(tmp_path, capsys):
     video = tmp_path / "v.mp4"
     video.write_bytes(b"\0")
     with pytest.raises(PnfError, match=r"model file .*missing\.task not found"):
-        lm.landmarks_from_video(video, tmp_path / "missing.task")
+        landmarks_from_video(video, tmp_path / "missing.task")
     code = _cli("video", "--model", str(tmp_path / "missing.task"), str(video), "--out", "x.yaml")
     assert code == 2 and "not found" in capsys.readouterr().err
 
@@ -658,7 +666,7 @@ def test_video_missing_mediapipe_package(tmp_path):
     video = tmp_path / "v.mp4"
     video.write_bytes(b"\0")
     with pytest.raises(PnfError, match="'mediapipe' package, which is not installed"):
-        lm.landmarks_from_video(video, model)
+        landmarks_from_video(video, model)
 
 
 def _cli(*argv: str) -> int:
@@ -672,7 +680,7 @@ def _cli(*argv: str) -> int:
 def test_workspace_argument_is_used(stereo):
     small = Workspace(max_radius=0.5)
     with pytest.raises(PnfError, match=r"allowed 0\.25-0\.5 m"):
-        lm.pnf_path_from_landmarks(
+        pnf_path_from_landmarks(
             [stereo["cam1"], stereo["cam2"]],
             calibration=stereo["calib"],
             transform=TRANSFORM,
@@ -701,7 +709,7 @@ def test_landmark_json_never_crashes(doc):
     except ValueError:
         return
     try:
-        rec = lm.load_landmarks(text.encode(), fps=30.0)
+        rec = load_landmarks(text.encode(), fps=30.0)
     except PnfError:
         return
     assert rec.xyz.shape == (rec.n_frames, 33, 3)
@@ -723,7 +731,7 @@ HEADERS = [
 def test_landmark_csv_never_crashes(rows, header):
     text = "\n".join([header] + [",".join(r) for r in rows]) + "\n"
     try:
-        lm.load_landmarks(text.encode())
+        load_landmarks(text.encode())
     except PnfError:
         pass
 
@@ -736,6 +744,6 @@ def test_calibration_never_crashes(doc):
     except ValueError:
         return
     try:
-        lm.load_calibration(text.encode())
+        load_calibration(text.encode())
     except PnfError:
         pass

@@ -12,20 +12,11 @@ from hypothesis import strategies as st
 
 from data.config import PointsPath, ProtocolConfig, Workspace
 from phri.commands import pnf as pnf_cmd
-from protocols import generate_sample_pnf as sample
-from protocols.pnf import (
-    CameraTransform,
-    Placement,
-    PnfError,
-    SmoothingParams,
-    build_pnf_path,
-    load_path_file,
-    load_wrist_csv,
-    pnf_path_from_file,
-    read_wrist_csv,
-    resample_closed,
-    save_path_file,
-)
+from protocols.pnf import sample_d2 as sample
+from protocols.pnf.build import build_pnf_path, pnf_path_from_file, resample_closed
+from protocols.pnf.path_file import load_path_file, save_path_file
+from protocols.pnf.settings import CameraTransform, Placement, PnfError, SmoothingParams
+from protocols.pnf.wrist_csv import load_wrist_csv, read_wrist_csv
 
 TF = CameraTransform.parse(sample.SAMPLE_TRANSFORM)
 

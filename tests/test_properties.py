@@ -69,9 +69,11 @@ from data.wire.messages import (
     decode_event,
     decode_request,
 )
-from protocols import landmarks
 from protocols.loader import PROTOCOL_DIR, load_protocol
-from protocols.pnf import CameraTransform, PnfError, load_path_file
+from protocols.pnf.calibration import load_calibration
+from protocols.pnf.landmark_files import load_landmarks
+from protocols.pnf.path_file import load_path_file
+from protocols.pnf.settings import CameraTransform, PnfError
 from tests.helpers_zenoh import (
     Collector,
     Proc,
@@ -303,9 +305,9 @@ def test_deeply_nested_documents_are_refused_clearly(tmp_path: Path, fmt: str) -
     with pytest.raises(PnfError, match="too deep"):
         CameraTransform.parse(str(yaml_path))
     with pytest.raises(PnfError, match="too deep"):
-        landmarks.load_landmarks(f'{{"frames": {text}}}'.encode(), fps=30.0)
+        load_landmarks(f'{{"frames": {text}}}'.encode(), fps=30.0)
     with pytest.raises(PnfError, match="too deep"):
-        landmarks.load_calibration(f'{{"K1": {text}}}'.encode())
+        load_calibration(f'{{"K1": {text}}}'.encode())
     with pytest.raises(MessageError, match="too deep"):
         decode_event(text.encode(), "phri/@v1/x/controller/events/trial")
     for name in COMMANDS:

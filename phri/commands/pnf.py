@@ -15,7 +15,9 @@ from collections.abc import Callable
 from pathlib import Path
 
 from data.config import ConfigError
-from protocols.pnf import (
+from protocols.pnf.build import PnfResult, pnf_path_from_file
+from protocols.pnf.path_file import save_path_file
+from protocols.pnf.settings import (
     DEFAULT_MAX_JUMP,
     DEFAULT_ORDER,
     DEFAULT_POINTS,
@@ -23,10 +25,7 @@ from protocols.pnf import (
     CameraTransform,
     Placement,
     PnfError,
-    PnfResult,
     SmoothingParams,
-    pnf_path_from_file,
-    save_path_file,
 )
 
 TRANSFORM_HELP = (
@@ -46,7 +45,7 @@ def _vec3(text: str) -> tuple[float, float, float]:
     return vals  # type: ignore[return-value]
 
 
-def _size(text: str) -> tuple[int, int]:
+def size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().replace(",", "x").split("x"))
     except ValueError:
@@ -157,7 +156,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     i.add_argument(
         "--image-size",
-        type=_size,
+        type=size,
         default=None,
         metavar="WxH",
         help="size of the recorded images, checked against the calibration",
@@ -235,7 +234,7 @@ def _csv_inputs(args: argparse.Namespace) -> tuple[Builder, dict[str, object]]:
 
 
 def _import_inputs(args: argparse.Namespace) -> tuple[Builder, dict[str, object]]:
-    from protocols.landmarks import pnf_path_from_landmarks
+    from protocols.pnf.from_landmarks import pnf_path_from_landmarks
 
     print(f"reading {', '.join(map(str, args.landmarks))}")
     return pnf_path_from_landmarks, {
@@ -250,7 +249,8 @@ def _import_inputs(args: argparse.Namespace) -> tuple[Builder, dict[str, object]
 
 
 def _video_inputs(args: argparse.Namespace) -> tuple[Builder, dict[str, object]]:
-    from protocols.landmarks import landmarks_from_video, load_calibration, pnf_path_from_recordings
+    from protocols.pnf.calibration import load_calibration
+    from protocols.pnf.from_landmarks import landmarks_from_video, pnf_path_from_recordings
 
     if len(args.videos) > 2:
         raise PnfError(f"give one or two videos, not {len(args.videos)}")
