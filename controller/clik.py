@@ -18,15 +18,19 @@ from data.config import ClikConfig
 
 
 class KinematicModel(Protocol):
-    """What the CLIK needs of a robot model (controller.kinematics.Kinematics provides it)."""
+    """What the loop and the CLIK need of a robot model (controller.kinematics.Kinematics
+    provides it): limits, home pose, forward kinematics, Jacobian, the joints in space."""
 
     q_lower: np.ndarray
     q_upper: np.ndarray
     v_max: np.ndarray
+    q_home: np.ndarray
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
     def jacobian(self, q: np.ndarray) -> np.ndarray: ...
+
+    def chain_points(self, q: np.ndarray) -> np.ndarray: ...
 
 
 def damped_pinv(J: np.ndarray, damping: float, threshold: float) -> np.ndarray:

@@ -21,7 +21,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from data.config import LoopConfig, ProtocolConfig
-from data.timeseries import AXES
+from data.timeseries import TickRecord, quaternion_wxyz
 
 from .admittance import Admittance, power_terms
 from .clik import Clik, KinematicModel
@@ -38,6 +38,13 @@ TARE_SAMPLES = 20  # F/T readings averaged by a tare
 HOLD_STIFFNESS = 400.0  # N/m to the hold point
 HOLD_DAMPING = 2000.0  # N s/m reached by the end of the hold ramp
 HOLD_RAMP = 0.1  # s to ramp the damping up to HOLD_DAMPING
+
+
+def _wxyz(rotation: Rotation) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of a rotation, w ≥ 0."""
+    x, y, z, w = rotation.as_quat()
+    sign = -1.0 if w < 0 else 1.0
+    return (sign * float(w), sign * float(x), sign * float(y), sign * float(z))
 
 
 class ControlLoop:
@@ -59,10 +66,7 @@ class ControlLoop:
         self.protocol = protocol
         self.config = config or LoopConfig()
         self.force_source: ForceSource = force_source or NoForce()
-        self.q_home = np.asarray(
-            q_home if q_home is not None else kinematics.q_home,
-            dtype=float,  # type: ignore[attr-defined]
-        )
+        self.q_home = np.asarray(q_home if q_home is not None else kinematics.q_home, dtype=float)
         self.dt = self.config.dt
         self.mass = self.config.admittance.mass
         self.admittance = Admittance(self.config.admittance)
@@ -94,6 +98,7 @@ class ControlLoop:
         p, R = self.kinematics.fk(reading.q)
         self._hold_point = p
         self._R_ref = Rotation.from_matrix(R)
+        self._quat_ref = _wxyz(self._R_ref)
         self.trial_state = "idle"
         self.hold_reason = ""
         self.t = 0.0
@@ -184,8 +189,8 @@ class ControlLoop:
     # The tick
     # ----------------------------------------------------------------------------------------
 
-    def tick(self) -> dict[str, float | str]:
-        """One loop period; returns the time-series row of data/timeseries.py."""
+    def tick(self) -> TickRecord:
+        """One loop period; returns its record (data/timeseries.py)."""
         dt = self.dt
         reading = self.plant.read()
         self._reading = reading
@@ -232,7 +237,8 @@ class ControlLoop:
 
         p_d = ref.p + adm.deviation
         v_d = ref.v + adm.rate
-        R_d = adm.desired_orientation(self._R_ref).as_matrix()
+        R_d_rot = adm.desired_orientation(self._R_ref)
+        R_d = R_d_rot.as_matrix()
         w_d = self._R_ref.apply(adm.rot_rate)
         dq_cmd = self.clik.step(dt, p_d, R_d, v_d, w_d, q)
         self.plant.command(dq_cmd)
@@ -241,30 +247,32 @@ class ControlLoop:
         self.ticks += 1
 
         k_t = self.strategy.last_target
-        row: dict[str, float | str] = {"t": self.t, "cycle": float(ref.cycle)}
-        for name, vec in (("q", q), ("dq", dq), ("dq_cmd", dq_cmd)):
-            for j, value in enumerate(vec):
-                row[f"{name}{j + 1}"] = float(value)
-        vectors = {
-            "p": p,
-            "p_r": ref.p,
-            "v_r": ref.v,
-            "p_d": p_d,
-            "v_d": v_d,
-            "f": force,
-            "f_raw": raw[:3],
-            "K": gains.stiffness,
-            "D": gains.damping,
-            "Kdot": K_dot,
-            "K_t": k_t if k_t is not None else gains.stiffness,
-            "f_n": interp.force_norm,
-        }
-        for name, vec in vectors.items():
-            for a, value in zip(AXES, vec, strict=True):
-                row[f"{name}_{a}"] = float(value)
-        row.update(
+        return TickRecord(
+            t=self.t,
+            cycle=ref.cycle,
+            phase=ref.phase if self.trial_state in ("running", "paused") else self.trial_state,
+            holding=self.trial_state == "holding",
+            q=q.copy(),
+            dq=dq.copy(),
+            dq_cmd=np.asarray(dq_cmd, dtype=float).copy(),
+            p=p.copy(),
+            quat=quaternion_wxyz(R),
+            p_r=ref.p.copy(),
+            v_r=ref.v.copy(),
+            quat_r=self._quat_ref,
+            p_d=p_d,
+            v_d=v_d,
+            quat_d=_wxyz(R_d_rot),
+            f=force,
+            f_raw=raw[:3].copy(),
+            tau_raw=raw[3:].copy(),
+            K=gains.stiffness.copy(),
+            D=gains.damping.copy(),
+            Kdot=K_dot,
+            K_t=(k_t if k_t is not None else gains.stiffness).copy(),
+            f_n=np.asarray(interp.force_norm, dtype=float).copy(),
             cos_theta=interp.cos_theta,
-            assist=1.0 if interp.mode == "assist" else 0.0,
+            assist=interp.mode == "assist",
             error=float(np.linalg.norm(ref.p - p)),
             p_in=power.p_in,
             p_store=power.p_store,
@@ -272,13 +280,8 @@ class ControlLoop:
             p_out=power.p_out,
             storage=power.storage,
             t_comp=t_comp,
-            safety=1.0 if self.trial_state == "holding" else 0.0,
-            phase=ref.phase if self.trial_state in ("running", "paused") else self.trial_state,
+            links=self.kinematics.chain_points(q),
         )
-        chain = getattr(self.kinematics, "chain_points", None)
-        if chain is not None:
-            row["links"] = chain(q).tolist()  # not a time-series column: for drawing the arm
-        return row
 
     # ----------------------------------------------------------------------------------------
 

@@ -3,7 +3,7 @@
 Threads. The loop thread owns the ControlLoop and the plant: it waits for each absolute deadline
 (``time.perf_counter``: sleep, then a short spin that releases the GIL), drains the command queue,
 polls the latest-value keys (RingChannel(1)), runs the safety watchdogs, ticks the loop, steps the
-plant, checks the row against the limits and publishes the StateFrame. Zenoh's threads only
+plant, checks the tick against the limits and publishes the StateFrame. Zenoh's threads only
 validate requests and hand them on (queryables), or set a flag (liveliness). Commands other than
 stop and status pass, in order, through one preparation thread that builds what they need (a
 strategy and its solver, a path table, a virtual subject), so they reach the loop thread as
@@ -41,6 +41,7 @@ import numpy as np
 import zenoh
 
 from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet, strategy_config
+from data.timeseries import TickRecord
 from data.wire.keys import Keys, command_name
 from data.wire.messages import (
     CommandReply,
@@ -59,7 +60,7 @@ from data.wire.messages import (
     TrialEvent,
     decode,
     decode_request,
-    from_row,
+    frame_from_tick,
     now_ns,
 )
 
@@ -610,17 +611,17 @@ class ControllerNode(PeriodicService):
         self._drain_commands()
         self._poll_mouse()
         self._watchdogs(start)
-        row = None
+        record = None
         try:
-            row = loop.tick()
+            record = loop.tick()
             self.plant.step(loop.dt)
         except Exception as exc:
             self._plant_failure(exc)
-        if row is not None:
-            for trip in self.safety.check_row(row, loop.trial_state):
+        if record is not None:
+            for trip in self.safety.check_tick(record, loop.trial_state):
                 self._act(trip)
             work = time.perf_counter() - start
-            self._publish(row, work)
+            self._publish(record, work)
         self._events()
         if start - self._last_status_at >= self.status_period:
             self._last_status_at = start
@@ -689,7 +690,7 @@ class ControllerNode(PeriodicService):
             src.set_target(None if msg.target is None else np.array(msg.target))
 
     # ------------------------------------------------------------------ publishing
-    def _publish(self, row: dict[str, Any], work: float) -> None:
+    def _publish(self, record: TickRecord, work: float) -> None:
         t = self.ticker
         self._seq["state"] += 1
         seq = self._seq["state"]
@@ -703,10 +704,9 @@ class ControllerNode(PeriodicService):
             overruns=t.overruns,
             missed=t.missed,
         )
-        row["cos_theta"] = min(1.0, max(-1.0, float(row["cos_theta"])))
         try:
-            frame = from_row(
-                row, t_ns=stamp, seq=seq, trial_state=self.loop.trial_state, timing=timing
+            frame = frame_from_tick(
+                record, t_ns=stamp, seq=seq, trial_state=self.loop.trial_state, timing=timing
             )
         except MessageError as exc:
             if "invalid_state" not in self._last_reason:

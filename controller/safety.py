@@ -5,7 +5,7 @@ case is testable without Zenoh. The controller node asks it, once per tick, what
 
 - watchdogs (:meth:`SafetyMonitor.check_watchdogs`): the console's presence lost while a trial
   runs or is paused, or the remote plant's state older than ``plant_timeout`` -> hold;
-- limits (:meth:`SafetyMonitor.check_row`): interaction force ``|f|``, end-effector speed
+- limits (:meth:`SafetyMonitor.check_tick`): interaction force ``|f|``, end-effector speed
   (finite difference of the measured position over ``speed_window`` ticks), workspace (the
   protocol's, widened by ``workspace_margin``), joint limits (within ``joint_margin`` of a
   limit) -> hold; a non-finite row -> hold;
@@ -20,14 +20,13 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from data.config import Workspace
-from data.timeseries import joints, vector
+from data.timeseries import TickRecord
 
 
 class SafetyLimits(BaseModel):
@@ -103,7 +102,6 @@ class SafetyMonitor:
             raise ValueError("q_lower and q_upper must have the same shape")
         self.workspace = workspace
         self.dt = float(dt)
-        self._jq = joints("q")[: self.q_lower.size]
         self._active: set[str] = set()
         self._positions: deque[np.ndarray] = deque(maxlen=limits.speed_window + 1)
         self._p_out_high_since: float | None = None
@@ -177,19 +175,27 @@ class SafetyMonitor:
             )
         return trips
 
-    def check_row(self, row: Mapping[str, float | str], trial_state: str) -> list[SafetyTrip]:
-        """Limits and passivity on one time-series row of the loop."""
+    def check_tick(self, record: TickRecord, trial_state: str) -> list[SafetyTrip]:
+        """Limits and passivity on one tick record of the loop."""
+        return self.check_state(record.t, record.p, record.f, record.q, record.p_out, trial_state)
+
+    def check_state(
+        self,
+        t: float,
+        p: np.ndarray,
+        f: np.ndarray,
+        q: np.ndarray,
+        p_out: float,
+        trial_state: str,
+    ) -> list[SafetyTrip]:
+        """Limits and passivity on one tick's state: trial time t [s], end-effector position
+        p [m], the human's force f [N], joint positions q [rad], output power p_out [W]."""
         trips: list[SafetyTrip] = []
         lim = self.limits
-        try:
-            p = np.array([float(row[c]) for c in vector("p")])
-            f = np.array([float(row[c]) for c in vector("f")])
-            q = np.array([float(row[c]) for c in self._jq])
-            p_out = float(row["p_out"])
-        except (KeyError, TypeError, ValueError) as exc:
-            if self._edge("invalid_state", True):
-                trips.append(SafetyTrip("invalid_state", f"loop row unreadable: {exc}"))
-            return trips
+        p = np.asarray(p, dtype=float)
+        f = np.asarray(f, dtype=float)
+        q = np.asarray(q, dtype=float)[: self.q_lower.size]
+        p_out = float(p_out)
         finite = bool(np.all(np.isfinite(p)) and np.all(np.isfinite(f)) and np.all(np.isfinite(q)))
         if self._edge("invalid_state", not finite or not math.isfinite(p_out)):
             trips.append(SafetyTrip("invalid_state", "non-finite position, force or joint state"))
@@ -249,7 +255,7 @@ class SafetyMonitor:
                 )
             )
 
-        trips.extend(self._passivity(p_out, float(row["t"]), trial_state))
+        trips.extend(self._passivity(p_out, float(t), trial_state))
         return trips
 
     def _workspace_violation(self, p: np.ndarray) -> tuple[bool, float]:

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from data.config import LoopConfig, ProtocolConfig, StrategyConfig, SubjectParams
-from data.timeseries import COLUMN_NAMES
+from data.timeseries import records_to_frame
 
 from .kinematics import Kinematics
 from .loop import ControlLoop
@@ -54,18 +54,18 @@ def run_trial(
             loop.tick()
             plant.step(config.dt)
         loop.start()
-        rows = []
+        records = []
         report_every = int(config.rate_hz)
         total = loop.reference.duration
         while loop.trial_state == "running":
-            rows.append(loop.tick())
+            records.append(loop.tick())
             plant.step(config.dt)
-            if progress is not None and len(rows) % report_every == 0:
+            if progress is not None and len(records) % report_every == 0:
                 progress(min(loop.t / total, 1.0))
         if progress is not None:
             progress(1.0)
     finally:
         strat.close()
         plant.close()
-    frame = pd.DataFrame(rows, columns=COLUMN_NAMES)
+    frame = records_to_frame(records)
     return TrialResult(frame, strategy.name, subject.name, protocol.name, strat.stats)

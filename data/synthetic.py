@@ -1,9 +1,10 @@
-"""Synthetic state streams for benchmarks and tests.
+r"""Synthetic state streams for benchmarks and tests.
 
 :func:`synthetic_frames` yields real :class:`data.wire.messages.StateFrame` records of a plausible
-straight-line trial (built through ``data.wire.messages.from_row``, so every column of
-data/timeseries.py is filled), without a simulator: what the recorder, the recovery, the exporter
-and the analysis are tested and benchmarked with when no controller runs.
+straight-line trial, each built from a :class:`data.timeseries.TickRecord` as the controller
+builds it (so every column of data/timeseries.py is filled), without a simulator: what the
+recorder, the recovery, the exporter and the analysis are tested and benchmarked with when no
+controller runs.
 """
 
 from __future__ import annotations
@@ -11,12 +12,12 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterator, Sequence
-from typing import Any
 
 import numpy as np
 
 from data.config import DEFAULT_VIRTUAL_MASS
-from data.wire.messages import StateFrame, from_row
+from data.timeseries import TickRecord
+from data.wire.messages import StateFrame, frame_from_tick
 
 
 def synthetic_frames(
@@ -78,21 +79,34 @@ def synthetic_frames(
         p_diss = float(v_t @ (d * v_t))
         cos_theta = float(np.clip(f @ dirn / (np.linalg.norm(f) + 1e-12), -1, 1)) if speed else 0.0
         q = q0 + 0.05 * math.sin(2 * math.pi * t / period) + rng.normal(0, 1e-4, 7)
-        row: dict[str, Any] = {"t": t, "cycle": cycle, "phase": phase}
-        for j in range(7):
-            row[f"q{j + 1}"] = q[j]
-            row[f"dq{j + 1}"] = 0.01 * math.cos(2 * math.pi * t / period)
-            row[f"dq_cmd{j + 1}"] = 0.01 * math.cos(2 * math.pi * t / period)
-        vecs = {
-            "p": p, "p_r": p_r, "v_r": v_r, "p_d": p_d, "v_d": v_d, "f": f, "f_raw": f + 1.5,
-            "K": k, "D": d, "Kdot": kdot, "K_t": k, "f_n": f_n,
-        }  # fmt: skip
-        for prefix, vals in vecs.items():
-            for a, v in zip("xyz", vals, strict=True):
-                row[f"{prefix}_{a}"] = float(v)
-        row.update(
+        dq = np.full(7, 0.01 * math.cos(2 * math.pi * t / period))
+        identity = (1.0, 0.0, 0.0, 0.0)
+        record = TickRecord(
+            t=t,
+            cycle=cycle,
+            phase=phase,
+            holding=False,
+            q=q,
+            dq=dq,
+            dq_cmd=dq.copy(),
+            p=p,
+            quat=identity,
+            p_r=p_r,
+            v_r=v_r,
+            quat_r=identity,
+            p_d=p_d,
+            v_d=v_d,
+            quat_d=identity,
+            f=f,
+            f_raw=f + 1.5,
+            tau_raw=np.zeros(3),
+            K=k,
+            D=d,
+            Kdot=kdot,
+            K_t=k,
+            f_n=f_n,
             cos_theta=cos_theta,
-            assist=1.0 if cos_theta > 0 else 0.0,
+            assist=cos_theta > 0,
             error=float(np.linalg.norm(p_r - p)),
             p_in=p_in,
             p_store=p_store,
@@ -100,6 +114,5 @@ def synthetic_frames(
             p_out=p_store - p_diss,
             storage=float(0.5 * x_t @ (k * x_t)),
             t_comp=2e-4 if stiffness is None else 1e-5,
-            safety=0.0,
         )
-        yield from_row(row, t_ns=t0 + round(t * 1e9), seq=seq0 + i)
+        yield frame_from_tick(record, t_ns=t0 + round(t * 1e9), seq=seq0 + i)

@@ -7,6 +7,12 @@ Vectors are split into `_x/_y/_z` columns; all frames are the robot base frame.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+from scipy.spatial.transform import Rotation
+
 AXES = ("x", "y", "z")
 N_JOINTS = 7
 
@@ -67,3 +73,85 @@ def vector(prefix: str) -> list[str]:
 def joints(prefix: str) -> list[str]:
     """Column names of a joint vector, e.g. joints('q') -> ['q1', ..., 'q7']."""
     return [f"{prefix}{j + 1}" for j in range(N_JOINTS)]
+
+
+def quaternion_wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of a rotation matrix, w ≥ 0."""
+    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    if w < 0:
+        x, y, z, w = -x, -y, -z, -w
+    return (float(w), float(x), float(y), float(z))
+
+
+@dataclass(frozen=True)
+class TickRecord:
+    """The state of one loop tick: what the loop returns, and the one source from which the
+    wire frame (data/wire/messages.py), the MCAP parts and the time-series row are derived.
+
+    Vectors are numpy arrays in the base frame, SI units (the columns above say which). Beyond
+    the columns: the orientations of the end effector, the reference and the desired pose as
+    quaternions (w, x, y, z), the raw F/T torque, and the arm's joint positions in space
+    (``links``, for drawing it; None when the kinematic model has no chain).
+    """
+
+    t: float
+    cycle: int
+    phase: str
+    holding: bool
+    q: np.ndarray
+    dq: np.ndarray
+    dq_cmd: np.ndarray
+    p: np.ndarray
+    quat: tuple[float, float, float, float]
+    p_r: np.ndarray
+    v_r: np.ndarray
+    quat_r: tuple[float, float, float, float]
+    p_d: np.ndarray
+    v_d: np.ndarray
+    quat_d: tuple[float, float, float, float]
+    f: np.ndarray
+    f_raw: np.ndarray
+    tau_raw: np.ndarray
+    K: np.ndarray
+    D: np.ndarray
+    Kdot: np.ndarray
+    K_t: np.ndarray
+    f_n: np.ndarray
+    cos_theta: float
+    assist: bool
+    error: float
+    p_in: float
+    p_store: float
+    p_diss: float
+    p_out: float
+    storage: float
+    t_comp: float
+    links: np.ndarray | None = None
+
+    def row(self) -> dict[str, float | str]:
+        """The time-series row: every column of COLUMN_NAMES, in order."""
+        row: dict[str, float | str] = {"t": float(self.t), "cycle": float(self.cycle)}
+        for prefix in ("q", "dq", "dq_cmd"):
+            row.update(zip(joints(prefix), map(float, getattr(self, prefix)), strict=True))
+        for prefix in ("p", "p_r", "v_r", "p_d", "v_d", "f", "f_raw", "K", "D", "Kdot", "K_t"):
+            row.update(zip(vector(prefix), map(float, getattr(self, prefix)), strict=True))
+        row.update(zip(vector("f_n"), map(float, self.f_n), strict=True))
+        row.update(
+            cos_theta=float(self.cos_theta),
+            assist=1.0 if self.assist else 0.0,
+            error=float(self.error),
+            p_in=float(self.p_in),
+            p_store=float(self.p_store),
+            p_diss=float(self.p_diss),
+            p_out=float(self.p_out),
+            storage=float(self.storage),
+            t_comp=float(self.t_comp),
+            safety=1.0 if self.holding else 0.0,
+            phase=self.phase,
+        )
+        return row
+
+
+def records_to_frame(records: list[TickRecord]) -> pd.DataFrame:
+    """The time-series table (COLUMN_NAMES) of a list of tick records."""
+    return pd.DataFrame([r.row() for r in records], columns=COLUMN_NAMES)

@@ -101,10 +101,10 @@ def test_power_balance_along_a_simulated_trial(kin, protocol, subject):
         rows.append(loop.tick())
         plant.step(loop.dt)
     rows = rows[:-1]  # the last tick ends the trial and re-anchors the deviation on the hold point
-    V = np.array([r["storage"] for r in rows])
-    p_in = np.array([r["p_in"] for r in rows])
-    p_diss = np.array([r["p_diss"] for r in rows])
-    p_store = np.array([r["p_store"] for r in rows])
+    V = np.array([r.storage for r in rows])
+    p_in = np.array([r.p_in for r in rows])
+    p_diss = np.array([r.p_diss for r in rows])
+    p_store = np.array([r.p_store for r in rows])
     # dV/dt = P_in + P_out, discretely: V_k - V_(k-1) = dt (P_store,k + P_in,k-1 - P_diss,k-1);
     # the stiffness change of tick k is stored at tick k, the flows act over the tick before.
     flow = p_store[1:] + p_in[:-1] - p_diss[:-1]
@@ -112,7 +112,7 @@ def test_power_balance_along_a_simulated_trial(kin, protocol, subject):
     scale = np.sum(np.abs(flow)) * loop.dt
     assert scale > 0.05  # a real exchange of energy happened
     assert np.max(np.abs((V[1:] - V[0]) - integral)) < 0.02 * scale
-    assert max(r["p_store"] for r in rows) > 0  # the stiffness steps stored energy
+    assert max(r.p_store for r in rows) > 0  # the stiffness steps stored energy
 
 
 def test_hold_stops_the_arm_within_200_ms(kin, protocol, subject):
@@ -145,11 +145,11 @@ def test_pause_freezes_the_reference_and_resume_goes_on(kin, protocol, subject):
         plant.step(loop.dt)
     loop.pause()
     rows = [loop.tick() for _ in range(50) if plant.step(loop.dt) is None]
-    assert rows[0]["t"] == rows[-1]["t"]
-    assert rows[-1]["p_r_y"] == pytest.approx(rows[0]["p_r_y"])
+    assert rows[0].t == rows[-1].t
+    assert rows[-1].p_r[1] == pytest.approx(rows[0].p_r[1])
     loop.resume()
     after = loop.tick()
-    assert after["t"] > rows[-1]["t"]
+    assert after.t > rows[-1].t
     with pytest.raises(RuntimeError, match="cannot change the strategy"):
         loop.set_strategy(make_strategy(strategy_config("fla")))
 

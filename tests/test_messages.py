@@ -2,19 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
 import numpy as np
 import pytest
 import zenoh
+from scipy.spatial.transform import Rotation
 
 from controller.kinematics import Kinematics
 from controller.loop import ControlLoop
 from controller.mujoco_plant import MujocoPlant
 from controller.strategies import make_strategy
 from data.config import LoopConfig, strategy_config
-from data.timeseries import COLUMN_NAMES
+from data.timeseries import COLUMN_NAMES, TickRecord
 from data.wire.keys import COMMANDS, Keys, ZenohSettings
 from data.wire.messages import (
     COMMAND_REQUESTS,
@@ -33,9 +35,9 @@ from data.wire.messages import (
     decode,
     decode_event,
     decode_request,
+    frame_from_tick,
     frame_parts,
     frames_to_dataframe,
-    from_row,
     json_schema,
     schema_name,
     to_row,
@@ -44,8 +46,8 @@ from protocols.loader import load_protocol
 
 
 @pytest.fixture(scope="module")
-def loop_rows() -> list[dict[str, float | str]]:
-    """Rows of the real loop: idle, then a running FVA trial."""
+def loop_rows() -> list[TickRecord]:
+    """Tick records of the real loop: idle, then a running FVA trial."""
     plant = MujocoPlant(ft_noise_std=0.2)
     loop = ControlLoop(
         plant,
@@ -75,16 +77,24 @@ def test_every_record_has_a_json_schema_with_stamps() -> None:
         assert {"t_ns", "seq"} <= set(part.model_json_schema()["properties"])
 
 
-def test_row_frame_round_trip_on_real_loop_rows(loop_rows: list[dict[str, float | str]]) -> None:
-    for i, row in enumerate(loop_rows):
-        frame = from_row(row, t_ns=1_700_000_000_000_000_000 + i, seq=i, trial_state="running")
+def test_tick_frame_row_round_trip_on_real_loop_records(loop_rows: list[TickRecord]) -> None:
+    for i, record in enumerate(loop_rows):
+        frame = frame_from_tick(record, t_ns=1_700_000_000_000_000_000 + i, seq=i)
         back = to_row(frame)
+        row = record.row()
         assert list(back) == COLUMN_NAMES
         for c in COLUMN_NAMES:
             if c == "phase":
                 assert back[c] == row[c]
             else:
                 assert back[c] == pytest.approx(float(row[c]), abs=1e-12), c
+        # The orientations, the raw torque and the arm's joints travel too.
+        assert frame.ee.quat == pytest.approx(record.quat)
+        assert frame.poses.quat_r == pytest.approx(record.quat_r)
+        assert frame.poses.quat_d == pytest.approx(record.quat_d)
+        assert abs(sum(c * c for c in frame.ee.quat) - 1.0) < 1e-9
+        assert frame.wrench.tau_raw == pytest.approx(tuple(record.tau_raw))
+        assert len(frame.robot.links) == 9
         # Over the wire and validated again.
         again = decode(StateFrame, frame.to_json())
         assert again == frame
@@ -92,26 +102,29 @@ def test_row_frame_round_trip_on_real_loop_rows(loop_rows: list[dict[str, float 
         assert again.robot.t_ns == again.t_ns and again.gains.seq == i
 
 
-def test_frames_to_dataframe(loop_rows: list[dict[str, float | str]]) -> None:
-    frames = [from_row(r, t_ns=10 + i, seq=i) for i, r in enumerate(loop_rows)]
+def test_end_effector_orientation_is_the_arms(loop_rows: list[TickRecord]) -> None:
+    kin = Kinematics.jaco2()
+    record = loop_rows[-1]
+    _, R = kin.fk(record.q)
+    w, x, y, z = record.quat
+    np.testing.assert_allclose(Rotation.from_quat([x, y, z, w]).as_matrix(), R, atol=1e-9)
+
+
+def test_frames_to_dataframe(loop_rows: list[TickRecord]) -> None:
+    frames = [frame_from_tick(r, t_ns=10 + i, seq=i) for i, r in enumerate(loop_rows)]
     df = frames_to_dataframe(frames)
     assert list(df.columns) == COLUMN_NAMES + ["t_ns", "seq", "trial_state"]
     assert len(df) == len(loop_rows)
     assert df["t_ns"].tolist() == [10 + i for i in range(len(loop_rows))]
-    assert np.allclose(df["K_x"], [float(r["K_x"]) for r in loop_rows])
+    assert np.allclose(df["K_x"], [r.K[0] for r in loop_rows])
     meta = frames_to_dataframe(frames[:2], with_meta=False)
     assert list(meta.columns) == COLUMN_NAMES
 
 
-def test_from_row_names_a_missing_or_bad_column(loop_rows: list[dict[str, float | str]]) -> None:
-    row = dict(loop_rows[0])
-    del row["K_y"]
-    with pytest.raises(MessageError, match="missing columns: K_y"):
-        from_row(row)
-    row = dict(loop_rows[0])
-    row["p_out"] = math.nan
+def test_frame_from_tick_names_a_bad_field(loop_rows: list[TickRecord]) -> None:
+    record = dataclasses.replace(loop_rows[0], p_out=math.nan)
     with pytest.raises(MessageError, match="power.p_out"):
-        from_row(row)
+        frame_from_tick(record, t_ns=1, seq=0)
 
 
 def test_decode_rejects_bad_payloads_naming_the_field() -> None:

@@ -22,7 +22,6 @@ from controller.safety import SafetyLimits, SafetyMonitor
 from controller.strategies import make_strategy
 from controller.strategies.base import Gains, Observation, Strategy
 from data.config import LoopConfig, strategy_config
-from data.timeseries import COLUMN_NAMES, joints, vector
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.messages import MouseTarget, now_ns
 from protocols.loader import load_protocol
@@ -49,15 +48,15 @@ def row(
     q: np.ndarray | None = None,
     p_out: float = 0.0,
     t: float = 0.0,
-) -> dict[str, float | str]:
-    r: dict[str, float | str] = {c: 0.0 for c in COLUMN_NAMES}
-    r["phase"] = "assist"
-    r.update(zip(vector("p"), p, strict=True))
-    r.update(zip(vector("f"), f, strict=True))
-    r.update(zip(joints("q"), KIN.q_home if q is None else q, strict=True))
-    r["p_out"] = p_out
-    r["t"] = t
-    return r
+) -> dict[str, object]:
+    """The state check_state reads, as keyword arguments."""
+    return {
+        "t": t,
+        "p": np.array(p),
+        "f": np.array(f),
+        "q": KIN.q_home if q is None else q,
+        "p_out": p_out,
+    }
 
 
 # ------------------------------------------------------------------ watchdogs
@@ -96,11 +95,13 @@ def test_plant_lost_when_the_remote_state_is_older_than_the_timeout() -> None:
 
 def test_force_limit() -> None:
     m = monitor(max_force=30.0)
-    assert m.check_row(row(f=(20.0, 0.0, 0.0)), "running") == []
-    trips = m.check_row(row(f=(30.0, 10.0, 0.0)), "idle")
+    assert m.check_state(**row(f=(20.0, 0.0, 0.0)), trial_state="running") == []
+    trips = m.check_state(**row(f=(30.0, 10.0, 0.0)), trial_state="idle")
     assert [t.kind for t in trips] == ["force_limit"]
     assert trips[0].value == pytest.approx(math.hypot(30, 10)) and trips[0].limit == 30.0
-    assert m.check_row(row(f=(40.0, 0.0, 0.0)), "running") == []  # still above: reported once
+    assert (
+        m.check_state(**row(f=(40.0, 0.0, 0.0)), trial_state="running") == []
+    )  # still above: reported once
 
 
 def test_speed_limit_from_the_measured_position() -> None:
@@ -108,11 +109,11 @@ def test_speed_limit_from_the_measured_position() -> None:
     y = 0.0
     for _ in range(5):  # 0.3 m/s: fine
         y += 0.3 * DT
-        assert m.check_row(row(p=(0.45, y, 0.25)), "running") == []
+        assert m.check_state(**row(p=(0.45, y, 0.25)), trial_state="running") == []
     trips = []
     for _ in range(4):  # 0.8 m/s: trips
         y += 0.8 * DT
-        trips += m.check_row(row(p=(0.45, y, 0.25)), "running")
+        trips += m.check_state(**row(p=(0.45, y, 0.25)), trial_state="running")
     assert [t.kind for t in trips] == ["speed_limit"]
     assert 0.5 < trips[0].value <= 0.8 + 1e-9  # type: ignore[operator]
 
@@ -121,13 +122,15 @@ def test_workspace_limit_with_margin() -> None:
     m = monitor(workspace_margin=0.05)
     # Max radius 0.85 m around the shoulder: 0.88 m is within the margin, 0.95 m is not.
     c = np.array(PROTOCOL.workspace.center)
-    assert m.check_row(row(p=tuple(c + [0.88, 0, 0])), "running") == []  # type: ignore[arg-type]
+    assert m.check_state(**row(p=tuple(c + [0.88, 0, 0])), trial_state="running") == []  # type: ignore[arg-type]
     m = monitor(workspace_margin=0.05)  # a new monitor: the jump would read as a speed
-    trips = m.check_row(row(p=tuple(c + [0.95, 0, 0])), "running")  # type: ignore[arg-type]
+    trips = m.check_state(**row(p=tuple(c + [0.95, 0, 0])), trial_state="running")  # type: ignore[arg-type]
     assert [t.kind for t in trips] == ["workspace"]
     assert trips[0].value == pytest.approx(0.10)
     m2 = monitor()
-    trips = m2.check_row(row(p=(0.45, 0.0, -0.05)), "idle")  # below the floor (0.05 m)
+    trips = m2.check_state(
+        **row(p=(0.45, 0.0, -0.05)), trial_state="idle"
+    )  # below the floor (0.05 m)
     assert [t.kind for t in trips] == ["workspace"]
 
 
@@ -135,15 +138,15 @@ def test_joint_limit() -> None:
     m = monitor(joint_margin=0.02)
     q = KIN.q_home.copy()
     q[3] = KIN.q_upper[3] - 0.05
-    assert m.check_row(row(q=q), "running") == []
+    assert m.check_state(**row(q=q), trial_state="running") == []
     q[3] = KIN.q_upper[3] - 0.01
-    trips = m.check_row(row(q=q), "running")
+    trips = m.check_state(**row(q=q), trial_state="running")
     assert [t.kind for t in trips] == ["joint_limit"] and "joint 4" in trips[0].reason
 
 
 def test_non_finite_state_holds() -> None:
     m = monitor()
-    trips = m.check_row(row(f=(math.nan, 0.0, 0.0)), "running")
+    trips = m.check_state(**row(f=(math.nan, 0.0, 0.0)), trial_state="running")
     assert [t.kind for t in trips] == ["invalid_state"] and trips[0].hold
 
 
@@ -152,17 +155,19 @@ def test_passivity_trips_after_the_power_stays_high() -> None:
     t = 0.0
     for _ in range(20):  # 0.2 s above: not yet
         t += DT
-        assert m.check_row(row(p_out=1.0, t=t), "running") == []
-    assert m.check_row(row(p_out=0.1, t=t + DT), "running") == []  # dips: the timer restarts
+        assert m.check_state(**row(p_out=1.0, t=t), trial_state="running") == []
+    assert (
+        m.check_state(**row(p_out=0.1, t=t + DT), trial_state="running") == []
+    )  # dips: the timer restarts
     trips = []
     for i in range(40):
-        trips += m.check_row(row(p_out=1.0, t=t + (i + 2) * DT), "running")
+        trips += m.check_state(**row(p_out=1.0, t=t + (i + 2) * DT), trial_state="running")
     assert [tr.kind for tr in trips] == ["passivity"]
     assert trips[0].passive and not trips[0].hold and m.passive
     # Not outside a running trial, and cleared by reset.
     m.reset()
     for i in range(50):
-        assert m.check_row(row(p_out=5.0, t=i * DT), "paused") == []
+        assert m.check_state(**row(p_out=5.0, t=i * DT), trial_state="paused") == []
 
 
 # ------------------------------------------------------------------ on the real loop
@@ -228,15 +233,15 @@ def test_passivity_fallback_forces_passive_gains_on_the_loop() -> None:
         r = loop.tick()
         loop.plant.step(DT)
         rows.append(r)
-        for trip in m.check_row(r, loop.trial_state):
+        for trip in m.check_tick(r, loop.trial_state):
             assert trip.kind == "passivity"
             loop.force_passive(True)
             tripped_at = i
     assert tripped_at is not None, "output power never stayed above the threshold"
     after = rows[tripped_at + 2 :]
-    assert all(abs(float(r["Kdot_x"])) < 1e-9 for r in after)  # stiffness frozen
-    assert max(float(r["p_store"]) for r in after) <= 1e-9
-    assert all(float(r["p_out"]) <= 1e-9 for r in after)
+    assert all(abs(r.Kdot[0]) < 1e-9 for r in after)  # stiffness frozen
+    assert max(r.p_store for r in after) <= 1e-9
+    assert all(r.p_out <= 1e-9 for r in after)
 
 
 # ------------------------------------------------------------------ through the node

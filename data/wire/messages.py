@@ -8,8 +8,9 @@ stated; quaternions are ``(w, x, y, z)``.
 
 The controller publishes one :class:`StateFrame` per tick: it holds the per-tick sub-records
 (robot state, wrench, poses, end-effector pose, gains, interpretation, power, timing). The recorder
-splits it into one MCAP channel per part (:data:`FRAME_PARTS`); :func:`to_row` / :func:`from_row`
-map a frame to and from the flat row of :mod:`data.timeseries`, and :func:`frames_to_dataframe`
+splits it into one MCAP channel per part (:data:`FRAME_PARTS`); :func:`frame_from_tick` builds a
+frame from the loop's :class:`data.timeseries.TickRecord`, :func:`to_row` maps a frame to the flat
+row of :mod:`data.timeseries`, and :func:`frames_to_dataframe`
 builds the trial table. Events (phase, trial state, safety) and status have their own keys
 (:mod:`data.wire.keys`).
 
@@ -21,14 +22,15 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from typing import Annotated, Any, Literal, TypeVar
 
+import numpy as np
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from data.config import ProtocolConfig, SubjectParams, format_validation_error
-from data.timeseries import COLUMN_NAMES, N_JOINTS, joints, vector
+from data.timeseries import COLUMN_NAMES, N_JOINTS, TickRecord, joints, vector
 
 MESSAGE_VERSION = 1
 
@@ -220,100 +222,84 @@ def frame_parts(frame: StateFrame) -> dict[str, Record]:
 
 
 # --------------------------------------------------------------------------------------------
-# Flat rows (data/timeseries.py) <-> frames
+# Tick records -> frames -> flat rows (data/timeseries.py)
 # --------------------------------------------------------------------------------------------
 
 
-def _v(row: Mapping[str, Any], prefix: str) -> tuple[float, float, float]:
-    x, y, z = (float(row[c]) for c in vector(prefix))
-    return (x, y, z)
+def _vec(v: np.ndarray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
 
 
-def _j(row: Mapping[str, Any], prefix: str) -> list[float]:
-    return [float(row[c]) for c in joints(prefix)]
-
-
-def from_row(
-    row: Mapping[str, Any],
+def frame_from_tick(
+    record: TickRecord,
     *,
-    t_ns: int | None = None,
-    seq: int | None = None,
+    t_ns: int,
+    seq: int,
     trial_state: TrialState = "running",
     timing: TickTiming | None = None,
-    quat: Quat | None = None,
-    quat_r: Quat | None = None,
-    quat_d: Quat | None = None,
-    tau_raw: Vec3 = ZERO3,
 ) -> StateFrame:
-    """A validated StateFrame from a flat time-series row (every column of data/timeseries.py).
-
-    t_ns/seq default to the row's own 't_ns'/'seq' entries if present, else now and 0. The row's
-    'trial_state' entry, if present, wins over the argument. Raises MessageError naming the
-    missing or invalid column.
-    """
-    missing = [c for c in COLUMN_NAMES if c not in row]
-    if missing:
-        raise MessageError(f"row: missing columns: {', '.join(missing)}")
-    if t_ns is None:
-        t_ns = int(row["t_ns"]) if "t_ns" in row else now_ns()
-    if seq is None:
-        seq = int(row["seq"]) if "seq" in row else 0
-    stamp, n = t_ns, seq
-    state = row.get("trial_state", trial_state)
-    head = {"t_ns": stamp, "seq": n}
+    """The validated StateFrame of one tick record (data/timeseries.py). Raises MessageError
+    naming the invalid field (e.g. a non-finite power)."""
+    head = {"t_ns": t_ns, "seq": seq}
+    links = [] if record.links is None else [_vec(p) for p in record.links]
     raw = {
         **head,
-        "t": row["t"],
-        "cycle": int(row["cycle"]),
-        "phase": str(row["phase"]),
-        "trial_state": state,
-        "holding": bool(row["safety"]),
+        "t": record.t,
+        "cycle": int(record.cycle),
+        "phase": record.phase,
+        "trial_state": trial_state,
+        "holding": bool(record.holding),
         "robot": {
             **head,
-            "q": _j(row, "q"),
-            "dq": _j(row, "dq"),
-            "dq_cmd": _j(row, "dq_cmd"),
-            "links": [tuple(map(float, p)) for p in row.get("links", ())],
+            "q": [float(x) for x in record.q],
+            "dq": [float(x) for x in record.dq],
+            "dq_cmd": [float(x) for x in record.dq_cmd],
+            "links": links,
         },
-        "wrench": {**head, "f_raw": _v(row, "f_raw"), "tau_raw": tau_raw, "f": _v(row, "f")},
+        "wrench": {
+            **head,
+            "f_raw": _vec(record.f_raw),
+            "tau_raw": _vec(record.tau_raw),
+            "f": _vec(record.f),
+        },
         "poses": {
             **head,
-            "p_r": _v(row, "p_r"),
-            "v_r": _v(row, "v_r"),
-            "p_d": _v(row, "p_d"),
-            "v_d": _v(row, "v_d"),
-            "quat_r": quat_r,
-            "quat_d": quat_d,
+            "p_r": _vec(record.p_r),
+            "v_r": _vec(record.v_r),
+            "p_d": _vec(record.p_d),
+            "v_d": _vec(record.v_d),
+            "quat_r": record.quat_r,
+            "quat_d": record.quat_d,
         },
-        "ee": {**head, "p": _v(row, "p"), "quat": quat, "error": row["error"]},
+        "ee": {**head, "p": _vec(record.p), "quat": record.quat, "error": record.error},
         "gains": {
             **head,
-            "K": _v(row, "K"),
-            "D": _v(row, "D"),
-            "Kdot": _v(row, "Kdot"),
-            "K_t": _v(row, "K_t"),
-            "t_comp": row["t_comp"],
+            "K": _vec(record.K),
+            "D": _vec(record.D),
+            "Kdot": _vec(record.Kdot),
+            "K_t": _vec(record.K_t),
+            "t_comp": record.t_comp,
         },
         "interpretation": {
             **head,
-            "cos_theta": row["cos_theta"],
-            "f_n": _v(row, "f_n"),
-            "mode": "assist" if float(row["assist"]) >= 0.5 else "resist",
+            "cos_theta": min(1.0, max(-1.0, float(record.cos_theta))),
+            "f_n": _vec(record.f_n),
+            "mode": "assist" if record.assist else "resist",
         },
         "power": {
             **head,
-            "p_in": row["p_in"],
-            "p_store": row["p_store"],
-            "p_diss": row["p_diss"],
-            "p_out": row["p_out"],
-            "storage": row["storage"],
+            "p_in": record.p_in,
+            "p_store": record.p_store,
+            "p_diss": record.p_diss,
+            "p_out": record.p_out,
+            "storage": record.storage,
         },
         "timing": timing,
     }
     try:
         return StateFrame.model_validate(raw)
     except ValidationError as exc:
-        raise MessageError(format_validation_error(exc, "row")) from None
+        raise MessageError(format_validation_error(exc, "tick")) from None
 
 
 def to_row(frame: StateFrame, *, with_meta: bool = False) -> dict[str, Any]:
