@@ -43,7 +43,8 @@ def damped_pinv(J: np.ndarray, damping: float, threshold: float) -> np.ndarray:
 
 def orientation_error(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Rotation vector taking R to R_d, in the base frame [rad]."""
-    return Rotation.from_matrix(R_d @ R.T).as_rotvec()
+    rotvec: np.ndarray = Rotation.from_matrix(R_d @ R.T).as_rotvec()
+    return rotvec
 
 
 class Clik:

@@ -6,6 +6,7 @@ import threading
 from abc import ABC, abstractmethod
 
 import numpy as np
+from numpy.typing import NDArray
 
 
 class ForceSource(ABC):
@@ -56,6 +57,6 @@ class SpringForce(ForceSource):
             target = self._target
         if target is None:
             return np.zeros(3)
-        f = self.stiffness * (target - p) - self.damping * v
+        f: NDArray[np.float64] = self.stiffness * (target - p) - self.damping * v
         n = float(np.linalg.norm(f))
         return f * (self.limit / n) if n > self.limit else f

@@ -12,6 +12,7 @@ import os
 import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import TypedDict, Unpack
 
 import numpy as np
 import pinocchio as pin
@@ -75,6 +76,13 @@ def _urdf_with_bounded_continuous(text: str, source: str) -> str:
     return ET.tostring(root, encoding="unicode")
 
 
+class KinematicsOptions(TypedDict, total=False):
+    """Keyword options of :class:`Kinematics` that its constructors pass through."""
+
+    v_max: np.ndarray | None
+    q_home: np.ndarray | None
+
+
 class Kinematics:
     """Kinematics of a fixed-base arm with 1-DoF joints and a named end-effector frame.
 
@@ -133,13 +141,15 @@ class Kinematics:
 
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def from_mjcf(cls, path_or_xml: str, ee_frame: str, **kwargs: object) -> Kinematics:
+    def from_mjcf(
+        cls, path_or_xml: str, ee_frame: str, **kwargs: Unpack[KinematicsOptions]
+    ) -> Kinematics:
         """Load an MJCF file path or MJCF text; ``ee_frame`` names a body, site or joint."""
         source = "MJCF text" if _is_xml_text(path_or_xml) else str(path_or_xml)
-        return cls(_build_from_mjcf(path_or_xml), ee_frame, source=source, **kwargs)  # type: ignore[arg-type]
+        return cls(_build_from_mjcf(path_or_xml), ee_frame, source=source, **kwargs)
 
     @classmethod
-    def from_urdf(cls, path: str, ee_frame: str, **kwargs: object) -> Kinematics:
+    def from_urdf(cls, path: str, ee_frame: str, **kwargs: Unpack[KinematicsOptions]) -> Kinematics:
         """Load a URDF file; continuous joints become revolute with ±2π limits."""
         p = Path(path)
         if not p.is_file():
@@ -149,7 +159,7 @@ class Kinematics:
             model = pin.buildModelFromXML(text)
         except Exception as exc:
             raise KinematicsError(f"cannot parse URDF {path}: {exc}") from exc
-        return cls(model, ee_frame, source=str(path), **kwargs)  # type: ignore[arg-type]
+        return cls(model, ee_frame, source=str(path), **kwargs)
 
     @classmethod
     def jaco2(cls, params: Jaco2Params | None = None) -> Kinematics:
@@ -208,9 +218,10 @@ class Kinematics:
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """End-effector Jacobian (6, nq), LOCAL_WORLD_ALIGNED: rows v [m/s] then ω [rad/s]."""
         self._update(q)
-        return pin.getFrameJacobian(
+        J: np.ndarray = pin.getFrameJacobian(
             self.model, self.data, self._ee_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         ).copy()
+        return J
 
     def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p, R, J) of the end effector in one call; see :meth:`fk` and :meth:`jacobian`."""

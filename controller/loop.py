@@ -336,7 +336,7 @@ class ControlLoop:
         else:
             cycle = -1 if self.trial_state == "idle" else len(self.protocol.cycles)
             ref = ReferenceSample(self._hold_point.copy(), zero, zero, zero, cycle, "hold")
-        self._last_ref = ref
+        self._last_ref: ReferenceSample = ref
         return ref
 
     def _observation(

@@ -62,7 +62,7 @@ class MujocoPlant(Plant):
         if not (np.isfinite(physics_dt) and physics_dt > 0):
             raise MujocoPlantError(f"physics_dt must be > 0 s, got {physics_dt}")
         default_model = xml is None
-        text = jaco2_mjcf() if default_model else xml
+        text = jaco2_mjcf() if xml is None else xml
         try:
             if text.lstrip().startswith("<"):
                 self.model = mujoco.MjModel.from_xml_string(text)
@@ -220,7 +220,8 @@ class MujocoPlant(Plant):
     @property
     def q_ref(self) -> np.ndarray:
         """The servo's integrated position reference [rad]."""
-        return self.data.act[self._act_adr].copy()
+        q_ref: np.ndarray = self.data.act[self._act_adr].copy()
+        return q_ref
 
     def _apply_force(self) -> None:
         d = self.data

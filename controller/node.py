@@ -503,14 +503,14 @@ class ControllerNode(PeriodicService):
             request = decode_request(name, payload)
         except MessageError as exc:
             self._reply(query, name, error=str(exc))
-            query.drop()
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
             return
         if name == "robot_model":  # read-only: answered here, off the loop thread
             if self.robot_model:
                 self._reply(query, name, message=self.robot_model)
             else:
                 self._reply(query, name, error="robot_model: this controller has no model text")
-            query.drop()
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
             return
         pending = _Pending(name, request, query)
         with self._arrival_lock:
@@ -666,7 +666,7 @@ class ControllerNode(PeriodicService):
         ev = SafetyEvent(
             t_ns=now_ns(),
             seq=self._seq["safety"],
-            kind=trip.kind,  # type: ignore[arg-type]
+            kind=trip.kind,
             reason=trip.reason,
             value=trip.value,
             limit=trip.limit,
@@ -760,7 +760,7 @@ class ControllerNode(PeriodicService):
                 t=loop.t,
                 phase=frame.phase,
                 cycle=frame.cycle,
-                mode=mode,  # type: ignore[arg-type]
+                mode=mode,
                 time_left=max(0.0, loop.protocol.duration - loop.t),
             )
             self._phase_pub.put(ev2.to_json())
@@ -832,7 +832,7 @@ class ControllerNode(PeriodicService):
         status = self._make_status()
         self._status = status
         self._reply(p.query, p.name, message=message, error=error, status=status)
-        p.query.drop()
+        p.query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
         p.query = None
 
     def _execute(self, p: _Pending) -> None:

@@ -197,16 +197,16 @@ def _dask(specs: dict[str, TrialSpec], engine: Engine) -> Iterator[TrialOutcome]
     from distributed import Client, as_completed
 
     if engine.scheduler_file:
-        client = Client(scheduler_file=engine.scheduler_file, timeout="20s")
+        client = Client(scheduler_file=engine.scheduler_file, timeout="20s")  # type: ignore[no-untyped-call]  # distributed leaves Client unannotated
     else:
-        client = Client(engine.scheduler, timeout="20s")
+        client = Client(engine.scheduler, timeout="20s")  # type: ignore[no-untyped-call]  # distributed leaves Client unannotated
     try:
         futures = [
             client.submit(run_spec, spec, key=key, pure=False, retries=engine.retries)
             for key, spec in specs.items()
         ]
-        for future in as_completed(futures):
+        for future in as_completed(futures):  # type: ignore[no-untyped-call]  # distributed leaves as_completed unannotated
             yield future.result()
             future.release()
     finally:
-        client.close()
+        client.close()  # type: ignore[no-untyped-call]  # distributed leaves Client.close unannotated

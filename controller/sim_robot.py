@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import logging
 import queue
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 import numpy as np
 import zenoh
@@ -25,6 +25,7 @@ from data.wire.messages import (
     DriverResetRequest,
     DriverWrench,
     MessageError,
+    Vec6,
     decode,
     now_ns,
 )
@@ -110,7 +111,7 @@ class SimRobotServer(PeriodicService):
                 )
         except MessageError as exc:
             query.reply_err(str(exc))
-            query.drop()
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
             return
         self._resets.put((query, req))  # the simulation thread owns the plant
 
@@ -123,7 +124,7 @@ class SimRobotServer(PeriodicService):
             simulated=True,
         )
         query.reply(query.key_expr, info.to_json())
-        query.drop()
+        query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
 
     # ------------------------------------------------------------------ simulation thread
     def _tick(self, start: float) -> None:
@@ -152,7 +153,7 @@ class SimRobotServer(PeriodicService):
             except Exception as exc:
                 query.reply_err(f"reset failed: {exc}")
             finally:
-                query.drop()
+                query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
 
     def _received(self, kind: type[_M], sample: zenoh.Sample, key: str) -> _M | None:
         """`sample` of `key` decoded as `kind`; None (logged, counted in decode_errors) when it
@@ -204,8 +205,9 @@ class SimRobotServer(PeriodicService):
         js = DriverJointState.model_construct(
             t_ns=t_ns, seq=self._seq, q=r.q.tolist(), dq=r.dq.tolist()
         )
+        # model_construct does not validate: the plant's wrench has six components.
         w = DriverWrench.model_construct(
-            t_ns=t_ns, seq=self._seq, wrench=tuple(float(x) for x in r.wrench)
+            t_ns=t_ns, seq=self._seq, wrench=cast(Vec6, tuple(float(x) for x in r.wrench))
         )
         self._js_pub.put(js.to_json())
         self._w_pub.put(w.to_json())

@@ -32,8 +32,10 @@ def run_study(
             progress(f"{outcome.spec.subject.name} {outcome.spec.strategy.name}")
 
     outcomes = run_trials(specs, engine, on_result=report)
-    trials = {(o.spec.subject.name, o.spec.strategy.name, 1): o.frame for o in outcomes}
-    fallbacks = {
+    trials: dict[tuple[str, str, int], pd.DataFrame] = {
+        (o.spec.subject.name, o.spec.strategy.name, 1): o.frame for o in outcomes
+    }
+    fallbacks: dict[tuple[str, str], tuple[int, int]] = {
         (o.spec.subject.name, o.spec.strategy.name): (o.failures, o.late) for o in outcomes
     }
     return trials, fallbacks

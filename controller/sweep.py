@@ -16,9 +16,11 @@ import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pandas as pd
+from pydantic import BaseModel
 
 from data.analysis.metrics import cycle_metrics, intent_shares, trial_metrics
 from data.config import (
@@ -38,7 +40,11 @@ from .runner import Engine, TrialOutcome, TrialSpec, run_trials, software_versio
 
 #: The parameter group of each strategy (the GROUP of GROUP.FIELD).
 GROUP_OF = {"fla": "fixed", "fha": "fixed", "fva": "fuzzy", "mpva": "mpva"}
-GROUP_MODELS = {"fixed": FixedGainsParams, "fuzzy": FuzzyParams, "mpva": MPVAParams}
+GROUP_MODELS: dict[str, type[BaseModel]] = {
+    "fixed": FixedGainsParams,
+    "fuzzy": FuzzyParams,
+    "mpva": MPVAParams,
+}
 
 
 @dataclass(frozen=True)
@@ -228,7 +234,7 @@ def trial_row(outcome: TrialOutcome) -> dict[str, object]:
     row.update(trial_metrics(frame))
     per_mode = cycle_metrics(frame)
     for phase in ("assist", "resist"):
-        k = per_mode.loc[phase, "k_path"] if phase in per_mode.index else float("nan")
+        k = cast(float, per_mode.loc[phase, "k_path"]) if phase in per_mode.index else float("nan")
         row[f"k_{phase}"] = float(k)
     row.update(intent_shares(frame))
     row["failures"] = outcome.failures
@@ -303,7 +309,8 @@ def run_sweep(
         row.update(
             setting=spec.labels["setting"], role=spec.labels["role"], label=spec.labels["label"]
         )
-        setting = settings.get(int(spec.labels["setting"]))  # type: ignore[call-overload]
+        # The plan labels each spec with its setting's index (an int; -1 for a baseline).
+        setting = settings.get(int(cast(int, spec.labels["setting"])))
         for name in {n for s in plan.settings for n in s.params}:
             value = setting.params.get(name) if setting is not None else None
             row[name] = value if value is not None else _default_value(spec.strategy, name)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import threading
 import time
+from typing import cast
 
 import numpy as np
 import zenoh
@@ -208,7 +209,9 @@ class ZenohPlant(Plant):
             self.keys.driver_reset, payload=req.model_dump_json(), timeout=self.wait
         ):
             if reply.ok is None:
-                raise PlantError(f"driver refused reset: {reply.err.payload.to_string()}")
+                # A reply is either ok or err: with no ok it carries the error.
+                refusal = cast("zenoh.ReplyError", reply.err)
+                raise PlantError(f"driver refused reset: {refusal.payload.to_string()}")
             try:
                 js = decode(DriverJointState, reply.ok.payload.to_bytes(), self.keys.driver_reset)
             except MessageError as exc:
@@ -237,6 +240,6 @@ class ZenohPlant(Plant):
             pass
         for entity in (self._js_sub, self._w_sub, self._cmd_pub, self._force_pub):
             try:
-                entity.undeclare()
+                entity.undeclare()  # type: ignore[no-untyped-call]  # zenoh leaves undeclare unannotated
             except Exception:
                 pass

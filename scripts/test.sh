@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The test command: install what the tests need, lint, then run the whole suite.
+# The test command: install what the tests need, lint and type-check, then run the whole suite.
 #   bash scripts/test.sh [pytest args...]
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -7,4 +7,5 @@ bash scripts/setup.sh --test
 . scripts/python.sh
 "$PY" -m ruff check .
 "$PY" -m ruff format --check .
+"$PY" -m mypy
 "$PY" -m pytest "$@"

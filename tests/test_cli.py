@@ -6,6 +6,7 @@ import sys
 import pandas as pd
 
 from data.timeseries import COLUMN_NAMES
+from phri.commands.common import SUBJECTS_FILE
 
 
 def phri(*args, cwd=None):
@@ -70,3 +71,17 @@ def test_study_writes_tables_and_figures(tmp_path):
     for name in ("table1.md", "assist_resist.csv", "fig3_S01.png", "fig4.png"):
         assert (out / name).stat().st_size > 100
     assert (out / "fig4.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_old_spelling_of_the_subjects_file_option_still_works_with_a_warning(tmp_path, capsys):
+    from phri.cli import main
+
+    args = ["simulate", "--strategy", "fla", "--cycles", "assist", "--no-progress"]
+    args += ["--out", str(tmp_path / "new"), "--virtual-subjects", str(SUBJECTS_FILE)]
+    assert main(args) == 0
+    assert "deprecated" not in capsys.readouterr().err
+    args[-2:] = ["--subjects", str(SUBJECTS_FILE)]
+    args[args.index("--out") + 1] = str(tmp_path / "old")
+    assert main(args) == 0
+    err = capsys.readouterr().err
+    assert "--subjects is deprecated" in err and "use --virtual-subjects" in err

@@ -34,7 +34,6 @@ from server.access import TokenChecker, check_token, is_loopback
 from tests.console_support import (
     RawViserClient,
     Stack,
-    browser,
     button,
     fill_text,
     free_port,
@@ -213,12 +212,6 @@ def stack(tmp_path_factory):
     yield s
     rc = s.close()
     assert rc[0] == 0, s.console_log.read_text()[-3000:]
-
-
-@pytest.fixture(scope="module")
-def ctx(stack):
-    with browser() as c:
-        yield c
 
 
 @pytest.fixture(scope="module")

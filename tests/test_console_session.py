@@ -18,7 +18,6 @@ from data.study.tlx import PAIRS, SUBSCALES, TITLES
 from data.trialfiles.recording import read_trial
 from tests.console_support import (
     Stack,
-    browser,
     button,
     fill_text,
     need_browser,
@@ -43,12 +42,6 @@ def stack(tmp_path_factory):
     yield s
     rc = s.close()
     assert rc[0] == 0, (s.root / "console.log").read_text()[-3000:]
-
-
-@pytest.fixture(scope="module")
-def ctx(stack):
-    with browser() as c:
-        yield c
 
 
 @pytest.fixture(scope="module")
@@ -213,10 +206,10 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
         # The sample in the camera frame without its transform lies far outside the workspace.
         ("outside.csv", SAMPLE_CSV.read_text(), re.compile("workspace", re.I)),
     ]
-    for name, text, expected in cases:
+    for i, (name, text, expected) in enumerate(cases):
         upload(page, tmp_path, name, text)
         err = page.get_by_test_id("pnf-error")
-        err.wait_for(timeout=15000)
+        err.wait_for(timeout=30000 if i == 0 else 15000)  # the first build imports the pipeline
         assert expected.search(err.inner_text()), (name, err.inner_text())
         assert button(page, "Validate and send to controller").is_disabled()
         if name == "millimetres.csv":
@@ -239,8 +232,18 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
     wait_for_text(page, "Sent to the controller.", 30)
     wait_until(lambda: stack.status().protocol == "pnf_d2_wrist", 10)
 
-    # A PNF practice trial on that path runs to its end.
+    # A PNF practice trial on that path runs to its end (for sub-01, created here when this
+    # test runs alone).
     page.get_by_role("tab", name="Study").click()
+    with Ledger(stack.data) as ledger:
+        known = ledger.subjects()
+    if "sub-01" not in known:
+        fill_text(page, "New subject ID", "sub-01")
+        button(page, "Create subject").click()
+        wait_for_text(page, "subject sub-01 created")
+        select_option(page, "Protocol", "short_line")
+        button(page, "Plan session").click()
+        wait_for_text(page, "sub-01 ses-01 planned on short_line")
     select_option(page, "Protocol", "pnf_d2_wrist")
     button(page, "Run practice trial").click()
     wait_for_text(page, "state: running", 60)

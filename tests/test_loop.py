@@ -5,22 +5,15 @@ import numpy as np
 import pytest
 
 from controller.clik import Clik, damped_pinv
-from controller.kinematics import Kinematics
 from controller.loop import ControlLoop
 from controller.mujoco_plant import MujocoPlant
 from controller.simulation import run_trial
 from controller.strategies import make_strategy
 from controller.strategies.base import Gains, Observation, Strategy
-from controller.subject import VirtualSubject, load_subjects
+from controller.subject import VirtualSubject
 from data.analysis.metrics import trial_metrics
 from data.config import ClikConfig, ProtocolConfig, strategy_config
-from phri.commands.common import SUBJECTS_FILE
 from protocols.loader import load_protocol
-
-
-@pytest.fixture(scope="module")
-def kin():
-    return Kinematics.jaco2()
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +24,8 @@ def protocol():
 
 
 @pytest.fixture(scope="module")
-def subject():
-    return load_subjects(SUBJECTS_FILE).get("S01")
+def subject(shipped_subjects):
+    return shipped_subjects.get("S01")
 
 
 def test_damped_pinv_is_the_pseudo_inverse_away_from_singularities(kin):

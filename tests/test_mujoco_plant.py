@@ -14,11 +14,6 @@ DT = 0.01  # the controller's loop period [s]
 G = 9.81
 
 
-@pytest.fixture(scope="module")
-def kin() -> Kinematics:
-    return Kinematics.jaco2()
-
-
 def settle(plant: MujocoPlant, seconds: float) -> None:
     plant.command(np.zeros(plant.dof))
     for _ in range(int(round(seconds / DT))):

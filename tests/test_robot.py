@@ -28,11 +28,6 @@ def robosuite_jaco_mjcf() -> Path:
     return path
 
 
-@pytest.fixture(scope="module")
-def kin() -> Kinematics:
-    return Kinematics.jaco2()
-
-
 def random_configs(k: Kinematics, n: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(k.q_lower, k.q_upper, size=(n, k.nq))
 

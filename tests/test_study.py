@@ -10,11 +10,9 @@ import pandas as pd
 import pytest
 
 from controller.study import run_study
-from controller.subject import load_subjects
 from data.analysis.metrics import cycle_metrics, intent_shares, trial_metrics
 from data.analysis.report import write_report
 from data.config import SubjectParams, strategy_config
-from phri.commands.common import SUBJECTS_FILE
 from protocols.loader import load_protocol
 
 SHIPPED = ["S01", "S02", "S03", "S04", "S05"]
@@ -39,9 +37,8 @@ LAB_SUBJECTS = [
 
 
 @pytest.fixture(scope="module")
-def study(tmp_path_factory):
-    shipped = load_subjects(SUBJECTS_FILE)
-    subjects = [shipped.get(n) for n in SHIPPED] + LAB_SUBJECTS
+def study(tmp_path_factory, shipped_subjects):
+    subjects = [shipped_subjects.get(n) for n in SHIPPED] + LAB_SUBJECTS
     trials, fallbacks = run_study(
         load_protocol("straight_line"),
         [strategy_config(n) for n in ("fla", "fha", "fva", "mpva")],

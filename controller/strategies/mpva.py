@@ -91,7 +91,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import clarabel
 import cvxpy as cp
@@ -181,7 +181,7 @@ class CompiledQP:
             start = prog.var_id_to_col[var.id]
             self._var_slices[name] = (slice(start, start + var.size), var.shape)
         self.n_x = prog.x.size
-        self.cones = dims_to_solver_cones(data["dims"])
+        self.cones = dims_to_solver_cones(data["dims"])  # type: ignore[no-untyped-call]  # cvxpy leaves it unannotated
         self._prog = prog
         self._build_map()
         self._theta = np.zeros(self.n_theta + 1)
@@ -456,7 +456,7 @@ class MPVAStrategy(Strategy):
             cost = cost + cp.sum_squares(par[f"L{i}"] @ u_i + par[f"l{i}"])
         d_crit = cp.multiply(par["c1"], self.ks) + par["c0"]
         alpha = par["alpha"]
-        stored_before = par["alpha_k_prev"]
+        stored_before: cp.Expression = par["alpha_k_prev"]
         if nb > 1:
             stored_before = cp.hstack([stored_before, cp.multiply(alpha[:, 1:], self.ks[:, :-1])])
         constraints = [
@@ -576,7 +576,9 @@ class MPVAStrategy(Strategy):
             rate[:, blocks[1:], blocks[:-1]] = -rr
             rate[:, 0, nu] = -rr * self._k_applied / p.k_max
             rows = np.concatenate([rows, rate], axis=1)
-        r_fac = np.linalg.qr(rows, mode="r")  # (3, nu + 1, nu + 1): rows >= nu + 1 always
+        # (3, nu + 1, nu + 1): rows >= nu + 1 always. mode="r" returns R alone (numpy's stub
+        # types every mode as the (Q, R) pair).
+        r_fac = cast(np.ndarray, np.linalg.qr(rows, mode="r"))
         values: dict[str, np.ndarray] = {}
         for i in range(3):
             values[f"L{i}"] = r_fac[i, :nu, :nu]
@@ -628,15 +630,16 @@ class MPVAStrategy(Strategy):
                 self.compiled.last_status == "AlmostSolved",
                 self.compiled.last_solve_time,
             )
-        self.problem.solve(solver=cp.CLARABEL, warm_start=True, **self.solver_settings)
+        self.problem.solve(solver=cp.CLARABEL, warm_start=True, **self.solver_settings)  # type: ignore[no-untyped-call]  # cvxpy leaves Problem.solve unannotated
         status = self.problem.status
         if status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE):
             raise SolveError(f"cvxpy status {status}")
         stats = self.problem.solver_stats
+        # An optimal (or optimal-inaccurate) solve has set every variable's value.
         return (
-            self.ks.value,
-            self.ds.value,
-            self.slack.value,
+            cast(np.ndarray, self.ks.value),
+            cast(np.ndarray, self.ds.value),
+            cast(np.ndarray, self.slack.value),
             status == cp.OPTIMAL_INACCURATE,
             float(stats.solve_time or 0.0),
         )

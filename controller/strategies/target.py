@@ -11,6 +11,7 @@ dissipated power D δ̇². The interaction stays passive when the output power
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..admittance import power_terms
 from .base import Interpretation
@@ -25,7 +26,7 @@ def target_stiffness(interp: Interpretation, k_min: float, k_max: float) -> np.n
     compliant (k_min); a strong force opposing it (resist, φ → 1) keeps it stiff (k_max); a
     force across the motion (φ → 0) moves the target halfway in proportion to f_n.
     """
-    f_n = np.clip(np.asarray(interp.force_norm, dtype=float), 0.0, 1.0)
+    f_n: NDArray[np.float64] = np.clip(np.asarray(interp.force_norm, dtype=float), 0.0, 1.0)
     phi = float(np.clip(interp.phi, 0.0, 1.0))
     delta1 = k_max - k_min
     shift = 0.5 * delta1 * (1.0 - phi) * f_n
@@ -69,7 +70,8 @@ class TargetStiffness:
 
 def critical_damping(stiffness: np.ndarray | float, mass: float) -> np.ndarray:
     """Critical damping ``2 √(m K)`` [N s/m] for stiffness K [N/m] and virtual mass m [kg]."""
-    return 2.0 * np.sqrt(mass * np.maximum(np.asarray(stiffness, dtype=float), 0.0))
+    damping: np.ndarray = 2.0 * np.sqrt(mass * np.maximum(np.asarray(stiffness, dtype=float), 0.0))
+    return damping
 
 
 def output_power(

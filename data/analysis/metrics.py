@@ -12,6 +12,8 @@ left out). The axis of motion is the axis along which the reference moves most.
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 import pandas as pd
 from scipy.signal import butter, sosfiltfilt
@@ -135,7 +137,8 @@ def to_markdown(table: pd.DataFrame, digits: int = 3) -> str:
     index_names = [n or "" for n in shown.index.names]
     shown = shown.reset_index()
     lines = []
-    header = index_names + [c for c in shown.columns if c not in index_names]
+    # Index and column names are strs here (the index names empty where unnamed).
+    header = cast(list[str], index_names + [c for c in shown.columns if c not in index_names])
     lines.append("| " + " | ".join(header) + " |")
     lines.append("|" + "---|" * len(header))
     for _, row in shown.iterrows():

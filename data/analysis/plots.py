@@ -14,6 +14,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 
 from data.timeseries import vector  # noqa: E402
 
@@ -23,7 +24,7 @@ COLORS = {"fla": "#1f77b4", "fha": "#d62728", "fva": "#2ca02c", "mpva": "#9467bd
 MODE_SHADE = {"assist": "#e8f4e8", "resist": "#fbe9e7"}
 
 
-def _shade_modes(ax: plt.Axes, frame: pd.DataFrame) -> None:
+def _shade_modes(ax: Axes, frame: pd.DataFrame) -> None:
     """Shade the assistive and resistive cycles of a trial."""
     rows = cycle_rows(frame)
     if rows.empty:

@@ -74,7 +74,7 @@ def write_report(
         md = out / f"{name}.md"
         md.write_text(to_markdown(table))
         files += [csv, md]
-    latest = {}
+    latest: dict[str, tuple[int, pd.DataFrame]] = {}
     for (subj, strategy, run), frame in trials.items():
         if subj == subject and run >= latest.get(strategy, (-1, None))[0]:
             latest[strategy] = (run, frame)

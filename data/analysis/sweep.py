@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pandas as pd
@@ -192,7 +193,8 @@ def write_sweep_report(
         ("p_out_max", "lowest max P_out"),
     ):
         if metric in sweep and len(sweep):
-            row = sweep.loc[sweep[metric].idxmin()].copy()
+            # setting_table resets the index: its labels are the ints of a RangeIndex.
+            row = sweep.loc[cast(int, sweep[metric].idxmin())].copy()
             row["criterion"] = text
             best.append(row)
     if best:

@@ -43,7 +43,7 @@ import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import pandas as pd
@@ -181,10 +181,11 @@ def events_sidecar() -> dict[str, Any]:
 
 def trial_metrics_table(ts: pd.DataFrame) -> pd.DataFrame:
     """Table I metrics of one trial: a row ``trial`` and one per mode (assist, resist)."""
-    rows = [{"scope": "trial", **trial_metrics(ts)}]
+    rows: list[dict[str, object]] = [{"scope": "trial", **trial_metrics(ts)}]
     split = cycle_metrics(ts)
     for phase, vals in split.iterrows():
-        rows.append({"scope": str(phase), **vals.to_dict()})
+        # cycle_metrics names its columns by metric (strs).
+        rows.append({"scope": str(phase), **cast(dict[str, object], vals.to_dict())})
     return pd.DataFrame(rows)
 
 

@@ -30,12 +30,12 @@ import json
 import os
 import sqlite3
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 from data.study.ids import (
     UnsafeIdError,
@@ -350,7 +350,7 @@ class Ledger:
                 self._rollback()
                 raise self._db_error(exc) from None
 
-    def _query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple]:
+    def _query(self, sql: str, params: Sequence[Any] = ()) -> list[tuple[Any, ...]]:
         with self._lock:
             try:
                 return self._db.execute(sql, params).fetchall()
@@ -418,14 +418,14 @@ class Ledger:
                 "WHERE subject_id=? AND session_id=?",
                 (subject_id, session_id),
             ).fetchone()
-            ids = []
+            ids: list[int] = []
             for i, strategy in enumerate(strategies):
                 cur = db.execute(
                     "INSERT INTO trials (subject_id, session_id, order_index, strategy, protocol, "
                     "status, planned_at) VALUES (?, ?, ?, ?, ?, 'planned', ?)",
                     (subject_id, session_id, start + i, strategy, protocol, _now()),
                 )
-                ids.append(cur.lastrowid)
+                ids.append(cast(int, cur.lastrowid))  # set by every INSERT
         return [self.trial(i) for i in ids]
 
     def plan_session(
@@ -463,7 +463,7 @@ class Ledger:
                 "planned_at) VALUES (?, ?, ?, ?, 'planned', ?)",
                 (subject_id, session_id, strategy, protocol, _now()),
             )
-        return self.trial(int(cur.lastrowid))
+        return self.trial(int(cast(int, cur.lastrowid)))
 
     def next_pending_trial(self, subject_id: str, session_id: str) -> TrialRecord | None:
         """Where the session resumes: the first plan slot with no complete attempt.
@@ -482,7 +482,8 @@ class Ledger:
             slots: dict[int, list[TrialRecord]] = {}
             for r in rows:
                 rec = TrialRecord(*r)
-                slots.setdefault(rec.order_index, []).append(rec)  # type: ignore[arg-type]
+                # Not None: the rows are selected on order_index IS NOT NULL.
+                slots.setdefault(cast(int, rec.order_index), []).append(rec)
             for order_index in sorted(slots):
                 attempts = slots[order_index]
                 if any(a.status == "complete" for a in attempts):
@@ -503,7 +504,7 @@ class Ledger:
                         f"rerun of run {last.run} ({last.status})",
                     ),
                 )
-                new_id = int(cur.lastrowid)
+                new_id = int(cast(int, cur.lastrowid))
                 break
             else:
                 return None
@@ -682,7 +683,7 @@ class Ledger:
                     _now(),
                 ),
             )
-            return int(cur.lastrowid)
+            return int(cast(int, cur.lastrowid))
 
     def record_tlx(
         self, subject_id: str, session_id: str, response: Any, trial_id: int | None = None
@@ -795,7 +796,7 @@ class Ledger:
         return bool(rows)
 
 
-def _checked(validate: Any, value: str) -> str:
+def _checked(validate: Callable[[str], str], value: str) -> str:
     try:
         return validate(value)
     except UnsafeIdError as exc:

@@ -21,8 +21,11 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+#: A subscale key.
+Subscale = Literal["mental", "physical", "temporal", "performance", "effort", "frustration"]
+
 #: Subscale keys, in the order of the original instrument.
-SUBSCALES: tuple[str, ...] = (
+SUBSCALES: tuple[Subscale, ...] = (
     "mental",
     "physical",
     "temporal",
@@ -56,8 +59,6 @@ PAIRS: tuple[tuple[str, str], ...] = tuple(itertools.combinations(SUBSCALES, 2))
 INSTRUMENT_VERSION = "nasa-tlx/hart-staveland-1988/weighted/v1"
 
 RATING_STEP = 5
-
-Subscale = Literal["mental", "physical", "temporal", "performance", "effort", "frustration"]
 
 
 def pair_column(pair: tuple[str, str]) -> str:
@@ -129,7 +130,7 @@ class TlxScores(BaseModel):
 
 def tlx_weights(choices: tuple[str, ...] | list[str]) -> dict[str, int]:
     """Tally of each subscale over the 15 choices (0-5 each, summing to 15)."""
-    weights = dict.fromkeys(SUBSCALES, 0)
+    weights: dict[str, int] = dict.fromkeys(SUBSCALES, 0)
     for c in choices:
         weights[c] += 1
     return weights
@@ -138,7 +139,7 @@ def tlx_weights(choices: tuple[str, ...] | list[str]) -> dict[str, int]:
 def score_tlx(response: TlxResponse) -> TlxScores:
     """Raw TLX (mean rating) and weighted TLX (sum rating * weight / 15) of a response."""
     w = tlx_weights(response.choices)
-    contrib = {s: response.ratings[s] * w[s] / len(PAIRS) for s in SUBSCALES}
+    contrib: dict[str, float] = {s: response.ratings[s] * w[s] / len(PAIRS) for s in SUBSCALES}
     return TlxScores(
         weights=w,
         raw_tlx=sum(response.ratings.values()) / len(SUBSCALES),

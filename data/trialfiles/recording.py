@@ -85,7 +85,7 @@ from data.wire.messages import (
 try:  # POSIX advisory lock: recovery must not touch a file that is still being written
     import fcntl
 except ImportError:  # pragma: no cover - not POSIX
-    fcntl = None  # type: ignore[assignment]
+    fcntl = None  # type: ignore[assignment]  # None stands in for the POSIX-only module
 
 log = logging.getLogger(__name__)
 
@@ -535,7 +535,7 @@ class TrialRecorder:
             self._specs[topic] = spec
             self._topic_models[topic] = model
 
-    def _put(self, item: tuple) -> bool:
+    def _put(self, item: tuple[Any, ...]) -> bool:
         if not self._accepting:
             return False
         try:
@@ -698,7 +698,8 @@ class TrialRecorder:
                     if item[0] == "sync":
                         next_sync = 0.0
                     elif item[0] == "outcome":
-                        self._writer.flush()  # the last chunk first: the outcome closes the data
+                        # The last chunk first: the outcome closes the data.
+                        self._writer.flush()  # type: ignore[no-untyped-call]  # mcap leaves Writer.flush unannotated
                         self._writer.add_metadata(OUTCOME_RECORD, item[1])
                     else:
                         self._handle(item)
@@ -753,7 +754,7 @@ class TrialRecorder:
             self._stats.written += 1
             self._stats.per_topic[topic] = self._stats.per_topic.get(topic, 0) + 1
 
-    def _handle(self, item: tuple) -> None:
+    def _handle(self, item: tuple[Any, ...]) -> None:
         if item[0] == "frame":
             _, frame, t = item
             try:
@@ -788,14 +789,14 @@ class TrialRecorder:
         log.warning("%s: %s", self.path, why)
 
     def _sync(self) -> None:
-        self._writer.flush()
+        self._writer.flush()  # type: ignore[no-untyped-call]  # mcap leaves Writer.flush unannotated
         os.fsync(self._file.fileno())
         with self._count_lock:
             self._stats.syncs += 1
             self._stats.bytes = self._file.tell()
 
     def _finish(self) -> None:
-        self._writer.finish()
+        self._writer.finish()  # type: ignore[no-untyped-call]  # mcap leaves Writer.finish unannotated
         self._file.flush()
         os.fsync(self._file.fileno())
         with self._count_lock:
@@ -843,7 +844,9 @@ def _version() -> str:
         return "0"
 
 
-def _tf(parent: str, child: str, t_ns: int, p: Sequence[float], quat: Sequence[float] | None):
+def _tf(
+    parent: str, child: str, t_ns: int, p: Sequence[float], quat: Sequence[float] | None
+) -> dict[str, object]:
     w, x, y, z = quat if quat is not None else (1.0, 0.0, 0.0, 0.0)
     return {
         "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},

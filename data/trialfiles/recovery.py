@@ -32,6 +32,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
@@ -208,7 +209,8 @@ def recover_file(
                     w.add_attachment(
                         rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
                     )
-            kept_seconds = 0.0 if first_ns is None else (last_ns - first_ns) / 1e9
+            # first_ns and last_ns are set together, by the first message kept.
+            kept_seconds = 0.0 if first_ns is None else (cast(int, last_ns) - first_ns) / 1e9
             w.add_metadata(
                 "phri.recovery",
                 {
@@ -224,7 +226,7 @@ def recover_file(
             )
             if added is not None:
                 w.add_metadata(OUTCOME_RECORD, added)
-            w.finish()
+            w.finish()  # type: ignore[no-untyped-call]  # mcap leaves Writer.finish unannotated
             out.flush()
             os.fsync(out.fileno())
         with tmp.open("rb") as check:
@@ -321,7 +323,7 @@ def recover_data_dir(
         note = ""
         if ended:
             assert trial is not None
-            outcome = trial.status  # type: ignore[assignment]
+            outcome = cast(Outcome, trial.status)  # ended: "complete" or "aborted"
             note = (
                 f"the trial had ended ({trial.status}, from the ledger) when the console stopped "
                 "before closing its file" + (f"; {trial.note}" if trial.note else "")

@@ -325,8 +325,8 @@ def to_row(frame: StateFrame, *, with_meta: bool = False) -> dict[str, Any]:
         "K_t": frame.gains.K_t,
         "f_n": frame.interpretation.f_n,
     }
-    for prefix, vals in vecs.items():
-        row.update(zip(vector(prefix), vals, strict=True))
+    for prefix, vec in vecs.items():
+        row.update(zip(vector(prefix), vec, strict=True))
     pw = frame.power
     row.update(
         cos_theta=frame.interpretation.cos_theta,

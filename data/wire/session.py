@@ -119,12 +119,12 @@ def settings_from_args(args: argparse.Namespace, role: Role) -> ZenohSettings:
         given["lease_ms"] = args.lease_ms
     try:
         if args.zenoh_config:
-            return ZenohSettings(config_file=args.zenoh_config, **given)  # type: ignore[arg-type]
+            return ZenohSettings(config_file=args.zenoh_config, **given)
         defaults = ZenohSettings.for_role(role, args.zenoh_port)
         base: dict[str, object] = {"listen": defaults.listen, "connect": defaults.connect}
         if "listen" in given or "connect" in given:
             # Explicit endpoints replace both defaults (a lab layout is given in full).
             base = {"listen": [], "connect": []}
-        return ZenohSettings(**{**base, **given})  # type: ignore[arg-type]
+        return ZenohSettings(**{**base, **given})
     except ValueError as exc:
         raise ZenohSessionError(f"Zenoh flags: {exc}") from None

@@ -9,7 +9,7 @@ import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from data.config import (
     ConfigError,
@@ -61,6 +61,48 @@ def engine_from_args(args: argparse.Namespace) -> Engine:
         raise ConfigError(str(exc)) from None
 
 
+class _DeprecatedSpelling(argparse.Action):
+    """An option's old spelling: works as the new one for one release, with a warning."""
+
+    def __init__(self, *args: Any, new: str, **kwargs: Any) -> None:
+        self.new = new
+        super().__init__(*args, **kwargs)
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        print(
+            f"phri: warning: {option_string} is deprecated and will be removed in the next "
+            f"release; use {self.new}",
+            file=sys.stderr,
+        )
+        setattr(namespace, self.dest, values)
+
+
+def add_virtual_subjects_option(parser: argparse.ArgumentParser, default: str | None) -> None:
+    """--virtual-subjects FILE (the file of virtual subjects; old spelling --subjects)."""
+    shown = "protocols/subjects/virtual_subjects.yaml"
+    parser.add_argument(
+        "--virtual-subjects",
+        dest="subjects",
+        default=default,
+        metavar="FILE",
+        help=f"virtual subjects file (default {shown})",
+    )
+    parser.add_argument(
+        "--subjects",
+        dest="subjects",
+        action=_DeprecatedSpelling,
+        new="--virtual-subjects",
+        metavar="FILE",
+        help="deprecated spelling of --virtual-subjects",
+    )
+
+
 def add_trial_options(parser: argparse.ArgumentParser) -> None:
     """--protocol, --subjects, --cycles, --set, --ft-noise."""
     parser.add_argument(
@@ -68,11 +110,7 @@ def add_trial_options(parser: argparse.ArgumentParser) -> None:
         default="straight_line",
         help="shipped protocol name or protocol file (default: straight_line)",
     )
-    parser.add_argument(
-        "--subjects",
-        default=str(SUBJECTS_FILE),
-        help="virtual subjects file (default: protocols/subjects/virtual_subjects.yaml)",
-    )
+    add_virtual_subjects_option(parser, str(SUBJECTS_FILE))
     parser.add_argument(
         "--cycles",
         help="override the protocol's cycles, e.g. assist,assist,resist",

@@ -15,6 +15,8 @@ import sys
 import threading
 from pathlib import Path
 
+from .common import add_virtual_subjects_option
+
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
@@ -56,12 +58,7 @@ def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> 
         metavar="DIR",
         help="data folder: ledger, trial files, exports (default ./phri-data or $PHRI_DATA_DIR)",
     )
-    p.add_argument(
-        "--subjects",
-        default=None,
-        metavar="FILE",
-        help="virtual subjects file (default protocols/subjects/virtual_subjects.yaml)",
-    )
+    add_virtual_subjects_option(p, None)
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     if zenoh:
         from data.wire.session import add_zenoh_arguments

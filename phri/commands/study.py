@@ -51,7 +51,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--who",
         dest="who",
         default="S01..S05",
-        help="subjects, e.g. S01..S05 or S01,S03 (default S01..S05)",
+        metavar="LIST",
+        help="subjects of --virtual-subjects, e.g. S01..S05 or S01,S03 (default S01..S05)",
     )
     p.add_argument(
         "--strategies",
