@@ -35,7 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from controller.kinematics import Kinematics  # noqa: E402
 from controller.loop import ControlLoop  # noqa: E402
 from controller.mujoco_plant import MujocoPlant  # noqa: E402
-from controller.node import REALTIME_PRIORITY, ControllerNode, Ticker  # noqa: E402
+from controller.node import ControllerNode  # noqa: E402
+from controller.periodic import REALTIME_PRIORITY, Ticker  # noqa: E402
 from controller.safety import SafetyLimits, SafetyMonitor  # noqa: E402
 from controller.strategies import make_strategy  # noqa: E402
 from controller.subject import VirtualSubject, load_subjects  # noqa: E402

@@ -30,7 +30,7 @@ from data.wire.messages import (
     now_ns,
 )
 
-from .node import PeriodicService
+from .periodic import PeriodicService
 from .plant import Plant
 
 log = logging.getLogger("phri.sim_robot")

@@ -81,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.kinematics import Kinematics
     from controller.loop import ControlLoop
-    from controller.node import REALTIME_PRIORITY, ControllerNode
+    from controller.node import ControllerNode
+    from controller.periodic import REALTIME_PRIORITY
     from controller.robot import jaco2_mjcf
     from controller.safety import SafetyLimits, SafetyMonitor
     from controller.strategies import make_strategy

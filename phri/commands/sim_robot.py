@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.kinematics import Kinematics
     from controller.mujoco_plant import MujocoPlant
-    from controller.node import REALTIME_PRIORITY
+    from controller.periodic import REALTIME_PRIORITY
     from controller.sim_robot import SimRobotServer
     from data.wire.session import ZenohSessionError
 

@@ -1,0 +1,295 @@
+"""The controller's commands: what each one prepares off the loop and applies on it.
+
+Every command served under ``controller/cmd/<name>`` has an apply step, run on the loop thread
+between ticks, and may have a prepare step, run in order on the node's preparation thread, that
+builds what the apply step only swaps in (a strategy and its solver, a path table, a virtual
+subject). :data:`PREPARE` and :data:`APPLY` map each command name to its steps; the node
+(controller/node.py) dispatches through them. An apply step returns the reply's message or
+raises :class:`CommandError` (refused, with the reason) or :class:`RetryLaterError`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet, strategy_config
+from data.wire.keys import Keys
+from data.wire.messages import (
+    ConfigureRequest,
+    ForceSourceRequest,
+    LoadProtocolRequest,
+    Request,
+    SafetyEvent,
+    now_ns,
+)
+
+from .force import ForceSource, NoForce, SpringForce
+from .loop import ControlLoop
+from .plant import Plant
+from .reference import ReferenceGenerator
+from .safety import SafetyMonitor
+from .strategies import Strategy, make_strategy
+
+
+class CommandError(Exception):
+    """A command that cannot be carried out now; the message says why."""
+
+
+class RetryLaterError(Exception):
+    """A command that can be carried out in a few ticks (e.g. once a tare has finished)."""
+
+
+@dataclass
+class Pending:
+    name: str
+    request: Request | None
+    query: zenoh.Query | None
+    prepared: Any = None
+    arrival: int = 0  #: order of arrival among all commands (0: made by the node itself)
+    result: dict[str, Any] = field(default_factory=dict)
+    first_try: float | None = None
+
+
+@dataclass
+class PreparedProtocol:
+    """What load_protocol builds off the loop: the path table, and the virtual subject (built
+    for `subject_params`, the subject active then) on the new protocol."""
+
+    reference: ReferenceGenerator
+    subject_params: SubjectParams | None
+    subject: ForceSource | None
+
+
+@dataclass
+class PreparedSubject:
+    """What force_source builds off the loop: the virtual subject on `protocol`."""
+
+    params: SubjectParams
+    protocol: ProtocolConfig
+    subject: ForceSource
+
+
+class CommandHandlers:
+    """The prepare and apply steps of every command, on the node's state (a mixin of
+    controller.node.ControllerNode, which holds the attributes declared here)."""
+
+    loop: ControlLoop
+    plant: Plant
+    safety: SafetyMonitor
+    keys: Keys
+    subjects: SubjectSet | None
+    subject_factory: Callable[[SubjectParams, ProtocolConfig], ForceSource] | None
+    strategy_name: str
+    force_source_name: str
+    _subject_params: SubjectParams | None
+    _planned_protocol: ProtocolConfig
+    _planned_subject: SubjectParams | None
+    _last_reason: str
+    _seq: dict[str, int]
+    _safety_pub: Any
+
+    def _console_alive(self, now: float) -> bool:
+        raise NotImplementedError  # the node's
+
+    def prepare_configure(self, pending: Pending) -> None:
+        req = pending.request
+        assert isinstance(req, ConfigureRequest)
+        try:
+            config = strategy_config(req.strategy, **req.params)
+        except (ConfigError, ValueError, TypeError) as exc:
+            raise CommandError(str(exc)) from exc
+        pending.prepared = (config.name, make_strategy(config))
+
+    def prepare_load_protocol(self, pending: Pending) -> None:
+        req = pending.request
+        assert isinstance(req, LoadProtocolRequest)
+        params = self._planned_subject  # the virtual subject follows the new protocol too
+        subject = None
+        if params is not None and self.subject_factory is not None:
+            subject = self.subject_factory(params, req.protocol)
+        pending.prepared = PreparedProtocol(ReferenceGenerator(req.protocol), params, subject)
+        self._planned_protocol = req.protocol
+
+    def prepare_force_source(self, pending: Pending) -> None:
+        req = pending.request
+        assert isinstance(req, ForceSourceRequest)
+        if req.kind != "subject":
+            self._planned_subject = None
+            return  # a spring or nothing: nothing worth preparing
+        if self.subject_factory is None:
+            raise CommandError("this controller has no virtual subjects")
+        params = req.subject_params
+        if params is None:
+            if self.subjects is None:
+                raise CommandError("no subjects file loaded: give subject_params")
+            params = self.subjects.get(str(req.subject))
+        protocol = self._planned_protocol
+        subject = self.subject_factory(params, protocol)
+        pending.prepared = PreparedSubject(params, protocol, subject)
+        self._planned_subject = params
+
+    def not_in_trial(self, what: str) -> None:
+        state = self.loop.trial_state
+        if state in ("running", "paused"):
+            raise CommandError(f"cannot {what} while a trial is {state}; stop it first")
+
+    def apply_status(self, p: Pending) -> str:
+        return "status"
+
+    def apply_configure(self, p: Pending) -> str:
+        self.not_in_trial("change the strategy")
+        name, strategy = p.prepared
+        assert isinstance(strategy, Strategy)
+        self.loop.set_strategy(strategy)
+        self.strategy_name = name
+        return f"strategy {name} set"
+
+    def apply_load_protocol(self, p: Pending) -> str:
+        req = p.request
+        assert isinstance(req, LoadProtocolRequest)
+        prepared = p.prepared
+        assert isinstance(prepared, PreparedProtocol)
+        self.not_in_trial("load a protocol")
+        protocol = req.protocol
+        self.loop.set_protocol(protocol, prepared.reference)
+        self.safety.set_workspace(protocol.workspace)
+        params = self._subject_params
+        if params is not None and self.subject_factory is not None:
+            subject = prepared.subject
+            if subject is None or prepared.subject_params is not params:
+                # the subject changed while this was prepared: build it here (rare, slower)
+                subject = self.subject_factory(params, protocol)
+            self.loop.set_force_source(subject)
+        return (
+            f"protocol {protocol.name} loaded: {len(protocol.cycles)} cycles of "
+            f"{protocol.period:g} s ({protocol.duration:g} s)"
+        )
+
+    def apply_force_source(self, p: Pending) -> str:
+        req = p.request
+        assert isinstance(req, ForceSourceRequest)
+        self.not_in_trial("change the force source")
+        if req.kind == "subject":
+            prepared = p.prepared
+            assert isinstance(prepared, PreparedSubject) and self.subject_factory is not None
+            params, source = prepared.params, prepared.subject
+            if prepared.protocol is not self.loop.protocol:
+                # a protocol arrived while this was prepared: build it here (rare, slower)
+                source = self.subject_factory(params, self.loop.protocol)
+            self._subject_params = params
+            name = f"subject:{params.name}"
+        elif req.kind == "mouse":
+            source = SpringForce(req.stiffness, req.damping, req.limit)
+            self._subject_params = None
+            name = "mouse"
+        else:
+            source = NoForce()
+            self._subject_params = None
+            name = "none"
+        self.loop.set_force_source(source)
+        self.force_source_name = name
+        return f"force source {name}"
+
+    def apply_start(self, p: Pending) -> str:
+        loop = self.loop
+        if loop.trial_state == "holding":
+            raise CommandError(f"a safety hold is active ({loop.hold_reason}); release it first")
+        if self.safety.limits.console_watchdog and not self._console_alive(time.perf_counter()):
+            raise CommandError(
+                f"no console presence on {self.keys.console_alive}; a trial needs the console "
+                "(or run the controller with --no-console-watchdog)"
+            )
+        age = self.plant.age()
+        if age is not None and age > self.safety.limits.plant_timeout:
+            raise CommandError("the remote plant's state is not arriving")
+        if loop.tare_pending:
+            raise RetryLaterError("a tare is still collecting samples (keep hands off the handle)")
+        loop.start()
+        self.safety.reset()
+        loop.force_passive(False)
+        return f"trial started: {loop.protocol.name} with {self.strategy_name}"
+
+    def apply_pause(self, p: Pending) -> str:
+        if self.loop.trial_state != "running":
+            raise CommandError(f"no running trial to pause (trial is {self.loop.trial_state})")
+        self.loop.pause()
+        return "trial paused"
+
+    def apply_resume(self, p: Pending) -> str:
+        if self.loop.trial_state != "paused":
+            raise CommandError(f"no paused trial to resume (trial is {self.loop.trial_state})")
+        self.loop.resume()
+        return "trial resumed"
+
+    def apply_stop(self, p: Pending) -> str:
+        loop = self.loop
+        state = loop.trial_state
+        loop.stop()
+        if state in ("running", "paused"):
+            return f"trial stopped at t={loop.t:.2f} s"
+        if state == "holding":
+            return "stopped; the safety hold stays until release"
+        return f"nothing to stop (trial is {state})"
+
+    def apply_tare(self, p: Pending) -> str:
+        self.not_in_trial("tare the F/T sensor")
+        self.loop.tare()
+        return "tare: averaging the next F/T samples (keep hands off the handle)"
+
+    def apply_reset(self, p: Pending) -> str:
+        self.not_in_trial("reset")
+        self.loop.reset()
+        self.loop.force_passive(False)
+        self.safety.reset()
+        self._last_reason = ""
+        return "plant at home, tare pending, idle"
+
+    def apply_release(self, p: Pending) -> str:
+        loop = self.loop
+        if loop.trial_state != "holding":
+            raise CommandError(f"no safety hold to release (trial is {loop.trial_state})")
+        age = self.plant.age()
+        if age is not None and age > self.safety.limits.plant_timeout:
+            raise CommandError("cannot release: the remote plant's state is still not arriving")
+        reason = loop.hold_reason
+        loop.release()
+        self.safety.reset()
+        self._last_reason = ""
+        self._seq["safety"] += 1
+        ev = SafetyEvent(
+            t_ns=now_ns(),
+            seq=self._seq["safety"],
+            kind="released",
+            reason=f"hold released ({reason})",
+            holding=False,
+            passive=loop.passive_only,
+        )
+        self._safety_pub.put(ev.to_json())
+        return "hold released; the arm idles"
+
+
+#: Prepare steps by command name (commands without one need nothing built).
+PREPARE: dict[str, Callable[[CommandHandlers, Pending], None]] = {
+    "configure": CommandHandlers.prepare_configure,
+    "load_protocol": CommandHandlers.prepare_load_protocol,
+    "force_source": CommandHandlers.prepare_force_source,
+}
+#: Apply steps by command name: every command the node serves.
+APPLY: dict[str, Callable[[CommandHandlers, Pending], str]] = {
+    "status": CommandHandlers.apply_status,
+    "configure": CommandHandlers.apply_configure,
+    "load_protocol": CommandHandlers.apply_load_protocol,
+    "force_source": CommandHandlers.apply_force_source,
+    "start": CommandHandlers.apply_start,
+    "pause": CommandHandlers.apply_pause,
+    "resume": CommandHandlers.apply_resume,
+    "stop": CommandHandlers.apply_stop,
+    "tare": CommandHandlers.apply_tare,
+    "reset": CommandHandlers.apply_reset,
+    "release": CommandHandlers.apply_release,
+}

@@ -1,0 +1,255 @@
+"""A periodic thread at absolute deadlines, its timing statistics and real-time scheduling.
+
+Deadline accounting (:class:`Ticker`): each tick's start lateness (jitter) against its absolute
+deadline, its work time, overruns (work ending after the next deadline) and missed ticks (when
+more than two periods behind, the schedule skips ahead instead of bursting).
+:class:`PeriodicService` is the frame the controller node and the simulated robot driver share:
+one thread ticking at a Ticker's deadlines plus the Zenoh entities it serves.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from data.wire.keys import Keys
+from data.wire.messages import LoopStats
+
+log = logging.getLogger("phri.controller")
+
+SPIN = 0.0005  # s before a deadline at which sleeping gives way to spinning
+STATS_WINDOW = 1000  # ticks in the jitter / duration statistics
+
+# --------------------------------------------------------------------------------------------
+# Deadline timing
+# --------------------------------------------------------------------------------------------
+
+REALTIME_PRIORITY = 10  # SCHED_FIFO priority of the loop thread (1-99; low: above normal only)
+
+
+def make_realtime(priority: int = REALTIME_PRIORITY) -> bool:
+    """Give the calling thread SCHED_FIFO `priority` (Linux; needs root or CAP_SYS_NICE).
+
+    The loop sleeps most of each period, so a real-time class costs other processes little but
+    keeps its wake-ups on time on a busy machine. Returns False (and logs why) where refused.
+    """
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0: this thread
+    except (AttributeError, OSError) as exc:
+        log.warning("real-time scheduling not available (%s); running at normal priority", exc)
+        return False
+    return True
+
+
+IO_PRIORITY = 5  # SCHED_RR priority of the process's other threads (Zenoh's I/O among them)
+
+
+def make_threads_realtime(priority: int = IO_PRIORITY) -> int:
+    """Give every thread of this process SCHED_RR `priority` (below the loop's); threads made
+    later by these inherit it. Returns how many threads were raised (0 where refused).
+
+    With only the loop thread real-time, other processes on a busy machine (the console,
+    browsers) preempt Zenoh's own threads for tens of milliseconds, and the state frames the
+    loop publishes on time are dropped at the controller's side (bench/load.py: 40 of 6000
+    with the console and four browser tabs on two cores; none with the whole process real-time,
+    as `phri demo` runs it).
+    """
+    if priority <= 0:
+        return 0
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return 0
+    raised = 0
+    for tid in tids:
+        try:
+            if os.sched_getscheduler(tid) in (os.SCHED_FIFO, os.SCHED_RR):
+                continue  # already real-time (e.g. started so by phri demo): leave it
+            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(priority))
+            raised += 1
+        except (AttributeError, OSError):
+            continue
+    return raised
+
+
+class Ticker:
+    """Absolute-deadline scheduler with accounting, for a periodic loop of period dt [s]."""
+
+    def __init__(self, dt: float, window: int = STATS_WINDOW) -> None:
+        self.dt = dt
+        self.next = time.perf_counter()
+        self.ticks = 0
+        self.overruns = 0
+        self.missed = 0
+        self.last_start: float | None = None
+        self.period = 0.0
+        self.jitter = 0.0
+        self.jitters: deque[float] = deque(maxlen=window)
+        self.durations: deque[float] = deque(maxlen=window)
+        self.starts: deque[float] = deque(maxlen=int(round(1.0 / dt)) + 1)
+
+    def wait(self) -> float:
+        """Sleep, then spin, until the next deadline; returns the tick's start time [s]."""
+        target = self.next
+        remaining = target - time.perf_counter()
+        if remaining > SPIN:
+            time.sleep(remaining - SPIN)
+        while time.perf_counter() < target:
+            time.sleep(0)  # releases the GIL so Zenoh's callbacks are not starved
+        start = time.perf_counter()
+        self.jitter = start - target
+        self.period = 0.0 if self.last_start is None else start - self.last_start
+        self.last_start = start
+        self.jitters.append(self.jitter)
+        self.starts.append(start)
+        return start
+
+    def done(self, start: float) -> float:
+        """Account the tick that started at `start`; schedule the next. Returns its duration."""
+        end = time.perf_counter()
+        duration = end - start
+        self.durations.append(duration)
+        self.ticks += 1
+        deadline = self.next + self.dt
+        if end > deadline:
+            self.overruns += 1
+        self.next = deadline
+        behind = end - self.next
+        if behind > 2 * self.dt:
+            skip = int(behind // self.dt)
+            self.missed += skip
+            self.next += skip * self.dt
+        return duration
+
+    def rate(self) -> float:
+        """Measured tick rate over the last second [Hz]."""
+        if len(self.starts) < 2:
+            return 0.0
+        span = self.starts[-1] - self.starts[0]
+        return (len(self.starts) - 1) / span if span > 0 else 0.0
+
+    def stats(self) -> LoopStats:
+        """Statistics over the recent window."""
+        j = np.asarray(self.jitters) if self.jitters else np.zeros(1)
+        d = np.asarray(self.durations) if self.durations else np.zeros(1)
+        return LoopStats(
+            rate_hz=self.rate(),
+            ticks=self.ticks,
+            overruns=self.overruns,
+            missed=self.missed,
+            jitter_p50=float(np.percentile(j, 50)),
+            jitter_p99=float(np.percentile(j, 99)),
+            jitter_max=float(np.max(j)),
+            duration_p50=float(np.percentile(d, 50)),
+            duration_p99=float(np.percentile(d, 99)),
+            window=len(self.durations),
+        )
+
+
+# --------------------------------------------------------------------------------------------
+# The periodic thread and its keys (the node's and the simulated robot driver's)
+# --------------------------------------------------------------------------------------------
+
+
+class PeriodicService(ABC):
+    """One thread that ticks at a Ticker's absolute deadlines, and the Zenoh entities it serves.
+
+    The frame ControllerNode and controller.sim_robot.SimRobotServer share. `start` declares the
+    entities (`_declare`), raises the process's other threads (Zenoh's among them) to SCHED_RR
+    when `realtime_priority` > 0 and starts the thread. The thread takes SCHED_FIFO
+    `realtime_priority`, runs `_thread_started`, then calls `_tick(start)` once per period dt [s]
+    until `close`; a tick that raises goes to `_tick_failed` and the schedule goes on. `close`
+    joins the thread, runs `_stopped` and undeclares the entities, the last declared first.
+    """
+
+    thread_name = "phri-periodic"
+
+    def __init__(
+        self, session: zenoh.Session, keys: Keys, dt: float, realtime_priority: int = 0
+    ) -> None:
+        self.session = session
+        self.keys = keys
+        self.realtime_priority = realtime_priority
+        self.realtime = False  # whether the thread got its real-time priority
+        self.ticker = Ticker(dt)
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._entities: list[Any] = []
+
+    def start(self) -> None:
+        """Declare the keys and start the thread."""
+        self._entities = self._declare()
+        if self.realtime_priority > 0:  # Zenoh's threads exist now: keep them from starving
+            make_threads_realtime(min(IO_PRIORITY, self.realtime_priority))
+        self._thread = threading.Thread(target=self._run, name=self.thread_name, daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        """Stop the thread, then undeclare the keys."""
+        self._quit.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._stopped()
+        for e in reversed(self._entities):
+            try:
+                e.undeclare()
+            except Exception:
+                pass
+        self._entities = []
+
+    @property
+    def alive(self) -> bool:
+        """Whether the thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    @abstractmethod
+    def _declare(self) -> list[Any]:
+        """Declare the publishers, subscribers, queryables and tokens; return them all."""
+
+    @abstractmethod
+    def _tick(self, start: float) -> None:
+        """One period's work; `start` is the tick's start on time.perf_counter [s]."""
+
+    def _tick_failed(self, exc: Exception) -> None:
+        """A tick raised `exc` (called inside the except clause)."""
+        log.exception("tick failed")
+
+    def _thread_started(self) -> None:
+        """In the thread, once before the first tick (a hook: nothing here)."""
+        return None
+
+    def _stopped(self) -> None:
+        """In close, after the thread has ended, before the keys are undeclared (a hook)."""
+        return None
+
+    def _run(self) -> None:
+        self.realtime = make_realtime(self.realtime_priority)
+        self._thread_started()
+        ticker = self.ticker
+        ticker.next = time.perf_counter()
+        while not self._quit.is_set():
+            start = ticker.wait()
+            try:
+                self._tick(start)
+            except Exception as exc:
+                self._tick_failed(exc)
+            ticker.done(start)
+
+
+def normal_priority() -> None:
+    """Put the calling thread at ordinary scheduling (threads inherit their creator's real-time
+    priority; building a solver must not compete with the loop and Zenoh's I/O)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (AttributeError, OSError):  # not Linux, or not permitted: nothing to undo then
+        pass
