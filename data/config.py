@@ -166,7 +166,7 @@ MPVA_PRESETS: dict[str, dict[str, float]] = {
         "q_n": 0.1,
         "r_k": 0.1,
         "r_d": 0.01,
-        "r_rate": 10.0,
+        "r_rate": 100.0,
         "beta": 5.0,
         "error_scale": 0.05,
         "power_scale": 0.1,
@@ -237,7 +237,7 @@ class MPVAParams(StiffnessBounds):
     r_k: Positive = Field(0.1, description="R_k, stiffness-target weight (on scaled K)")
     r_d: Positive = Field(0.01, description="R_d, damping-target weight (on scaled D)")
     r_rate: NonNegative = Field(
-        10.0,
+        100.0,
         description="stiffness-rate weight on the scaled change of K between consecutive gain "
         "blocks, the first referenced to the applied K; 0: none (eq. 6 as written)",
     )

@@ -1,7 +1,7 @@
 """Simulated trials give the numbers they gave when the golden series were made.
 
 A guard for refactorings: the science must not change by accident. Regenerate the series with
-``python tests/golden/make_golden.py`` only for an intended change, and say so in the commit.
+``python -m tests.golden.make_golden`` only for an intended change, and say so in the commit.
 """
 
 import pandas as pd

@@ -1,6 +1,6 @@
 """Write the golden series tests/test_golden.py compares against.
 
-python tests/golden/make_golden.py
+python -m tests.golden.make_golden
 
 Run it only when a change to the simulated trial's numbers is intended, and say so in the
 commit: the golden files are what keeps refactorings honest.
