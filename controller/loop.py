@@ -18,10 +18,11 @@ from collections import deque
 from typing import Literal
 
 import numpy as np
+import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
 from data.config import LoopConfig, ProtocolConfig
-from data.timeseries import TickRecord, quaternion_wxyz
+from data.timeseries import TickRecord
 
 from .admittance import Admittance, power_terms
 from .clik import Clik, KinematicModel
@@ -38,6 +39,14 @@ TARE_SAMPLES = 20  # F/T readings averaged by a tare
 HOLD_STIFFNESS = 400.0  # N/m to the hold point
 HOLD_DAMPING = 2000.0  # N s/m reached by the end of the hold ramp
 HOLD_RAMP = 0.1  # s to ramp the damping up to HOLD_DAMPING
+
+
+def _matrix_wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of a rotation matrix, w ≥ 0 (Pinocchio's conversion: a few µs, where
+    scipy's Rotation.from_matrix costs ≈ 0.2 ms a tick)."""
+    x, y, z, w = pin.Quaternion(np.asarray(R, dtype=float)).coeffs()
+    sign = -1.0 if w < 0 else 1.0
+    return (sign * float(w), sign * float(x), sign * float(y), sign * float(z))
 
 
 def _wxyz(rotation: Rotation) -> tuple[float, float, float, float]:
@@ -256,7 +265,7 @@ class ControlLoop:
             dq=dq.copy(),
             dq_cmd=np.asarray(dq_cmd, dtype=float).copy(),
             p=p.copy(),
-            quat=quaternion_wxyz(R),
+            quat=_matrix_wxyz(R),
             p_r=ref.p.copy(),
             v_r=ref.v.copy(),
             quat_r=self._quat_ref,

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
-from scipy.spatial.transform import Rotation
 
 AXES = ("x", "y", "z")
 N_JOINTS = 7
@@ -73,14 +72,6 @@ def vector(prefix: str) -> list[str]:
 def joints(prefix: str) -> list[str]:
     """Column names of a joint vector, e.g. joints('q') -> ['q1', ..., 'q7']."""
     return [f"{prefix}{j + 1}" for j in range(N_JOINTS)]
-
-
-def quaternion_wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
-    """Unit quaternion (w, x, y, z) of a rotation matrix, w ≥ 0."""
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
-    if w < 0:
-        x, y, z, w = -x, -y, -z, -w
-    return (float(w), float(x), float(y), float(z))
 
 
 @dataclass(frozen=True)
