@@ -1,7 +1,7 @@
 """Load: the 100 Hz loop with MPVA, a recorder and N open "tabs", for minutes of trial.
 
 Starts a real `phri controller` (MPVA, virtual subject S01, a trial long enough for the run) on
-a loopback port, a recorder process (data.trialfiles.recording.TrialRecorder fed by a Zenoh
+a loopback port, a recorder process (data.trialfiles.writer.TrialRecorder fed by a Zenoh
 subscriber, as the console records) and N tabs:
 
 - with a console (``--console URL`` of a running `phri server` whose controller is on
@@ -160,7 +160,8 @@ def run_tabs(keys: Keys, port: int, n: int) -> int:
 
 def run_recorder(keys: Keys, port: int, path: Path) -> int:
     """Record the state and events to `path`; prints the recorder's stats on SIGTERM."""
-    from data.trialfiles.recording import TrialRecorder, trial_metadata
+    from data.trialfiles.layout import trial_metadata
+    from data.trialfiles.writer import TrialRecorder
 
     session = zenoh.open(ZenohSettings.for_role("console", port).apply(zenoh.Config()))
     rec = TrialRecorder(path, trial_metadata("sub-01", "ses-01", 1, "mpva", "load"))
@@ -420,7 +421,7 @@ def main() -> int:
 
         tabs_out = finish(tabs_proc)["tabs"]
         rec_out = finish(rec)["recorder"]
-        from data.trialfiles.recording import read_trial
+        from data.trialfiles.reader import read_trial
 
         td = read_trial(rec_out["path"])
         file_seqs = list(td.timeseries["seq"])

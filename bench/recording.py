@@ -1,4 +1,4 @@
-"""Recorder throughput and file size (data/trialfiles/recording.py), printed as figures.
+"""Recorder throughput and file size (data/trialfiles/writer.py), printed as figures.
 
     python bench/recording.py [--frames 20000] [--seconds 10]
 
@@ -23,7 +23,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from data.synthetic import synthetic_frames  # noqa: E402
-from data.trialfiles.recording import TrialRecorder, read_trial  # noqa: E402
+from data.trialfiles.reader import read_trial
+from data.trialfiles.writer import TrialRecorder
 
 T0 = 1_765_000_000_000_000_000
 

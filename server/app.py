@@ -29,7 +29,7 @@ import viser
 
 from data.config import ConfigError, LinePath, SubjectSet, load_model
 from data.study.ledger import Ledger, LedgerError
-from data.trialfiles.recording import TrialRecorder
+from data.trialfiles.writer import TrialRecorder
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.messages import SafetyEvent
 from data.wire.session import open_session
@@ -483,7 +483,7 @@ class ConsoleApp:
         self.dashboard.review.set_trials(list(labels)[::-1])
 
     def _act_review_open(self, client: Any, label: str) -> None:
-        from data.trialfiles.recording import TrialFileError
+        from data.trialfiles.layout import TrialFileError
 
         tid = self._review_labels.get(label)
         if tid is None:

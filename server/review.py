@@ -1,6 +1,6 @@
 """Trial review: a recorded trial read back from its MCAP file for the dashboard's time slider.
 
-The trial is read with :func:`data.trialfiles.recording.read_trial` (the file, not the console's
+The trial is read with :func:`data.trialfiles.reader.read_trial` (the file, not the console's
 memory); the charts show the ``window`` seconds up to the slider's time and the 3D scene the
 instant at it. Time is trial time [s] (the ``t`` column), from the first recorded frame.
 """
@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from data.timeseries import vector
-from data.trialfiles.recording import TrialData, read_trial
+from data.trialfiles.reader import TrialData, read_trial
 from ui.plots import SERIES_KEYS
 from ui.scene import ScenePose
 
@@ -45,7 +45,7 @@ class TrialReview:
         td = read_trial(path)
         ts = td.timeseries
         if len(ts) < 2:
-            from data.trialfiles.recording import TrialFileError
+            from data.trialfiles.layout import TrialFileError
 
             raise TrialFileError(f"{path}: fewer than 2 recorded frames; nothing to review")
         t = ts["t"].to_numpy(dtype=float)

@@ -52,15 +52,9 @@ from data.config import ConfigError, StrategyConfig, SubjectParams, SubjectSet, 
 from data.study.ids import UnsafeIdError, validate_session_id, validate_subject_id
 from data.study.ledger import TLX_INSTRUMENT, Ledger, LedgerError, TrialRecord
 from data.study.tlx import TlxResponse
-from data.trialfiles.recording import (
-    OUTCOMES,
-    Outcome,
-    RecorderError,
-    TrialFileError,
-    TrialRecorder,
-    read_console_events,
-    trial_metadata,
-)
+from data.trialfiles.layout import OUTCOMES, Outcome, RecorderError, TrialFileError, trial_metadata
+from data.trialfiles.reader import read_console_events
+from data.trialfiles.writer import TrialRecorder
 from data.wire.messages import (
     CommandReply,
     ConfigureRequest,

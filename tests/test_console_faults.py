@@ -25,7 +25,8 @@ import time
 import pytest
 
 from data.study.ledger import Ledger
-from data.trialfiles.recording import check_file, read_trial
+from data.trialfiles.file_state import check_file
+from data.trialfiles.reader import read_trial
 from data.wire.keys import Keys
 from tests.console_support import (
     Stack,

@@ -29,7 +29,7 @@ import pytest
 import viser
 
 from data.study.ledger import Ledger
-from data.trialfiles.recording import read_trial
+from data.trialfiles.reader import read_trial
 from server.access import TokenChecker, check_token, is_loopback
 from tests.console_support import (
     RawViserClient,

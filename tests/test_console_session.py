@@ -15,7 +15,7 @@ import pytest
 
 from data.study.ledger import Ledger
 from data.study.tlx import PAIRS, SUBSCALES, TITLES
-from data.trialfiles.recording import read_trial
+from data.trialfiles.reader import read_trial
 from tests.console_support import (
     Stack,
     button,

@@ -30,8 +30,11 @@ import pytest
 
 from data.study.ledger import Ledger, LedgerError
 from data.synthetic import synthetic_frames
-from data.trialfiles.recording import TrialRecorder, check_file, read_trial, trial_metadata
+from data.trialfiles.file_state import check_file
+from data.trialfiles.layout import trial_metadata
+from data.trialfiles.reader import read_trial
 from data.trialfiles.recovery import RecoveryError, recover_data_dir, recover_file
+from data.trialfiles.writer import TrialRecorder
 
 RATE = 100  # Hz
 PACE = 1.0 / RATE

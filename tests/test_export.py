@@ -23,13 +23,10 @@ from data.study.ledger import TLX_INSTRUMENT, Ledger
 from data.study.tlx import PAIRS, SUBSCALES, TSV_COLUMNS, TlxResponse, score_tlx
 from data.synthetic import synthetic_frames
 from data.timeseries import COLUMN_NAMES, UNITS
-from data.trialfiles.recording import (
-    EVENT_COLUMNS,
-    TrialRecorder,
-    read_trial,
-    trial_metadata,
-)
+from data.trialfiles.layout import trial_metadata
+from data.trialfiles.reader import EVENT_COLUMNS, read_trial
 from data.trialfiles.recovery import recover_file
+from data.trialfiles.writer import TrialRecorder
 from phri.cli import main
 
 T0 = 1_765_000_000_000_000_000

@@ -2,7 +2,7 @@
 
 A stand-in console (this file run as a script: ``python tests/test_faults_controller.py recorder
 ...``) declares the console's liveliness token, subscribes to the controller's state and events
-and feeds a data.trialfiles.recording.TrialRecorder, as the console's recorder does. The test
+and feeds a data.trialfiles.writer.TrialRecorder, as the console's recorder does. The test
 process drives the controller (commands) and watches the stream with its own subscriber, so what the
 file holds can be compared with what the controller published.
 
@@ -39,8 +39,11 @@ import pytest  # noqa: E402
 import zenoh  # noqa: E402
 
 from data.study.ledger import Ledger  # noqa: E402
-from data.trialfiles.recording import TrialRecorder, check_file, read_trial, trial_metadata  # noqa: E402
+from data.trialfiles.file_state import check_file  # noqa: E402
+from data.trialfiles.layout import trial_metadata  # noqa: E402
+from data.trialfiles.reader import read_trial  # noqa: E402
 from data.trialfiles.recovery import recover_data_dir  # noqa: E402
+from data.trialfiles.writer import TrialRecorder  # noqa: E402
 from data.wire.keys import Keys  # noqa: E402
 from data.wire.messages import (  # noqa: E402
     MessageError,

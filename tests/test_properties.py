@@ -8,7 +8,7 @@ controller.subject), PNF path files and camera transforms (the wrist-CSV and lan
 have their own property tests in test_pnf.py and test_landmarks.py), strategy parameters
 (data.config.strategy_config), every command payload (data.wire.messages.decode_request, and a live
 controller: random payloads on each queryable), NASA TLX submissions (data.study.tlx, the ledger),
-and the ids that name files (data.study.ids, data.study.ledger, data.trialfiles.recording,
+and the ids that name files (data.study.ids, data.study.ledger, data.trialfiles.layout,
 data.study.export).
 """
 
@@ -55,12 +55,9 @@ from data.study.ids import (
 from data.study.ledger import Ledger, LedgerError
 from data.study.tlx import PAIRS, SUBSCALES, TlxResponse, score_tlx
 from data.synthetic import synthetic_frames
-from data.trialfiles.recording import (
-    RecorderError,
-    TrialRecorder,
-    read_trial,
-    trial_metadata,
-)
+from data.trialfiles.layout import RecorderError, trial_metadata
+from data.trialfiles.reader import read_trial
+from data.trialfiles.writer import TrialRecorder
 from data.wire.keys import COMMANDS, Keys
 from data.wire.messages import (
     COMMAND_REQUESTS,

@@ -13,7 +13,8 @@ import pytest
 from pydantic import BaseModel
 
 from data.synthetic import synthetic_frames
-from data.trialfiles.recording import (
+from data.trialfiles.file_state import check_file
+from data.trialfiles.layout import (
     EVENT_TOPICS,
     FRAME_TOPICS,
     PART_TOPICS,
@@ -22,13 +23,10 @@ from data.trialfiles.recording import (
     TOPIC_TF,
     RecorderError,
     TrialFileError,
-    TrialRecorder,
-    check_file,
-    read_console_events,
-    read_trial,
-    sequence_stats,
     trial_metadata,
 )
+from data.trialfiles.reader import read_console_events, read_trial, sequence_stats
+from data.trialfiles.writer import TrialRecorder
 from data.wire.messages import PhaseEvent, SafetyEvent, TrialEvent, to_row
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -268,7 +266,7 @@ def test_reader_refuses_bad_files_and_leaves_them(tmp_path, content, match):
 WRITE_ERROR_SCRIPT = textwrap.dedent(
     """
     import json, resource, signal, sys, time
-    from data.trialfiles.recording import TrialRecorder
+    from data.trialfiles.writer import TrialRecorder
     from data.synthetic import synthetic_frames
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG
     errors = []

@@ -14,13 +14,11 @@ import pytest
 
 from data.study.ledger import Ledger
 from data.synthetic import synthetic_frames
-from data.trialfiles.recording import (
-    TOPIC_CONSOLE,
-    TrialRecorder,
-    check_file,
-    read_trial,
-)
+from data.trialfiles.file_state import check_file
+from data.trialfiles.layout import TOPIC_CONSOLE
+from data.trialfiles.reader import read_trial
 from data.trialfiles.recovery import RecoveryError, find_unfinished, recover_data_dir, recover_file
+from data.trialfiles.writer import TrialRecorder
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_765_000_000_000_000_000
@@ -29,7 +27,7 @@ RATE = 100
 RECORD_100HZ = textwrap.dedent(
     """
     import sys, time
-    from data.trialfiles.recording import TrialRecorder
+    from data.trialfiles.writer import TrialRecorder
     from data.synthetic import synthetic_frames
     rec = TrialRecorder(sys.argv[1], {"subject": "sub-01", "session": "ses-01", "run": 1},
                         [("protocol.yaml", "application/yaml", b"name: line_y")])
@@ -263,7 +261,8 @@ def test_recover_file_writes_the_outcome_once(finished, tmp_path):
 RECORD_THEN_WAIT = textwrap.dedent(
     """
     import sys, time
-    from data.trialfiles.recording import TrialRecorder, trial_metadata
+    from data.trialfiles.layout import trial_metadata
+    from data.trialfiles.writer import TrialRecorder
     from data.synthetic import synthetic_frames
     rec = TrialRecorder(sys.argv[1], trial_metadata("sub-01", "ses-01", 1, "fla", "line"),
                         flush_interval=1.0)

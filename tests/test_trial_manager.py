@@ -23,7 +23,8 @@ from data.config import SubjectSet, load_model
 from data.study.export import export_subject, read_tsv
 from data.study.ledger import TLX_INSTRUMENT, Ledger
 from data.study.tlx import PAIRS, SUBSCALES, TlxResponse
-from data.trialfiles.recording import check_file, read_trial
+from data.trialfiles.file_state import check_file
+from data.trialfiles.reader import read_trial
 from data.trialfiles.recovery import recover_data_dir
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.session import open_session

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import pandas as pd
 
-from data.trialfiles.recording import TrialData, TrialFileError, read_trial
+from data.trialfiles.layout import TrialFileError
+from data.trialfiles.reader import TrialData, read_trial
 
 _STEM = re.compile(
     r"(?P<subject>sub-[A-Za-z0-9]+)_(?P<session>ses-[A-Za-z0-9]+)_task-(?P<protocol>[A-Za-z0-9]+)"

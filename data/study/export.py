@@ -18,7 +18,7 @@ Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<stra
                                      seq, trial_state); the sidecar gives every column's
                                      description and unit, SamplingFrequency, task, strategy
     sub-01/ses-01/beh/<stem>_events.tsv / .json onset, duration, trial_type, value, cycle,
-                                     source, detail (data.trialfiles.recording.EVENT_COLUMNS)
+                                     source, detail (data.trialfiles.reader.EVENT_COLUMNS)
     sub-01/ses-01/beh/<stem>_metrics.tsv        Table I metrics (data.analysis.metrics), trial:
                                      one row for the whole trial, one per mode (assist, resist)
 
@@ -55,15 +55,9 @@ from data.study.tlx import SUBSCALES, TlxResponse, tsv_row
 from data.study.tlx import TSV_COLUMNS as TLX_COLUMNS
 from data.study.tlx import TSV_DESCRIPTIONS as TLX_DESCRIPTIONS
 from data.timeseries import NUMERIC_COLUMNS, TEXT_COLUMNS
-from data.trialfiles.recording import (
-    EVENT_COLUMNS,
-    TrialData,
-    TrialFileError,
-    check_file,
-    describe_state,
-    read_trial,
-    software_versions,
-)
+from data.trialfiles.file_state import check_file, describe_state
+from data.trialfiles.layout import TrialFileError, software_versions
+from data.trialfiles.reader import EVENT_COLUMNS, TrialData, read_trial
 
 BIDS_VERSION = "1.9.0"
 NA = "n/a"

@@ -40,18 +40,16 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from data.study.ledger import Ledger, LedgerError
-from data.trialfiles.recording import (
+from data.trialfiles.file_state import check_file, describe_state, file_in_use
+from data.trialfiles.layout import (
     OUTCOME_RECORD,
     TOPIC_FRAME,
     Outcome,
     TrialFileError,
-    check_file,
     decode_metadata,
-    describe_state,
-    file_in_use,
     outcome_metadata,
-    read_trial,
 )
+from data.trialfiles.reader import read_trial
 
 PARTIAL_SUFFIX = ".partial"
 
