@@ -47,14 +47,11 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from data.wire.commands import CommandReply  # noqa: E402
+from data.wire.events import decode_event  # noqa: E402
+from data.wire.frames import StateFrame  # noqa: E402
 from data.wire.keys import Keys, ZenohSettings  # noqa: E402
-from data.wire.messages import (  # noqa: E402
-    CommandReply,
-    MessageError,
-    StateFrame,
-    decode,
-    decode_event,
-)
+from data.wire.records import MessageError, decode  # noqa: E402
 
 WARMUP = 10.0  # s of the trial before memory growth is fitted
 SAMPLE = 2.0  # s between samples of the controller's status and memory

@@ -41,8 +41,9 @@ from controller.safety import SafetyLimits, SafetyMonitor  # noqa: E402
 from controller.strategies import make_strategy  # noqa: E402
 from controller.subject import VirtualSubject, load_subjects  # noqa: E402
 from data.config import LoopConfig, strategy_config  # noqa: E402
+from data.wire.frames import StateFrame
 from data.wire.keys import Keys, ZenohSettings  # noqa: E402
-from data.wire.messages import StateFrame, decode  # noqa: E402
+from data.wire.records import decode
 from protocols.loader import load_protocol  # noqa: E402
 
 SUBJECTS = Path(__file__).resolve().parents[1] / "protocols" / "subjects" / "virtual_subjects.yaml"

@@ -26,8 +26,9 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from data.wire.frames import StateFrame  # noqa: E402
 from data.wire.keys import Keys, ZenohSettings  # noqa: E402
-from data.wire.messages import StateFrame, decode  # noqa: E402
+from data.wire.records import decode  # noqa: E402
 
 
 def free_port() -> int:

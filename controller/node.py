@@ -36,22 +36,11 @@ import zenoh
 
 from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet
 from data.timeseries import TickRecord
+from data.wire.commands import CommandReply, MouseTarget, decode_request
+from data.wire.events import PhaseEvent, SafetyEvent, Status, TrialEvent
+from data.wire.frames import StateFrame, TickTiming, frame_from_tick
 from data.wire.keys import Keys, command_name
-from data.wire.messages import (
-    CommandReply,
-    MessageError,
-    MouseTarget,
-    PhaseEvent,
-    SafetyEvent,
-    StateFrame,
-    Status,
-    TickTiming,
-    TrialEvent,
-    decode,
-    decode_request,
-    frame_from_tick,
-    now_ns,
-)
+from data.wire.records import MessageError, decode, now_ns
 
 from .force import ForceSource, SpringForce
 from .node_commands import (

@@ -18,15 +18,10 @@ from typing import Any
 import zenoh
 
 from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet, strategy_config
+from data.wire.commands import ConfigureRequest, ForceSourceRequest, LoadProtocolRequest, Request
+from data.wire.events import SafetyEvent
 from data.wire.keys import Keys
-from data.wire.messages import (
-    ConfigureRequest,
-    ForceSourceRequest,
-    LoadProtocolRequest,
-    Request,
-    SafetyEvent,
-    now_ns,
-)
+from data.wire.records import now_ns
 
 from .force import ForceSource, NoForce, SpringForce
 from .loop import ControlLoop

@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from data.wire.events import LoopStats
 from data.wire.keys import Keys
-from data.wire.messages import LoopStats
 
 log = logging.getLogger("phri.controller")
 

@@ -16,19 +16,16 @@ from typing import Any, TypeVar, cast
 import numpy as np
 import zenoh
 
-from data.wire.keys import Keys
-from data.wire.messages import (
+from data.wire.driver import (
     DriverCommand,
     DriverHumanForce,
     DriverInfo,
     DriverJointState,
     DriverResetRequest,
     DriverWrench,
-    MessageError,
-    Vec6,
-    decode,
-    now_ns,
 )
+from data.wire.keys import Keys
+from data.wire.records import MessageError, Vec6, decode, now_ns
 
 from .periodic import PeriodicService
 from .plant import Plant

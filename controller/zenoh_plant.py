@@ -15,18 +15,16 @@ from typing import cast
 import numpy as np
 import zenoh
 
-from data.wire.keys import Keys
-from data.wire.messages import (
+from data.wire.driver import (
     DriverCommand,
     DriverHumanForce,
     DriverInfo,
     DriverJointState,
     DriverResetRequest,
     DriverWrench,
-    MessageError,
-    decode,
-    now_ns,
 )
+from data.wire.keys import Keys
+from data.wire.records import MessageError, decode, now_ns
 
 from .plant import Plant, PlantReading
 

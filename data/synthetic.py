@@ -1,6 +1,6 @@
 r"""Synthetic state streams for benchmarks and tests.
 
-:func:`synthetic_frames` yields real :class:`data.wire.messages.StateFrame` records of a plausible
+:func:`synthetic_frames` yields real :class:`data.wire.frames.StateFrame` records of a plausible
 straight-line trial, each built from a :class:`data.timeseries.TickRecord` as the controller
 builds it (so every column of data/timeseries.py is filled), without a simulator: what the
 recorder, the recovery, the exporter and the analysis are tested and benchmarked with when no
@@ -17,7 +17,7 @@ import numpy as np
 
 from data.config import DEFAULT_VIRTUAL_MASS
 from data.timeseries import TickRecord
-from data.wire.messages import StateFrame, frame_from_tick
+from data.wire.frames import StateFrame, frame_from_tick
 
 
 def synthetic_frames(

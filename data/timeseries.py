@@ -77,7 +77,7 @@ def joints(prefix: str) -> list[str]:
 @dataclass(frozen=True)
 class TickRecord:
     """The state of one loop tick: what the loop returns, and the one source from which the
-    wire frame (data/wire/messages.py), the MCAP parts and the time-series row are derived.
+    wire frame (data/wire/frames.py), the MCAP parts and the time-series row are derived.
 
     Vectors are numpy arrays in the base frame, SI units (the columns above say which). Beyond
     the columns: the orientations of the end effector, the reference and the desired pose as

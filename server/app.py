@@ -30,8 +30,8 @@ import viser
 from data.config import ConfigError, LinePath, SubjectSet, load_model
 from data.study.ledger import Ledger, LedgerError
 from data.trialfiles.writer import TrialRecorder
+from data.wire.events import SafetyEvent
 from data.wire.keys import Keys, ZenohSettings
-from data.wire.messages import SafetyEvent
 from data.wire.session import open_session
 from protocols.loader import PROTOCOL_DIR
 from ui.dashboard import Dashboard

@@ -7,7 +7,7 @@
 - sends commands as queries (:meth:`ControllerClient.call`) and the mouse spring target.
 
 Zenoh's callbacks only put the raw payload on a bounded queue; one ingest thread decodes and
-validates each payload (:func:`data.wire.messages.decode`) and hands the records to the listener,
+validates each payload (:func:`data.wire.records.decode`) and hands the records to the listener,
 in arrival order. A full queue (the console falling behind) drops and counts; an invalid
 payload is counted and its error kept, never raised into Zenoh.
 """
@@ -24,20 +24,11 @@ from dataclasses import dataclass, field
 import zenoh
 from pydantic import BaseModel
 
+from data.wire.commands import CommandReply, MouseTarget
+from data.wire.events import PhaseEvent, SafetyEvent, Status, TrialEvent, decode_event
+from data.wire.frames import StateFrame
 from data.wire.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings
-from data.wire.messages import (
-    CommandReply,
-    MessageError,
-    MouseTarget,
-    PhaseEvent,
-    SafetyEvent,
-    StateFrame,
-    Status,
-    TrialEvent,
-    decode,
-    decode_event,
-    now_ns,
-)
+from data.wire.records import MessageError, decode, now_ns
 
 from .heartbeat import HEARTBEAT_PRIORITY, HeartbeatProcess, child_settings, realtime_thread
 

@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from data.wire.messages import StateFrame
+from data.wire.frames import StateFrame
 from ui.plots import SERIES_KEYS
 from ui.scene import ScenePose
 

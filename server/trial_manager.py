@@ -55,16 +55,14 @@ from data.study.tlx import TlxResponse
 from data.trialfiles.layout import OUTCOMES, Outcome, RecorderError, TrialFileError, trial_metadata
 from data.trialfiles.reader import read_console_events
 from data.trialfiles.writer import TrialRecorder
-from data.wire.messages import (
+from data.wire.commands import (
     CommandReply,
     ConfigureRequest,
     ForceSourceRequest,
     LoadProtocolRequest,
-    PhaseEvent,
-    SafetyEvent,
-    StateFrame,
-    TrialEvent,
 )
+from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
+from data.wire.frames import StateFrame
 
 from .protocol_library import ProtocolEntry, ProtocolLibrary
 

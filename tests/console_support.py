@@ -359,8 +359,9 @@ class Stack:
         """The controller's Status, asked over Zenoh from this (test) process."""
         import zenoh
 
+        from data.wire.commands import CommandReply
         from data.wire.keys import Keys, ZenohSettings
-        from data.wire.messages import CommandReply, decode
+        from data.wire.records import decode
 
         conf = ZenohSettings.for_role("client", self.zenoh_port).apply(zenoh.Config())
         with zenoh.open(conf) as s:

@@ -26,15 +26,11 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from data.wire.commands import CommandReply  # noqa: E402
+from data.wire.events import SafetyEvent, decode_event  # noqa: E402
+from data.wire.frames import StateFrame  # noqa: E402
 from data.wire.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings  # noqa: E402
-from data.wire.messages import (  # noqa: E402
-    CommandReply,
-    MessageError,
-    SafetyEvent,
-    StateFrame,
-    decode,
-    decode_event,
-)
+from data.wire.records import MessageError, decode  # noqa: E402
 
 STARTUP_TIMEOUT = 90.0  # s for a process to come up (imports of pinocchio/mujoco on a busy box)
 

@@ -11,7 +11,7 @@ from test_export import build_study
 from data.analysis.metrics import trial_metrics
 from data.analysis.recorded import AnalysisError, analyze, load_trials
 from data.study.export import export_subject
-from data.wire.messages import frames_to_dataframe
+from data.wire.frames import frames_to_dataframe
 from phri.cli import main
 
 

@@ -35,8 +35,9 @@ class EePosition:
     def __init__(self, stack: Stack) -> None:
         import zenoh
 
+        from data.wire.frames import StateFrame
         from data.wire.keys import Keys, ZenohSettings
-        from data.wire.messages import StateFrame, decode
+        from data.wire.records import decode
 
         self.p: np.ndarray | None = None
         self._lock = threading.Lock()

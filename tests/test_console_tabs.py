@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-from data.wire.messages import LoopStats
+from data.wire.events import LoopStats
 from tests.console_support import (
     Stack,
     browser,

@@ -44,14 +44,10 @@ from data.trialfiles.layout import trial_metadata  # noqa: E402
 from data.trialfiles.reader import read_trial  # noqa: E402
 from data.trialfiles.recovery import recover_data_dir  # noqa: E402
 from data.trialfiles.writer import TrialRecorder  # noqa: E402
+from data.wire.events import TrialEvent, decode_event  # noqa: E402
+from data.wire.frames import StateFrame  # noqa: E402
 from data.wire.keys import Keys  # noqa: E402
-from data.wire.messages import (  # noqa: E402
-    MessageError,
-    StateFrame,
-    TrialEvent,
-    decode,
-    decode_event,
-)
+from data.wire.records import MessageError, decode  # noqa: E402
 from tests.helpers_zenoh import (  # noqa: E402
     ControllerRig,
     Proc,

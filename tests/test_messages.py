@@ -17,31 +17,27 @@ from controller.mujoco_plant import MujocoPlant
 from controller.strategies import make_strategy
 from data.config import LoopConfig, strategy_config
 from data.timeseries import COLUMN_NAMES, TickRecord
-from data.wire.keys import COMMANDS, Keys, ZenohSettings
-from data.wire.messages import (
+from data.wire.catalog import MESSAGE_TYPES
+from data.wire.commands import (
     COMMAND_REQUESTS,
-    FRAME_PARTS,
-    MESSAGE_TYPES,
     CommandReply,
     ConfigureRequest,
-    DriverJointState,
     ForceSourceRequest,
     LoadProtocolRequest,
-    MessageError,
-    PhaseEvent,
-    SafetyEvent,
-    StateFrame,
-    TrialEvent,
-    decode,
-    decode_event,
     decode_request,
+)
+from data.wire.driver import DriverJointState
+from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent, decode_event
+from data.wire.frames import (
+    FRAME_PARTS,
+    StateFrame,
     frame_from_tick,
     frame_parts,
     frames_to_dataframe,
-    json_schema,
-    schema_name,
     to_row,
 )
+from data.wire.keys import COMMANDS, Keys, ZenohSettings
+from data.wire.records import MessageError, decode, json_schema, schema_name
 from protocols.loader import load_protocol
 
 

@@ -41,16 +41,11 @@ if str(ROOT) not in sys.path:
 import pytest  # noqa: E402
 import zenoh  # noqa: E402
 
+from data.wire.commands import CommandReply  # noqa: E402
+from data.wire.events import SafetyEvent, TrialEvent, decode_event  # noqa: E402
+from data.wire.frames import StateFrame  # noqa: E402
 from data.wire.keys import HEARTBEAT_PERIOD, Keys, ZenohSettings  # noqa: E402
-from data.wire.messages import (  # noqa: E402
-    CommandReply,
-    MessageError,
-    SafetyEvent,
-    StateFrame,
-    TrialEvent,
-    decode,
-    decode_event,
-)
+from data.wire.records import MessageError, decode  # noqa: E402
 
 PORT = 7447
 STALL = 0.2  # s without frames after which the stand-in says the frames stopped

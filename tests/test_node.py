@@ -14,8 +14,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
+from data.wire.frames import StateFrame
 from data.wire.keys import Keys
-from data.wire.messages import PhaseEvent, SafetyEvent, StateFrame, TrialEvent
 from protocols.loader import load_protocol
 from tests.helpers_zenoh import (
     ControllerRig,

@@ -21,8 +21,9 @@ from controller.safety import SafetyLimits, SafetyMonitor
 from controller.strategies import make_strategy
 from controller.subject import VirtualSubject, load_subjects
 from data.config import LoopConfig, ProtocolConfig, SubjectParams, strategy_config
+from data.wire.commands import CommandReply
 from data.wire.keys import Keys, ZenohSettings
-from data.wire.messages import CommandReply, decode
+from data.wire.records import decode
 from protocols.loader import load_protocol
 from tests.helpers_zenoh import free_ports, unique_rig
 

@@ -6,7 +6,7 @@ only.
 Covered: protocol, subject and safety files (data.config.load_model / protocols.loader /
 controller.subject), PNF path files and camera transforms (the wrist-CSV and landmark parsers
 have their own property tests in test_pnf.py and test_landmarks.py), strategy parameters
-(data.config.strategy_config), every command payload (data.wire.messages.decode_request, and a live
+(data.config.strategy_config), every command payload (data.wire.commands.decode_request, and a live
 controller: random payloads on each queryable), NASA TLX submissions (data.study.tlx, the ledger),
 and the ids that name files (data.study.ids, data.study.ledger, data.trialfiles.layout,
 data.study.export).
@@ -58,14 +58,10 @@ from data.synthetic import synthetic_frames
 from data.trialfiles.layout import RecorderError, trial_metadata
 from data.trialfiles.reader import read_trial
 from data.trialfiles.writer import TrialRecorder
+from data.wire.commands import COMMAND_REQUESTS, ConfigureRequest, decode_request
+from data.wire.events import decode_event
 from data.wire.keys import COMMANDS, Keys
-from data.wire.messages import (
-    COMMAND_REQUESTS,
-    ConfigureRequest,
-    MessageError,
-    decode_event,
-    decode_request,
-)
+from data.wire.records import MessageError
 from protocols.loader import PROTOCOL_DIR, load_protocol
 from protocols.pnf.calibration import load_calibration
 from protocols.pnf.landmark_files import load_landmarks

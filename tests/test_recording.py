@@ -27,7 +27,8 @@ from data.trialfiles.layout import (
 )
 from data.trialfiles.reader import read_console_events, read_trial, sequence_stats
 from data.trialfiles.writer import TrialRecorder
-from data.wire.messages import PhaseEvent, SafetyEvent, TrialEvent, to_row
+from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
+from data.wire.frames import to_row
 
 ROOT = Path(__file__).resolve().parents[1]
 T0 = 1_765_000_000_000_000_000  # a fixed Unix time [ns]

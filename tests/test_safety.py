@@ -22,8 +22,9 @@ from controller.safety import SafetyLimits, SafetyMonitor
 from controller.strategies import make_strategy
 from controller.strategies.base import Gains, Observation, Strategy
 from data.config import LoopConfig, strategy_config
+from data.wire.commands import MouseTarget
 from data.wire.keys import Keys, ZenohSettings
-from data.wire.messages import MouseTarget, now_ns
+from data.wire.records import now_ns
 from protocols.loader import load_protocol
 from tests.helpers_zenoh import Collector, free_ports, unique_rig
 

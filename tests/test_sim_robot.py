@@ -14,17 +14,16 @@ import pytest
 import zenoh
 
 from controller.kinematics import Kinematics
-from data.wire.keys import Keys, ZenohSettings
-from data.wire.messages import (
+from data.wire.driver import (
     DriverCommand,
     DriverInfo,
     DriverJointState,
     DriverResetRequest,
     DriverWrench,
-    Status,
-    decode,
-    now_ns,
 )
+from data.wire.events import Status
+from data.wire.keys import Keys, ZenohSettings
+from data.wire.records import decode, now_ns
 from tests.helpers_zenoh import (
     Collector,
     Proc,

@@ -17,8 +17,8 @@ File layout (JSON messages, each channel with a JSON schema, zstd chunks)::
     /safety                    SafetyEvent
     /console/events            ConsoleEvent       phases, prompts, commands, questionnaires
 
-Each :class:`data.wire.messages.StateFrame` is split into the per-tick channels (one per part of
-``data.wire.messages.FRAME_PARTS``; the desired motion travels with the reference in
+Each :class:`data.wire.frames.StateFrame` is split into the per-tick channels (one per part of
+``data.wire.frames.FRAME_PARTS``; the desired motion travels with the reference in
 ``ReferencePoses``, as the controller publishes it). Every message of one frame carries the
 frame's ``seq`` as its MCAP sequence number and its ``t_ns`` (Unix epoch ns, the one epoch of
 the system) as log time, so the reader joins the parts back into frames and counts gaps.
@@ -54,15 +54,8 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from data.study.ids import validate_session_id, validate_subject_id
-from data.wire.messages import (
-    Finite,
-    PhaseEvent,
-    Record,
-    SafetyEvent,
-    TrialEvent,
-    TrialState,
-    schema_name,
-)
+from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
+from data.wire.records import Finite, Record, TrialState, schema_name
 
 FORMAT_VERSION = 1
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -135,7 +128,7 @@ class RecorderError(RuntimeError):
 
 
 # --------------------------------------------------------------------------------------------
-# Records the recorder adds to those of data/wire/messages.py
+# Records the recorder adds to those of data/wire/
 # --------------------------------------------------------------------------------------------
 
 

@@ -20,14 +20,8 @@ from mcap.stream_reader import StreamReader
 from pydantic import ValidationError
 
 from data.timeseries import COLUMN_NAMES
-from data.wire.messages import (
-    FRAME_PARTS,
-    PhaseEvent,
-    SafetyEvent,
-    StateFrame,
-    TrialEvent,
-    to_row,
-)
+from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
+from data.wire.frames import FRAME_PARTS, StateFrame, to_row
 
 from .file_state import check_file, describe_state
 from .layout import (
@@ -107,7 +101,7 @@ class TrialData:
     metadata: every metadata record by name, values JSON-decoded (``trial`` is ``phri.trial``).
     attachments: name -> (media type, bytes). channels: topic -> :class:`ChannelData` in file
     order. timeseries: one row per frame (columns of data/timeseries.py + t_ns, seq,
-    trial_state), rebuilt through ``data.wire.messages`` (``StateFrame`` then ``to_row``).
+    trial_state), rebuilt through ``data.wire.frames`` (``StateFrame`` then ``to_row``).
     events: every event channel, one row per event (see :func:`events_frame`).
     sequences: per-topic :class:`SequenceStats`. incomplete_frames: frame seqs that lacked a part.
     """

@@ -21,13 +21,8 @@ from mcap.writer import CompressionType, Writer
 from pydantic import BaseModel
 
 from data.study.ids import validate_session_id, validate_subject_id
-from data.wire.messages import (
-    FRAME_PARTS,
-    PhaseEvent,
-    SafetyEvent,
-    StateFrame,
-    TrialEvent,
-)
+from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
+from data.wire.frames import FRAME_PARTS, StateFrame
 
 from .layout import (
     EVENT_TOPICS,

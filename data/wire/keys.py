@@ -52,7 +52,7 @@ RIG_PATTERN = r"^[A-Za-z0-9_-]{1,32}$"
 #: the frames with MPVA on 2 busy cores, none with 16). Memory is allocated only when used.
 TX_QUEUE_DATA = 16
 
-#: Command names served under controller/cmd/<name> (see data.wire.messages.COMMAND_REQUESTS).
+#: Command names served under controller/cmd/<name> (see data.wire.commands.COMMAND_REQUESTS).
 COMMANDS = (
     "configure",
     "load_protocol",

@@ -2,7 +2,7 @@
 
 Runs the control loop against the in-process MuJoCo arm (default) or a remote driver
 (`--plant zenoh`, the keys of controller/DRIVER.md), publishes state every tick and serves the
-commands of data.wire.messages.COMMAND_REQUESTS until SIGINT/SIGTERM (or --duration).
+commands of data.wire.commands.COMMAND_REQUESTS until SIGINT/SIGTERM (or --duration).
 """
 
 from __future__ import annotations

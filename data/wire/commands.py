@@ -1,0 +1,124 @@
+"""Commands: the request record of each command served on controller/cmd/<name> and the reply."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from data.config import ProtocolConfig, SubjectParams
+
+from .events import Status
+from .records import MessageError, Record, Vec3, decode
+
+# --------------------------------------------------------------------------------------------
+# Commands (queryables on controller/cmd/<name>)
+# --------------------------------------------------------------------------------------------
+
+
+class Request(BaseModel):
+    """Base of command requests: no unknown fields."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class EmptyRequest(Request):
+    """Commands without arguments (start, pause, resume, stop, tare, reset, release, status).
+
+    The query payload may be empty or '{}'.
+    """
+
+
+class ConfigureRequest(Request):
+    """Choose the strategy and its parameters (only when no trial is running).
+
+    params are the fields of data.config.StrategyConfig besides name: e.g.
+    {"fixed": {"stiffness": 40, "damping": 50}} or {"mpva": {"horizon": 20, "beta": 5}}.
+    """
+
+    strategy: str = Field(description="fla, fha, fva or mpva")
+    params: dict[str, Any] = Field(default_factory=dict)
+
+
+class LoadProtocolRequest(Request):
+    """Load a protocol (path, period, cycles) given in full (only when no trial is running)."""
+
+    protocol: ProtocolConfig
+
+
+class ForceSourceRequest(Request):
+    """Where the human's force comes from (only when no trial is running).
+
+    kind 'subject': a virtual subject, by `subject` name (from the controller's subjects file)
+    or given in full as `subject_params`. kind 'mouse': a virtual spring from the end effector
+    to a target the console puts on controller/mouse. kind 'none': nobody (or a real hand on the
+    real F/T sensor).
+    """
+
+    kind: Literal["subject", "mouse", "none"]
+    subject: str | None = None
+    subject_params: SubjectParams | None = None
+    stiffness: Annotated[float, Field(gt=0, le=2000, allow_inf_nan=False)] = Field(
+        150.0, description="mouse spring stiffness [N/m]"
+    )
+    damping: Annotated[float, Field(ge=0, le=200, allow_inf_nan=False)] = Field(
+        10.0, description="mouse spring damping [N s/m]"
+    )
+    limit: Annotated[float, Field(gt=0, le=150, allow_inf_nan=False)] = Field(
+        40.0, description="mouse spring force cap [N]"
+    )
+
+    @model_validator(mode="after")
+    def _subject(self) -> ForceSourceRequest:
+        if self.kind == "subject":
+            if (self.subject is None) == (self.subject_params is None):
+                raise ValueError("kind 'subject' needs one of 'subject' or 'subject_params'")
+        elif self.subject is not None or self.subject_params is not None:
+            raise ValueError(f"kind {self.kind!r} takes no subject")
+        return self
+
+
+class MouseTarget(Record):
+    """Where the mouse holds the spring's end [m, base frame]; None lets go (put on mouse)."""
+
+    target: Vec3 | None
+
+
+#: Every command by name -> its request record.
+COMMAND_REQUESTS: dict[str, type[Request]] = {
+    "configure": ConfigureRequest,
+    "load_protocol": LoadProtocolRequest,
+    "force_source": ForceSourceRequest,
+    "start": EmptyRequest,
+    "pause": EmptyRequest,
+    "resume": EmptyRequest,
+    "stop": EmptyRequest,
+    "tare": EmptyRequest,
+    "reset": EmptyRequest,
+    "release": EmptyRequest,
+    "status": EmptyRequest,
+    "robot_model": EmptyRequest,
+}
+
+
+class CommandReply(Record):
+    """The reply to every command: ok with a message, or an error saying what is wrong.
+
+    An error is sent with Zenoh's reply_err, a success with reply; both carry this record.
+    """
+
+    command: str
+    ok: bool
+    message: str = ""
+    error: str = ""
+    status: Status | None = None
+
+
+def decode_request(command: str, payload: bytes | str | None) -> Request:
+    """Validate a command's payload (empty means '{}'); MessageError names command and field."""
+    if command not in COMMAND_REQUESTS:
+        raise MessageError(
+            f"unknown command {command!r}; commands: {', '.join(sorted(COMMAND_REQUESTS))}"
+        )
+    text = payload if payload else b"{}"
+    return decode(COMMAND_REQUESTS[command], text, f"command {command}")

@@ -1,0 +1,284 @@
+"""The per-tick state the controller publishes: a StateFrame and its parts, built from the loop's
+tick record, and its flat time-series row."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Annotated, Any
+
+import numpy as np
+import pandas as pd
+from pydantic import Field, ValidationError
+
+from data.config import format_validation_error
+from data.timeseries import COLUMN_NAMES, TickRecord, joints, vector
+
+from .records import (
+    ZERO3,
+    Finite,
+    Joints,
+    MessageError,
+    Mode,
+    NonNegative,
+    Quat,
+    Record,
+    TrialState,
+    Vec3,
+)
+
+# --------------------------------------------------------------------------------------------
+# Per-tick records (the parts of a StateFrame)
+# --------------------------------------------------------------------------------------------
+
+
+class RobotState(Record):
+    """Joint state of the arm and the command sent this tick."""
+
+    q: Joints = Field(description="measured joint positions [rad]")
+    dq: Joints = Field(description="measured joint velocities [rad/s]")
+    dq_cmd: Joints = Field(description="commanded joint velocities [rad/s]")
+    links: list[Vec3] = Field(
+        default_factory=list,
+        description="base, joint origins and end effector [m], base frame: the arm as a polyline",
+    )
+
+
+class Wrench(Record):
+    """The F/T reading and the human force derived from it."""
+
+    f_raw: Vec3 = Field(description="raw F/T force, sensor frame [N]")
+    tau_raw: Vec3 = Field(ZERO3, description="raw F/T torque, sensor frame [N m]")
+    f: Vec3 = Field(description="human force on the handle, tared, base frame [N]")
+
+
+class ReferencePoses(Record):
+    """Reference (path) and desired (admittance output) motion of the end effector."""
+
+    p_r: Vec3 = Field(description="reference position [m]")
+    v_r: Vec3 = Field(description="reference velocity [m/s]")
+    p_d: Vec3 = Field(description="desired position [m]")
+    v_d: Vec3 = Field(description="desired velocity [m/s]")
+    quat_r: Quat | None = Field(None, description="reference orientation (w, x, y, z)")
+    quat_d: Quat | None = Field(None, description="desired orientation (w, x, y, z)")
+
+
+class EndEffectorPose(Record):
+    """Measured end-effector pose (forward kinematics of q)."""
+
+    p: Vec3 = Field(description="position [m]")
+    quat: Quat | None = Field(None, description="orientation (w, x, y, z)")
+    error: NonNegative = Field(description="tracking error |p_r - p| [m]")
+
+
+class GainsRecord(Record):
+    """Translational admittance gains of this tick, per axis."""
+
+    K: Vec3 = Field(description="stiffness K_k [N/m]")
+    D: Vec3 = Field(description="damping K_d [N s/m]")
+    Kdot: Vec3 = Field(description="stiffness rate dK/dt [N/(m s)]")
+    K_t: Vec3 = Field(description="target stiffness, eq. 11 [N/m]")
+    t_comp: NonNegative = Field(description="time spent in the gain update [s]")
+
+
+class InterpretationRecord(Record):
+    """Human interpretation of this tick (eq. 4)."""
+
+    cos_theta: Annotated[float, Field(ge=-1.0, le=1.0, allow_inf_nan=False)] = Field(
+        description="force direction relative to the reference velocity"
+    )
+    f_n: Vec3 = Field(description="normalized force magnitude per axis, in [0, 1]")
+    mode: Mode = Field(description="interpreted intention: assist (cos > 0) or resist")
+
+
+class PowerRecord(Record):
+    """Power terms of the passivity analysis (eqs. 12-13) [W] and the storage function [J]."""
+
+    p_in: Finite = Field(description="input power (v_d - v_r) . f [W]")
+    p_store: Finite = Field(description="storage power 1/2 x~' dK/dt x~ [W]")
+    p_diss: Finite = Field(description="dissipated power v~' K_d v~ [W]")
+    p_out: Finite = Field(description="output power p_store - p_diss [W]")
+    storage: Finite = Field(description="storage function V [J]")
+
+
+class TickTiming(Record):
+    """Deadline accounting of the tick that produced the frame."""
+
+    period: NonNegative = Field(description="time since the previous tick started [s]")
+    jitter: Finite = Field(description="start time minus the scheduled (absolute) deadline [s]")
+    duration: NonNegative = Field(description="work time of the tick [s]")
+    overruns: int = Field(ge=0, description="ticks so far whose work ended after their deadline")
+    missed: int = Field(0, ge=0, description="scheduled ticks skipped so far to resynchronize")
+
+
+class StateFrame(Record):
+    """Everything the controller knows after one tick; published on every tick."""
+
+    t: Finite = Field(description="trial time [s] (time since trial start)")
+    cycle: int = Field(ge=-1, description="cycle index (-1 while settling or idle)")
+    phase: str = Field(description="protocol phase asked of the subject")
+    trial_state: TrialState
+    holding: bool = Field(description="a safety hold is active")
+    robot: RobotState
+    wrench: Wrench
+    poses: ReferencePoses
+    ee: EndEffectorPose
+    gains: GainsRecord
+    interpretation: InterpretationRecord
+    power: PowerRecord
+    timing: TickTiming | None = None
+
+
+#: StateFrame field -> record type of each part (one MCAP channel each).
+FRAME_PARTS: dict[str, type[Record]] = {
+    "robot": RobotState,
+    "wrench": Wrench,
+    "poses": ReferencePoses,
+    "ee": EndEffectorPose,
+    "gains": GainsRecord,
+    "interpretation": InterpretationRecord,
+    "power": PowerRecord,
+    "timing": TickTiming,
+}
+
+
+def frame_parts(frame: StateFrame) -> dict[str, Record]:
+    """The sub-records of a frame by part name (absent optional parts left out)."""
+    out: dict[str, Record] = {}
+    for name in FRAME_PARTS:
+        part = getattr(frame, name)
+        if part is not None:
+            out[name] = part
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Tick records -> frames -> flat rows (data/timeseries.py)
+# --------------------------------------------------------------------------------------------
+
+
+def _vec(v: np.ndarray) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
+def frame_from_tick(
+    record: TickRecord,
+    *,
+    t_ns: int,
+    seq: int,
+    trial_state: TrialState = "running",
+    timing: TickTiming | None = None,
+) -> StateFrame:
+    """The validated StateFrame of one tick record (data/timeseries.py). Raises MessageError
+    naming the invalid field (e.g. a non-finite power)."""
+    head = {"t_ns": t_ns, "seq": seq}
+    links = [] if record.links is None else [_vec(p) for p in record.links]
+    raw = {
+        **head,
+        "t": record.t,
+        "cycle": int(record.cycle),
+        "phase": record.phase,
+        "trial_state": trial_state,
+        "holding": bool(record.holding),
+        "robot": {
+            **head,
+            "q": [float(x) for x in record.q],
+            "dq": [float(x) for x in record.dq],
+            "dq_cmd": [float(x) for x in record.dq_cmd],
+            "links": links,
+        },
+        "wrench": {
+            **head,
+            "f_raw": _vec(record.f_raw),
+            "tau_raw": _vec(record.tau_raw),
+            "f": _vec(record.f),
+        },
+        "poses": {
+            **head,
+            "p_r": _vec(record.p_r),
+            "v_r": _vec(record.v_r),
+            "p_d": _vec(record.p_d),
+            "v_d": _vec(record.v_d),
+            "quat_r": record.quat_r,
+            "quat_d": record.quat_d,
+        },
+        "ee": {**head, "p": _vec(record.p), "quat": record.quat, "error": record.error},
+        "gains": {
+            **head,
+            "K": _vec(record.K),
+            "D": _vec(record.D),
+            "Kdot": _vec(record.Kdot),
+            "K_t": _vec(record.K_t),
+            "t_comp": record.t_comp,
+        },
+        "interpretation": {
+            **head,
+            "cos_theta": min(1.0, max(-1.0, float(record.cos_theta))),
+            "f_n": _vec(record.f_n),
+            "mode": "assist" if record.assist else "resist",
+        },
+        "power": {
+            **head,
+            "p_in": record.p_in,
+            "p_store": record.p_store,
+            "p_diss": record.p_diss,
+            "p_out": record.p_out,
+            "storage": record.storage,
+        },
+        "timing": timing,
+    }
+    try:
+        return StateFrame.model_validate(raw)
+    except ValidationError as exc:
+        raise MessageError(format_validation_error(exc, "tick")) from None
+
+
+def to_row(frame: StateFrame, *, with_meta: bool = False) -> dict[str, Any]:
+    """The flat time-series row of a frame: every column of data/timeseries.py, in order.
+
+    with_meta adds 't_ns', 'seq' and 'trial_state' after the columns.
+    """
+    row: dict[str, Any] = {"t": frame.t, "cycle": frame.cycle}
+    r = frame.robot
+    for prefix, vals in (("q", r.q), ("dq", r.dq), ("dq_cmd", r.dq_cmd)):
+        row.update(zip(joints(prefix), vals, strict=True))
+    vecs = {
+        "p": frame.ee.p,
+        "p_r": frame.poses.p_r,
+        "v_r": frame.poses.v_r,
+        "p_d": frame.poses.p_d,
+        "v_d": frame.poses.v_d,
+        "f": frame.wrench.f,
+        "f_raw": frame.wrench.f_raw,
+        "K": frame.gains.K,
+        "D": frame.gains.D,
+        "Kdot": frame.gains.Kdot,
+        "K_t": frame.gains.K_t,
+        "f_n": frame.interpretation.f_n,
+    }
+    for prefix, vec in vecs.items():
+        row.update(zip(vector(prefix), vec, strict=True))
+    pw = frame.power
+    row.update(
+        cos_theta=frame.interpretation.cos_theta,
+        assist=1.0 if frame.interpretation.mode == "assist" else 0.0,
+        error=frame.ee.error,
+        p_in=pw.p_in,
+        p_store=pw.p_store,
+        p_diss=pw.p_diss,
+        p_out=pw.p_out,
+        storage=pw.storage,
+        t_comp=frame.gains.t_comp,
+        safety=1.0 if frame.holding else 0.0,
+        phase=frame.phase,
+    )
+    out = {c: row[c] for c in COLUMN_NAMES}
+    if with_meta:
+        out.update(t_ns=frame.t_ns, seq=frame.seq, trial_state=frame.trial_state)
+    return out
+
+
+def frames_to_dataframe(frames: Iterable[StateFrame], *, with_meta: bool = True) -> pd.DataFrame:
+    """The trial table of a sequence of frames (columns of data/timeseries.py, + t_ns, seq)."""
+    rows = [to_row(f, with_meta=with_meta) for f in frames]
+    cols = COLUMN_NAMES + (["t_ns", "seq", "trial_state"] if with_meta else [])
+    return pd.DataFrame(rows, columns=cols)
