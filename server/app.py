@@ -43,8 +43,9 @@ from ui.subject_view import PROMPTS, SubjectPrompt, SubjectView
 from .access import AccessGate, check_token, harden, is_loopback, new_token
 from .controller_client import ControllerClient, ControllerError, ControllerListener
 from .live import LiveBuffer, frame_pose
+from .pnf_service import PnfService
 from .protocol_library import ProtocolLibrary
-from .review import TrialReview
+from .review_service import ReviewService
 from .trial_manager import ForceSourceChoice, ManagerError, ManagerSnapshot, TrialManager
 
 log = logging.getLogger("phri.console")
@@ -126,12 +127,7 @@ class ConsoleApp:
         self.subject_server: viser.ViserServer | None = None
         self._quit = threading.Event()
         self._ui_thread: threading.Thread | None = None
-        self._review: TrialReview | None = None
-        self._review_t = 0.0
-        self._review_play = False
-        self._review_labels: dict[str, int] = {}
         self._selected_subject: str | None = None
-        self._pnf_lock = threading.Lock()
         self._last_prompt: tuple[str, int] | None = None
         self._tlx_open_for: int | None = None
         self._shown_path: str | None = None
@@ -200,6 +196,8 @@ class ConsoleApp:
             pnf_presets=presets,
             protocols=self.protocols.names(),
         )
+        self.reviews = ReviewService(self.ledger, self.dashboard, self._show_path)
+        self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
         self.subject_view = SubjectView(self.subject_server, self.manager.submit_tlx)
         self.manager.start()
         self.client.start()
@@ -388,142 +386,38 @@ class ConsoleApp:
 
     # ---------------------------------------------------------------- PNF
 
-    def _pnf_build(self, s: PnfSettings) -> Any:
-        from protocols.pnf.build import pnf_path_from_file
-        from protocols.pnf.settings import PnfError
-
-        if not s.file_name:
-            raise PnfError("upload a wrist CSV first")
-        if not s.content:
-            raise PnfError(f"{s.file_name}: the file is empty")
-        try:
-            timing = self.protocols.get(s.timing_from).config
-            workspace = timing.workspace
-        except ConfigError:
-            workspace = None
-        try:
-            return pnf_path_from_file(
-                s.content,
-                s.transform or None,
-                units=s.units,  # type: ignore[arg-type]
-                window=s.window,
-                order=s.order,
-                points=s.points,
-                workspace=workspace,
-                name=s.file_name,
-            )
-        except PnfError as exc:  # the reader names bytes "<upload>": name the file instead
-            raise PnfError(str(exc).replace("<upload>", s.file_name)) from None
-
     def _act_pnf_preview(self, client: Any, settings: PnfSettings) -> None:
-        from protocols.pnf.settings import PnfError
-
-        d = self.dashboard
-        with self._pnf_lock:
-            try:
-                result = self._pnf_build(settings)
-            except PnfError as exc:
-                d.pnf.show_error(str(exc))
-                d.scene.show_pnf_preview(None, None)
-                return
-            d.scene.show_pnf_preview(result.raw, result.smoothed)
-            d.pnf.show_result(result.report.summary())
+        self.pnf.preview(settings)
 
     def _act_pnf_use(self, client: Any, settings: PnfSettings) -> None:
-        from protocols.pnf.path_file import path_file_text
-        from protocols.pnf.settings import PnfError
-
-        d = self.dashboard
-        with self._pnf_lock:
-            try:
-                result = self._pnf_build(settings)
-                used = [t for t in self.ledger.trials() if t.protocol == settings.name]
-                if used:
-                    raise ConfigError(
-                        f"protocol {settings.name} is used by {len(used)} planned or recorded "
-                        "trial(s); give the new path another protocol name"
-                    )
-                base = self.protocols.get(settings.timing_from).config
-                entry = self.protocols.add_points_protocol(
-                    settings.name,
-                    base,
-                    result.path,
-                    path_file_text(result, tool="phri console"),
-                    description=f"PNF path from {settings.file_name}; timing of {base.name}",
-                )
-            except (PnfError, ConfigError) as exc:
-                d.pnf.show_error(str(exc))
-                return
-            d.scene.show_pnf_preview(result.raw, result.smoothed)
-        self._refresh_lists()
         assert self.manager is not None
-        try:
-            msg = self.manager.do("send_protocol", name=entry.config.name, timeout=15.0)
-        except (ManagerError, TimeoutError) as exc:
-            d.pnf.show_error(f"saved as protocol {entry.config.name}, but not sent: {exc}")
-            return
-        d.pnf.show_result(f"{msg}\n{result.report.summary()}", sent=True)
-        d.study.protocol.value = entry.config.name
+        protocol = self.pnf.use(settings, self.manager, saved=self._refresh_lists)
+        if protocol is not None:
+            self.dashboard.study.protocol.value = protocol
 
     # ---------------------------------------------------------------- review and export
 
     def _act_review_list(self, client: Any) -> None:
-        self._refresh_reviewable()
-
-    def _refresh_reviewable(self) -> None:
-        labels: dict[str, int] = {}
-        for t in self.ledger.trials():
-            if t.mcap_path and t.status in ("complete", "aborted", "interrupted"):
-                label = (
-                    f"{t.subject_id} {t.session_id} run-{t.run:02d} {t.strategy.upper()} "
-                    f"{t.protocol} ({t.status})"
-                )
-                labels[label] = t.trial_id
-        self._review_labels = labels
-        self.dashboard.review.set_trials(list(labels)[::-1])
+        self.reviews.refresh_list()
 
     def _act_review_open(self, client: Any, label: str) -> None:
-        from data.trialfiles.layout import TrialFileError
-
-        tid = self._review_labels.get(label)
-        if tid is None:
-            self.dashboard.review.error("pick a recorded trial (Refresh list) first")
-            return
-        rec = self.ledger.trial(tid)
-        try:
-            review = TrialReview.open(self.ledger.mcap_file(rec), label)
-        except (TrialFileError, OSError, KeyError) as exc:
-            self.dashboard.review.error(str(exc))
-            return
-        self._review = review
-        self._review_t = 0.0
-        self._review_play = False
-        self.dashboard.review.opened(label, review.duration, review.summary())
-        self._show_review()
+        self.reviews.open(label)
 
     def _act_review_seek(self, client: Any, t: float) -> None:
-        self._review_t = float(t)
-        self._show_review()
+        self.reviews.seek(t)
 
     def _act_review_play(self, client: Any, on: bool) -> None:
-        self._review_play = bool(on) and self._review is not None
+        self.reviews.play(on)
 
     def _act_review_close(self, client: Any) -> None:
-        self._review = None
-        self._review_play = False
-        self.dashboard.review.closed()
+        self.reviews.close()
         self._shown_path = None
 
-    def _show_review(self) -> None:
-        r = self._review
-        if r is None:
-            return
-        d = self.dashboard
-        d.scene.show_pose(r.pose(self._review_t))
-        if r.path is not None and self._shown_path != f"review:{r.label}":
-            self._shown_path = f"review:{r.label}"
-            d.scene.show_path(r.path, closed=len(r.path) > 2)
-        d.plots.update(r.window(self._review_t))
+    def _show_path(self, name: str, points: np.ndarray, closed: bool) -> None:
+        """Draw `points` as the scene's path under `name`, unless that path is drawn already."""
+        if self._shown_path != name:
+            self._shown_path = name
+            self.dashboard.scene.show_path(points, closed=closed)
 
     def _act_export(self, client: Any, subject_id: str) -> None:
         from data.study.export import ExportError, export_subject
@@ -558,17 +452,12 @@ class ConsoleApp:
         while not self._quit.is_set():
             now = time.monotonic()
             try:
-                review = self._review
-                reviewing = review is not None
+                reviewing = self.reviews.active
                 if now >= next_plot:
                     next_plot = now + plot_dt
-                    if review is not None and self._review_play:
-                        self._review_t = min(review.duration, self._review_t + plot_dt)
-                        if self._review_t >= review.duration:
-                            self._review_play = False
-                        self.dashboard.review.at(self._review_t)
-                        self._show_review()
-                    elif not reviewing and self.live.version != seen_plot:
+                    if reviewing:
+                        self.reviews.advance(plot_dt)
+                    elif self.live.version != seen_plot:
                         seen_plot = self.live.version
                         self.dashboard.plots.update(self.live.window())
                 if now >= next_scene:
@@ -744,7 +633,7 @@ class ConsoleApp:
                 self.client.put_mouse(None)
 
     def _update_path(self, snap: ManagerSnapshot) -> None:
-        if self._review is not None:
+        if self.reviews.active:
             return
         name = snap.current.protocol if snap.current is not None else None
         if name is None:
