@@ -20,6 +20,7 @@ import math
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,8 +35,33 @@ from data.wire.events import SafetyEvent
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.session import open_session
 from protocols.loader import PROTOCOL_DIR
+from ui.actions import (
+    AbortTrial,
+    ChooseForceSource,
+    ConsoleAction,
+    CreateSubject,
+    ExportSubject,
+    ForceSourceOption,
+    NextTrial,
+    OpenSession,
+    PauseTrial,
+    PlanSession,
+    PnfPreview,
+    PnfUse,
+    ReleaseHold,
+    ResumeTrial,
+    ReviewClose,
+    ReviewList,
+    ReviewOpen,
+    ReviewPlay,
+    ReviewSeek,
+    SelectSubject,
+    SkipQuestionnaire,
+    StartPractice,
+    StartTrial,
+    Tare,
+)
 from ui.dashboard import Dashboard
-from ui.pnf_panel import PnfSettings
 from ui.status_panel import StatusInfo
 from ui.study_panel import NO_CHOICE, StudyView
 from ui.subject_view import PROMPTS, SubjectPrompt, SubjectView
@@ -46,7 +72,7 @@ from .live import LiveBuffer, frame_pose
 from .pnf_service import PnfService
 from .protocol_library import ProtocolLibrary
 from .review_service import ReviewService
-from .trial_manager import ForceSourceChoice, ManagerError, ManagerSnapshot, TrialManager
+from .trial_manager import ManagerAction, ManagerError, ManagerSnapshot, Note, TrialManager
 
 log = logging.getLogger("phri.console")
 
@@ -206,9 +232,9 @@ class ConsoleApp:
             # short is interrupted in the ledger by now, so its plan slot comes next with a new
             # run; a trial that was complete (the crash hit its TLX) asks for that TLX first.
             subject, session = self._resume
-            self.manager.submit("open_session", subject_id=subject, session_id=session)
+            self.manager.submit(OpenSession(subject, session))
         if self._recovery_note:
-            self.manager.submit("note", text=self._recovery_note, error=False)
+            self.manager.submit(Note(self._recovery_note, error=False))
         self._refresh_lists()
         self._ui_thread = threading.Thread(
             target=self._ui_loop, name="phri-console-ui", daemon=True
@@ -310,9 +336,10 @@ class ConsoleApp:
         except Exception:  # the tab closed meanwhile
             pass
 
-    def _submit(self, client: viser.ClientHandle | None, action: str, /, **args: Any) -> None:
+    def _submit(self, client: viser.ClientHandle | None, action: ManagerAction) -> None:
+        """Hand an action to the trial manager; a refusal is shown to the client."""
         assert self.manager is not None
-        fut = self.manager.submit(action, **args)
+        fut = self.manager.submit(action)
 
         def done(f: Any) -> None:
             exc = f.exception()
@@ -321,7 +348,9 @@ class ConsoleApp:
 
         fut.add_done_callback(done)
 
-    def _on_action(self, name: str, args: dict, client: viser.ClientHandle | None) -> None:
+    def _on_action(self, action: ConsoleAction, client: viser.ClientHandle | None) -> None:
+        """A dashboard action: dispatched on its type (ui/actions.py); refusals are shown."""
+        name = type(action).__name__
         if self.gate is not None and not self.gate.allowed(client):
             # Locked clients' messages are dropped before viser handles them (server.access);
             # this is the second line of that defence.
@@ -329,87 +358,87 @@ class ConsoleApp:
             self._notify(client, "enter the access token first")
             return
         try:
-            handler = getattr(self, f"_act_{name}", None)
-            if handler is not None:
-                handler(client, **args)
-            else:
-                self._submit(client, name, **args)
+            self._handlers[type(action)](client, action)
         except (ManagerError, ControllerError, ConfigError, LedgerError, ValueError) as exc:
             self._notify(client, str(exc))
         except Exception as exc:  # a widget callback must never take the page down
             log.exception("action %s failed", name)
             self._notify(client, f"{name} failed: {type(exc).__name__}: {exc}")
 
-    def _act_create_subject(self, client: Any, subject_id: str) -> None:
-        self._selected_subject = subject_id.strip()
-        self._submit(client, "create_subject", subject_id=subject_id)
+    @functools.cached_property
+    def _handlers(self) -> dict[type, Callable[[Any, Any], None]]:
+        """The handler of every dashboard action type."""
 
-    def _act_select_subject(self, client: Any, subject_id: str) -> None:
-        self._selected_subject = None if subject_id == NO_CHOICE else subject_id
+        def manager(client: Any, action: ManagerAction) -> None:
+            self._submit(client, action)
 
-    def _act_plan_session(self, client: Any, subject_id: str, **args: Any) -> None:
-        if subject_id == NO_CHOICE:
+        return {
+            CreateSubject: self._create_subject,
+            SelectSubject: self._select_subject,
+            PlanSession: self._plan_session,
+            OpenSession: self._open_session,
+            StartTrial: manager,
+            PauseTrial: manager,
+            ResumeTrial: manager,
+            AbortTrial: manager,
+            NextTrial: manager,
+            ReleaseHold: manager,
+            SkipQuestionnaire: manager,
+            StartPractice: self._start_practice,
+            ChooseForceSource: manager,
+            Tare: manager,
+            PnfPreview: lambda client, a: self.pnf.preview(a.settings),
+            PnfUse: self._pnf_use,
+            ReviewList: lambda client, a: self.reviews.refresh_list(),
+            ReviewOpen: lambda client, a: self.reviews.open(a.label),
+            ReviewSeek: lambda client, a: self.reviews.seek(a.t),
+            ReviewPlay: lambda client, a: self.reviews.play(a.on),
+            ReviewClose: self._review_close,
+            ExportSubject: self._export,
+        }
+
+    def _create_subject(self, client: Any, a: CreateSubject) -> None:
+        self._selected_subject = a.subject_id.strip()
+        self._submit(client, a)
+
+    def _select_subject(self, client: Any, a: SelectSubject) -> None:
+        self._selected_subject = a.subject_id
+
+    def _plan_session(self, client: Any, a: PlanSession) -> None:
+        if a.subject_id is None:
             raise ManagerError("create or pick a subject first")
-        self._submit(client, "plan_session", subject_id=subject_id, **args)
+        if a.protocol is None:
+            raise ManagerError("pick a protocol first")
+        self._submit(client, a)
 
-    def _act_open_session(self, client: Any, subject_id: str, session_id: str) -> None:
-        if subject_id == NO_CHOICE or session_id == NO_CHOICE:
+    def _open_session(self, client: Any, a: OpenSession) -> None:
+        if a.subject_id is None or a.session_id is None:
             raise ManagerError("pick a subject and one of its sessions first")
-        self._submit(client, "open_session", subject_id=subject_id, session_id=session_id)
+        self._submit(client, a)
 
-    def _act_start_practice(self, client: Any, strategy: str, protocol: str) -> None:
-        if protocol == NO_CHOICE:
+    def _start_practice(self, client: Any, a: StartPractice) -> None:
+        if a.protocol is None:
             raise ManagerError("pick a protocol (Session: Protocol) first")
-        self._submit(client, "start_practice", strategy=strategy, protocol=protocol)
+        self._submit(client, a)
 
-    def _force_labels(self) -> list[str]:
-        return [f"virtual subject {s.name}" for s in self.subjects.subjects] + [
-            MOUSE_LABEL,
-            NOBODY_LABEL,
+    def _force_options(self) -> list[ForceSourceOption]:
+        subjects = [
+            ForceSourceOption(f"virtual subject {s.name}", "subject", s.name)
+            for s in self.subjects.subjects
+        ]
+        return [
+            *subjects,
+            ForceSourceOption(MOUSE_LABEL, "mouse"),
+            ForceSourceOption(NOBODY_LABEL, "none"),
         ]
 
-    def _act_force_source(self, client: Any, label: str) -> None:
-        if label == MOUSE_LABEL:
-            choice = ForceSourceChoice("mouse")
-        elif label == NOBODY_LABEL:
-            choice = ForceSourceChoice("none")
-        elif label.startswith("virtual subject "):
-            choice = ForceSourceChoice("subject", label.removeprefix("virtual subject "))
-        else:
-            raise ManagerError(f"unknown force source {label!r}")
-        self._submit(client, "set_force_source", kind=choice.kind, subject=choice.subject)
-
-    def _act_tare(self, client: Any) -> None:
-        assert self.client is not None
-        reply = self.client.call("tare")
-        self._notify(client, reply.message, error=False)
-
-    # ---------------------------------------------------------------- PNF
-
-    def _act_pnf_preview(self, client: Any, settings: PnfSettings) -> None:
-        self.pnf.preview(settings)
-
-    def _act_pnf_use(self, client: Any, settings: PnfSettings) -> None:
+    def _pnf_use(self, client: Any, a: PnfUse) -> None:
         assert self.manager is not None
-        protocol = self.pnf.use(settings, self.manager, saved=self._refresh_lists)
+        protocol = self.pnf.use(a.settings, self.manager, saved=self._refresh_lists)
         if protocol is not None:
             self.dashboard.study.protocol.value = protocol
 
-    # ---------------------------------------------------------------- review and export
-
-    def _act_review_list(self, client: Any) -> None:
-        self.reviews.refresh_list()
-
-    def _act_review_open(self, client: Any, label: str) -> None:
-        self.reviews.open(label)
-
-    def _act_review_seek(self, client: Any, t: float) -> None:
-        self.reviews.seek(t)
-
-    def _act_review_play(self, client: Any, on: bool) -> None:
-        self.reviews.play(on)
-
-    def _act_review_close(self, client: Any) -> None:
+    def _review_close(self, client: Any, a: ReviewClose) -> None:
         self.reviews.close()
         self._shown_path = None
 
@@ -419,14 +448,14 @@ class ConsoleApp:
             self._shown_path = name
             self.dashboard.scene.show_path(points, closed=closed)
 
-    def _act_export(self, client: Any, subject_id: str) -> None:
+    def _export(self, client: Any, a: ExportSubject) -> None:
         from data.study.export import ExportError, export_subject
 
-        if subject_id in ("(none)", NO_CHOICE):
+        if a.subject_id is None:
             self.dashboard.export.say("pick a subject first", error=True)
             return
         try:
-            result = export_subject(self.data_dir, subject_id, progress=log.info)
+            result = export_subject(self.data_dir, a.subject_id, progress=log.info)
         except (ExportError, OSError) as exc:
             self.dashboard.export.say(str(exc), error=True)
             return
@@ -551,14 +580,11 @@ class ConsoleApp:
         if subject is None and subjects:
             subject = subjects[-1]
         sessions = tuple(self.ledger.sessions(subject)) if subject else ()
-        labels = self._force_labels()
+        options = self._force_options()
         fs = snap.force_source
-        fs_label = (
-            MOUSE_LABEL
-            if fs.kind == "mouse"
-            else NOBODY_LABEL
-            if fs.kind == "none"
-            else f"virtual subject {fs.subject}"
+        fs_label = next(
+            (o.label for o in options if (o.kind, o.subject) == (fs.kind, fs.subject)),
+            f"virtual subject {fs.subject}",
         )
         view = StudyView(
             state=snap.state,
@@ -567,7 +593,7 @@ class ConsoleApp:
             subjects=subjects,
             sessions=sessions,
             protocols=tuple(self.protocols.names()),
-            force_sources=tuple(labels),
+            force_sources=tuple(options),
             force_source=fs_label,
             subject=subject,
             session=snap.session

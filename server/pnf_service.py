@@ -18,7 +18,7 @@ from protocols.pnf.settings import PnfError
 from ui.pnf_panel import PnfSettings
 
 from .protocol_library import ProtocolLibrary
-from .trial_manager import ManagerError, TrialManager
+from .trial_manager import ManagerError, SendProtocol, TrialManager
 
 
 class PnfService:
@@ -98,7 +98,7 @@ class PnfService:
             d.scene.show_pnf_preview(result.raw, result.smoothed)
         saved()
         try:
-            msg = manager.do("send_protocol", name=entry.config.name, timeout=15.0)
+            msg = manager.do(SendProtocol(entry.config.name), timeout=15.0)
         except (ManagerError, TimeoutError) as exc:
             d.pnf.show_error(f"saved as protocol {entry.config.name}, but not sent: {exc}")
             return None

@@ -40,12 +40,13 @@ so a skipped TLX is never asked for again, whatever the number of restarts.
 
 from __future__ import annotations
 
+import functools
 import logging
 import queue
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any, Literal, Protocol
 
 from data.config import ConfigError, StrategyConfig, SubjectParams, SubjectSet, strategy_config
@@ -63,6 +64,21 @@ from data.wire.commands import (
 )
 from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
 from data.wire.frames import StateFrame
+from ui.actions import (
+    AbortTrial,
+    ChooseForceSource,
+    CreateSubject,
+    NextTrial,
+    OpenSession,
+    PauseTrial,
+    PlanSession,
+    ReleaseHold,
+    ResumeTrial,
+    SkipQuestionnaire,
+    StartPractice,
+    StartTrial,
+    Tare,
+)
 
 from .protocol_library import ProtocolEntry, ProtocolLibrary
 
@@ -160,10 +176,69 @@ class ManagerSnapshot:
         )
 
 
-@dataclass
-class _Action:
+@dataclass(frozen=True)
+class SendProtocol:
+    """Load a protocol of the library into the controller (not during a trial)."""
+
     name: str
-    args: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Note:
+    """Show a message on the dashboard (e.g. what start-up recovery did)."""
+
+    text: str
+    error: bool = False
+
+
+@dataclass(frozen=True)
+class SubmitTlx:
+    """The subject's NASA TLX answers, from the subject view."""
+
+    response: TlxResponse
+
+
+@dataclass(frozen=True)
+class _LinkEvent:
+    event: TrialEvent | SafetyEvent
+
+
+@dataclass(frozen=True)
+class _Presence:
+    present: bool
+
+
+@dataclass(frozen=True)
+class _Shutdown:
+    pass
+
+
+#: What the trial manager does: the dashboard's study actions (ui/actions.py) and the console's.
+ManagerAction = (
+    CreateSubject
+    | PlanSession
+    | OpenSession
+    | StartTrial
+    | PauseTrial
+    | ResumeTrial
+    | AbortTrial
+    | NextTrial
+    | ReleaseHold
+    | SkipQuestionnaire
+    | StartPractice
+    | ChooseForceSource
+    | Tare
+    | SendProtocol
+    | Note
+    | SubmitTlx
+)
+#: Actions from the controller link: no message of their own on the dashboard.
+_INTERNAL = (_LinkEvent, _Presence)
+
+
+@dataclass
+class _Queued:
+    action: ManagerAction | _LinkEvent | _Presence | _Shutdown
     future: Future | None = None
 
 
@@ -206,7 +281,7 @@ class TrialManager:
         self.recorder_factory = recorder_factory
         self.rig = rig
         self.extra_metadata = dict(extra_metadata or {})
-        self._queue: queue.Queue[_Action] = queue.Queue()
+        self._queue: queue.Queue[_Queued] = queue.Queue()
         self._listeners: list[Callable[[ManagerSnapshot], None]] = []
         self._snap = ManagerSnapshot(
             force_source=ForceSourceChoice("subject", subjects.subjects[0].name)
@@ -230,7 +305,7 @@ class TrialManager:
     def close(self, timeout: float = 10.0) -> None:
         """Stop a running trial (best effort), close its recorder and the worker."""
         if self._thread is not None and self._thread.is_alive():
-            self._queue.put(_Action("_shutdown"))
+            self._queue.put(_Queued(_Shutdown()))
             self._thread.join(timeout)
         self._quit.set()
 
@@ -246,20 +321,21 @@ class TrialManager:
 
     # ---------------------------------------------------------------- actions (any thread)
 
-    def submit(self, action: str, /, **args: Any) -> Future:
+    def submit(self, action: ManagerAction) -> Future:
         """Queue an action; the future resolves to a message text or raises ManagerError."""
         fut: Future = Future()
-        self._queue.put(_Action(action, args, fut))
+        self._queue.put(_Queued(action, fut))
         return fut
 
-    def do(self, action: str, /, timeout: float = 30.0, **args: Any) -> str:
+    def do(self, action: ManagerAction, timeout: float = 30.0) -> str:
         """Submit an action and wait for it; returns its message (ManagerError on refusal)."""
-        return self.submit(action, **args).result(timeout)
+        result: str = self.submit(action).result(timeout)
+        return result
 
     def submit_tlx(self, response: TlxResponse, timeout: float = 15.0) -> str | None:
         """The subject view's submission: None when stored, else the error text to show."""
         try:
-            self.do("submit_tlx", timeout=timeout, response=response)
+            self.do(SubmitTlx(response), timeout=timeout)
         except ManagerError as exc:
             return str(exc)
         except TimeoutError:
@@ -300,44 +376,73 @@ class TrialManager:
         if rec is not None:
             rec.write_event(event)
         if isinstance(event, TrialEvent | SafetyEvent):
-            self._queue.put(_Action("_event", {"event": event}))
+            self._queue.put(_Queued(_LinkEvent(event)))
 
     def on_presence(self, present: bool) -> None:
         """The controller appeared or went away."""
-        self._queue.put(_Action("_presence", {"present": present}))
+        self._queue.put(_Queued(_Presence(present)))
 
     # ---------------------------------------------------------------- worker
 
     def _run(self) -> None:
         while not self._quit.is_set():
             try:
-                action = self._queue.get(timeout=0.25)
+                queued = self._queue.get(timeout=0.25)
             except queue.Empty:
                 continue
-            if action.name == "_shutdown":
+            if isinstance(queued.action, _Shutdown):
                 self._shutdown()
                 return
-            handler = getattr(self, f"_do_{action.name.lstrip('_')}", None)
+            action = queued.action
+            name = type(action).__name__
             try:
-                if handler is None:
-                    raise ManagerError(f"unknown action {action.name!r}")
-                message = handler(**action.args) or ""
+                message = self._handlers[type(action)](action) or ""
             except (ManagerError, LedgerError, UnsafeIdError, ConfigError, RecorderError) as exc:
                 self._update(message=str(exc), error=True)
-                if action.future is not None:
-                    action.future.set_exception(ManagerError(str(exc)))
+                if queued.future is not None:
+                    queued.future.set_exception(ManagerError(str(exc)))
                 continue
             except Exception as exc:  # keep the console up whatever happens
-                log.exception("action %s failed", action.name)
-                text = f"{action.name} failed: {type(exc).__name__}: {exc}"
+                log.exception("action %s failed", name)
+                text = f"{name} failed: {type(exc).__name__}: {exc}"
                 self._update(message=text, error=True)
-                if action.future is not None:
-                    action.future.set_exception(ManagerError(text))
+                if queued.future is not None:
+                    queued.future.set_exception(ManagerError(text))
                 continue
-            if message and not action.name.startswith("_"):
+            if message and not isinstance(action, _INTERNAL):
                 self._update(message=message, error=False)
-            if action.future is not None:
-                action.future.set_result(message)
+            if queued.future is not None:
+                queued.future.set_result(message)
+
+    @functools.cached_property
+    def _handlers(self) -> dict[type, Callable[[Any], str]]:
+        """The step of every action type (run on the worker thread)."""
+        return {
+            CreateSubject: lambda a: self._do_create_subject(a.subject_id),
+            PlanSession: lambda a: self._do_plan_session(
+                a.subject_id or "",
+                a.session_id,
+                a.protocol or "",
+                list(a.strategies),
+                a.repetitions,
+            ),
+            OpenSession: lambda a: self._do_open_session(a.subject_id or "", a.session_id or ""),
+            StartTrial: lambda a: self._do_start(),
+            PauseTrial: lambda a: self._do_pause(),
+            ResumeTrial: lambda a: self._do_resume(),
+            AbortTrial: lambda a: self._do_abort(),
+            NextTrial: lambda a: self._do_next(),
+            ReleaseHold: lambda a: self._do_release(),
+            SkipQuestionnaire: lambda a: self._do_skip_questionnaire(a.reason),
+            StartPractice: lambda a: self._do_start_practice(a.strategy, a.protocol or ""),
+            ChooseForceSource: lambda a: self._do_set_force_source(a.kind, a.subject),
+            Tare: lambda a: self._do_tare(),
+            SendProtocol: lambda a: self._do_send_protocol(a.name),
+            Note: lambda a: self._do_note(a.text, a.error),
+            SubmitTlx: lambda a: self._do_submit_tlx(a.response),
+            _LinkEvent: lambda a: self._do_event(a.event),
+            _Presence: lambda a: self._do_presence(a.present),
+        }
 
     def _update(self, **changes: Any) -> None:
         with self._snap_lock:
@@ -498,6 +603,9 @@ class TrialManager:
             raise ManagerError("the controller is not connected: the path was not sent")
         reply = self._command("load_protocol", LoadProtocolRequest(protocol=entry.config))
         return reply.message or f"protocol {name} loaded"
+
+    def _do_tare(self) -> str:
+        return self._command("tare").message or "tare started"
 
     def _do_note(self, text: str, error: bool = False) -> str:
         self._update(message=text, error=error)

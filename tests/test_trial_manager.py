@@ -38,6 +38,17 @@ from tests.console_support import (
     wait_until,
     write_short_protocol,
 )
+from ui.actions import (
+    AbortTrial,
+    CreateSubject,
+    NextTrial,
+    OpenSession,
+    PauseTrial,
+    PlanSession,
+    ResumeTrial,
+    SkipQuestionnaire,
+    StartTrial,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBJECTS = ROOT / "protocols" / "subjects" / "virtual_subjects.yaml"
@@ -105,25 +116,19 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
     m = con.manager
     try:
         with pytest.raises(ManagerError, match="open or plan a session"):
-            m.do("start")
+            m.do(StartTrial())
         with pytest.raises(ManagerError, match="not of the form"):
-            m.do("create_subject", subject_id="John Smith")
-        assert "created" in m.do("create_subject", subject_id="sub-01")
-        m.do("create_subject", subject_id="sub-02")
-        msg = m.do(
-            "plan_session",
-            subject_id="sub-02",
-            session_id="ses-01",
-            protocol="short_line",
-            strategies=["fla", "fha", "fva"],
-        )
+            m.do(CreateSubject("John Smith"))
+        assert "created" in m.do(CreateSubject("sub-01"))
+        m.do(CreateSubject("sub-02"))
+        msg = m.do(PlanSession("sub-02", "ses-01", "short_line", ("fla", "fha", "fva"), 1))
         snap = m.snapshot()
         # sub-02 is subject index 1: row 1 of the odd-n balanced Latin square (n = 3).
         assert [t.strategy for t in snap.plan] == ["fha", "fva", "fla"], msg
         assert snap.state == "ready" and snap.current is not None
 
         # Trial 1 runs to its end; the block ends (next strategy differs): TLX pending.
-        m.do("start")
+        m.do(StartTrial())
         assert con.state() == "running"
         wait_until(lambda: m.snapshot().progress.t > 0.5, 20)
         wait_until(lambda: con.state() == "between", 30)
@@ -131,7 +136,7 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         assert snap.last is not None and snap.last.status == "complete", snap.message
         assert snap.questionnaire and snap.questionnaire_trial == snap.last.trial_id
         with pytest.raises(ManagerError, match="questionnaire is pending"):
-            m.do("start")
+            m.do(StartTrial())
         assert m.submit_tlx(tlx()) is None
         first = con.ledger.trial(snap.last.trial_id)
         stored = con.ledger.questionnaires("sub-02")
@@ -148,23 +153,23 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
 
         # Trial 2: pause (the trial clock stops), resume, then abort mid-run; it is
         # re-planned with the next run number.
-        m.do("start")
+        m.do(StartTrial())
         wait_until(lambda: m.snapshot().progress.t > 0.3, 20)
-        m.do("pause")
+        m.do(PauseTrial())
         assert con.state() == "paused"
         wait_until(lambda: m.snapshot().progress.phase == "paused", 5)
         t_paused = m.snapshot().progress.t
         time.sleep(0.5)
         assert m.snapshot().progress.t == pytest.approx(t_paused, abs=0.02)
         with pytest.raises(ManagerError, match="no running trial to pause"):
-            m.do("pause")
-        m.do("resume")
+            m.do(PauseTrial())
+        m.do(ResumeTrial())
         wait_until(lambda: m.snapshot().progress.t > t_paused + 0.2, 10)
-        m.do("abort")
+        m.do(AbortTrial())
         wait_until(lambda: con.state() == "between", 20)
         snap = m.snapshot()
         assert snap.last.status == "aborted" and snap.questionnaire is None
-        m.do("next")
+        m.do(NextTrial())
         snap = m.snapshot()
         assert snap.current.order_index == 1 and snap.current.status == "planned"
         assert snap.slots_done == 1
@@ -187,10 +192,10 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
     con = Console(data_dir, port, name)
     m = con.manager
     try:
-        assert "resumed" in m.do("open_session", subject_id="sub-02", session_id="ses-01")
+        assert "resumed" in m.do(OpenSession("sub-02", "ses-01"))
         snap = m.snapshot()
         assert snap.current.order_index == 1 and snap.current.strategy == "fva"
-        m.do("start")
+        m.do(StartTrial())
         rec = m.snapshot().current
         assert rec.run == 3  # runs 1 (complete) and 2 (aborted) exist
         # The controller dies mid-trial: the trial is interrupted, its data kept.
@@ -206,21 +211,15 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         assert "controller was lost" in td.metadata["phri.outcome"]["note"]
         assert [s.run for s in load_trials(data_dir, include=("interrupted",)).sources] == [3]
         with pytest.raises(ManagerError, match="controller is not connected"):
-            m.do("start")
+            m.do(StartTrial())
     finally:
         con.close()
 
 
 def plan_two_blocks(m: TrialManager, subject: str) -> None:
     """Create `subject` and plan ses-01 on short_line with an FLA and an FHA block."""
-    m.do("create_subject", subject_id=subject)
-    m.do(
-        "plan_session",
-        subject_id=subject,
-        session_id="ses-01",
-        protocol="short_line",
-        strategies=["fla", "fha"],
-    )
+    m.do(CreateSubject(subject))
+    m.do(PlanSession(subject, "ses-01", "short_line", ("fla", "fha"), 1))
 
 
 def console_until_tlx(data_dir: str, port: str, rig: str) -> None:
@@ -229,7 +228,7 @@ def console_until_tlx(data_dir: str, port: str, rig: str) -> None:
     con = Console(Path(data_dir), int(port), rig)
     m = con.manager
     plan_two_blocks(m, "sub-01")
-    m.do("start")
+    m.do(StartTrial())
     wait_until(lambda: m.snapshot().questionnaire is not None, 60)
     rec = m._active.recorder  # the trial's recorder, kept open for the TLX
     syncs = rec.stats().syncs
@@ -297,27 +296,25 @@ def test_console_killed_during_the_tlx_keeps_the_trial_and_asks_again(rig) -> No
     m = con.manager
     try:
         # Reopening the session asks for the TLX that was never submitted, before trial 2.
-        msg = m.do("open_session", subject_id="sub-01", session_id="ses-01")
+        msg = m.do(OpenSession("sub-01", "ses-01"))
         assert "TLX after run 1 (FLA) was never submitted" in msg, msg
         snap = m.snapshot()
         assert snap.questionnaire == "Block 1 of 2 finished"
         assert snap.questionnaire_trial == trial.trial_id
         assert snap.state == "ready" and snap.current.strategy == "fha"
         with pytest.raises(ManagerError, match="questionnaire is pending"):
-            m.do("start")
+            m.do(StartTrial())
         with pytest.raises(ManagerError, match="questionnaire is pending"):
-            m.do("open_session", subject_id="sub-01", session_id="ses-01")
+            m.do(OpenSession("sub-01", "ses-01"))
         assert m.submit_tlx(tlx()) is None
         (stored,) = con.ledger.questionnaires("sub-01", "nasa-tlx")
         assert stored["trial_id"] == trial.trial_id
         assert m.snapshot().questionnaire is None
-        assert "never submitted" not in m.do(
-            "open_session", subject_id="sub-01", session_id="ses-01"
-        )
+        assert "never submitted" not in m.do(OpenSession("sub-01", "ses-01"))
         assert m.snapshot().questionnaire is None
 
         # Trial 2 ends the plan; the console is shut down while its TLX is pending.
-        m.do("start")
+        m.do(StartTrial())
         wait_until(lambda: m.snapshot().questionnaire is not None, 60)
         second = m.snapshot().questionnaire_trial
     finally:
@@ -328,10 +325,10 @@ def test_console_killed_during_the_tlx_keeps_the_trial_and_asks_again(rig) -> No
     con = Console(data_dir, port, name)
     m = con.manager
     try:
-        msg = m.do("open_session", subject_id="sub-01", session_id="ses-01")
+        msg = m.do(OpenSession("sub-01", "ses-01"))
         assert "every planned trial is complete" in msg and "run 2 (FHA)" in msg, msg
         assert m.snapshot().questionnaire_trial == second
-        assert m.do("skip_questionnaire") == "questionnaire skipped"
+        assert m.do(SkipQuestionnaire(None)) == "questionnaire skipped"
         assert m.snapshot().questionnaire is None
         # The late skip is in the ledger (the trial's file is closed: it cannot go there).
         (skip,) = con.ledger.questionnaire_skips("sub-01")
@@ -340,7 +337,7 @@ def test_console_killed_during_the_tlx_keeps_the_trial_and_asks_again(rig) -> No
             TLX_INSTRUMENT,
             LATE_SKIP_REASON,
         )
-        m.do("open_session", subject_id="sub-01", session_id="ses-01")
+        m.do(OpenSession("sub-01", "ses-01"))
         assert m.snapshot().questionnaire is None and m.snapshot().state == "complete"
     finally:
         con.close()
@@ -353,13 +350,13 @@ def test_console_killed_during_the_tlx_keeps_the_trial_and_asks_again(rig) -> No
         con = Console(data_dir, port, name)
         m = con.manager
         try:
-            msg = m.do("open_session", subject_id="sub-01", session_id="ses-01")
+            msg = m.do(OpenSession("sub-01", "ses-01"))
             assert "never submitted" not in msg, msg
             snap = m.snapshot()
             assert snap.questionnaire is None and snap.questionnaire_trial is None
             assert snap.state == "complete"
             with pytest.raises(ManagerError, match="no questionnaire is pending"):
-                m.do("skip_questionnaire")
+                m.do(SkipQuestionnaire(None))
         finally:
             con.close()
 
@@ -386,10 +383,10 @@ def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) 
     try:
         plan_two_blocks(m, "sub-03")
         first = m.snapshot().current.strategy
-        m.do("start")
+        m.do(StartTrial())
         wait_until(lambda: m.snapshot().questionnaire is not None, 60)
         trial = m.snapshot().questionnaire_trial
-        assert m.do("skip_questionnaire", reason="subject felt unwell") == "questionnaire skipped"
+        assert m.do(SkipQuestionnaire("subject felt unwell")) == "questionnaire skipped"
         snap = m.snapshot()
         assert snap.questionnaire is None and snap.state == "between"
         assert [(k.trial_id, k.reason) for k in con.ledger.questionnaire_skips("sub-03")] == [
@@ -398,7 +395,7 @@ def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) 
         assert con.ledger.questionnaires("sub-03") == []
         assert m.submit_tlx(tlx()) == "no questionnaire is expected now"
         with pytest.raises(ManagerError, match="no questionnaire is pending"):
-            m.do("skip_questionnaire")
+            m.do(SkipQuestionnaire(None))
     finally:
         con.close()
     with Ledger(data_dir) as led:
@@ -410,7 +407,7 @@ def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) 
     con = Console(data_dir, port, name)
     m = con.manager
     try:
-        msg = m.do("open_session", subject_id="sub-03", session_id="ses-01")
+        msg = m.do(OpenSession("sub-03", "ses-01"))
         assert "never submitted" not in msg and m.snapshot().questionnaire is None, msg
         snap = m.snapshot()
         assert snap.state == "ready" and snap.current.strategy != first

@@ -1,8 +1,9 @@
 """The experimenter dashboard: its layout on one viser server.
 
 Left: status and the live charts. Middle: the 3D scene. Right: study management, PNF path
-loading, trial review and export, as tabs. Every control calls one ``on_action(name, args,
-client)`` function (the console's dispatcher); nothing here decides anything about a trial.
+loading, trial review and export, as tabs. Every control calls one ``on_action(action, client)``
+function with a typed action of ui/actions.py (the console dispatches on its type); nothing here
+decides anything about a trial.
 """
 
 from __future__ import annotations
@@ -11,11 +12,12 @@ from collections.abc import Sequence
 
 import viser
 
+from .actions import OnAction
 from .plots import TrialPlots
 from .pnf_panel import PnfPanel
 from .review_panel import ExportPanel, ReviewPanel
 from .scene import ArmScene
-from .status_panel import Action, StatusPanel
+from .status_panel import StatusPanel
 from .study_panel import StudyPanel
 
 
@@ -25,7 +27,7 @@ class Dashboard:
     def __init__(
         self,
         server: viser.ViserServer,
-        on_action: Action,
+        on_action: OnAction,
         *,
         pnf_presets: dict[str, str],
         protocols: Sequence[str] = (),

@@ -2,8 +2,9 @@
 the units, tune the Savitzky-Golay smoothing (previewed raw vs smoothed in 3D), then validate
 and send the path to the controller as a protocol.
 
-The panel only collects inputs and shows results: every change calls ``on_action("pnf_preview",
-settings, client)``; the button calls ``on_action("pnf_use", settings, client)``. The console
+The panel only collects inputs and shows results: every change calls
+``on_action(PnfPreview(settings), client)``; the button calls ``on_action(PnfUse(settings),
+client)`` (ui/actions.py). The console
 runs :mod:`protocols.pnf` and answers through :meth:`PnfPanel.show_result` /
 :meth:`PnfPanel.show_error`.
 """
@@ -12,12 +13,12 @@ from __future__ import annotations
 
 import html
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import viser
 
-Action = Callable[[str, dict, "viser.ClientHandle | None"], None]
+from .actions import OnAction, PnfPreview, PnfUse
 
 TRANSFORM_IDENTITY = "identity (CSV already in the base frame)"
 TRANSFORM_CUSTOM = "custom (x, y, z, roll, pitch, yaw)"
@@ -54,7 +55,7 @@ class PnfPanel:
     def __init__(
         self,
         gui: viser.GuiApi,
-        on_action: Action,
+        on_action: OnAction,
         presets: dict[str, str],
         protocols: Sequence[str] = (),
     ) -> None:
@@ -91,7 +92,7 @@ class PnfPanel:
         self.preset.on_update(self._preset_changed)
         for h in (self.units, self.transform, self.window, self.order, self.points):
             h.on_update(self._changed)
-        self.use.on_click(lambda e: self._act("pnf_use", {"settings": self.settings()}, e.client))
+        self.use.on_click(lambda e: self._act(PnfUse(self.settings()), e.client))
 
     # ---------------------------------------------------------------- inputs
 
@@ -131,7 +132,7 @@ class PnfPanel:
             f"({len(f.content)} bytes)</div>"
         )
         self.name.value = protocol_name_for(f.name)
-        self._act("pnf_preview", {"settings": self.settings()}, event.client)
+        self._act(PnfPreview(self.settings()), event.client)
 
     def _preset_changed(self, event: viser.GuiEvent) -> None:
         text = self._presets.get(self.preset.value)
@@ -142,7 +143,7 @@ class PnfPanel:
     def _changed(self, event: viser.GuiEvent) -> None:
         if event.client is None or not self._content:
             return
-        self._act("pnf_preview", {"settings": self.settings()}, event.client)
+        self._act(PnfPreview(self.settings()), event.client)
 
     # ---------------------------------------------------------------- results
 

@@ -2,24 +2,33 @@
 
 Review: pick a recorded trial, open it, scrub with the time slider (or play it); the 3D scene and
 the charts follow the slider. Export: download one subject's BIDS-like archive. As elsewhere,
-the panel only calls ``on_action(name, args, client)`` and shows what it is given.
+the panel only calls ``on_action(action, client)`` (ui/actions.py) and shows what it is given.
 """
 
 from __future__ import annotations
 
 import html
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 
 import viser
 
-Action = Callable[[str, dict, "viser.ClientHandle | None"], None]
+from .actions import (
+    ExportSubject,
+    OnAction,
+    ReviewClose,
+    ReviewList,
+    ReviewOpen,
+    ReviewPlay,
+    ReviewSeek,
+)
+
 NO_TRIAL = "(no recorded trial)"
 
 
 class ReviewPanel:
     """Trial picker, time slider and play toggle, in the current GUI container."""
 
-    def __init__(self, gui: viser.GuiApi, on_action: Action) -> None:
+    def __init__(self, gui: viser.GuiApi, on_action: OnAction) -> None:
         self._act = on_action
         self.trial = gui.add_dropdown("Recorded trial", (NO_TRIAL,), initial_value=NO_TRIAL)
         self.refresh = gui.add_button("Refresh list", color="gray")
@@ -30,15 +39,13 @@ class ReviewPanel:
         self.play = gui.add_checkbox("Play", False, disabled=True)
         self.live = gui.add_button("Back to live view", color="blue", disabled=True)
         self.info = gui.add_html("")
-        self.refresh.on_click(lambda e: self._act("review_list", {}, e.client))
-        self.open.on_click(
-            lambda e: self._act("review_open", {"label": self.trial.value}, e.client)
-        )
-        self.live.on_click(lambda e: self._act("review_close", {}, e.client))
+        self.refresh.on_click(lambda e: self._act(ReviewList(), e.client))
+        self.open.on_click(lambda e: self._act(ReviewOpen(self.trial.value), e.client))
+        self.live.on_click(lambda e: self._act(ReviewClose(), e.client))
         self.time.on_update(self._scrub)
         self.play.on_update(
             lambda e: (
-                self._act("review_play", {"on": bool(self.play.value)}, e.client)
+                self._act(ReviewPlay(bool(self.play.value)), e.client)
                 if e.client is not None
                 else None
             )
@@ -46,7 +53,7 @@ class ReviewPanel:
 
     def _scrub(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
-            self._act("review_seek", {"t": float(self.time.value)}, event.client)
+            self._act(ReviewSeek(float(self.time.value)), event.client)
 
     def set_trials(self, labels: Sequence[str]) -> None:
         """The recorded trials one can open."""
@@ -89,12 +96,15 @@ class ReviewPanel:
 class ExportPanel:
     """The subject archive download, in the current GUI container."""
 
-    def __init__(self, gui: viser.GuiApi, on_action: Action) -> None:
+    def __init__(self, gui: viser.GuiApi, on_action: OnAction) -> None:
         self.subject = gui.add_dropdown("Export subject", ("(none)",), initial_value="(none)")
         self.download = gui.add_button("Download export (zip)", icon=viser.Icon.DOWNLOAD)
         self.info = gui.add_html("")
         self.download.on_click(
-            lambda e: on_action("export", {"subject_id": self.subject.value}, e.client)
+            lambda e: on_action(
+                ExportSubject(None if self.subject.value == "(none)" else self.subject.value),
+                e.client,
+            )
         )
 
     def set_subjects(self, subjects: Sequence[str]) -> None:

@@ -13,12 +13,11 @@ from __future__ import annotations
 import html
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import viser
 
-Action = Callable[[str, dict, "viser.ClientHandle | None"], None]
+from .actions import OnAction, ReleaseHold, Tare
 
 #: Seconds without a state frame after which a connected controller counts as silent.
 SILENT_AFTER = 0.5
@@ -191,7 +190,7 @@ def status_html(s: StatusInfo) -> str:
 class StatusPanel:
     """Status banner and table, and the release/tare buttons, in the current GUI container."""
 
-    def __init__(self, gui: viser.GuiApi, on_action: Action) -> None:
+    def __init__(self, gui: viser.GuiApi, on_action: OnAction) -> None:
         info = StatusInfo(connected=False)
         self._alert = gui.add_html(alert_html(info))
         self._html = gui.add_html(status_html(info))
@@ -202,8 +201,8 @@ class StatusPanel:
         with gui.add_folder(None):
             self.release = gui.add_button("Release safety hold", color="orange", disabled=True)
             self.tare = gui.add_button("Tare F/T sensor", color="gray")
-        self.release.on_click(lambda e: on_action("release", {}, e.client))
-        self.tare.on_click(lambda e: on_action("tare", {}, e.client))
+        self.release.on_click(lambda e: on_action(ReleaseHold(), e.client))
+        self.tare.on_click(lambda e: on_action(Tare(), e.client))
 
     def show(self, info: StatusInfo) -> None:
         """Render `info`: the banner when it changed, the table at most every TABLE_PERIOD."""

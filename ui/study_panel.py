@@ -1,7 +1,8 @@
 """Study management on the dashboard: subjects, sessions (Latin-square plans), trials.
 
-The panel holds no study logic: its buttons call ``on_action(name, args, client)`` and the
-console renders the trial manager's state back through :meth:`StudyPanel.show`.
+The panel holds no study logic: its controls call ``on_action(action, client)`` with a typed
+action of ui/actions.py, and the console renders the trial manager's state back through
+:meth:`StudyPanel.show`.
 """
 
 from __future__ import annotations
@@ -16,8 +17,30 @@ import viser
 from data.config import STRATEGY_NAMES
 from data.study.ledger import TrialRecord
 
-Action = Callable[[str, dict, "viser.ClientHandle | None"], None]
+from .actions import (
+    AbortTrial,
+    ChooseForceSource,
+    CreateSubject,
+    ForceSourceOption,
+    NextTrial,
+    OnAction,
+    OpenSession,
+    PauseTrial,
+    PlanSession,
+    ResumeTrial,
+    SelectSubject,
+    SkipQuestionnaire,
+    StartPractice,
+    StartTrial,
+)
+
 NO_CHOICE = "(none)"
+
+
+def _chosen(value: str) -> str | None:
+    """A dropdown's value, None for its "(none)" entry."""
+    return None if value == NO_CHOICE else value
+
 
 #: Why no trial can start, by StudyView.controller.
 BLOCKED = {
@@ -57,7 +80,7 @@ class StudyView:
     subjects: tuple[str, ...] = ()
     sessions: tuple[str, ...] = ()
     protocols: tuple[str, ...] = ()
-    force_sources: tuple[str, ...] = ()
+    force_sources: tuple[ForceSourceOption, ...] = ()
     force_source: str = ""
     subject: str | None = None
     session: str | None = None
@@ -107,9 +130,10 @@ def message_html(text: str, error: bool) -> str:
 class StudyPanel:
     """Subjects, sessions and trial controls, in the current GUI container."""
 
-    def __init__(self, gui: viser.GuiApi, on_action: Action) -> None:
+    def __init__(self, gui: viser.GuiApi, on_action: OnAction) -> None:
         self._gui = gui
         self._act = on_action
+        self._force_options: dict[str, ForceSourceOption] = {}
         self._lock = threading.Lock()
         self._shown: dict[str, object] = {}
         self.message = gui.add_html("")
@@ -152,38 +176,30 @@ class StudyPanel:
             self.practice = gui.add_button("Run practice trial", color="gray")
 
         self.create_subject.on_click(
-            lambda e: self._act("create_subject", {"subject_id": self.new_subject.value}, e.client)
+            lambda e: self._act(CreateSubject(self.new_subject.value), e.client)
         )
         self.subject.on_update(self._subject_changed)
         self.plan_session.on_click(self._plan)
         self.open_session.on_click(
             lambda e: self._act(
-                "open_session",
-                {"subject_id": self.subject.value, "session_id": self.existing.value},
-                e.client,
+                OpenSession(_chosen(self.subject.value), _chosen(self.existing.value)), e.client
             )
         )
         self.force_source.on_update(self._force_changed)
-        for name, btn in (
-            ("start", self.start),
-            ("pause", self.pause),
-            ("resume", self.resume),
-            ("abort", self.abort),
-            ("next", self.next),
+        for action, btn in (
+            (StartTrial(), self.start),
+            (PauseTrial(), self.pause),
+            (ResumeTrial(), self.resume),
+            (AbortTrial(), self.abort),
+            (NextTrial(), self.next),
         ):
-            btn.on_click(lambda e, n=name: self._act(n, {}, e.client))
+            btn.on_click(lambda e, a=action: self._act(a, e.client))
         self.skip.on_click(
-            lambda e: self._act(
-                "skip_questionnaire", {"reason": self.skip_reason.value.strip()}, e.client
-            )
+            lambda e: self._act(SkipQuestionnaire(self.skip_reason.value.strip()), e.client)
         )
         self.practice.on_click(
             lambda e: self._act(
-                "start_practice",
-                {
-                    "strategy": self.practice_strategy.value.lower(),
-                    "protocol": self.protocol.value,
-                },
+                StartPractice(self.practice_strategy.value.lower(), _chosen(self.protocol.value)),
                 e.client,
             )
         )
@@ -192,23 +208,24 @@ class StudyPanel:
 
     def _subject_changed(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
-            self._act("select_subject", {"subject_id": self.subject.value}, event.client)
+            self._act(SelectSubject(_chosen(self.subject.value)), event.client)
 
     def _force_changed(self, event: viser.GuiEvent) -> None:
         if event.client is not None:
-            self._act("force_source", {"label": self.force_source.value}, event.client)
+            option = self._force_options.get(self.force_source.value)
+            if option is not None:
+                self._act(ChooseForceSource(option.kind, option.subject), event.client)
 
     def _plan(self, event: viser.GuiEvent) -> None:
         chosen = [s for s, box in self.strategies.items() if box.value]
         self._act(
-            "plan_session",
-            {
-                "subject_id": self.subject.value,
-                "session_id": self.session_id.value,
-                "protocol": self.protocol.value,
-                "strategies": chosen,
-                "repetitions": int(self.repetitions.value),
-            },
+            PlanSession(
+                subject_id=_chosen(self.subject.value),
+                session_id=self.session_id.value,
+                protocol=_chosen(self.protocol.value),
+                strategies=tuple(chosen),
+                repetitions=int(self.repetitions.value),
+            ),
             event.client,
         )
 
@@ -255,7 +272,8 @@ class StudyPanel:
             if v.default_protocol in v.protocols and "default_protocol" not in self._shown:
                 self._shown["default_protocol"] = v.default_protocol  # once, at start
                 self.protocol.value = v.default_protocol
-            self._options(self.force_source, v.force_sources, v.force_source)
+            self._force_options = {o.label: o for o in v.force_sources}
+            self._options(self.force_source, tuple(self._force_options), v.force_source)
             if v.suggested_subject:
                 self._set(
                     "suggest", v.suggested_subject, lambda s: setattr(self.new_subject, "value", s)

@@ -1,0 +1,201 @@
+"""What the experimenter can ask of the console: one typed record per dashboard action.
+
+The panels build these records from their controls (ids, not display labels: a dropdown's
+"(none)" becomes None, a force-source label the option it stands for) and hand them to the
+console's ``on_action(action, client)``, which dispatches on the record's type
+(server/app.py). Values are checked where they are used (the trial manager, the ledger).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+if TYPE_CHECKING:
+    import viser
+
+    from .pnf_panel import PnfSettings
+
+ForceKind = Literal["subject", "mouse", "none"]
+
+
+@dataclass(frozen=True)
+class CreateSubject:
+    """Register a new subject under a pseudonym."""
+
+    subject_id: str
+
+
+@dataclass(frozen=True)
+class SelectSubject:
+    """The experimenter picked a subject in the dropdown (None: none picked)."""
+
+    subject_id: str | None
+
+
+@dataclass(frozen=True)
+class PlanSession:
+    """Plan a session: protocol, strategies (counterbalanced), repetitions."""
+
+    subject_id: str | None
+    session_id: str
+    protocol: str | None
+    strategies: tuple[str, ...]
+    repetitions: int
+
+
+@dataclass(frozen=True)
+class OpenSession:
+    """Reopen an existing session of a subject."""
+
+    subject_id: str | None
+    session_id: str | None
+
+
+@dataclass(frozen=True)
+class StartTrial:
+    """Start the next planned trial."""
+
+
+@dataclass(frozen=True)
+class PauseTrial:
+    """Pause the running trial (reference frozen)."""
+
+
+@dataclass(frozen=True)
+class ResumeTrial:
+    """Resume the paused trial."""
+
+
+@dataclass(frozen=True)
+class AbortTrial:
+    """Abort the running or paused trial."""
+
+
+@dataclass(frozen=True)
+class NextTrial:
+    """Move on to the next planned trial."""
+
+
+@dataclass(frozen=True)
+class SkipQuestionnaire:
+    """Skip the NASA TLX that is owed, with the experimenter's reason."""
+
+    reason: str | None
+
+
+@dataclass(frozen=True)
+class StartPractice:
+    """A practice trial of a strategy on a protocol (not in the plan)."""
+
+    strategy: str
+    protocol: str | None
+
+
+@dataclass(frozen=True)
+class ForceSourceOption:
+    """One entry of the force-source dropdown: its label and what it stands for."""
+
+    label: str
+    kind: ForceKind
+    subject: str | None = None
+
+
+@dataclass(frozen=True)
+class ChooseForceSource:
+    """Who pushes the handle: a virtual subject (by name), the mouse, or nobody."""
+
+    kind: ForceKind
+    subject: str | None = None
+
+
+@dataclass(frozen=True)
+class Tare:
+    """Zero the F/T sensor (hands off the handle)."""
+
+
+@dataclass(frozen=True)
+class ReleaseHold:
+    """Leave a safety hold."""
+
+
+@dataclass(frozen=True)
+class PnfPreview:
+    """Build and preview a PNF path with the panel's settings."""
+
+    settings: PnfSettings
+
+
+@dataclass(frozen=True)
+class PnfUse:
+    """Save the PNF path as a protocol and send it to the controller."""
+
+    settings: PnfSettings
+
+
+@dataclass(frozen=True)
+class ReviewList:
+    """List the recorded trials."""
+
+
+@dataclass(frozen=True)
+class ReviewOpen:
+    """Open the recorded trial listed as `label`."""
+
+    label: str
+
+
+@dataclass(frozen=True)
+class ReviewSeek:
+    """Move the review cursor to trial time t [s]."""
+
+    t: float
+
+
+@dataclass(frozen=True)
+class ReviewPlay:
+    """Play (on) or pause the review."""
+
+    on: bool
+
+
+@dataclass(frozen=True)
+class ReviewClose:
+    """Back to the live views."""
+
+
+@dataclass(frozen=True)
+class ExportSubject:
+    """Export one subject's trials as a BIDS-like zip (None: none picked)."""
+
+    subject_id: str | None
+
+
+ConsoleAction = (
+    CreateSubject
+    | SelectSubject
+    | PlanSession
+    | OpenSession
+    | StartTrial
+    | PauseTrial
+    | ResumeTrial
+    | AbortTrial
+    | NextTrial
+    | SkipQuestionnaire
+    | StartPractice
+    | ChooseForceSource
+    | Tare
+    | ReleaseHold
+    | PnfPreview
+    | PnfUse
+    | ReviewList
+    | ReviewOpen
+    | ReviewSeek
+    | ReviewPlay
+    | ReviewClose
+    | ExportSubject
+)
+
+#: The console's entry point every panel calls.
+OnAction = Callable[[ConsoleAction, "viser.ClientHandle | None"], None]
