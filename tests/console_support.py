@@ -161,6 +161,16 @@ def screenshot(page: object, name: str) -> Path:
     return out
 
 
+def create_subject_and_plan(page: object, subject: str = "sub-01", protocol: str = "short_line"):
+    """On the Study tab: create `subject` and plan its ses-01 on `protocol`."""
+    fill_text(page, "New subject ID", subject)
+    button(page, "Create subject").click()
+    wait_for_text(page, f"subject {subject} created")
+    select_option(page, "Protocol", protocol)
+    button(page, "Plan session").click()
+    wait_for_text(page, f"{subject} ses-01 planned on {protocol}")
+
+
 def wait_until(predicate: object, timeout: float = 30.0, interval: float = 0.1) -> None:
     """Poll predicate() until true; AssertionError on timeout."""
     end = time.monotonic() + timeout

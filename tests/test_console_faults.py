@@ -32,11 +32,10 @@ from tests.console_support import (
     Stack,
     browser,
     button,
-    fill_text,
+    create_subject_and_plan,
     need_browser,
     open_page,
     screenshot,
-    select_option,
     stop_process,
     wait_for_text,
     wait_until,
@@ -75,12 +74,7 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
     try:
         with browser() as ctx:
             page = open_page(ctx, stack.dashboard_url, "controller connected")
-            fill_text(page, "New subject ID", "sub-01")
-            button(page, "Create subject").click()
-            wait_for_text(page, "subject sub-01 created")
-            select_option(page, "Protocol", "short_line")
-            button(page, "Plan session").click()
-            wait_for_text(page, "sub-01 ses-01 planned on short_line")
+            create_subject_and_plan(page)
             button(page, "Start trial").click()
             wait_for_text(page, "state: running", 60)
             collector.wait_for(

@@ -19,6 +19,7 @@ from data.trialfiles.reader import read_trial
 from tests.console_support import (
     Stack,
     button,
+    create_subject_and_plan,
     fill_text,
     need_browser,
     nudge_slider,
@@ -238,12 +239,7 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
     with Ledger(stack.data) as ledger:
         known = ledger.subjects()
     if "sub-01" not in known:
-        fill_text(page, "New subject ID", "sub-01")
-        button(page, "Create subject").click()
-        wait_for_text(page, "subject sub-01 created")
-        select_option(page, "Protocol", "short_line")
-        button(page, "Plan session").click()
-        wait_for_text(page, "sub-01 ses-01 planned on short_line")
+        create_subject_and_plan(page)
     select_option(page, "Protocol", "pnf_d2_wrist")
     button(page, "Run practice trial").click()
     wait_for_text(page, "state: running", 60)
