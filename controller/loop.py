@@ -49,13 +49,6 @@ def _matrix_wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
     return (sign * float(w), sign * float(x), sign * float(y), sign * float(z))
 
 
-def _wxyz(rotation: Rotation) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of a rotation, w ≥ 0."""
-    x, y, z, w = rotation.as_quat()
-    sign = -1.0 if w < 0 else 1.0
-    return (sign * float(w), sign * float(x), sign * float(y), sign * float(z))
-
-
 class ControlLoop:
     """The control stack of the paper around one plant, one strategy and one protocol."""
 
@@ -107,7 +100,7 @@ class ControlLoop:
         p, R = self.kinematics.fk(reading.q)
         self._hold_point = p
         self._R_ref = Rotation.from_matrix(R)
-        self._quat_ref = _wxyz(self._R_ref)
+        self._quat_ref = _matrix_wxyz(R)
         self.trial_state = "idle"
         self.hold_reason = ""
         self.t = 0.0
@@ -246,8 +239,7 @@ class ControlLoop:
 
         p_d = ref.p + adm.deviation
         v_d = ref.v + adm.rate
-        R_d_rot = adm.desired_orientation(self._R_ref)
-        R_d = R_d_rot.as_matrix()
+        R_d = adm.desired_orientation(self._R_ref).as_matrix()
         w_d = self._R_ref.apply(adm.rot_rate)
         dq_cmd = self.clik.step(dt, p_d, R_d, v_d, w_d, q)
         self.plant.command(dq_cmd)
@@ -271,7 +263,7 @@ class ControlLoop:
             quat_r=self._quat_ref,
             p_d=p_d,
             v_d=v_d,
-            quat_d=_wxyz(R_d_rot),
+            quat_d=_matrix_wxyz(R_d),
             f=force,
             f_raw=raw[:3].copy(),
             tau_raw=raw[3:].copy(),

@@ -1,24 +1,27 @@
 """The PNF path tab's service: build a path from an uploaded wrist CSV with the panel's
 settings, preview it in the 3D scene, save it as a protocol and send it to the controller.
 
-One build at a time (a lock): the panel fires a preview on every change of a setting.
+One build at a time (a lock): the panel fires a preview on every change of a setting. The
+pipeline (scipy's filters among it, ≈ 1.5 s to import) is imported at the first build, not when
+the console starts.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from data.config import ConfigError
 from data.study.ledger import Ledger
-from protocols.pnf.build import PnfResult, pnf_path_from_file
-from protocols.pnf.path_file import path_file_text
 from protocols.pnf.settings import PnfError
 from ui.pnf_panel import PnfSettings
 
 from .protocol_library import ProtocolLibrary
 from .trial_manager import ManagerError, SendProtocol, TrialManager
+
+if TYPE_CHECKING:
+    from protocols.pnf.build import PnfResult
 
 
 class PnfService:
@@ -33,6 +36,8 @@ class PnfService:
 
     def build(self, s: PnfSettings) -> PnfResult:
         """The path of the uploaded file with these settings; PnfError naming the file."""
+        from protocols.pnf.build import pnf_path_from_file
+
         if not s.file_name:
             raise PnfError("upload a wrist CSV first")
         if not s.content:
@@ -74,6 +79,8 @@ class PnfService:
     ) -> str | None:
         """Build, save as a new protocol (a name no trial uses yet), call `saved`, and send it
         to the controller through the trial manager; returns the protocol's name when sent."""
+        from protocols.pnf.path_file import path_file_text
+
         d = self.dashboard
         with self._lock:
             try:

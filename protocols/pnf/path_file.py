@@ -5,26 +5,18 @@ from __future__ import annotations
 from collections.abc import Mapping
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import yaml
 from pydantic import ValidationError
 
-from data.config import ConfigError, PointsPath, Workspace, format_validation_error
+from data.config import PointsPath, Workspace, format_validation_error
 
-from .build import (
-    PnfReport,
-    PnfResult,
-    build_pnf_path,
-    close_loop,
-    pnf_path_from_file,
-    resample_closed,
-    smooth,
-    source_text,
-)
-from .settings import CameraTransform, Placement, PnfError, SmoothingParams
-from .tables import split_table
-from .wrist_csv import WristCsv, load_wrist_csv, read_wrist_csv
+from .settings import PnfError
+
+if TYPE_CHECKING:
+    from .build import PnfResult
 
 # Path files
 # --------------------------------------------------------------------------------------------
@@ -104,27 +96,3 @@ def _plain(obj: object) -> object:
     if isinstance(obj, np.generic):
         return obj.item()
     return obj
-
-
-__all__ = [
-    "ConfigError",
-    "CameraTransform",
-    "PnfError",
-    "PnfReport",
-    "PnfResult",
-    "Placement",
-    "SmoothingParams",
-    "WristCsv",
-    "build_pnf_path",
-    "close_loop",
-    "load_path_file",
-    "load_wrist_csv",
-    "path_file_text",
-    "pnf_path_from_file",
-    "read_wrist_csv",
-    "resample_closed",
-    "save_path_file",
-    "smooth",
-    "source_text",
-    "split_table",
-]
