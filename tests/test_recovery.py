@@ -269,7 +269,10 @@ RECORD_THEN_WAIT = textwrap.dedent(
     for frame in synthetic_frames(int(sys.argv[2]), t0_ns=time.time_ns(), period=1.0):
         rec.write_frame(frame)
     rec.mark_phase("trial_complete")  # as the trial manager does when the trial ends
-    while rec.stats().syncs < 2 or rec.stats().queued:
+    while rec.stats().queued:
+        time.sleep(0.01)
+    synced = rec.stats().syncs  # wait for a sync after the last write, not merely two syncs
+    while rec.stats().syncs <= synced:
         time.sleep(0.01)
     print(rec.stats().written, flush=True)
     rec.console_event("prompt", "nasa-tlx", text="the subject answers the TLX")
