@@ -72,7 +72,8 @@ from .live import LiveBuffer, frame_pose
 from .pnf_service import PnfService
 from .protocol_library import ProtocolLibrary
 from .review_service import ReviewService
-from .trial_manager import ManagerAction, ManagerError, ManagerSnapshot, Note, TrialManager
+from .trial_manager import TrialManager
+from .trial_state import ManagerAction, ManagerError, ManagerSnapshot, Note
 
 log = logging.getLogger("phri.console")
 

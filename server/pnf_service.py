@@ -18,7 +18,8 @@ from protocols.pnf.settings import PnfError
 from ui.pnf_panel import PnfSettings
 
 from .protocol_library import ProtocolLibrary
-from .trial_manager import ManagerError, SendProtocol, TrialManager
+from .trial_manager import TrialManager
+from .trial_state import ManagerError, SendProtocol
 
 if TYPE_CHECKING:
     from protocols.pnf.build import PnfResult

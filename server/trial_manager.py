@@ -47,21 +47,14 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, replace
-from typing import Any, Literal, Protocol
+from typing import Any
 
-from data.config import ConfigError, StrategyConfig, SubjectParams, SubjectSet, strategy_config
+from data.config import ConfigError, SubjectSet, strategy_config
 from data.study.ids import UnsafeIdError, validate_session_id, validate_subject_id
-from data.study.ledger import TLX_INSTRUMENT, Ledger, LedgerError, TrialRecord
+from data.study.ledger import Ledger, LedgerError, TrialRecord
 from data.study.tlx import TlxResponse
-from data.trialfiles.layout import OUTCOMES, Outcome, RecorderError, TrialFileError, trial_metadata
-from data.trialfiles.reader import read_console_events
+from data.trialfiles.layout import OUTCOMES, Outcome, RecorderError
 from data.trialfiles.writer import TrialRecorder
-from data.wire.commands import (
-    CommandReply,
-    ConfigureRequest,
-    ForceSourceRequest,
-    LoadProtocolRequest,
-)
 from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
 from data.wire.frames import StateFrame
 from ui.actions import (
@@ -80,122 +73,28 @@ from ui.actions import (
     Tare,
 )
 
-from .protocol_library import ProtocolEntry, ProtocolLibrary
+from .protocol_library import ProtocolLibrary
+from .questionnaire_steps import QuestionnaireSteps
+from .trial_state import (
+    ACTIVE_STATES,
+    RECORDED_TRIAL_STATES,
+    ActiveTrial,
+    Controller,
+    EventsOnlyRecorder,
+    ForceSourceChoice,
+    ManagerAction,
+    ManagerError,
+    ManagerSnapshot,
+    Note,
+    RecorderFactory,
+    SendProtocol,
+    State,
+    SubmitTlx,
+    TrialProgress,
+)
+from .trial_steps import TrialSteps
 
 log = logging.getLogger("phri.console.trials")
-
-State = Literal[
-    "no_session", "ready", "starting", "running", "paused", "stopping", "between", "complete"
-]
-ACTIVE_STATES = ("starting", "running", "paused", "stopping")
-RECORDED_TRIAL_STATES = ("running", "paused", "holding")
-#: Why a TLX was skipped, as the ledger and the trial file record it: asked right after its
-#: trial, or late (when its session was reopened, the trial's file closed).
-SKIP_REASON = "skipped by the experimenter"
-LATE_SKIP_REASON = "skipped by the experimenter when asked late, on reopening the session"
-
-
-class ManagerError(RuntimeError):
-    """An action that cannot be done now; the message says why (shown in the dashboard)."""
-
-
-class Controller(Protocol):
-    """What the manager needs of the controller link (server.controller_client)."""
-
-    @property
-    def present(self) -> bool: ...
-
-    def call(
-        self, name: str, request: Any = None, timeout: float | None = None
-    ) -> CommandReply: ...
-
-
-RecorderFactory = Callable[..., TrialRecorder]
-
-
-@dataclass(frozen=True)
-class ForceSourceChoice:
-    """Who pushes the handle in the next trials: a virtual subject by name, the mouse, nobody."""
-
-    kind: Literal["subject", "mouse", "none"] = "subject"
-    subject: str | None = None
-
-    @property
-    def label(self) -> str:
-        """Display name."""
-        if self.kind == "subject":
-            return f"virtual subject {self.subject}"
-        return "mouse (be the subject)" if self.kind == "mouse" else "nobody (real hand / F/T)"
-
-
-@dataclass(frozen=True)
-class TrialProgress:
-    """Where the running trial is (from the state frames)."""
-
-    t: float = 0.0
-    phase: str = "idle"
-    cycle: int = -1
-    n_cycles: int = 0
-    duration: float = 0.0
-    cycle_left: float | None = None
-
-
-@dataclass(frozen=True)
-class ManagerSnapshot:
-    """Everything the dashboard and the subject view show about the study (immutable)."""
-
-    state: State = "no_session"
-    subject: str | None = None
-    session: str | None = None
-    plan: tuple[TrialRecord, ...] = ()
-    current: TrialRecord | None = None  #: the trial to start next, or the one running
-    last: TrialRecord | None = None  #: the trial that ended last
-    message: str = ""
-    error: bool = False
-    questionnaire: str | None = None  #: title of the pending TLX, if any
-    questionnaire_trial: int | None = None
-    force_source: ForceSourceChoice = ForceSourceChoice()
-    progress: TrialProgress = TrialProgress()
-    practice: bool = False  #: the current/last trial is outside the plan
-    version: int = 0
-
-    @property
-    def slots(self) -> int:
-        """Number of plan slots."""
-        return len({t.order_index for t in self.plan if t.order_index is not None})
-
-    @property
-    def slots_done(self) -> int:
-        """Plan slots with a complete attempt."""
-        return len(
-            {
-                t.order_index
-                for t in self.plan
-                if t.order_index is not None and t.status == "complete"
-            }
-        )
-
-
-@dataclass(frozen=True)
-class SendProtocol:
-    """Load a protocol of the library into the controller (not during a trial)."""
-
-    name: str
-
-
-@dataclass(frozen=True)
-class Note:
-    """Show a message on the dashboard (e.g. what start-up recovery did)."""
-
-    text: str
-    error: bool = False
-
-
-@dataclass(frozen=True)
-class SubmitTlx:
-    """The subject's NASA TLX answers, from the subject view."""
-
-    response: TlxResponse
 
 
 @dataclass(frozen=True)
@@ -213,25 +112,6 @@ class _Shutdown:
     pass
 
 
-#: What the trial manager does: the dashboard's study actions (ui/actions.py) and the console's.
-ManagerAction = (
-    CreateSubject
-    | PlanSession
-    | OpenSession
-    | StartTrial
-    | PauseTrial
-    | ResumeTrial
-    | AbortTrial
-    | NextTrial
-    | ReleaseHold
-    | SkipQuestionnaire
-    | StartPractice
-    | ChooseForceSource
-    | Tare
-    | SendProtocol
-    | Note
-    | SubmitTlx
-)
 #: Actions from the controller link: no message of their own on the dashboard.
 _INTERNAL = (_LinkEvent, _Presence)
 
@@ -242,26 +122,11 @@ class _Queued:
     future: Future | None = None
 
 
-@dataclass
-class _Active:
-    """The trial in progress (or just ended and still recording console events)."""
+class TrialManager(TrialSteps, QuestionnaireSteps):
+    """Runs sessions and trials. Start with :meth:`start`; stop with :meth:`close`.
 
-    record: TrialRecord
-    protocol: ProtocolEntry
-    strategy: StrategyConfig
-    source: ForceSourceChoice
-    recorder: TrialRecorder | None = None
-    stop_requested: bool = False
-    ended: bool = False
-    end_status: str = ""
-    note: str = ""
-    #: [s] the settling the controller actually used: the protocol's, or longer when the arm
-    #: started far from the path (its transit); known from the first frame of cycle 0.
-    settle: float | None = None
-
-
-class TrialManager:
-    """Runs sessions and trials. Start with :meth:`start`; stop with :meth:`close`."""
+    The session steps are here; the trial steps and the questionnaire steps are its mixins
+    (server/trial_steps.py, server/questionnaire_steps.py)."""
 
     def __init__(
         self,
@@ -287,7 +152,7 @@ class TrialManager:
             force_source=ForceSourceChoice("subject", subjects.subjects[0].name)
         )
         self._snap_lock = threading.Lock()
-        self._active: _Active | None = None
+        self._active: ActiveTrial | None = None
         self._recorder: TrialRecorder | None = None  # read by the ingest thread
         self._progress = TrialProgress()
         self._controller_was_lost = False
@@ -551,251 +416,11 @@ class TrialManager:
             f"({nxt.strategy.upper()} on {nxt.protocol}){late}"
         )
 
-    def _owed_tlx(self, sid: str, ses: str) -> TrialRecord | None:
-        """The session's last trial if its NASA TLX is owed: it ended a strategy block as
-        complete, the ledger has neither answers nor a skip of its TLX, and its file's console
-        events show no TLX submitted or skipped (files from before the ledger recorded skips):
-        the console crashed, was shut down, or opened another session while the subject was
-        answering. Only the last trial run counts: once another trial of the session has
-        started, that block's questionnaire can no longer be asked."""
-        started = [t for t in self.ledger.trials(sid, ses) if t.run is not None]
-        if not started:
-            return None
-        last = max(started, key=lambda t: int(t.run or 0))
-        if last.status != "complete" or last.order_index is None or not self._block_ends(last):
-            return None
-        if self.ledger.questionnaire_settled(last.trial_id, TLX_INSTRUMENT):
-            return None  # answered or skipped (the ledger holds both)
-        try:
-            events = read_console_events(self.ledger.mcap_file(last))
-        except (TrialFileError, LedgerError) as exc:
-            # Unreadable (e.g. not recovered yet): no sign of an answer, so ask for it.
-            log.warning("trial %s: cannot read its questionnaire events: %s", last.trial_id, exc)
-            events = []
-        if any(e.kind == "questionnaire" and e.name == TLX_INSTRUMENT for e in events):
-            return None  # submitted or skipped while the trial's file was open
-        return last
-
-    def _tlx_title(self, record: TrialRecord) -> str:
-        """The title the subject sees on the TLX after `record`'s block."""
-        blocks = self._block_label(record)
-        return f"{blocks} finished" if blocks else f"After {record.strategy.upper()}: how was it?"
-
-    def _do_set_force_source(self, kind: str, subject: str | None = None) -> str:
-        if kind == "subject":
-            self.subjects.get(str(subject))
-        elif kind not in ("mouse", "none"):
-            raise ManagerError(f"unknown force source {kind!r}: subject, mouse or none")
-        choice = ForceSourceChoice(kind, subject if kind == "subject" else None)  # type: ignore[arg-type]
-        self._update(force_source=choice)
-        if self._state() in ACTIVE_STATES:
-            return f"force source {choice.label} from the next trial"
-        if self.controller.present and choice.kind != "subject":
-            # Outside trials the controller takes it at once, so the mouse can push the arm;
-            # a virtual subject is only set at the start of a trial (it follows the protocol).
-            self._command("force_source", self._force_request(choice))
-        return f"force source: {choice.label}"
-
-    def _do_send_protocol(self, name: str) -> str:
-        self._require_idle("load a protocol")
-        entry = self.protocols.get(name)
-        if not self.controller.present:
-            raise ManagerError("the controller is not connected: the path was not sent")
-        reply = self._command("load_protocol", LoadProtocolRequest(protocol=entry.config))
-        return reply.message or f"protocol {name} loaded"
-
-    def _do_tare(self) -> str:
-        return self._command("tare").message or "tare started"
-
     def _do_note(self, text: str, error: bool = False) -> str:
         self._update(message=text, error=error)
         return ""
 
     # ---------------------------------------------------------------- trial actions
-
-    def _do_start(self) -> str:
-        s = self._snap
-        if s.state not in ("ready", "between"):
-            raise ManagerError(
-                "nothing to start: open or plan a session first"
-                if s.state in ("no_session", "complete")
-                else f"cannot start: a trial is {s.state}"
-            )
-        if s.questionnaire:
-            raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
-        if s.current is None or s.current.status not in ("planned", "running"):
-            assert s.subject is not None and s.session is not None
-            opened = self._open(s.subject, s.session)  # after a trial: the next pending one
-            s = self._snap
-            if s.questionnaire:  # a TLX the session still owes comes first
-                raise ManagerError(opened)
-            if s.current is None:
-                raise ManagerError("every planned trial is complete")
-        return self._start_trial(s.current, practice=False)
-
-    def _do_start_practice(self, strategy: str, protocol: str) -> str:
-        s = self._snap
-        if s.subject is None or s.session is None:
-            raise ManagerError("open or plan a session first (practice trials belong to one)")
-        self._require_idle("start a practice trial")
-        if s.questionnaire:
-            raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
-        strategy_config(strategy)
-        self.protocols.get(protocol)
-        rec = self.ledger.add_trial(s.subject, s.session, protocol, strategy)
-        return self._start_trial(rec, practice=True)
-
-    def _start_trial(self, rec: TrialRecord, practice: bool) -> str:
-        if not self.controller.present:
-            raise ManagerError("the controller is not connected: start `phri controller` first")
-        if rec.status == "running":
-            # A stale 'running' row (a crash that recovery could not see): close it first.
-            self.ledger.mark_interrupted(rec.trial_id, None, None, note="found running at start")
-            nxt = self.ledger.next_pending_trial(rec.subject_id, rec.session_id)
-            if nxt is None:
-                raise ManagerError("the plan is complete")
-            rec = nxt
-        self._close_recorder()
-        entry = self.protocols.get(rec.protocol)
-        strategy = strategy_config(rec.strategy)
-        source = self._snap.force_source
-        self._update(
-            state="starting",
-            current=rec,
-            practice=practice,
-            message=f"configuring {rec.strategy.upper()} (a solver may take a few seconds)...",
-            error=False,
-        )
-        try:
-            self._command("configure", ConfigureRequest(strategy=strategy.name))
-            self._command("load_protocol", LoadProtocolRequest(protocol=entry.config))
-            self._command("force_source", self._force_request(source))
-        except ManagerError:
-            self._refresh_plan(state="ready" if not practice else "between")
-            raise
-        started = self.ledger.start_trial(rec.trial_id)
-        path = self.ledger.mcap_file(started)
-        params = self._subject_params(source)
-        metadata = trial_metadata(
-            started.subject_id,
-            started.session_id,
-            int(started.run or 0),
-            strategy,
-            entry.config,
-            virtual_subject=params,
-            trial_id=started.trial_id,
-            order_index=started.order_index,
-            practice=practice,
-            force_source=source.label,
-            rig=self.rig,
-            **self.extra_metadata,
-        )
-        attachments = [
-            (f"protocol/{entry.config.name}.yaml", "application/yaml", entry.text.encode())
-        ]
-        if entry.path_text:
-            attachments.append(
-                (
-                    f"path/{entry.config.name}.path.yaml",
-                    "application/yaml",
-                    entry.path_text.encode(),
-                )
-            )
-        model = self._robot_model_text()
-        if model:
-            attachments.append(("robot/model.mjcf.xml", "application/xml", model.encode()))
-        try:
-            recorder = self.recorder_factory(path, metadata, attachments)
-        except RecorderError as exc:
-            self.ledger.finish_trial(started.trial_id, "aborted", 0, note=f"recorder: {exc}")
-            self._refresh_plan(
-                state="between", current=None, last=self.ledger.trial(started.trial_id)
-            )
-            raise
-        active = _Active(started, entry, strategy, source, recorder)
-        self._active = active
-        self._progress = TrialProgress(
-            n_cycles=len(entry.config.cycles), duration=entry.config.duration
-        )
-        recorder.console_event(
-            "command",
-            "configure",
-            strategy=strategy.name,
-            protocol=entry.config.name,
-            force_source=source.label,
-        )
-        self._recorder = recorder
-        recorder.mark_phase("start_requested", 0.0)
-        try:
-            reply = self._command("start")
-        except ManagerError as exc:
-            self._end_active("aborted", f"start refused: {exc}")
-            raise
-        recorder.console_event("command", "start", message=reply.message)
-        self._refresh_plan(state="running", current=started, last=None)
-        kind = "practice trial" if practice else f"trial {started.order_index + 1}"
-        return f"{kind} running: {strategy.name.upper()} on {entry.config.name}, run {started.run}"
-
-    def _robot_model_text(self) -> str:
-        """The controller's robot model (MJCF), asked once per connection; "" if it has none."""
-        if self._robot_model is None:
-            try:
-                self._robot_model = self.controller.call("robot_model", None, timeout=5.0).message
-            except Exception as exc:  # an older controller, or one without a model text
-                log.info("no robot model from the controller: %s", exc)
-                self._robot_model = ""
-        return self._robot_model
-
-    def _force_request(self, source: ForceSourceChoice) -> ForceSourceRequest:
-        if source.kind == "subject":
-            return ForceSourceRequest(kind="subject", subject_params=self._subject_params(source))
-        return ForceSourceRequest(kind=source.kind)
-
-    def _subject_params(self, source: ForceSourceChoice) -> SubjectParams | None:
-        return self.subjects.get(str(source.subject)) if source.kind == "subject" else None
-
-    def _command(self, name: str, request: Any = None) -> CommandReply:
-        from .controller_client import ControllerError
-
-        try:
-            reply = self.controller.call(name, request)
-        except ControllerError as exc:
-            rec = self._recorder
-            if rec is not None:
-                rec.console_event("command", name, ok=False, error=str(exc))
-            raise ManagerError(str(exc)) from None
-        return reply
-
-    def _do_pause(self) -> str:
-        if self._state() != "running":
-            raise ManagerError(f"no running trial to pause (trial is {self._state()})")
-        reply = self._command("pause")
-        self._note("command", "pause", reply.message)
-        self._update(state="paused")
-        return "trial paused"
-
-    def _do_resume(self) -> str:
-        if self._state() != "paused":
-            raise ManagerError(f"no paused trial to resume (trial is {self._state()})")
-        reply = self._command("resume")
-        self._note("command", "resume", reply.message)
-        self._update(state="running")
-        return "trial resumed"
-
-    def _do_abort(self) -> str:
-        active = self._active
-        if self._state() not in ("running", "paused") or active is None:
-            raise ManagerError(f"no trial to abort (trial is {self._state()})")
-        active.stop_requested = True
-        reply = self._command("stop")
-        self._note("command", "stop", reply.message)
-        self._update(state="stopping")  # the controller's 'done' event ends the trial
-        return "stopping the trial..."
-
-    def _do_release(self) -> str:
-        self._require_idle("release a safety hold")
-        reply = self._command("release")
-        return reply.message or "hold released"
 
     def _do_next(self) -> str:
         s = self._snap
@@ -807,157 +432,7 @@ class TrialManager:
             raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
         return self._open(s.subject, s.session)
 
-    def _do_skip_questionnaire(self, reason: str | None = None) -> str:
-        """Skip the pending TLX: recorded in the ledger first (a refused write keeps it
-        pending), then in the trial's file if it is still open. `reason` replaces the default
-        text (:data:`SKIP_REASON`, or :data:`LATE_SKIP_REASON` for a late TLX)."""
-        s = self._snap
-        if not s.questionnaire:
-            raise ManagerError("no questionnaire is pending")
-        late = self._recorder is None  # asked on reopening the session: its file is closed
-        why = (reason or "").strip() or (LATE_SKIP_REASON if late else SKIP_REASON)
-        if s.questionnaire_trial is not None:
-            self.ledger.record_questionnaire_skip(s.questionnaire_trial, TLX_INSTRUMENT, why)
-        self._note("questionnaire", TLX_INSTRUMENT, why, skipped=True)
-        if late:
-            log.info("late TLX of trial %s skipped: %s", s.questionnaire_trial, why)
-        self._close_recorder()
-        self._update(questionnaire=None, questionnaire_trial=None)
-        return "questionnaire skipped"
-
-    def _do_submit_tlx(self, response: TlxResponse) -> str:
-        s = self._snap
-        if not s.questionnaire or s.questionnaire_trial is None:
-            raise ManagerError("no questionnaire is expected now")
-        if response.untouched:
-            raise ManagerError(
-                "every scale must be rated: " + ", ".join(response.untouched) + " untouched"
-            )
-        assert s.subject is not None and s.session is not None
-        scores = self.ledger.record_tlx(s.subject, s.session, response, s.questionnaire_trial)
-        rec = self._recorder
-        if rec is not None:
-            rec.console_event(
-                "questionnaire",
-                TLX_INSTRUMENT,
-                answers=response.model_dump(mode="json"),
-                scores=scores.model_dump(mode="json"),
-                trial_id=s.questionnaire_trial,
-            )
-            rec.mark_phase("questionnaire_submitted")
-        self._close_recorder()
-        self._refresh_plan(questionnaire=None, questionnaire_trial=None)
-        return (
-            f"TLX stored: raw {scores.raw_tlx:.1f}, weighted {scores.weighted_tlx:.1f} "
-            "- press Next trial"
-        )
-
     # ---------------------------------------------------------------- controller events
-
-    def _do_event(self, event: TrialEvent | SafetyEvent) -> str:
-        active = self._active
-        if active is None or active.ended:
-            if isinstance(event, SafetyEvent) and event.kind != "released":
-                self._update(message=f"safety: {event.reason}", error=True)
-            return ""
-        if isinstance(event, SafetyEvent):
-            if event.kind == "passivity":
-                self._note("note", "passivity", event.reason)
-                self._update(message=f"passivity monitor: {event.reason}", error=True)
-            return ""
-        # Events come on their own (higher-priority) Zenoh lane and may arrive late: only a
-        # resume or a pause (by its previous state) flips paused/running, never a stale start.
-        if event.state == "running" and event.previous == "paused" and self._state() == "paused":
-            self._update(state="running")
-        elif event.state == "paused" and self._state() == "running":
-            self._update(state="paused")
-        elif event.state == "done":
-            if active.stop_requested:
-                self._end_active("aborted", "aborted by the experimenter")
-            else:
-                self._end_active("complete", "")
-        elif event.state == "holding":
-            self._end_active("aborted", f"safety hold: {event.reason}")
-        elif event.state == "idle" and event.previous in ("running", "paused"):
-            self._end_active("aborted", event.reason or "stopped by the controller")
-        return ""
-
-    def _do_presence(self, present: bool) -> str:
-        self._robot_model = None  # ask the (maybe another) controller again
-        if present:
-            if self._controller_was_lost:  # the first connection needs no message
-                self._controller_was_lost = False
-                self._update(message="controller connected again", error=False)
-            return ""
-        self._controller_was_lost = True
-        active = self._active
-        if active is not None and not active.ended:
-            self._end_active("interrupted", "the controller was lost during the trial")
-        else:
-            self._update(message="controller lost", error=True)
-        return ""
-
-    def _end_active(self, status: str, note: str) -> None:
-        """Close the trial in the ledger; keep the recorder for the TLX if a block ended."""
-        active = self._active
-        if active is None or active.ended:
-            return
-        active.ended = True
-        active.end_status = status
-        active.note = note
-        self._recorder_frames_off()
-        rec = active.recorder
-        stats = rec.stats() if rec is not None else None
-        count = stats.written + stats.queued if stats is not None else None
-        if rec is not None:
-            rec.mark_phase(f"trial_{status}", self._progress.t, note=note)
-        tid = active.record.trial_id
-        if status == "interrupted":
-            kept = self._progress.t
-            record = self.ledger.mark_interrupted(tid, count, kept, note=note)
-        else:
-            record = self.ledger.finish_trial(tid, status, count, note=note)  # type: ignore[arg-type]
-        practice = active.record.order_index is None
-        ask = status == "complete" and not practice and self._block_ends(record)
-        if ask:
-            self._update(questionnaire=self._tlx_title(record), questionnaire_trial=tid)
-        else:
-            self._close_recorder()
-        self._active = None if not ask else active
-        text = {
-            "complete": f"trial complete: {record.strategy.upper()} run {record.run}",
-            "aborted": f"trial aborted ({note})",
-            "interrupted": f"trial interrupted ({note}); data kept in {record.mcap_path}",
-        }[status]
-        if ask:
-            text += "; the subject is answering the TLX"
-        self._refresh_plan(
-            state="between", last=record, current=record, message=text, error=status != "complete"
-        )
-
-    def _blocks(self, record: TrialRecord) -> list[tuple[str, list[int]]]:
-        """The session's strategy blocks: (strategy, plan slots) in plan order."""
-        slots: dict[int, str] = {}
-        for t in self.ledger.trials(record.subject_id, record.session_id):
-            if t.order_index is not None:
-                slots.setdefault(t.order_index, t.strategy)
-        blocks: list[tuple[str, list[int]]] = []
-        for index in sorted(slots):
-            if blocks and blocks[-1][0] == slots[index]:
-                blocks[-1][1].append(index)
-            else:
-                blocks.append((slots[index], [index]))
-        return blocks
-
-    def _block_ends(self, record: TrialRecord) -> bool:
-        return any(slots[-1] == record.order_index for _, slots in self._blocks(record))
-
-    def _block_label(self, record: TrialRecord) -> str:
-        blocks = self._blocks(record)
-        for i, (_, slots) in enumerate(blocks):
-            if record.order_index in slots:
-                return f"Block {i + 1} of {len(blocks)}"
-        return ""
 
     # ---------------------------------------------------------------- recorder
 
@@ -970,7 +445,7 @@ class TrialManager:
         """Stop recording frames (events and console events still go in)."""
         rec = self._recorder
         if rec is not None:
-            self._recorder = _EventsOnly(rec)  # type: ignore[assignment]
+            self._recorder = EventsOnlyRecorder(rec)  # type: ignore[assignment]
 
     def _close_recorder(self) -> None:
         """Finish the open trial file. An ended trial's outcome (complete, aborted or
@@ -979,7 +454,7 @@ class TrialManager:
         active = self._active
         rec = self._recorder
         self._recorder = None
-        target = rec.inner if isinstance(rec, _EventsOnly) else rec
+        target = rec.inner if isinstance(rec, EventsOnlyRecorder) else rec
         outcome: Outcome | None = None
         note = ""
         if active is not None and active.ended and active.end_status in OUTCOMES:
@@ -1012,16 +487,3 @@ class TrialManager:
                 pass
             self._end_active("aborted", "the console shut down")
         self._close_recorder()
-
-
-class _EventsOnly:
-    """Wraps a recorder after the trial ended: frames are dropped, everything else goes in."""
-
-    def __init__(self, inner: TrialRecorder) -> None:
-        self.inner = inner
-
-    def write_frame(self, frame: StateFrame, log_time_ns: int | None = None) -> bool:
-        return False
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.inner, name)

@@ -30,7 +30,8 @@ from data.wire.keys import Keys, ZenohSettings
 from data.wire.session import open_session
 from server.controller_client import ControllerClient, ControllerListener
 from server.protocol_library import ProtocolLibrary
-from server.trial_manager import LATE_SKIP_REASON, ManagerError, TrialManager
+from server.trial_manager import TrialManager
+from server.trial_state import LATE_SKIP_REASON, ManagerError
 from tests.console_support import (
     free_port,
     start_controller,
