@@ -21,7 +21,9 @@ from protocols.pnf.from_landmarks import (
     pnf_path_from_landmarks,
     pnf_path_from_recordings,
 )
-from protocols.pnf.landmark_files import HIP, LANDMARK_NAMES, WRIST, load_depth_file, load_landmarks
+from protocols.pnf.landmark_depth import load_depth_file
+from protocols.pnf.landmark_files import load_landmarks
+from protocols.pnf.landmark_recording import HIP, LANDMARK_NAMES, WRIST
 from protocols.pnf.path_file import load_path_file
 from protocols.pnf.settings import CameraTransform, Placement, PnfError
 from protocols.pnf.wrist_3d import hip_relative_wrist

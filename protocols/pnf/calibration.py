@@ -18,7 +18,7 @@ from protocols.pnf.settings import (
 )
 from protocols.pnf.tables import read_source
 
-from .landmark_files import parse_image_size
+from .landmark_recording import parse_image_size
 
 # --------------------------------------------------------------------------------------------
 # Calibration

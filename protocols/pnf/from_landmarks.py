@@ -24,7 +24,9 @@ from protocols.pnf.settings import (
 )
 
 from .calibration import CameraIntrinsics, StereoCalibration, load_calibration
-from .landmark_files import (
+from .landmark_depth import load_depth_file
+from .landmark_files import load_landmarks
+from .landmark_recording import (
     DEFAULT_MAX_REPROJECTION,
     DEFAULT_VISIBILITY,
     HIP,
@@ -34,8 +36,6 @@ from .landmark_files import (
     Arm,
     Coords,
     LandmarkRecording,
-    load_depth_file,
-    load_landmarks,
 )
 from .wrist_3d import HipRelativeWrist, hip_relative_wrist, triangulate
 

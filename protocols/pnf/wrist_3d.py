@@ -16,7 +16,7 @@ from protocols.pnf.settings import (
 )
 
 from .calibration import CameraIntrinsics, StereoCalibration
-from .landmark_files import (
+from .landmark_recording import (
     DEFAULT_MAX_REPROJECTION,
     DEFAULT_VISIBILITY,
     HIP,
