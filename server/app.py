@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import functools
 import logging
-import math
 import socket
 import threading
 import time
@@ -25,13 +24,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import viser
 
-from data.config import ConfigError, LinePath, SubjectSet, load_model
+from data.config import ConfigError, SubjectSet, load_model
 from data.study.ledger import Ledger, LedgerError
 from data.trialfiles.writer import TrialRecorder
-from data.wire.events import SafetyEvent
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.session import open_session
 from protocols.loader import PROTOCOL_DIR
@@ -62,18 +59,20 @@ from ui.actions import (
     Tare,
 )
 from ui.dashboard import Dashboard
-from ui.status_panel import StatusInfo
-from ui.study_panel import NO_CHOICE, StudyView
-from ui.subject_view import PROMPTS, SubjectPrompt, SubjectView
+from ui.subject_view import SubjectView
 
 from .access import AccessGate, check_token, harden, is_loopback, new_token
 from .controller_client import ControllerClient, ControllerError, ControllerListener
+from .link_watch import LinkWatch
 from .live import LiveBuffer, frame_pose
 from .pnf_service import PnfService
 from .protocol_library import ProtocolLibrary
 from .review_service import ReviewService
+from .scene_paths import ScenePaths
+from .study_view import study_view
+from .subject_screen import SubjectScreen
 from .trial_manager import TrialManager
-from .trial_state import ManagerAction, ManagerError, ManagerSnapshot, Note
+from .trial_state import ManagerAction, ManagerError, Note
 
 log = logging.getLogger("phri.console")
 
@@ -120,7 +119,9 @@ def check_port(host: str, port: int, what: str) -> None:
             ) from None
 
 
-def _viser(host: str, port: int, what: str) -> viser.ViserServer:
+def open_page_server(host: str, port: int, what: str) -> viser.ViserServer:
+    """A hardened viser server on `host`:`port` for the page `what` (ConsoleError if the port
+    is taken)."""
     check_port(host, port, what)
     server = viser.ViserServer(host=host, port=port, verbose=False)
     harden(server)  # before any client can send a share request
@@ -155,14 +156,9 @@ class ConsoleApp:
         self._quit = threading.Event()
         self._ui_thread: threading.Thread | None = None
         self._selected_subject: str | None = None
-        self._last_prompt: tuple[str, int] | None = None
-        self._tlx_open_for: int | None = None
-        self._shown_path: str | None = None
-        self._mouse_on = False
         self._recovery_note = ""
         self._resume: tuple[str, str] | None = None
-        self._last_safety: SafetyEvent | None = None
-        self._lost_at: float | None = None
+        self.link = LinkWatch(options.rig)
         try:
             given = None if options.token is None else check_token(options.token)
         except ValueError as exc:
@@ -172,7 +168,6 @@ class ConsoleApp:
         self.token_generated = given is None and self.token is not None
         self.gate: AccessGate | None = None
         self._status_lock = threading.Lock()
-        self._ever_present = False
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -207,9 +202,11 @@ class ConsoleApp:
             on_presence=self._on_presence,
         )
         try:
-            self.dashboard_server = _viser(self.opt.host, self.opt.port, "dashboard")
+            self.dashboard_server = open_page_server(self.opt.host, self.opt.port, "dashboard")
             self.gate = AccessGate(self.dashboard_server, self.token, page="dashboard")
-            self.subject_server = _viser(self.opt.host, self.opt.subject_port, "subject view")
+            self.subject_server = open_page_server(
+                self.opt.host, self.opt.subject_port, "subject view"
+            )
         except ConsoleError:
             self.close()
             raise
@@ -223,9 +220,12 @@ class ConsoleApp:
             pnf_presets=presets,
             protocols=self.protocols.names(),
         )
-        self.reviews = ReviewService(self.ledger, self.dashboard, self._show_path)
+        self.scene = ScenePaths(self.dashboard, self.protocols, self.client.put_mouse)
+        self.reviews = ReviewService(self.ledger, self.dashboard, self.scene.show_path)
         self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
-        self.subject_view = SubjectView(self.subject_server, self.manager.submit_tlx)
+        self.subject_screen = SubjectScreen(
+            SubjectView(self.subject_server, self.manager.submit_tlx), self.manager
+        )
         self.manager.start()
         self.client.start()
         if self._resume is not None:
@@ -280,14 +280,12 @@ class ConsoleApp:
         self.manager.on_frame(frame)
 
     def _on_event(self, event: Any) -> None:
-        if isinstance(event, SafetyEvent):
-            self._last_safety = event
+        self.link.on_event(event)
         assert self.manager is not None
         self.manager.on_event(event)
 
     def _on_presence(self, present: bool) -> None:
-        self._lost_at = None if present else time.time()
-        self._ever_present = self._ever_present or present
+        self.link.on_presence(present)
         assert self.manager is not None
         self.manager.on_presence(present)
         self._refresh_status()  # show it now, not at the next status tick
@@ -441,13 +439,7 @@ class ConsoleApp:
 
     def _review_close(self, client: Any, a: ReviewClose) -> None:
         self.reviews.close()
-        self._shown_path = None
-
-    def _show_path(self, name: str, points: np.ndarray, closed: bool) -> None:
-        """Draw `points` as the scene's path under `name`, unless that path is drawn already."""
-        if self._shown_path != name:
-            self._shown_path = name
-            self.dashboard.scene.show_path(points, closed=closed)
+        self.scene.forget_path()
 
     def _export(self, client: Any, a: ExportSubject) -> None:
         from data.study.export import ExportError, export_subject
@@ -510,176 +502,25 @@ class ConsoleApp:
         c = self.client
         assert c is not None
         with self._status_lock:
-            self.dashboard.status.show(self._status_info(c))
-
-    def _status_info(self, c: ControllerClient) -> StatusInfo:
-        """What the status box shows now: the controller's 2 Hz status, made fresher by the
-        100 Hz frames (hold) and the safety events (reasons)."""
-        st = c.status if c.present else None
-        rec = ""
-        snap = self.manager.snapshot() if self.manager else None
-        if snap is not None and snap.state in ("running", "paused", "stopping") and snap.current:
-            rec = snap.current.mcap_path or ""
-        age = c.frame_age()
-        frame_age = None if age == float("inf") else age
-        ev = self._last_safety
-        last = ""
-        if ev is not None:
-            stamp = time.strftime("%H:%M:%S", time.localtime(ev.t_ns / 1e9))
-            last = f"{stamp} {ev.kind}: {ev.reason}"
-        common: dict[str, Any] = dict(
-            frames=c.stats.frames,
-            dropped=c.stats.dropped,
-            invalid=c.stats.invalid,
-            recording=rec,
-            frame_age=frame_age,
-            last_safety=last,
-            ever_connected=self._ever_present,
-            rig=self.keys.rig,
-        )
-        if st is None:
-            lost = ""
-            if not c.present and self._lost_at is not None:
-                lost = time.strftime("%H:%M:%S", time.localtime(self._lost_at))
-            return StatusInfo(connected=c.present, lost_at=lost, **common)
-        lp = st.loop
-        holding, reason = st.holding, st.hold_reason
-        frame = self.live.latest
-        if frame is not None and frame_age is not None and frame_age < 0.5 and frame.holding:
-            holding = True  # frames say it at 100 Hz, the status at 2 Hz
-            if not reason and ev is not None and ev.holding:
-                reason = f"{ev.kind}: {ev.reason}"
-        passive_reason = ev.reason if ev is not None and ev.kind == "passivity" else ""
-        return StatusInfo(
-            connected=True,
-            rate_hz=lp.rate_hz,
-            overruns=lp.overruns,
-            missed=lp.missed,
-            jitter_p99_ms=lp.jitter_p99 * 1e3,
-            duration_p99_ms=lp.duration_p99 * 1e3,
-            trial_state=st.trial_state,
-            holding=holding,
-            hold_reason=reason,
-            passive=st.passive,
-            passive_reason=passive_reason,
-            plant_ok=st.plant_ok,
-            force_source=st.force_source,
-            strategy=st.strategy,
-            protocol=st.protocol,
-            plant=st.plant,
-            **common,
-        )
+            snap = self.manager.snapshot() if self.manager else None
+            self.dashboard.status.show(self.link.status_info(c, snap, self.live.latest))
 
     def _refresh_study(self) -> None:
         m = self.manager
         assert m is not None
         snap = m.snapshot()
-        subjects = tuple(self.ledger.subjects())
-        subject = self._selected_subject  # what the experimenter picked last
-        if subject not in subjects:
-            subject = snap.subject if snap.subject in subjects else None
-        if subject is None and subjects:
-            subject = subjects[-1]
-        sessions = tuple(self.ledger.sessions(subject)) if subject else ()
-        options = self._force_options()
-        fs = snap.force_source
-        fs_label = next(
-            (o.label for o in options if (o.kind, o.subject) == (fs.kind, fs.subject)),
-            f"virtual subject {fs.subject}",
-        )
-        view = StudyView(
-            state=snap.state,
-            message=snap.message,
-            error=snap.error,
-            subjects=subjects,
-            sessions=sessions,
-            protocols=tuple(self.protocols.names()),
-            force_sources=tuple(options),
-            force_source=fs_label,
-            subject=subject,
-            session=snap.session
-            if snap.subject == subject
-            else (sessions[-1] if sessions else None),
-            plan=snap.plan,
-            current=snap.current,
-            questionnaire=snap.questionnaire,
-            trial_line=_trial_line(snap),
-            suggested_subject=_suggest_subject(subjects),
-            default_protocol="straight_line",
-            controller=self._controller_readiness(),
+        view = study_view(
+            snap,
+            self.ledger,
+            self.protocols.names(),
+            self._force_options(),
+            self._selected_subject,
+            self.link.readiness(self.client, self.live.latest),
         )
         self.dashboard.study.show(view)
-        self.dashboard.export.set_subjects(subjects)
-        self._update_subject_view(snap)
-        self._update_mouse(snap)
-        self._update_path(snap)
-
-    def _controller_readiness(self) -> str:
-        """'ok', or why no trial can start: 'waiting', 'lost' or 'hold'."""
-        c = self.client
-        if c is None or not c.present:
-            return "lost" if self._ever_present else "waiting"
-        st = c.status
-        frame = self.live.latest
-        age = c.frame_age()
-        if (st is not None and st.holding) or (frame is not None and age < 0.5 and frame.holding):
-            return "hold"
-        return "ok"
-
-    def _update_subject_view(self, snap: ManagerSnapshot) -> None:
-        prompt = subject_prompt(snap)
-        self.subject_view.show(prompt)
-        key = (prompt.phase, prompt.cycle)
-        if snap.state in ("running", "paused") and key != self._last_prompt:
-            self._last_prompt = key
-            assert self.manager is not None
-            self.manager.note_prompt(prompt.phase, PROMPTS.get(prompt.phase, PROMPTS["idle"])[0])
-        tlx = self.subject_view.tlx
-        if snap.questionnaire and snap.questionnaire_trial != self._tlx_open_for:
-            self._tlx_open_for = snap.questionnaire_trial
-            self.subject_view.open_questionnaire(snap.questionnaire)
-        elif not snap.questionnaire and tlx.is_open:
-            # keep the thank-you until the next trial; close at once when skipped
-            if snap.state in ("starting", "running") or not tlx.submitted:
-                self.subject_view.close_questionnaire()
-                self._tlx_open_for = None
-
-    def _update_mouse(self, snap: ManagerSnapshot) -> None:
-        want = snap.force_source.kind == "mouse"
-        if want == self._mouse_on:
-            return
-        self._mouse_on = want
-        frame = self.live.latest
-        if want:
-            at = frame.ee.p if frame is not None else (0.45, 0.0, 0.25)
-            assert self.client is not None
-            self.dashboard.scene.enable_handle(at, self.client.put_mouse)
-        else:
-            self.dashboard.scene.enable_handle(None, None)
-            if self.client is not None:
-                self.client.put_mouse(None)
-
-    def _update_path(self, snap: ManagerSnapshot) -> None:
-        if self.reviews.active:
-            return
-        name = snap.current.protocol if snap.current is not None else None
-        if name is None:
-            chosen = self.dashboard.study.protocol.value
-            name = chosen if chosen != NO_CHOICE else None
-        if name == self._shown_path:
-            return
-        self._shown_path = name
-        if name is None:
-            self.dashboard.scene.show_path(None, False)
-            return
-        try:
-            cfg = self.protocols.get(name).config
-        except ConfigError:
-            return
-        if isinstance(cfg.path, LinePath):
-            self.dashboard.scene.show_path(np.array([cfg.path.start, cfg.path.end]), False)
-        else:
-            self.dashboard.scene.show_path(np.array(cfg.path.points), True)
+        self.dashboard.export.set_subjects(view.subjects)
+        self.subject_screen.update(snap)
+        self.scene.update(snap, self.live.latest, self.reviews.active)
 
 
 def _preferred_timing(names: list[str]) -> str | None:
@@ -687,63 +528,3 @@ def _preferred_timing(names: list[str]) -> str | None:
         if n.startswith("pnf") and not n.startswith("pnf_upload"):
             return n
     return names[0] if names else None
-
-
-def _suggest_subject(subjects: tuple[str, ...]) -> str:
-    used = set(subjects)
-    for i in range(1, 1000):
-        cand = f"sub-{i:02d}"
-        if cand not in used:
-            return cand
-    return "sub-01"
-
-
-def _trial_line(snap: ManagerSnapshot) -> str:
-    p = snap.progress
-    if snap.state not in ("running", "paused", "stopping") or p.n_cycles == 0:
-        return ""
-    if p.cycle < 0:
-        return f"settling - t {p.t:.1f} s (moving to the start of the path, then holding)"
-    left = "" if p.cycle_left is None else f" - {math.ceil(p.cycle_left)} s left in this cycle"
-    head = f"cycle {p.cycle + 1} of {p.n_cycles}: {p.phase}{left}"
-    return f"{head} (t {p.t:.1f} of {p.duration:.1f} s)"
-
-
-def subject_prompt(snap: ManagerSnapshot) -> SubjectPrompt:
-    """What the subject page shows for a manager snapshot."""
-    p = snap.progress
-    frac = p.t / p.duration if p.duration else 0.0
-    block = ""
-    state = snap.state
-    if state in ("no_session",):
-        phase = "idle"
-    elif state == "complete":
-        phase = "complete"
-    elif state in ("ready", "starting"):
-        phase = "ready"
-    elif state == "running":
-        phase = p.phase if p.phase in PROMPTS else "assist"
-        if phase == "idle":
-            phase = "ready"
-    elif state == "paused":
-        phase = "paused"
-    elif state == "stopping":
-        phase = "stopped"
-    else:  # between
-        if snap.questionnaire:
-            phase = "questionnaire"
-        elif snap.last is not None and snap.last.status != "complete":
-            phase = "stopped"
-        else:
-            phase = "done"
-        frac = 1.0 if phase == "done" else frac
-    if state in ("running", "paused"):
-        return SubjectPrompt(
-            phase=phase,
-            cycle=p.cycle,
-            n_cycles=p.n_cycles,
-            cycle_left=p.cycle_left,
-            progress=frac,
-            block=block,
-        )
-    return SubjectPrompt(phase=phase, progress=frac if state == "between" else 0.0)

@@ -146,11 +146,11 @@ def test_share_requests_are_dropped(monkeypatch) -> None:
     """A client that sends ShareUrlRequest (no button needed) opens no tunnel on a console
     page; on a plain viser server the same message would (the test's positive control). The
     tunnel call is replaced, so nothing ever leaves this machine."""
-    from server.app import _viser
+    from server.app import open_page_server
 
     calls: list[str] = []
     plain = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
-    console = _viser("127.0.0.1", free_port(), "dashboard")
+    console = open_page_server("127.0.0.1", free_port(), "dashboard")
     clients = []
     try:
         for name, srv in (("plain", plain), ("console", console)):

@@ -1,0 +1,87 @@
+"""What the dashboard's 3D scene shows beside the arm: the protocol's path, the mouse handle.
+
+The app calls :meth:`ScenePaths.update` with each manager snapshot; the review service draws
+its trial's path through :meth:`ScenePaths.show_path`, so one place knows which path is drawn.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+
+from data.config import ConfigError, LinePath
+from data.wire.frames import StateFrame
+from ui.dashboard import Dashboard
+from ui.study_panel import NO_CHOICE
+
+from .protocol_library import ProtocolLibrary
+from .trial_state import ManagerSnapshot
+
+#: Where the mouse handle appears when no frame has come yet [m].
+HANDLE_HOME = (0.45, 0.0, 0.25)
+
+
+class ScenePaths:
+    """The path drawn in `dashboard`'s scene and the mouse handle shown there."""
+
+    def __init__(
+        self,
+        dashboard: Dashboard,
+        protocols: ProtocolLibrary,
+        put_mouse: Callable[[Sequence[float] | None], None],
+    ) -> None:
+        self.dashboard = dashboard
+        self.protocols = protocols
+        self.put_mouse = put_mouse
+        self._shown_path: str | None = None
+        self._mouse_on = False
+
+    def show_path(self, name: str, points: np.ndarray, closed: bool) -> None:
+        """Draw `points` as the scene's path under `name`, unless that path is drawn already."""
+        if self._shown_path != name:
+            self._shown_path = name
+            self.dashboard.scene.show_path(points, closed=closed)
+
+    def forget_path(self) -> None:
+        """Redraw the live path at the next update (a review drew its own)."""
+        self._shown_path = None
+
+    def update(self, snap: ManagerSnapshot, latest: StateFrame | None, reviewing: bool) -> None:
+        """Show the mouse handle when the mouse is the force source; draw the path of the
+        current trial's protocol (or of the one chosen), unless a review is open."""
+        self._update_mouse(snap, latest)
+        if not reviewing:
+            self._update_path(snap)
+
+    def _update_mouse(self, snap: ManagerSnapshot, frame: StateFrame | None) -> None:
+        want = snap.force_source.kind == "mouse"
+        if want == self._mouse_on:
+            return
+        self._mouse_on = want
+        if want:
+            at = frame.ee.p if frame is not None else HANDLE_HOME
+            self.dashboard.scene.enable_handle(at, self.put_mouse)
+        else:
+            self.dashboard.scene.enable_handle(None, None)
+            self.put_mouse(None)
+
+    def _update_path(self, snap: ManagerSnapshot) -> None:
+        name = snap.current.protocol if snap.current is not None else None
+        if name is None:
+            chosen = self.dashboard.study.protocol.value
+            name = chosen if chosen != NO_CHOICE else None
+        if name == self._shown_path:
+            return
+        self._shown_path = name
+        if name is None:
+            self.dashboard.scene.show_path(None, False)
+            return
+        try:
+            cfg = self.protocols.get(name).config
+        except ConfigError:
+            return
+        if isinstance(cfg.path, LinePath):
+            self.dashboard.scene.show_path(np.array([cfg.path.start, cfg.path.end]), False)
+        else:
+            self.dashboard.scene.show_path(np.array(cfg.path.points), True)

@@ -1,0 +1,80 @@
+"""The subject view's service: what the subject's screen shows for the study's state.
+
+The app calls :meth:`SubjectScreen.update` with each manager snapshot (5 Hz): the prompt and
+progress, the NASA TLX opened and closed, and every new prompt noted in the trial's file.
+"""
+
+from __future__ import annotations
+
+from ui.subject_view import PROMPTS, SubjectPrompt, SubjectView
+
+from .trial_manager import TrialManager
+from .trial_state import ManagerSnapshot
+
+
+class SubjectScreen:
+    """Drives `view` (the subject page) from the manager's snapshots."""
+
+    def __init__(self, view: SubjectView, manager: TrialManager) -> None:
+        self.view = view
+        self.manager = manager
+        self._last_prompt: tuple[str, int] | None = None
+        self._tlx_open_for: int | None = None
+
+    def update(self, snap: ManagerSnapshot) -> None:
+        """Show the prompt for `snap`; open or close the TLX as the study asks."""
+        prompt = subject_prompt(snap)
+        self.view.show(prompt)
+        key = (prompt.phase, prompt.cycle)
+        if snap.state in ("running", "paused") and key != self._last_prompt:
+            self._last_prompt = key
+            self.manager.note_prompt(prompt.phase, PROMPTS.get(prompt.phase, PROMPTS["idle"])[0])
+        tlx = self.view.tlx
+        if snap.questionnaire and snap.questionnaire_trial != self._tlx_open_for:
+            self._tlx_open_for = snap.questionnaire_trial
+            self.view.open_questionnaire(snap.questionnaire)
+        elif not snap.questionnaire and tlx.is_open:
+            # keep the thank-you until the next trial; close at once when skipped
+            if snap.state in ("starting", "running") or not tlx.submitted:
+                self.view.close_questionnaire()
+                self._tlx_open_for = None
+
+
+def subject_prompt(snap: ManagerSnapshot) -> SubjectPrompt:
+    """What the subject page shows for a manager snapshot."""
+    p = snap.progress
+    frac = p.t / p.duration if p.duration else 0.0
+    block = ""
+    state = snap.state
+    if state in ("no_session",):
+        phase = "idle"
+    elif state == "complete":
+        phase = "complete"
+    elif state in ("ready", "starting"):
+        phase = "ready"
+    elif state == "running":
+        phase = p.phase if p.phase in PROMPTS else "assist"
+        if phase == "idle":
+            phase = "ready"
+    elif state == "paused":
+        phase = "paused"
+    elif state == "stopping":
+        phase = "stopped"
+    else:  # between
+        if snap.questionnaire:
+            phase = "questionnaire"
+        elif snap.last is not None and snap.last.status != "complete":
+            phase = "stopped"
+        else:
+            phase = "done"
+        frac = 1.0 if phase == "done" else frac
+    if state in ("running", "paused"):
+        return SubjectPrompt(
+            phase=phase,
+            cycle=p.cycle,
+            n_cycles=p.n_cycles,
+            cycle_left=p.cycle_left,
+            progress=frac,
+            block=block,
+        )
+    return SubjectPrompt(phase=phase, progress=frac if state == "between" else 0.0)
