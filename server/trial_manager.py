@@ -51,7 +51,8 @@ from typing import Any, Literal, Protocol
 
 from data.config import ConfigError, StrategyConfig, SubjectParams, SubjectSet, strategy_config
 from data.study.ids import UnsafeIdError, validate_session_id, validate_subject_id
-from data.study.ledger import TLX_INSTRUMENT, Ledger, LedgerError, TrialRecord
+from data.study.ledger import Ledger, LedgerError, TrialRecord
+from data.study.questionnaires import TLX_INSTRUMENT
 from data.study.tlx import TlxResponse
 from data.trialfiles.layout import OUTCOMES, Outcome, RecorderError, TrialFileError, trial_metadata
 from data.trialfiles.reader import read_console_events

@@ -19,7 +19,8 @@ from data.study.export import (
     export_subject,
     read_tsv,
 )
-from data.study.ledger import TLX_INSTRUMENT, Ledger
+from data.study.ledger import Ledger
+from data.study.questionnaires import TLX_INSTRUMENT
 from data.study.tlx import PAIRS, SUBSCALES, TSV_COLUMNS, TlxResponse, score_tlx
 from data.synthetic import synthetic_frames
 from data.timeseries import COLUMN_NAMES, UNITS

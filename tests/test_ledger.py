@@ -11,11 +11,11 @@ import pytest
 from data.study.ledger import (
     LEDGER_FILE,
     SCHEMA_VERSION,
-    TLX_INSTRUMENT,
     Ledger,
     LedgerError,
     latin_square_order,
 )
+from data.study.questionnaires import TLX_INSTRUMENT
 from data.study.tlx import PAIRS, SUBSCALES, TlxResponse
 
 STRATS = ["fla", "fha", "fva", "mpva"]

@@ -50,7 +50,9 @@ import pandas as pd
 
 from data.analysis.metrics import cycle_metrics, trial_metrics
 from data.study.ids import UnsafeIdError, validate_subject_id
-from data.study.ledger import LEDGER_FILE, TLX_INSTRUMENT, Ledger, QuestionnaireSkip, TrialRecord
+from data.study.ledger import Ledger
+from data.study.questionnaires import TLX_INSTRUMENT
+from data.study.records import LEDGER_FILE, QuestionnaireSkip, TrialRecord
 from data.study.tlx import SUBSCALES, TlxResponse, tsv_row
 from data.study.tlx import TSV_COLUMNS as TLX_COLUMNS
 from data.study.tlx import TSV_DESCRIPTIONS as TLX_DESCRIPTIONS

@@ -12,13 +12,11 @@ A plan slot (``order_index``) is done once one of its attempts is complete;
 :meth:`Ledger.next_pending_trial` resumes a session at the first slot that is not, re-planning
 a slot whose last attempt was aborted or interrupted.
 
-Questionnaires are answered (``questionnaires``: raw answers and scores) or skipped by the
-experimenter (``questionnaire_skips``: the trial, the instrument and why), so a questionnaire
-that was skipped is known as such after any restart and is never asked for again.
+Questionnaires, answered or skipped, are kept by :mod:`data.study.questionnaires` (a mixin of
+:class:`Ledger`); the ledger's records and pure helpers are in :mod:`data.study.records`.
 
-The schema is versioned (``meta.schema_version``, :data:`SCHEMA_VERSION`). Opening a ledger of
-an older version upgrades it in place, in one transaction (:data:`_MIGRATIONS`: version 1 had
-no ``questionnaire_skips``); a ledger of a newer version than this software knows is refused.
+The schema is versioned (:mod:`data.study.schema`). Opening a ledger of an older version upgrades
+it in place, in one transaction; a ledger of a newer version than this software knows is refused.
 
 Thread-safe: one connection shared under a lock (the console calls it from viser's thread
 pool); WAL journaling lets other processes (``phri export``, ``phri analyze``) read meanwhile.
@@ -26,193 +24,32 @@ pool); WAL journaling lets other processes (``phri export``, ``phri analyze``) r
 
 from __future__ import annotations
 
-import json
-import os
 import sqlite3
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal, cast
 
 from data.study.ids import (
-    UnsafeIdError,
     entity_label,
     trial_stem,
     validate_run,
     validate_session_id,
     validate_subject_id,
 )
-
-DEFAULT_DATA_DIR = "phri-data"
-LEDGER_FILE = "ledger.sqlite3"
-SCHEMA_VERSION = 2
-#: The NASA TLX's instrument name in ``questionnaires`` and ``questionnaire_skips``.
-TLX_INSTRUMENT = "nasa-tlx"
-
-Status = Literal["planned", "running", "complete", "aborted", "interrupted"]
-
-
-def _where(**filters: Any) -> tuple[str, list[Any]]:
-    """A ``WHERE`` clause (with its leading space; empty without filters) matching every filter
-    that is not None, and its parameters. The keys are column names written in the code, never
-    user input."""
-    given = {col: val for col, val in filters.items() if val is not None}
-    clause = " AND ".join(f"{col}=?" for col in given)
-    return (f" WHERE {clause}" if clause else ""), list(given.values())
-
-
-class LedgerError(ValueError):
-    """A ledger operation that cannot be done (unknown trial, wrong status, bad id)."""
-
-
-def default_data_dir() -> Path:
-    """The data folder: ``$PHRI_DATA_DIR`` if set, else ``./phri-data``."""
-    return Path(os.environ.get("PHRI_DATA_DIR") or DEFAULT_DATA_DIR)
-
-
-def _now() -> str:
-    return datetime.now(UTC).isoformat(timespec="milliseconds")
-
-
-def latin_square_order(strategies: Sequence[str], subject_index: int) -> list[str]:
-    """The order in which subject number `subject_index` (0-based) meets the strategies.
-
-    Balanced Latin square (Williams 1949): for n strategies the first row is
-    0, 1, n-1, 2, n-2, ...; row r adds r (mod n). For even n the n rows balance first-order
-    carry-over (each strategy follows each other exactly once); for odd n the n rows are
-    followed by their mirror images (2n rows). Subjects cycle through the rows.
-    """
-    n = len(strategies)
-    if n == 0:
-        raise ValueError("latin_square_order: no strategies given")
-    if len(set(strategies)) != n:
-        raise ValueError(f"latin_square_order: duplicate strategies in {list(strategies)}")
-    if subject_index < 0:
-        raise ValueError(f"latin_square_order: subject_index must be >= 0, got {subject_index}")
-    first = [0]
-    lo, hi = 1, n - 1
-    while len(first) < n:
-        first.append(lo)
-        lo += 1
-        if len(first) < n:
-            first.append(hi)
-            hi -= 1
-    rows = [[(c + r) % n for c in first] for r in range(n)]
-    if n % 2:
-        rows += [row[::-1] for row in rows]
-    return [strategies[i] for i in rows[subject_index % len(rows)]]
-
-
-@dataclass(frozen=True)
-class TrialRecord:
-    """One trial attempt as the ledger holds it. Times are ISO 8601 UTC strings."""
-
-    trial_id: int
-    subject_id: str
-    session_id: str
-    order_index: int | None
-    run: int | None
-    strategy: str
-    protocol: str
-    status: Status
-    mcap_path: str | None
-    planned_at: str
-    started_at: str | None
-    ended_at: str | None
-    message_count: int | None
-    kept_seconds: float | None
-    lost_seconds: float | None
-    note: str
-
-    @property
-    def stem(self) -> str:
-        """The BIDS-like file stem (needs a run number)."""
-        if self.run is None:
-            raise LedgerError(f"trial {self.trial_id} has no run number yet (not started)")
-        return trial_stem(self.subject_id, self.session_id, self.protocol, self.strategy, self.run)
-
-
-@dataclass(frozen=True)
-class QuestionnaireSkip:
-    """A questionnaire the experimenter skipped after a trial. Time: ISO 8601 UTC string."""
-
-    skip_id: int
-    trial_id: int
-    subject_id: str
-    session_id: str
-    instrument: str
-    reason: str
-    skipped_at: str
-
-
-#: What schema version 2 added: the questionnaire-skip table (one row per questionnaire the
-#: experimenter skipped, for the trial it followed) and an index of answers by trial.
-_V2_ADDITIONS = (
-    """CREATE TABLE IF NOT EXISTS questionnaire_skips (
-    skip_id INTEGER PRIMARY KEY AUTOINCREMENT,
-    trial_id INTEGER NOT NULL REFERENCES trials(trial_id),
-    instrument TEXT NOT NULL,
-    reason TEXT NOT NULL,
-    skipped_at TEXT NOT NULL,
-    UNIQUE (trial_id, instrument)
-)""",
-    "CREATE INDEX IF NOT EXISTS questionnaires_by_trial ON questionnaires (trial_id, instrument)",
+from data.study.questionnaires import LedgerQuestionnaires
+from data.study.records import (
+    LEDGER_FILE,
+    LedgerError,
+    TrialRecord,
+    checked_id,
+    default_data_dir,
+    latin_square_order,
+    utc_now,
+    where_clause,
 )
-
-#: The full schema of a new ledger (the current version).
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS subjects (
-    subject_id TEXT PRIMARY KEY,
-    subject_index INTEGER NOT NULL UNIQUE,
-    created_at TEXT NOT NULL
-);
-CREATE TABLE IF NOT EXISTS sessions (
-    subject_id TEXT NOT NULL REFERENCES subjects(subject_id),
-    session_id TEXT NOT NULL,
-    created_at TEXT NOT NULL,
-    PRIMARY KEY (subject_id, session_id)
-);
-CREATE TABLE IF NOT EXISTS trials (
-    trial_id INTEGER PRIMARY KEY AUTOINCREMENT,
-    subject_id TEXT NOT NULL,
-    session_id TEXT NOT NULL,
-    order_index INTEGER,
-    run INTEGER,
-    strategy TEXT NOT NULL,
-    protocol TEXT NOT NULL,
-    status TEXT NOT NULL CHECK (status IN ('planned','running','complete','aborted','interrupted')),
-    mcap_path TEXT UNIQUE,
-    planned_at TEXT NOT NULL,
-    started_at TEXT,
-    ended_at TEXT,
-    message_count INTEGER,
-    kept_seconds REAL,
-    lost_seconds REAL,
-    note TEXT NOT NULL DEFAULT '',
-    UNIQUE (subject_id, run),
-    FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
-);
-CREATE INDEX IF NOT EXISTS trials_by_session ON trials (subject_id, session_id, order_index);
-CREATE TABLE IF NOT EXISTS questionnaires (
-    questionnaire_id INTEGER PRIMARY KEY AUTOINCREMENT,
-    subject_id TEXT NOT NULL,
-    session_id TEXT NOT NULL,
-    trial_id INTEGER REFERENCES trials(trial_id),
-    instrument TEXT NOT NULL,
-    instrument_version TEXT NOT NULL,
-    answers_json TEXT NOT NULL,
-    scores_json TEXT NOT NULL,
-    submitted_at TEXT NOT NULL,
-    FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
-);
-""" + "".join(f"{statement};\n" for statement in _V2_ADDITIONS)
-
-#: Statements that upgrade a ledger from schema version ``v`` to ``v + 1``, by ``v``.
-_MIGRATIONS: dict[int, tuple[str, ...]] = {1: _V2_ADDITIONS}
+from data.study.schema import MIGRATIONS, SCHEMA, SCHEMA_VERSION
 
 _TRIAL_COLUMNS = (
     "trial_id, subject_id, session_id, order_index, run, strategy, protocol, status, mcap_path, "
@@ -220,7 +57,7 @@ _TRIAL_COLUMNS = (
 )
 
 
-class Ledger:
+class Ledger(LedgerQuestionnaires):
     """The SQLite study ledger of one data folder (created if missing)."""
 
     def __init__(self, data_dir: str | Path | None = None) -> None:
@@ -252,7 +89,7 @@ class Ledger:
             self._db.execute("PRAGMA foreign_keys=ON")
             version = self._schema_version()
             if version is None:  # a new ledger (or one whose creation was cut short)
-                self._db.executescript(_SCHEMA)
+                self._db.executescript(SCHEMA)
                 self._db.execute(
                     "INSERT OR IGNORE INTO meta VALUES ('schema_version', ?)",
                     (str(SCHEMA_VERSION),),
@@ -294,9 +131,9 @@ class Ledger:
             if version is None or version >= SCHEMA_VERSION:
                 return  # upgraded meanwhile by another process
             while version < SCHEMA_VERSION:
-                if version not in _MIGRATIONS:
+                if version not in MIGRATIONS:
                     raise LedgerError(f"{self.path}: unknown ledger schema version {version}")
-                for statement in _MIGRATIONS[version]:
+                for statement in MIGRATIONS[version]:
                     db.execute(statement)
                 version += 1
             db.execute("UPDATE meta SET value=? WHERE key='schema_version'", (str(SCHEMA_VERSION),))
@@ -362,7 +199,7 @@ class Ledger:
     def add_subject(self, subject_id: str) -> int:
         """Register a subject pseudonym (idempotent); returns its 0-based subject index, the
         registration order that picks its Latin-square row."""
-        sid = _checked(validate_subject_id, subject_id)
+        sid = checked_id(validate_subject_id, subject_id)
         with self._tx() as db:
             row = db.execute(
                 "SELECT subject_index FROM subjects WHERE subject_id=?", (sid,)
@@ -370,7 +207,7 @@ class Ledger:
             if row is not None:
                 return int(row[0])
             n = db.execute("SELECT COALESCE(MAX(subject_index) + 1, 0) FROM subjects").fetchone()
-            db.execute("INSERT INTO subjects VALUES (?, ?, ?)", (sid, n[0], _now()))
+            db.execute("INSERT INTO subjects VALUES (?, ?, ?)", (sid, n[0], utc_now()))
             return int(n[0])
 
     def subject_index(self, subject_id: str) -> int:
@@ -386,11 +223,11 @@ class Ledger:
 
     def add_session(self, subject_id: str, session_id: str) -> None:
         """Register a session of a subject (idempotent; registers the subject too)."""
-        sid = _checked(validate_subject_id, subject_id)
-        ses = _checked(validate_session_id, session_id)
+        sid = checked_id(validate_subject_id, subject_id)
+        ses = checked_id(validate_session_id, session_id)
         self.add_subject(sid)
         with self._tx() as db:
-            db.execute("INSERT OR IGNORE INTO sessions VALUES (?, ?, ?)", (sid, ses, _now()))
+            db.execute("INSERT OR IGNORE INTO sessions VALUES (?, ?, ?)", (sid, ses, utc_now()))
 
     def sessions(self, subject_id: str) -> list[str]:
         """Session ids of a subject, in creation order."""
@@ -423,7 +260,7 @@ class Ledger:
                 cur = db.execute(
                     "INSERT INTO trials (subject_id, session_id, order_index, strategy, protocol, "
                     "status, planned_at) VALUES (?, ?, ?, ?, ?, 'planned', ?)",
-                    (subject_id, session_id, start + i, strategy, protocol, _now()),
+                    (subject_id, session_id, start + i, strategy, protocol, utc_now()),
                 )
                 ids.append(cast(int, cur.lastrowid))  # set by every INSERT
         return [self.trial(i) for i in ids]
@@ -461,7 +298,7 @@ class Ledger:
             cur = db.execute(
                 "INSERT INTO trials (subject_id, session_id, strategy, protocol, status, "
                 "planned_at) VALUES (?, ?, ?, ?, 'planned', ?)",
-                (subject_id, session_id, strategy, protocol, _now()),
+                (subject_id, session_id, strategy, protocol, utc_now()),
             )
         return self.trial(int(cast(int, cur.lastrowid)))
 
@@ -500,7 +337,7 @@ class Ledger:
                         order_index,
                         last.strategy,
                         last.protocol,
-                        _now(),
+                        utc_now(),
                         f"rerun of run {last.run} ({last.status})",
                     ),
                 )
@@ -538,7 +375,7 @@ class Ledger:
             db.execute(
                 "UPDATE trials SET status='running', run=?, mcap_path=?, started_at=? "
                 "WHERE trial_id=?",
-                (run, rel, _now(), trial_id),
+                (run, rel, utc_now(), trial_id),
             )
         return self.trial(trial_id)
 
@@ -558,7 +395,7 @@ class Ledger:
                 raise LedgerError(f"trial {trial_id} is {rec.status}, not running: cannot finish")
             db.execute(
                 "UPDATE trials SET status=?, ended_at=?, message_count=?, note=? WHERE trial_id=?",
-                (status, _now(), message_count, note or rec.note, trial_id),
+                (status, utc_now(), message_count, note or rec.note, trial_id),
             )
         return self.trial(trial_id)
 
@@ -581,7 +418,7 @@ class Ledger:
             db.execute(
                 "UPDATE trials SET status='interrupted', ended_at=COALESCE(ended_at, ?), "
                 "message_count=?, kept_seconds=?, lost_seconds=?, note=? WHERE trial_id=?",
-                (_now(), message_count, kept_seconds, lost_seconds, note, trial_id),
+                (utc_now(), message_count, kept_seconds, lost_seconds, note, trial_id),
             )
         return self.trial(trial_id)
 
@@ -607,7 +444,7 @@ class Ledger:
         status: str | None = None,
     ) -> list[TrialRecord]:
         """Trials, optionally filtered, ordered by subject, session, plan order and attempt."""
-        where, params = _where(subject_id=subject_id, session_id=session_id, status=status)
+        where, params = where_clause(subject_id=subject_id, session_id=session_id, status=status)
         sql = f"SELECT {_TRIAL_COLUMNS} FROM trials{where}"
         sql += " ORDER BY subject_id, session_id, order_index IS NULL, order_index, trial_id"
         return [TrialRecord(*r) for r in self._query(sql, params)]
@@ -632,172 +469,3 @@ class Ledger:
         if record.mcap_path is None:
             raise LedgerError(f"trial {record.trial_id} has no file (not started)")
         return self.data_dir / record.mcap_path
-
-    # ---------------------------------------------------------------- questionnaires
-
-    def record_questionnaire(
-        self,
-        subject_id: str,
-        session_id: str,
-        instrument: str,
-        instrument_version: str,
-        answers: dict[str, Any],
-        scores: dict[str, Any],
-        trial_id: int | None = None,
-    ) -> int:
-        """Store one questionnaire: the raw answers and their scores (JSON); returns its id.
-
-        Everything is checked before anything is written: a refused questionnaire (bad id,
-        unknown trial or a trial of another subject or session, answers that are not JSON)
-        registers nothing."""
-        _checked(validate_subject_id, subject_id)
-        _checked(validate_session_id, session_id)
-        try:
-            answers_json = json.dumps(answers, sort_keys=True, allow_nan=False)
-            scores_json = json.dumps(scores, sort_keys=True, allow_nan=False)
-        except (TypeError, ValueError, RecursionError) as exc:
-            raise LedgerError(f"questionnaire {instrument!r}: not JSON: {exc}") from None
-        if trial_id is not None:
-            trial = self.trial(trial_id)
-            if (trial.subject_id, trial.session_id) != (subject_id, session_id):
-                raise LedgerError(
-                    f"trial {trial_id} belongs to {trial.subject_id} {trial.session_id}, "
-                    f"not {subject_id} {session_id}"
-                )
-        self.add_session(subject_id, session_id)
-        with self._tx() as db:
-            if trial_id is not None:
-                self._get(db, trial_id)
-            cur = db.execute(
-                "INSERT INTO questionnaires (subject_id, session_id, trial_id, instrument, "
-                "instrument_version, answers_json, scores_json, submitted_at) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
-                (
-                    subject_id,
-                    session_id,
-                    trial_id,
-                    instrument,
-                    instrument_version,
-                    answers_json,
-                    scores_json,
-                    _now(),
-                ),
-            )
-            return int(cast(int, cur.lastrowid))
-
-    def record_tlx(
-        self, subject_id: str, session_id: str, response: Any, trial_id: int | None = None
-    ) -> Any:
-        """Score a :class:`data.study.tlx.TlxResponse`, store answers and scores; returns the
-        scores."""
-        from data.study.tlx import TlxResponse, score_tlx
-
-        if not isinstance(response, TlxResponse):
-            raise LedgerError(f"record_tlx needs a TlxResponse, got {type(response).__name__}")
-        scores = score_tlx(response)
-        self.record_questionnaire(
-            subject_id,
-            session_id,
-            TLX_INSTRUMENT,
-            response.instrument_version,
-            response.model_dump(mode="json"),
-            scores.model_dump(mode="json"),
-            trial_id,
-        )
-        return scores
-
-    def questionnaires(
-        self, subject_id: str | None = None, instrument: str | None = None
-    ) -> list[dict[str, Any]]:
-        """Stored questionnaires (answers and scores decoded), in submission order."""
-        where, params = _where(subject_id=subject_id, instrument=instrument)
-        sql = (
-            "SELECT questionnaire_id, subject_id, session_id, trial_id, instrument, "
-            "instrument_version, answers_json, scores_json, submitted_at "
-            f"FROM questionnaires{where} ORDER BY questionnaire_id"
-        )
-        out = []
-        for r in self._query(sql, params):
-            out.append(
-                {
-                    "questionnaire_id": r[0],
-                    "subject_id": r[1],
-                    "session_id": r[2],
-                    "trial_id": r[3],
-                    "instrument": r[4],
-                    "instrument_version": r[5],
-                    "answers": json.loads(r[6]),
-                    "scores": json.loads(r[7]),
-                    "submitted_at": r[8],
-                }
-            )
-        return out
-
-    def record_questionnaire_skip(self, trial_id: int, instrument: str, reason: str) -> None:
-        """Record that the questionnaire `instrument` (e.g. ``nasa-tlx``) after trial
-        `trial_id` was skipped, and why (e.g. ``skipped by the experimenter``).
-
-        Refused (nothing written) for an unknown trial, an empty instrument or reason, a trial
-        that already has answers of that instrument, or one whose skip is already recorded."""
-        instrument = instrument.strip()
-        reason = reason.strip()
-        if not instrument:
-            raise LedgerError(f"questionnaire skip of trial {trial_id}: no instrument given")
-        if not reason:
-            raise LedgerError(f"questionnaire skip of trial {trial_id}: no reason given")
-        with self._tx() as db:
-            self._get(db, trial_id)
-            answered = db.execute(
-                "SELECT submitted_at FROM questionnaires WHERE trial_id=? AND instrument=? "
-                "ORDER BY questionnaire_id LIMIT 1",
-                (trial_id, instrument),
-            ).fetchone()
-            if answered is not None:
-                raise LedgerError(
-                    f"trial {trial_id}: its {instrument} was answered at {answered[0]}: "
-                    "it cannot be skipped"
-                )
-            skipped = db.execute(
-                "SELECT skipped_at FROM questionnaire_skips WHERE trial_id=? AND instrument=?",
-                (trial_id, instrument),
-            ).fetchone()
-            if skipped is not None:
-                raise LedgerError(
-                    f"trial {trial_id}: its {instrument} was already skipped at {skipped[0]}"
-                )
-            db.execute(
-                "INSERT INTO questionnaire_skips (trial_id, instrument, reason, skipped_at) "
-                "VALUES (?, ?, ?, ?)",
-                (trial_id, instrument, reason, _now()),
-            )
-
-    def questionnaire_skips(
-        self, subject_id: str | None = None, instrument: str | None = None
-    ) -> list[QuestionnaireSkip]:
-        """Recorded questionnaire skips (of one subject, of one instrument), in the order they
-        were recorded."""
-        where, params = _where(**{"t.subject_id": subject_id, "s.instrument": instrument})
-        sql = (
-            "SELECT s.skip_id, s.trial_id, t.subject_id, t.session_id, s.instrument, s.reason, "
-            "s.skipped_at FROM questionnaire_skips s JOIN trials t ON t.trial_id = s.trial_id"
-            f"{where} ORDER BY s.skip_id"
-        )
-        return [QuestionnaireSkip(*r) for r in self._query(sql, params)]
-
-    def questionnaire_settled(self, trial_id: int, instrument: str) -> bool:
-        """Whether the questionnaire `instrument` after trial `trial_id` was answered or
-        skipped (as the ledger knows)."""
-        rows = self._query(
-            "SELECT 1 FROM questionnaires WHERE trial_id=? AND instrument=? "
-            "UNION ALL SELECT 1 FROM questionnaire_skips WHERE trial_id=? AND instrument=? "
-            "LIMIT 1",
-            (trial_id, instrument, trial_id, instrument),
-        )
-        return bool(rows)
-
-
-def _checked(validate: Callable[[str], str], value: str) -> str:
-    try:
-        return validate(value)
-    except UnsafeIdError as exc:
-        raise LedgerError(str(exc)) from None

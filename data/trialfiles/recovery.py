@@ -39,7 +39,8 @@ from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from data.study.ledger import Ledger, LedgerError
+from data.study.ledger import Ledger
+from data.study.records import LedgerError
 from data.trialfiles.file_state import check_file, describe_state, file_in_use
 from data.trialfiles.layout import (
     OUTCOME_RECORD,
