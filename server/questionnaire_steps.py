@@ -9,7 +9,8 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 
-from data.study.ledger import TLX_INSTRUMENT, Ledger, LedgerError, TrialRecord
+from data.study.ledger import Ledger, LedgerError, TrialRecord
+from data.study.questionnaires import TLX_INSTRUMENT
 from data.study.tlx import TlxResponse
 from data.trialfiles.layout import TrialFileError
 from data.trialfiles.reader import read_console_events
