@@ -11,7 +11,8 @@ from controller.strategies import make_strategy
 from controller.strategies.base import Gains, Interpretation, Observation, Strategy
 from controller.strategies.fixed import FixedGains
 from controller.strategies.fuzzy import FuzzyStrategy
-from controller.strategies.mpva import DAMPING_CAP, MPVAStrategy, SolveError
+from controller.strategies.mpva import MPVAStrategy, SolveError
+from controller.strategies.mpva_problem import DAMPING_CAP
 from controller.strategies.target import critical_damping, output_power, target_stiffness
 from data.config import (
     FLA_PARAMS,

@@ -85,6 +85,11 @@ damping raised to critical and capped, and its stiffness increase limited so tha
 power does not exceed the dissipated power (plus the slack the solver chose) at the measured
 state. When ``solve_every > 1`` the planned gain sequence is played out tick by tick between
 solves.
+
+Code: :class:`~controller.strategies.mpva_problem.MPVAProblem` builds the QP above and computes
+its parameter values (linearization, condensing); :class:`CompiledQP`
+(:mod:`controller.strategies.compiled_qp`) solves it; this module is the strategy around them
+(nominal gains from the previous plan, plan play-out, deadline and safety net).
 """
 
 from __future__ import annotations
@@ -93,24 +98,16 @@ import time
 from dataclasses import dataclass
 from typing import Literal, cast
 
-import clarabel
 import cvxpy as cp
 import numpy as np
-import scipy.sparse as sp
-from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
 
-from data.config import DEFAULT_VIRTUAL_MASS, MPVAParams
+from data.config import MPVAParams
 
 from .base import Gains, Observation, Strategy, StrategyStats
+from .compiled_qp import CompiledQP, SolveError
+from .mpva_problem import REFERENCE_MASS, MPVAProblem
 from .target import TargetStiffness, critical_damping
 
-#: Virtual mass the damping scale is computed with [kg] (AdmittanceConfig's default K_m).
-REFERENCE_MASS = DEFAULT_VIRTUAL_MASS
-#: Damping cap as a multiple of the critical damping at k_max. The critical-damping tangent at
-#: K̄ reaches (r + 1/r)/2 times that at K = k_max, r = √(K̄/k_max): 2.07 for the paper's
-#: k_min/k_max = 1/15, so a cap of 3 leaves the stiffness range free and only stops runaway
-#: damping (e.g. when passivity would need D w² to cover a large stiffness step).
-DAMPING_CAP = MPVAParams().damping_cap
 #: Loop period the problem is warmed up with [s]; the actual dt comes with each observation.
 REFERENCE_DT = 0.01
 
@@ -129,193 +126,6 @@ SOLVER_SETTINGS: dict[str, object] = {
 }
 
 Backend = Literal["direct", "cvxpy"]
-
-
-class SolveError(RuntimeError):
-    """Clarabel did not return a usable solution."""
-
-
-# ----------------------------------------------------------------------------------------------
-# A DPP problem compiled once to Clarabel's data, solved with in-place data updates
-# ----------------------------------------------------------------------------------------------
-
-
-class CompiledQP:
-    """A DPP cvxpy problem compiled once for Clarabel.
-
-    DPP makes Clarabel's data (P, q, A, b) an affine function of the parameter values. At
-    build the map is recorded column by column with cvxpy's own ``apply_parameters`` (one probe
-    per scalar parameter) on a fixed sparsity pattern; each solve is then one sparse product and
-    an in-place update of a persistent Clarabel solver, skipping cvxpy's per-call Python work
-    (re-stuffing matrices, inverting the reduction chain, computing the objective value).
-    """
-
-    def __init__(
-        self,
-        problem: cp.Problem,
-        parameters: dict[str, cp.Parameter],
-        variables: dict[str, cp.Variable],
-        settings: dict[str, object],
-    ) -> None:
-        if not problem.is_dpp():
-            raise ValueError("CompiledQP needs a DPP problem")
-        for par in parameters.values():
-            if par.value is None:
-                par.value = np.zeros(par.shape)
-        data, _, _ = problem.get_problem_data(cp.CLARABEL)
-        prog = data[cp.settings.PARAM_PROB]
-        self.parameters = parameters
-        self.variables = variables
-        self._order = list(parameters)
-        sizes = [parameters[n].size for n in self._order]
-        self._slices = {}
-        col = 0
-        for name, size in zip(self._order, sizes, strict=True):
-            self._slices[name] = slice(col, col + size)
-            col += size
-        self.n_theta = col
-        self._var_slices = {}
-        for name, var in variables.items():
-            if var.id not in prog.var_id_to_col:
-                raise ValueError(f"variable {name} does not reach the solver unchanged")
-            start = prog.var_id_to_col[var.id]
-            self._var_slices[name] = (slice(start, start + var.size), var.shape)
-        self.n_x = prog.x.size
-        self.cones = dims_to_solver_cones(data["dims"])  # type: ignore[no-untyped-call]  # cvxpy leaves it unannotated
-        self._prog = prog
-        self._build_map()
-        self._theta = np.zeros(self.n_theta + 1)
-        self._theta[-1] = 1.0
-        st = clarabel.DefaultSettings()
-        st.verbose = False
-        for key, value in settings.items():
-            setattr(st, key, value)
-        self.settings = st
-        self._solver: clarabel.DefaultSolver | None = None
-        #: Wall time of the last in-place data update plus Clarabel's solve [s]. (Clarabel's
-        #: own ``solve_time`` also counts the setup of the solver's first construction.)
-        self.last_solve_time = 0.0
-        self.last_iterations = 0
-        self.last_status = ""
-
-    def _probe(self, values: dict[int, np.ndarray]) -> tuple[np.ndarray, ...]:
-        """Clarabel's data at the given parameter values: COO of triu(P), q, COO of A, b."""
-        P, q, _, A, b = self._prog.apply_parameters(values, keep_zeros=True, quad_obj=True)
-        P = sp.coo_array(P)
-        up = P.row <= P.col
-        A = sp.coo_array(A)
-        return (
-            P.row[up],
-            P.col[up],
-            P.data[up],
-            np.asarray(q, float),
-            A.row,
-            A.col,
-            -A.data,
-            np.asarray(b, float),
-        )
-
-    def _build_map(self) -> None:
-        """Record the affine map θ -> (P, q, A, b) on a fixed sparsity pattern."""
-        zero = {self.parameters[n].id: np.zeros(self.parameters[n].shape) for n in self._order}
-        probes = [self._probe(zero)]
-        for name in self._order:
-            par = self.parameters[name]
-            for j in range(par.size):
-                unit = np.zeros(par.size)
-                unit[j] = 1.0
-                values = dict(zero)
-                values[par.id] = unit.reshape(par.shape, order="F")
-                probes.append(self._probe(values))
-        n_rows_a = len(probes[0][7])
-        self.n_q, self.n_b = len(probes[0][3]), n_rows_a
-        # Union of the sparsity patterns, in CSC order.
-        p_keys = np.unique(np.concatenate([pr[1] * self.n_x + pr[0] for pr in probes]))
-        a_keys = np.unique(np.concatenate([pr[5] * n_rows_a + pr[4] for pr in probes]))
-        self._p_rows, self._p_cols = p_keys % self.n_x, p_keys // self.n_x
-        self._a_rows, self._a_cols = a_keys % n_rows_a, a_keys // n_rows_a
-        self._p_ptr = np.searchsorted(self._p_cols, np.arange(self.n_x + 1))
-        self._a_ptr = np.searchsorted(self._a_cols, np.arange(self.n_x + 1))
-        n_p, n_a = len(p_keys), len(a_keys)
-        self._split = np.cumsum([n_p, self.n_q, n_a])
-
-        def stacked(pr: tuple[np.ndarray, ...]) -> np.ndarray:
-            out = np.zeros(n_p + self.n_q + n_a + self.n_b)
-            np.add.at(out, np.searchsorted(p_keys, pr[1] * self.n_x + pr[0]), pr[2])
-            out[n_p : n_p + self.n_q] = pr[3]
-            np.add.at(
-                out, n_p + self.n_q + np.searchsorted(a_keys, pr[5] * n_rows_a + pr[4]), pr[6]
-            )
-            out[n_p + self.n_q + n_a :] = pr[7]
-            return out
-
-        base = stacked(probes[0])
-        cols = [stacked(pr) - base for pr in probes[1:]] + [base]
-        self._map = sp.csr_array(np.column_stack(cols))
-        self._map.eliminate_zeros()
-
-    def check(self, rng: np.random.Generator) -> float:
-        """Largest difference between the recorded map and cvxpy's own data at random
-        parameter values (a self-test: should be at rounding level)."""
-        values = {}
-        for name in self._order:
-            par = self.parameters[name]
-            v = rng.standard_normal(par.shape)
-            values[par.id] = v
-            self._theta[self._slices[name]] = v.ravel(order="F")
-        pr = self._probe(values)
-        p_vals, q, a_vals, b = self._data()
-        ref_p = sp.csc_array((pr[2], (pr[0], pr[1])), shape=(self.n_x, self.n_x))
-        ref_a = sp.csc_array((pr[6], (pr[4], pr[5])), shape=(self.n_b, self.n_x))
-        mine_p = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
-        mine_a = sp.csc_array((a_vals, self._a_rows, self._a_ptr), shape=(self.n_b, self.n_x))
-        return float(
-            max(
-                abs(ref_p - mine_p).max(),
-                abs(ref_a - mine_a).max(),
-                np.abs(pr[3] - q).max(),
-                np.abs(pr[7] - b).max(),
-            )
-        )
-
-    def set(self, name: str, value: np.ndarray) -> None:
-        """Set one parameter's value (no validation: the caller passes finite arrays of the
-        declared shape)."""
-        self._theta[self._slices[name]] = np.asarray(value, dtype=float).ravel(order="F")
-
-    def _data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        vals = self._map @ self._theta
-        p_vals, q, a_vals, b = np.split(vals, self._split)
-        return p_vals, q, a_vals, b
-
-    def solve(self) -> dict[str, np.ndarray]:
-        """Solve at the current parameter values; the variables' values by name.
-
-        Raises SolveError when Clarabel ends without a solution ("Solved" or "AlmostSolved").
-        """
-        p_vals, q, a_vals, b = self._data()
-        t0 = time.perf_counter()
-        if self._solver is None:
-            P = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
-            A = sp.csc_array((a_vals, self._a_rows, self._a_ptr), shape=(self.n_b, self.n_x))
-            self._solver = clarabel.DefaultSolver(P, q, A, b, self.cones, self.settings)
-        else:
-            self._solver.update(P=p_vals, q=q, A=a_vals, b=b)
-        sol = self._solver.solve()
-        self.last_solve_time = time.perf_counter() - t0
-        self.last_iterations = int(sol.iterations)
-        self.last_status = str(sol.status)
-        if self.last_status not in ("Solved", "AlmostSolved"):
-            raise SolveError(f"Clarabel status {self.last_status}")
-        x = np.asarray(sol.x)
-        return {
-            name: x[sl].reshape(shape, order="F") for name, (sl, shape) in self._var_slices.items()
-        }
-
-
-# ----------------------------------------------------------------------------------------------
-# The strategy
-# ----------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -354,7 +164,8 @@ class MPVAStrategy(Strategy):
     simulated trials, which must be reproducible whatever the machine's load).
     Construction builds, compiles and warms up the problem (≈ 0.3 s), so no trial tick pays it.
 
-    Beyond the Strategy interface: ``problem`` (the cvxpy problem, DPP), ``last_plan``
+    Beyond the Strategy interface: ``formulation`` (:class:`MPVAProblem`), ``problem`` (its
+    cvxpy problem, DPP), ``compiled`` (the :class:`CompiledQP`, direct backend), ``last_plan``
     (:class:`MPVAPlan` of the last accepted solve), ``last_target`` (K_t of eq. 11 [N/m]),
     ``solves``, ``inaccurate``, ``guarded`` (counters) and ``last_error`` (why the last
     fallback happened).
@@ -376,29 +187,15 @@ class MPVAStrategy(Strategy):
         self.enforce_deadline = enforce_deadline
         if proximal is None:
             proximal = params.proximal
-        self.proximal = float(proximal)
-        if not (np.isfinite(self.proximal) and self.proximal >= 0):
-            raise ValueError(f"MPVA proximal weight must be finite and >= 0, got {proximal}")
-        self.damping_cap = float(params.damping_cap)
-        if not (np.isfinite(self.damping_cap) and self.damping_cap >= 1.0):
-            raise ValueError(f"MPVA damping cap must be finite and >= 1, got {self.damping_cap}")
+        #: The condensed QP: scaling, move blocking, the cvxpy problem, its parameter values.
+        self.formulation = MPVAProblem(params, proximal, params.damping_cap)
         if backend not in ("direct", "cvxpy"):
             raise ValueError(f"unknown MPVA backend {backend!r}; valid: direct, cvxpy")
         self.params = params
         self.backend = backend
         self.horizon = params.horizon
-        self.block_size = params.block_size
-        self.n_blocks = params.horizon // params.block_size
-        self.d_scale = float(critical_damping(params.k_max, REFERENCE_MASS))
-        #: Step -> block index, and the 0/1 blocking matrix (N, nb).
-        self._block_of = np.arange(self.horizon) // self.block_size
-        self._blocking = (self._block_of[:, None] == np.arange(self.n_blocks)[None, :]).astype(
-            float
-        )
-        self._starts = np.arange(self.n_blocks) * self.block_size
-        #: √Q/e_s on δ_2..δ_{N-1}, √Q_n/e_s on δ_N.
-        self._track_weights = np.full(self.horizon - 1, np.sqrt(params.q)) / params.error_scale
-        self._track_weights[-1] = np.sqrt(params.q_n) / params.error_scale
+        self.damping_cap = self.formulation.damping_cap
+        self.problem = self.formulation.problem
         self.solver_settings = dict(SOLVER_SETTINGS)
         #: Counters beyond StrategyStats: solves run, solutions Clarabel flagged inaccurate,
         #: ticks where the passivity guard limited a stiffness increase.
@@ -410,66 +207,20 @@ class MPVAStrategy(Strategy):
         #: Target stiffness K_t of eq. (11) at the last solve [N/m], per axis.
         self.last_target: np.ndarray = np.full(3, params.k_max)
         self.target = TargetStiffness(params.k_min, params.k_max, params.target_filter)
-        self._build()
         self._clear_history(np.full(3, params.k_max), REFERENCE_MASS)
         self.compiled: CompiledQP | None = None
         if backend == "direct":
             self.compiled = CompiledQP(
                 self.problem,
-                self.par,
-                {"ks": self.ks, "ds": self.ds, "slack": self.slack},
+                self.formulation.parameters,
+                self.formulation.variables,
                 self.solver_settings,
             )
         self._warm_up()
 
     # ------------------------------------------------------------------------------------
-    # Problem
+    # Solving
     # ------------------------------------------------------------------------------------
-
-    def _build(self) -> None:
-        """Build the parametrized QP once (DPP)."""
-        p = self.params
-        nb, nu = self.n_blocks, 2 * self.n_blocks
-        self.ks = cp.Variable((3, nb), name="K_scaled")
-        self.ds = cp.Variable((3, nb), name="D_scaled")
-        self.slack = cp.Variable((3, nb), name="s_scaled")
-        self.par: dict[str, cp.Parameter] = {
-            "c0": cp.Parameter((3, nb), name="crit_c0"),
-            "c1": cp.Parameter((3, nb), name="crit_c1"),
-            "d_cap": cp.Parameter((3, nb), name="D_cap"),
-            "alpha": cp.Parameter((3, nb), name="storage_coef"),
-            # α_0 K_{-1}: block 0's storage coefficient times the applied stiffness, one
-            # parameter because a product of two parameters is not DPP.
-            "alpha_k_prev": cp.Parameter((3, 1), name="storage_coef_K_prev"),
-            "gamma": cp.Parameter((3, nb), name="dissipation_coef"),
-        }
-        for i in range(3):
-            self.par[f"L{i}"] = cp.Parameter((nu, nu), name=f"cost_L{i}")
-            self.par[f"l{i}"] = cp.Parameter(nu, name=f"cost_l{i}")
-        par = self.par
-        # Tracking, stiffness-target and damping-target terms are one least-squares residual
-        # per axis in u_i = [K_i/k_max, D_i/d_s], compressed to its triangular factor in numpy
-        # (parameter_values); the slack term stays separate.
-        cost = p.beta * cp.sum_squares(self.slack)
-        for i in range(3):
-            u_i = cp.hstack([self.ks[i], self.ds[i]])
-            cost = cost + cp.sum_squares(par[f"L{i}"] @ u_i + par[f"l{i}"])
-        d_crit = cp.multiply(par["c1"], self.ks) + par["c0"]
-        alpha = par["alpha"]
-        stored_before: cp.Expression = par["alpha_k_prev"]
-        if nb > 1:
-            stored_before = cp.hstack([stored_before, cp.multiply(alpha[:, 1:], self.ks[:, :-1])])
-        constraints = [
-            self.ks >= p.k_min / p.k_max,
-            self.ks <= 1.0,
-            self.ds >= d_crit,
-            self.ds <= par["d_cap"],
-            self.slack >= 0,
-            cp.multiply(alpha, self.ks) - stored_before - cp.multiply(par["gamma"], self.ds)
-            <= self.slack,
-        ]
-        self.problem = cp.Problem(cp.Minimize(cost), constraints)
-        assert self.problem.is_dpp(), "MPVA problem must be DPP (no products of parameters)"
 
     def _warm_up(self) -> None:
         """Solve once at a representative state so that all one-time work (cvxpy's compile,
@@ -484,118 +235,6 @@ class MPVAStrategy(Strategy):
         )
         self._run_solver()
 
-    def parameter_values(
-        self,
-        deviation: np.ndarray,
-        rate: np.ndarray,
-        force: np.ndarray,
-        k_target: np.ndarray,
-        mass: float,
-        dt: float,
-    ) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
-        """Linearize at the nominal trajectory and condense.
-
-        Returns every parameter's value by name, the nominal states δ̄ and w̄ (3, N + 1) and
-        the condensed prediction J (3, N + 1, 2 nb + 1): δ_j ≈ δ̄_j + J[:, j, :-1] u + J[:, j, -1]
-        for the scaled gains u = [K_b/k_max, D_b/d_s].
-        """
-        p = self.params
-        n, nb = self.horizon, self.n_blocks
-        nu = 2 * nb
-        idx = np.minimum(np.arange(n) + self._plan_age, n - 1)
-        k_bar = self._plan_k[:, idx]  # nominal gains: the previous plan shifted by its age
-        d_bar = self._plan_d[:, idx]
-        h = dt / mass
-        # Augmented state [δ, w, 1] per axis; column 0 of S carries the nominal trajectory,
-        # column k + 1 the response to a unit impulse added to w_{k+1}. One batched 3x3 product
-        # per step instead of a dozen small numpy operations.
-        a_aug = np.zeros((3, n, 3, 3))
-        a_aug[:, :, 0, 0] = 1.0
-        a_aug[:, :, 0, 1] = dt
-        a_aug[:, :, 1, 0] = -h * k_bar
-        a_aug[:, :, 1, 1] = 1.0 - h * d_bar
-        a_aug[:, :, 1, 2] = (h * force)[:, None]
-        a_aug[:, :, 2, 2] = 1.0
-        s_mat = np.zeros((3, 3, n + 1))
-        s_mat[:, 0, 0] = deviation
-        s_mat[:, 1, 0] = rate
-        s_mat[:, 2, 0] = 1.0
-        traj = np.empty((3, n + 1, 2, n + 1))
-        traj[:, 0] = s_mat[:, :2]
-        for k in range(n):
-            s_mat = a_aug[:, k] @ s_mat
-            s_mat[:, 1, k + 1] += 1.0
-            traj[:, k + 1] = s_mat[:, :2]
-        delta = traj[:, :, 0, 0]
-        w = traj[:, :, 1, 0]
-        impulse = traj[:, :, 0, 1:]  # (3, N + 1, N): dδ_j / d(impulse into w_{k+1})
-        # Linearized input at step k: −h (δ̄_k ΔK_k + w̄_k ΔD_k), ΔK_k = k_max u_K,b(k) − K̄_k.
-        forcing = np.zeros((3, n, nu + 1))
-        steps = np.arange(n)
-        forcing[:, steps, self._block_of] = -h * p.k_max * delta[:, :n]
-        forcing[:, steps, nb + self._block_of] = -h * self.d_scale * w[:, :n]
-        forcing[:, :, nu] = h * (delta[:, :n] * k_bar + w[:, :n] * d_bar)
-        jac = impulse @ forcing  # (3, N + 1, nu + 1)
-        # Least-squares residual rows: tracking of δ_2..δ_N (δ_0, δ_1 do not depend on u),
-        # stiffness target and damping target (critical damping's tangent at the nominal K).
-        k_blk = np.maximum(k_bar @ self._blocking / self.block_size, p.k_min)
-        sq = np.sqrt(mass * k_blk)
-        c0 = sq / self.d_scale
-        c1 = (mass / sq) * p.k_max / self.d_scale
-        n_track = n - 1
-        rows = np.zeros((3, n_track + 2 * nb + nu, nu + 1))
-        rows[:, :n_track] = jac[:, 2:]
-        rows[:, :n_track, nu] += delta[:, 2:]
-        rows[:, :n_track] *= self._track_weights[None, :, None]
-        blocks = np.arange(nb)
-        rk, rd = np.sqrt(p.r_k * self.block_size), np.sqrt(p.r_d * self.block_size)
-        rows[:, n_track + blocks, blocks] = rk
-        rows[:, n_track : n_track + nb, nu] = -rk * (k_target / p.k_max)[:, None]
-        rows[:, n_track + nb + blocks, nb + blocks] = rd
-        rows[:, n_track + nb + blocks, blocks] = -rd * c1
-        rows[:, n_track + nb : n_track + 2 * nb, nu] = -rd * c0
-        # Proximal rows √(ρ bs) (u − ū): keep the solution near the linearization point.
-        if self.proximal > 0:
-            rp = np.sqrt(self.proximal * self.block_size)
-            u_bar = np.concatenate(
-                [
-                    k_bar @ self._blocking / (self.block_size * p.k_max),
-                    d_bar @ self._blocking / (self.block_size * self.d_scale),
-                ],
-                axis=1,
-            )
-            first = n_track + 2 * nb
-            rows[:, first + np.arange(nu), np.arange(nu)] = rp
-            rows[:, first:, nu] = -rp * u_bar
-        # Stiffness-rate rows √r_rate (u_K,b − u_K,b−1), u_K,−1 the applied stiffness: K̇ costs
-        # directly, referenced to what is applied rather than to the linearization point.
-        if p.r_rate > 0:
-            rr = np.sqrt(p.r_rate)
-            rate = np.zeros((3, nb, nu + 1))
-            rate[:, blocks, blocks] = rr
-            rate[:, blocks[1:], blocks[:-1]] = -rr
-            rate[:, 0, nu] = -rr * self._k_applied / p.k_max
-            rows = np.concatenate([rows, rate], axis=1)
-        # (3, nu + 1, nu + 1): rows >= nu + 1 always. mode="r" returns R alone (numpy's stub
-        # types every mode as the (Q, R) pair).
-        r_fac = cast(np.ndarray, np.linalg.qr(rows, mode="r"))
-        values: dict[str, np.ndarray] = {}
-        for i in range(3):
-            values[f"L{i}"] = r_fac[i, :nu, :nu]
-            values[f"l{i}"] = r_fac[i, :nu, nu]
-        values["c0"] = c0
-        values["c1"] = c1
-        values["d_cap"] = np.full(
-            (3, nb), self.damping_cap * float(critical_damping(p.k_max, mass)) / self.d_scale
-        )
-        ds = delta[:, self._starts]
-        ws = w[:, self._starts]
-        alpha = 0.5 * ds * ds * p.k_max / (dt * p.power_scale)
-        values["alpha"] = alpha
-        values["alpha_k_prev"] = (alpha[:, 0] * self._k_applied / p.k_max)[:, None]
-        values["gamma"] = self.d_scale * ws * ws / p.power_scale
-        return values, delta, w, jac
-
     def _load(
         self,
         deviation: np.ndarray,
@@ -605,15 +244,28 @@ class MPVAStrategy(Strategy):
         mass: float,
         dt: float,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Compute and load the parameters; returns the nominal states and the condensed
-        prediction (see parameter_values)."""
-        values, delta, w, jac = self.parameter_values(deviation, rate, force, k_target, mass, dt)
+        """Linearize at the previous plan shifted by its age, condense and load the parameters;
+        returns the nominal states and the condensed prediction (see
+        :meth:`MPVAProblem.parameter_values`)."""
+        n = self.horizon
+        idx = np.minimum(np.arange(n) + self._plan_age, n - 1)
+        values, delta, w, jac = self.formulation.parameter_values(
+            deviation,
+            rate,
+            force,
+            k_target,
+            mass,
+            dt,
+            k_bar=self._plan_k[:, idx],
+            d_bar=self._plan_d[:, idx],
+            k_applied=self._k_applied,
+        )
         if self.compiled is not None:
             for name, value in values.items():
                 self.compiled.set(name, value)
         else:
             for name, value in values.items():
-                self.par[name].value = value
+                self.formulation.parameters[name].value = value
         return delta, w, jac
 
     def _run_solver(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool, float]:
@@ -637,9 +289,9 @@ class MPVAStrategy(Strategy):
         stats = self.problem.solver_stats
         # An optimal (or optimal-inaccurate) solve has set every variable's value.
         return (
-            cast(np.ndarray, self.ks.value),
-            cast(np.ndarray, self.ds.value),
-            cast(np.ndarray, self.slack.value),
+            cast(np.ndarray, self.formulation.ks.value),
+            cast(np.ndarray, self.formulation.ds.value),
+            cast(np.ndarray, self.formulation.slack.value),
             status == cp.OPTIMAL_INACCURATE,
             float(stats.solve_time or 0.0),
         )
@@ -743,18 +395,19 @@ class MPVAStrategy(Strategy):
                 return self._hold(mass)
         self.inaccurate += int(inaccurate)
         u = np.concatenate([ks, ds], axis=1)
-        k_plan = (ks * p.k_max) @ self._blocking.T
-        d_plan = (ds * self.d_scale) @ self._blocking.T
+        qp = self.formulation
+        k_plan = (ks * p.k_max) @ qp.blocking.T
+        d_plan = (ds * qp.d_scale) @ qp.blocking.T
         slack = np.maximum(ss, 0.0) * p.power_scale
         k_blocks = ks * p.k_max
         k_before = np.hstack([self._k_applied[:, None], k_blocks[:, :-1]])
-        dstart, wstart = delta[:, self._starts], w[:, self._starts]
+        dstart, wstart = delta[:, qp.starts], w[:, qp.starts]
         self.last_plan = MPVAPlan(
             stiffness=k_plan,
             damping=d_plan,
             slack=slack,
             storage=0.5 * dstart * dstart * (k_blocks - k_before) / dt,
-            dissipation=ds * self.d_scale * wstart * wstart,
+            dissipation=ds * qp.d_scale * wstart * wstart,
             deviation=delta + jac[:, :, -1] + np.einsum("ijk,ik->ij", jac[:, :, :-1], u),
             target=k_target,
             inaccurate=inaccurate,

@@ -1,0 +1,194 @@
+"""A DPP cvxpy problem compiled once to Clarabel's data and solved with in-place data updates.
+
+Generic (nothing MPVA-specific): :class:`CompiledQP` takes any DPP cvxpy problem whose named
+variables reach the solver unchanged. MPVA's strategy (:mod:`controller.strategies.mpva`) uses it
+for its default ``"direct"`` backend; its module docstring says why (≈ 2 ms of cvxpy's per-call
+Python work saved per tick).
+"""
+
+from __future__ import annotations
+
+import time
+
+import clarabel
+import cvxpy as cp
+import numpy as np
+import scipy.sparse as sp
+from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
+
+
+class SolveError(RuntimeError):
+    """Clarabel did not return a usable solution."""
+
+
+class CompiledQP:
+    """A DPP cvxpy problem compiled once for Clarabel.
+
+    DPP makes Clarabel's data (P, q, A, b) an affine function of the parameter values. At
+    build the map is recorded column by column with cvxpy's own ``apply_parameters`` (one probe
+    per scalar parameter) on a fixed sparsity pattern; each solve is then one sparse product and
+    an in-place update of a persistent Clarabel solver, skipping cvxpy's per-call Python work
+    (re-stuffing matrices, inverting the reduction chain, computing the objective value).
+    """
+
+    def __init__(
+        self,
+        problem: cp.Problem,
+        parameters: dict[str, cp.Parameter],
+        variables: dict[str, cp.Variable],
+        settings: dict[str, object],
+    ) -> None:
+        if not problem.is_dpp():
+            raise ValueError("CompiledQP needs a DPP problem")
+        for par in parameters.values():
+            if par.value is None:
+                par.value = np.zeros(par.shape)
+        data, _, _ = problem.get_problem_data(cp.CLARABEL)
+        prog = data[cp.settings.PARAM_PROB]
+        self.parameters = parameters
+        self.variables = variables
+        self._order = list(parameters)
+        sizes = [parameters[n].size for n in self._order]
+        self._slices = {}
+        col = 0
+        for name, size in zip(self._order, sizes, strict=True):
+            self._slices[name] = slice(col, col + size)
+            col += size
+        self.n_theta = col
+        self._var_slices = {}
+        for name, var in variables.items():
+            if var.id not in prog.var_id_to_col:
+                raise ValueError(f"variable {name} does not reach the solver unchanged")
+            start = prog.var_id_to_col[var.id]
+            self._var_slices[name] = (slice(start, start + var.size), var.shape)
+        self.n_x = prog.x.size
+        self.cones = dims_to_solver_cones(data["dims"])  # type: ignore[no-untyped-call]  # cvxpy leaves it unannotated
+        self._prog = prog
+        self._build_map()
+        self._theta = np.zeros(self.n_theta + 1)
+        self._theta[-1] = 1.0
+        st = clarabel.DefaultSettings()
+        st.verbose = False
+        for key, value in settings.items():
+            setattr(st, key, value)
+        self.settings = st
+        self._solver: clarabel.DefaultSolver | None = None
+        #: Wall time of the last in-place data update plus Clarabel's solve [s]. (Clarabel's
+        #: own ``solve_time`` also counts the setup of the solver's first construction.)
+        self.last_solve_time = 0.0
+        self.last_iterations = 0
+        self.last_status = ""
+
+    def _probe(self, values: dict[int, np.ndarray]) -> tuple[np.ndarray, ...]:
+        """Clarabel's data at the given parameter values: COO of triu(P), q, COO of A, b."""
+        P, q, _, A, b = self._prog.apply_parameters(values, keep_zeros=True, quad_obj=True)
+        P = sp.coo_array(P)
+        up = P.row <= P.col
+        A = sp.coo_array(A)
+        return (
+            P.row[up],
+            P.col[up],
+            P.data[up],
+            np.asarray(q, float),
+            A.row,
+            A.col,
+            -A.data,
+            np.asarray(b, float),
+        )
+
+    def _build_map(self) -> None:
+        """Record the affine map θ -> (P, q, A, b) on a fixed sparsity pattern."""
+        zero = {self.parameters[n].id: np.zeros(self.parameters[n].shape) for n in self._order}
+        probes = [self._probe(zero)]
+        for name in self._order:
+            par = self.parameters[name]
+            for j in range(par.size):
+                unit = np.zeros(par.size)
+                unit[j] = 1.0
+                values = dict(zero)
+                values[par.id] = unit.reshape(par.shape, order="F")
+                probes.append(self._probe(values))
+        n_rows_a = len(probes[0][7])
+        self.n_q, self.n_b = len(probes[0][3]), n_rows_a
+        # Union of the sparsity patterns, in CSC order.
+        p_keys = np.unique(np.concatenate([pr[1] * self.n_x + pr[0] for pr in probes]))
+        a_keys = np.unique(np.concatenate([pr[5] * n_rows_a + pr[4] for pr in probes]))
+        self._p_rows, self._p_cols = p_keys % self.n_x, p_keys // self.n_x
+        self._a_rows, self._a_cols = a_keys % n_rows_a, a_keys // n_rows_a
+        self._p_ptr = np.searchsorted(self._p_cols, np.arange(self.n_x + 1))
+        self._a_ptr = np.searchsorted(self._a_cols, np.arange(self.n_x + 1))
+        n_p, n_a = len(p_keys), len(a_keys)
+        self._split = np.cumsum([n_p, self.n_q, n_a])
+
+        def stacked(pr: tuple[np.ndarray, ...]) -> np.ndarray:
+            out = np.zeros(n_p + self.n_q + n_a + self.n_b)
+            np.add.at(out, np.searchsorted(p_keys, pr[1] * self.n_x + pr[0]), pr[2])
+            out[n_p : n_p + self.n_q] = pr[3]
+            np.add.at(
+                out, n_p + self.n_q + np.searchsorted(a_keys, pr[5] * n_rows_a + pr[4]), pr[6]
+            )
+            out[n_p + self.n_q + n_a :] = pr[7]
+            return out
+
+        base = stacked(probes[0])
+        cols = [stacked(pr) - base for pr in probes[1:]] + [base]
+        self._map = sp.csr_array(np.column_stack(cols))
+        self._map.eliminate_zeros()
+
+    def check(self, rng: np.random.Generator) -> float:
+        """Largest difference between the recorded map and cvxpy's own data at random
+        parameter values (a self-test: should be at rounding level)."""
+        values = {}
+        for name in self._order:
+            par = self.parameters[name]
+            v = rng.standard_normal(par.shape)
+            values[par.id] = v
+            self._theta[self._slices[name]] = v.ravel(order="F")
+        pr = self._probe(values)
+        p_vals, q, a_vals, b = self._data()
+        ref_p = sp.csc_array((pr[2], (pr[0], pr[1])), shape=(self.n_x, self.n_x))
+        ref_a = sp.csc_array((pr[6], (pr[4], pr[5])), shape=(self.n_b, self.n_x))
+        mine_p = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
+        mine_a = sp.csc_array((a_vals, self._a_rows, self._a_ptr), shape=(self.n_b, self.n_x))
+        return float(
+            max(
+                abs(ref_p - mine_p).max(),
+                abs(ref_a - mine_a).max(),
+                np.abs(pr[3] - q).max(),
+                np.abs(pr[7] - b).max(),
+            )
+        )
+
+    def set(self, name: str, value: np.ndarray) -> None:
+        """Set one parameter's value (no validation: the caller passes finite arrays of the
+        declared shape)."""
+        self._theta[self._slices[name]] = np.asarray(value, dtype=float).ravel(order="F")
+
+    def _data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        vals = self._map @ self._theta
+        p_vals, q, a_vals, b = np.split(vals, self._split)
+        return p_vals, q, a_vals, b
+
+    def solve(self) -> dict[str, np.ndarray]:
+        """Solve at the current parameter values; the variables' values by name.
+
+        Raises SolveError when Clarabel ends without a solution ("Solved" or "AlmostSolved").
+        """
+        p_vals, q, a_vals, b = self._data()
+        t0 = time.perf_counter()
+        if self._solver is None:
+            P = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
+            A = sp.csc_array((a_vals, self._a_rows, self._a_ptr), shape=(self.n_b, self.n_x))
+            self._solver = clarabel.DefaultSolver(P, q, A, b, self.cones, self.settings)
+        else:
+            self._solver.update(P=p_vals, q=q, A=a_vals, b=b)
+        sol = self._solver.solve()
+        self.last_solve_time = time.perf_counter() - t0
+        self.last_iterations = int(sol.iterations)
+        self.last_status = str(sol.status)
+        if self.last_status not in ("Solved", "AlmostSolved"):
+            raise SolveError(f"Clarabel status {self.last_status}")
+        x = np.asarray(sol.x)
+        return {
+            name: x[sl].reshape(shape, order="F") for name, (sl, shape) in self._var_slices.items()
+        }
