@@ -6,11 +6,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from test_export import build_study
+from test_export import build_study, record
 
 from data.analysis.metrics import trial_metrics
 from data.analysis.recorded import AnalysisError, analyze, load_trials
 from data.study.export import export_subject
+from data.study.ledger import Ledger
 from data.wire.frames import frames_to_dataframe
 from phri.cli import main
 
@@ -70,8 +71,11 @@ def test_include_other_outcomes(study):
     _, data, _, _ = study
     loaded = load_trials(data, include=("complete", "aborted", "interrupted"))
     outcomes = sorted(s.outcome for s in loaded.sources)
-    assert outcomes == ["aborted", "complete", "complete", "complete", "complete", "interrupted"]
-    with pytest.raises(AnalysisError, match="unknown outcomes"):
+    assert outcomes == ["aborted", "complete", "complete", "complete", "complete"]
+    assert any("practice trial; left out" in why for why in loaded.skipped)
+    loaded = load_trials(data, include=("complete", "aborted", "interrupted", "practice"))
+    assert [s.outcome for s in loaded.sources if s.practice] == ["interrupted"]
+    with pytest.raises(AnalysisError, match="unknown --include values"):
         load_trials(data, include=("done",))
 
 
@@ -126,3 +130,41 @@ def test_cli_on_an_archive(study, tmp_path, capsys):
     sources = pd.read_csv(out / "sources.csv")
     assert set(sources["file"].str.split(":").str[-1].str.startswith("sourcedata/")) == {True}
     assert main(["analyze", str(archive), "--out", str(out), "--table1-subject", "sub-07"]) == 2
+
+
+def test_repeated_runs_and_a_practice_run(tmp_path, capsys):
+    """A session planned with Repetitions = 2, plus a practice run: the archive analyses with
+    both runs of each strategy kept apart and the practice run left out unless asked for."""
+    data = tmp_path / "phri-data"
+    with Ledger(data) as led:
+        led.add_subject("sub-03")
+        led.plan_session("sub-03", "ses-01", "line_y", ["fla", "mpva"], repetitions=2)
+        practice = led.add_trial("sub-03", "ses-01", "line_y", "fla")
+        record(led, practice, seed=1)
+        seed = 2
+        while (trial := led.next_pending_trial("sub-03", "ses-01")) is not None:
+            record(led, trial, seed=seed)
+            seed += 1
+        assert led.mcap_file(led.trial(practice.trial_id)).parent.name == "practice"
+    archive = export_subject(data, "sub-03", tmp_path / "sub-03.zip", progress=None).path
+    out = tmp_path / "report"
+    assert main(["analyze", str(archive), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "practice trial; left out (include it with --include practice)" in text
+    per_trial = pd.read_csv(out / "per_trial.csv")
+    assert sorted(zip(per_trial["strategy"], per_trial["repetition"], strict=True)) == [
+        ("fla", 1),
+        ("fla", 2),
+        ("mpva", 1),
+        ("mpva", 2),
+    ]
+    assert per_trial["run"].is_unique and 1 not in set(per_trial["run"])  # run 1: practice
+    per_subject = pd.read_csv(out / "per_subject.csv", index_col=[0, 1])
+    assert list(per_subject["runs"]) == [2, 2]
+    fla = per_trial[per_trial["strategy"] == "fla"]
+    assert per_subject.loc[("sub-03", "fla"), "rmse"] == pytest.approx(fla["rmse"].mean())
+    by_rep = pd.read_csv(out / "table2_by_repetition.csv", index_col=[0, 1])
+    assert by_rep.loc[("fla", 2), "rmse"] == pytest.approx(fla["rmse"].iloc[1])
+    assert main(["analyze", str(archive), "--out", str(out), "--include", "practice"]) == 0
+    assert len(pd.read_csv(out / "per_trial.csv")) == 5
+    assert pd.read_csv(out / "sources.csv")["practice"].sum() == 1

@@ -16,6 +16,7 @@ from data.study.export import (
     TLX_RESPONSE_LEVELS,
     TRIALS_COLUMNS,
     ExportError,
+    archive_file,
     export_subject,
     read_tsv,
 )
@@ -85,7 +86,7 @@ def build_study(data: Path) -> dict:
                 t, frames = record(led, trial, seed)
                 live[(subject, t.strategy, t.run)] = frames
                 led.record_tlx(subject, "ses-01", tlx(seed), trial_id=t.trial_id)
-        # An interrupted trial: the recording died half-way and was recovered.
+        # An interrupted practice trial: the recording died half-way and was recovered.
         extra = led.add_trial("sub-01", "ses-01", "line_y", "mpva")
         t, _ = record(led, extra, seed=7, outcome="running", n=300)
         path = led.mcap_file(t)
@@ -122,11 +123,16 @@ def test_zip_layout(study):
         "sub-01/sub-01_trials.tsv",
     ):
         assert top in names
+    practice = [s for s in stems if f"sourcedata/sub-01/ses-01/practice/{s}.mcap" in names]
+    assert len(practice) == 1  # the interrupted practice trial, apart from the study's data
     for stem in stems:
         assert stem.startswith("sub-01_ses-01_task-liney_acq-")
-        assert f"sourcedata/sub-01/ses-01/{stem}.mcap" in names
+        where = "sourcedata/sub-01/ses-01/practice" if stem in practice else "sub-01/ses-01/beh"
+        if stem not in practice:
+            assert f"sourcedata/sub-01/ses-01/{stem}.mcap" in names
         for suffix in ("_beh.tsv", "_beh.json", "_events.tsv", "_events.json", "_metrics.tsv"):
-            assert f"sub-01/ses-01/beh/{stem}{suffix}" in names
+            assert f"{where}/{stem}{suffix}" in names
+            assert f"sub-01/ses-01/beh/{stem}{suffix}" in names or stem in practice
     assert all(
         n.startswith(("sub-01/", "sourcedata/sub-01/", "phenotype/")) or "/" not in n for n in names
     )
@@ -136,9 +142,13 @@ def test_zip_layout(study):
 def test_sourcedata_is_the_recorded_file_byte_for_byte(study):
     data, live, result, _ = study
     zf = zipfile.ZipFile(result.path)
+    with Ledger(data) as led:
+        by_stem = {t.stem: t for t in led.trials("sub-01") if t.run is not None}
     for stem in result.trials:
-        inside = zf.read(f"sourcedata/sub-01/ses-01/{stem}.mcap")
-        assert inside == (data / "sub-01" / "ses-01" / f"{stem}.mcap").read_bytes()
+        trial = by_stem[stem]
+        inside = zf.read(archive_file(trial))
+        assert inside == led.mcap_file(trial).read_bytes()
+        assert ("/practice/" in archive_file(trial)) == trial.practice
 
 
 def test_beh_tsv_and_sidecar(study):
@@ -184,6 +194,8 @@ def test_events_metrics_and_trials_tables(study):
     assert sorted(trials["status"]) == ["aborted", "complete", "complete", "interrupted"]
     interrupted = trials[trials["status"] == "interrupted"].iloc[0]
     assert 0 < interrupted["kept_seconds"] < 3.0 and interrupted["file"].endswith(".mcap")
+    assert "/practice/" in interrupted["file"]
+    assert list(trials["practice"]) == [False] * 3 + [True]  # practice rows last
 
 
 def test_nasatlx_participants_and_description(study):

@@ -54,8 +54,8 @@ def test_runs_are_numbered_and_never_reused(ledger):
 
 def test_run_number_skips_files_already_on_disk(ledger):
     t = ledger.add_trial("sub-02", "ses-01", "line", "fla")
-    stray = ledger.data_dir / "sub-02/ses-01/sub-02_ses-01_task-line_acq-fla_run-01.mcap"
-    stray.parent.mkdir(parents=True)
+    stray = ledger.data_dir / "sub-02/ses-01/practice/sub-02_ses-01_task-line_acq-fla_run-01.mcap"
+    stray.parent.mkdir(parents=True)  # a practice trial: its file goes under practice/
     stray.write_bytes(b"someone else's file")
     started = ledger.start_trial(t.trial_id)
     assert started.run == 2
@@ -372,11 +372,13 @@ def test_a_version_1_ledger_is_upgraded_in_place(tmp_path):
         # New rows continue the old numbering.
         nxt = led.start_trial(led.add_trial("sub-01", "ses-01", "line", "fva").trial_id)
         assert (nxt.trial_id, nxt.run) == (3, 3)
-    assert "questionnaire_skips" in _tables(data / LEDGER_FILE)
+    assert {"questionnaire_skips", "questionnaire_reasks", "passed_slots"} <= _tables(
+        data / LEDGER_FILE
+    )
     db = sqlite3.connect(data / LEDGER_FILE)
     (version,) = db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
     db.close()
-    assert int(version) == SCHEMA_VERSION == 2
+    assert int(version) == SCHEMA_VERSION == 3
     with Ledger(data) as led:  # the upgraded file opens as any current one
         assert [(k.trial_id, k.reason) for k in led.questionnaire_skips("sub-01")] == [
             (2, "skipped by the experimenter")
@@ -410,9 +412,9 @@ def test_a_newer_or_unreadable_schema_version_is_refused(tmp_path):
     data = tmp_path / "d"
     make_v1_ledger(data)
     db = sqlite3.connect(data / LEDGER_FILE)
-    db.execute("UPDATE meta SET value='3' WHERE key='schema_version'")
+    db.execute("UPDATE meta SET value='4' WHERE key='schema_version'")
     db.commit()
-    with pytest.raises(LedgerError, match="schema version 3, this software reads 2"):
+    with pytest.raises(LedgerError, match="schema version 4, this software reads 3"):
         Ledger(data)
     db.execute("UPDATE meta SET value='two' WHERE key='schema_version'")
     db.commit()

@@ -6,7 +6,9 @@ Sources: a data folder (every ``*.mcap`` under it), an unzipped export (its ``so
 an export zip (the MCAP files under ``sourcedata/`` in it), or one ``.mcap`` file.
 
 A trial is keyed by ``(subject, strategy, run)`` from its ``phri.trial`` metadata (or, failing
-that, its BIDS-like file name). Only trials recorded as ``complete`` are analysed unless
+that, its BIDS-like file name); runs are numbered per subject, so repeated runs of a strategy
+are kept apart. Only trials recorded as ``complete`` are analysed, and practice trials (marked
+``practice`` in their metadata, or found under a ``practice/`` folder) are left out, unless
 ``include`` says otherwise; the others, and files that are empty, not MCAP, unfinished or
 corrupt, are listed as skipped with the reason and never modified.
 """
@@ -32,6 +34,8 @@ _STEM = re.compile(
     re.ASCII,
 )
 OUTCOMES = ("complete", "aborted", "interrupted", "unknown")
+#: What ``include`` may name besides the outcomes: practice trials.
+PRACTICE = "practice"
 
 
 class AnalysisError(ValueError):
@@ -51,6 +55,7 @@ class TrialSource:
     file: str
     rows: int
     gaps: int
+    practice: bool = False
 
 
 @dataclass
@@ -116,6 +121,15 @@ def _key(td: TrialData, label: str) -> tuple[str, str, str, int, str] | None:
     return str(subject), str(session), str(strategy), int(run), str(protocol)
 
 
+def is_practice(td: TrialData, label: str) -> bool:
+    """Whether a trial file is a practice trial: its metadata says so, or (for files from
+    before the metadata did) it lies in a ``practice/`` folder."""
+    flag = td.trial.get("practice")
+    if flag is not None:
+        return bool(flag)
+    return "practice" in Path(label.rsplit(":", 1)[-1]).parts
+
+
 def load_trials(
     source: str | Path,
     include: Iterable[str] = ("complete",),
@@ -123,13 +137,15 @@ def load_trials(
 ) -> LoadedTrials:
     """Read every trial of a source into time-series DataFrames (see the module docstring).
 
-    include: the outcomes to analyse (``complete``, ``aborted``, ``interrupted``, ``unknown``).
+    include: the outcomes to analyse (``complete``, ``aborted``, ``interrupted``, ``unknown``),
+    and ``practice`` to keep practice trials.
     """
     say = progress or (lambda _m: None)
     wanted = set(include)
-    bad = wanted - set(OUTCOMES)
+    bad = wanted - {*OUTCOMES, PRACTICE}
     if bad:
-        raise AnalysisError(f"unknown outcomes {sorted(bad)}; valid: {', '.join(OUTCOMES)}")
+        valid = ", ".join((*OUTCOMES, PRACTICE))
+        raise AnalysisError(f"unknown --include values {sorted(bad)}; valid: {valid}")
     out = LoadedTrials()
     entries = _list_files(Path(source))
     for i, (label, read) in enumerate(entries, 1):
@@ -149,6 +165,12 @@ def load_trials(
         subject, session, strategy, run, protocol = key
         if td.outcome not in wanted:
             msg = f"{label}: trial {td.outcome}; left out (include it with --include)"
+            out.skipped.append(msg)
+            say(f"{step} skipped: {msg}")
+            continue
+        practice = is_practice(td, label)
+        if practice and PRACTICE not in wanted:
+            msg = f"{label}: practice trial; left out (include it with --include practice)"
             out.skipped.append(msg)
             say(f"{step} skipped: {msg}")
             continue
@@ -174,6 +196,7 @@ def load_trials(
                 label,
                 len(td.timeseries),
                 td.gaps,
+                practice,
             )  # fmt: skip
         )
         say(f"{step} {subject} {session} {strategy} run {run}: {len(td.timeseries)} rows")
@@ -200,7 +223,7 @@ def analyze(
     """Load the trials of `source` and write the study report to `out_dir`: per_trial,
     per_cycle, table1, table2, assist_resist (CSV + Markdown), per_subject (means per subject
     and strategy), sources.csv (which file each trial came from) and fig3/fig4 PNGs."""
-    from data.analysis.metrics import summary_table, to_markdown
+    from data.analysis.metrics import to_markdown
     from data.analysis.report import write_report
 
     loaded = load_trials(source, include, progress)
@@ -210,7 +233,7 @@ def analyze(
     out = Path(out_dir)
     protocols = sorted({s.protocol for s in loaded.sources if s.protocol})
     report = write_report(loaded.series, out, table1_subject, label=", ".join(protocols))
-    per_subject = summary_table(report.per_trial, ["subject", "strategy"])
+    per_subject = report.per_subject
     files = list(report.files)
     per_subject.to_csv(out / "per_subject.csv")
     (out / "per_subject.md").write_text(to_markdown(per_subject))

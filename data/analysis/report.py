@@ -1,6 +1,13 @@
 """The study report: Table I (one subject), Table II (means over subjects), the assist/resist
 split, and Figs. 3 and 4, from the time series of a set of trials. `phri study` (live
-simulations) and `phri analyze` (recorded MCAP files) both write their report with this code."""
+simulations) and `phri analyze` (recorded MCAP files) both write their report with this code.
+
+Repeated runs of a strategy (a plan with Repetitions > 1, a rerun after an abort) stay apart
+in the per-trial tables (the run is a level of their index, with its repetition: 1 for the
+subject's first run of that strategy, 2 for the second, ...). Every subject weighs the same:
+``per_subject`` averages a subject's runs of each strategy, Table I is one subject's row of it,
+Table II the mean of the subjects' means, and ``table2_by_repetition`` Table II per repetition
+(written when some strategy was run more than once by a subject)."""
 
 from __future__ import annotations
 
@@ -26,6 +33,8 @@ class Report:
     table1: pd.DataFrame
     table2: pd.DataFrame
     files: list[Path]
+    #: means per subject and strategy over the runs, with ``runs``: how many
+    per_subject: pd.DataFrame
 
 
 def metrics_tables(trials: Mapping[TrialKey, pd.DataFrame]) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -40,7 +49,19 @@ def metrics_tables(trials: Mapping[TrialKey, pd.DataFrame]) -> tuple[pd.DataFram
         split.insert(0, "strategy", strategy)
         split.insert(0, "subject", subject)
         per_cycle.append(split)
-    return pd.DataFrame(per_trial), pd.concat(per_cycle, ignore_index=True)
+    trials_table = pd.DataFrame(per_trial)
+    trials_table.insert(
+        3, "repetition", trials_table.groupby(["subject", "strategy"])["run"].rank().astype(int)
+    )
+    return trials_table, pd.concat(per_cycle, ignore_index=True)
+
+
+def per_subject_table(per_trial: pd.DataFrame) -> pd.DataFrame:
+    """Means per subject and strategy over their runs, with the number of runs (``runs``)."""
+    table = summary_table(per_trial, ["subject", "strategy"])
+    runs = per_trial.groupby(["subject", "strategy"], sort=False)["run"].count()
+    table.insert(0, "runs", runs)
+    return table
 
 
 def write_report(
@@ -57,18 +78,23 @@ def write_report(
     subject = table1_subject or subjects[0]
     if subject not in subjects:
         raise ValueError(f"no trials of subject {subject!r} for Table I; have {subjects}")
-    table1 = summary_table(per_trial[per_trial["subject"] == subject], ["strategy"])
-    table2 = summary_table(per_trial, ["strategy"])
+    per_subject = per_subject_table(per_trial)
+    means = per_subject.drop(columns=["runs"]).reset_index()
+    table1 = summary_table(means[means["subject"] == subject], ["strategy"])
+    table2 = summary_table(means, ["strategy"])
     split = per_cycle.groupby(["strategy", "phase"], sort=False).mean(numeric_only=True)
     split = split.drop(columns=["run"], errors="ignore")
-    files = []
-    for name, table in (
+    tables = [
         ("per_trial", per_trial.set_index(["subject", "strategy", "run"])),
         ("per_cycle", per_cycle.set_index(["subject", "strategy", "run", "phase"])),
         ("table1", table1),
         ("table2", table2),
         ("assist_resist", split),
-    ):
+    ]
+    if per_trial["repetition"].max() > 1:
+        tables.append(("table2_by_repetition", repetition_table(per_trial)))
+    files = []
+    for name, table in tables:
         csv = out / f"{name}.csv"
         table.to_csv(csv)
         md = out / f"{name}.md"
@@ -85,5 +111,11 @@ def write_report(
             title=f"{label} subject {subject}: deviation, force, stiffness, damping".strip(),
         )
     )
-    files.append(figure_4(per_trial, out / "fig4.png", title=f"{label} per subject".strip()))
-    return Report(per_trial, per_cycle, table1, table2, files)
+    files.append(figure_4(means, out / "fig4.png", title=f"{label} per subject".strip()))
+    return Report(per_trial, per_cycle, table1, table2, files, per_subject)
+
+
+def repetition_table(per_trial: pd.DataFrame) -> pd.DataFrame:
+    """Table II per repetition: the mean over subjects of each strategy's n-th run."""
+    means = summary_table(per_trial, ["repetition", "subject", "strategy"]).reset_index()
+    return summary_table(means, ["strategy", "repetition"])

@@ -21,6 +21,9 @@ Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<stra
                                      source, detail (data.trialfiles.reader.EVENT_COLUMNS)
     sub-01/ses-01/beh/<stem>_metrics.tsv        Table I metrics (data.analysis.metrics), trial:
                                      one row for the whole trial, one per mode (assist, resist)
+    sourcedata/sub-01/ses-01/practice/<stem>.mcap, <stem>_beh.tsv, ...
+                                     a practice trial (outside the plan): its file and the
+                                     same derived files, kept out of the BIDS ``beh/`` folders
 
 TSV files are tab-separated with a header, ``n/a`` for missing values, as BIDS asks.
 Absolute times of frames and events (Unix ns) stay in the MCAP files only; the TSVs use trial
@@ -100,7 +103,8 @@ TLX_UNITS = {"time_after_trial": "s"}
 TRIALS_COLUMNS: list[tuple[str, str]] = [
     ("session_id", "session"),
     ("run", "run number (n/a: never started)"),
-    ("order_index", "position in the session plan (n/a: outside the plan)"),
+    ("order_index", "position in the session plan (n/a: a practice trial)"),
+    ("practice", "true for a practice trial (outside the plan, left out of the analysis)"),
     ("strategy", "adaptation strategy (acq)"),
     ("protocol", "protocol (task)"),
     ("status", "planned, running, complete, aborted or interrupted"),
@@ -265,9 +269,8 @@ def _write_trials(
             say(f"[{i}/{len(todo)}] skipped: {msg}")
             continue
         stem = trial.stem
-        ses = trial.session_id
-        _add(zf, f"sourcedata/{sid}/{ses}/{stem}.mcap", path.read_bytes(), result, store=True)
-        beh = f"{sid}/{ses}/beh/{stem}"
+        _add(zf, archive_file(trial), path.read_bytes(), result, store=True)
+        beh = _derived_prefix(trial)
         ts = td.timeseries.drop(columns=["t_ns"])
         _add(zf, f"{beh}_beh.tsv", _tsv(ts), result)
         _add(zf, f"{beh}_beh.json", _json(beh_sidecar(td, trial)), result)
@@ -315,12 +318,13 @@ def _write_common(
     listing = []
     for t in trials:
         stem = t.stem if t.run is not None else None
-        src = f"sourcedata/{sid}/{t.session_id}/{stem}.mcap"
+        src = archive_file(t) if stem is not None else None
         listing.append(
             {
                 "session_id": t.session_id,
                 "run": t.run,
                 "order_index": t.order_index,
+                "practice": "true" if t.practice else "false",
                 "strategy": t.strategy,
                 "protocol": t.protocol,
                 "status": t.status,
@@ -333,6 +337,21 @@ def _write_common(
     for c in ("run", "order_index", "message_count"):
         table[c] = table[c].astype("Int64")
     _add(zf, f"{sid}/{sid}_trials.tsv", _tsv(table), result)
+
+
+def archive_file(trial: TrialRecord) -> str:
+    """Where a started trial's MCAP file goes in the archive (practice trials apart)."""
+    folder = f"sourcedata/{trial.subject_id}/{trial.session_id}"
+    return (
+        f"{folder}/practice/{trial.stem}.mcap" if trial.practice else f"{folder}/{trial.stem}.mcap"
+    )
+
+
+def _derived_prefix(trial: TrialRecord) -> str:
+    """The path prefix of a trial's derived files (time series, events, metrics)."""
+    if trial.practice:
+        return f"sourcedata/{trial.subject_id}/{trial.session_id}/practice/{trial.stem}"
+    return f"{trial.subject_id}/{trial.session_id}/beh/{trial.stem}"
 
 
 def _seconds_between(start: str | None, end: str) -> float | None:

@@ -42,6 +42,7 @@ from data.study.questionnaires import LedgerQuestionnaires
 from data.study.records import (
     LEDGER_FILE,
     LedgerError,
+    PassedSlot,
     TrialRecord,
     checked_id,
     default_data_dir,
@@ -303,7 +304,8 @@ class Ledger(LedgerQuestionnaires):
         return self.trial(int(cast(int, cur.lastrowid)))
 
     def next_pending_trial(self, subject_id: str, session_id: str) -> TrialRecord | None:
-        """Where the session resumes: the first plan slot with no complete attempt.
+        """Where the session resumes: the first plan slot with no complete attempt that the
+        experimenter has not moved past (:meth:`pass_slot`).
 
         Returns its planned attempt; if the slot's last attempt was aborted or interrupted, a new
         planned attempt is created (it will get the next run number). A slot whose last attempt
@@ -321,9 +323,16 @@ class Ledger(LedgerQuestionnaires):
                 rec = TrialRecord(*r)
                 # Not None: the rows are selected on order_index IS NOT NULL.
                 slots.setdefault(cast(int, rec.order_index), []).append(rec)
+            passed = {
+                int(r[0])
+                for r in db.execute(
+                    "SELECT order_index FROM passed_slots WHERE subject_id=? AND session_id=?",
+                    (subject_id, session_id),
+                )
+            }
             for order_index in sorted(slots):
                 attempts = slots[order_index]
-                if any(a.status == "complete" for a in attempts):
+                if order_index in passed or any(a.status == "complete" for a in attempts):
                     continue
                 last = attempts[-1]
                 if last.status in ("planned", "running"):
@@ -347,12 +356,62 @@ class Ledger(LedgerQuestionnaires):
                 return None
         return self.trial(new_id)
 
+    def pass_slot(self, subject_id: str, session_id: str, order_index: int, reason: str) -> None:
+        """Move past plan slot `order_index` without a complete attempt (after an aborted or
+        interrupted one): the session goes on at the next slot. Its planned re-attempt, if
+        made, is removed (it has no run and no file); the attempts made stay as they are."""
+        reason = reason.strip()
+        if not reason:
+            raise LedgerError(f"passing slot {order_index + 1}: no reason given")
+        with self._tx() as db:
+            attempts = [
+                TrialRecord(*r)
+                for r in db.execute(
+                    f"SELECT {_TRIAL_COLUMNS} FROM trials WHERE subject_id=? AND session_id=? "
+                    "AND order_index=? ORDER BY trial_id",
+                    (subject_id, session_id, order_index),
+                ).fetchall()
+            ]
+            if not attempts:
+                raise LedgerError(f"{subject_id} {session_id} has no plan slot {order_index + 1}")
+            if any(a.status in ("complete", "running") for a in attempts):
+                state = "complete" if any(a.status == "complete" for a in attempts) else "running"
+                raise LedgerError(f"slot {order_index + 1} is {state}: nothing to move past")
+            db.execute(
+                "DELETE FROM trials WHERE subject_id=? AND session_id=? AND order_index=? "
+                "AND status='planned' AND run IS NULL",
+                (subject_id, session_id, order_index),
+            )
+            db.execute(
+                "INSERT INTO passed_slots (subject_id, session_id, order_index, reason, "
+                "passed_at) VALUES (?, ?, ?, ?, ?)",
+                (subject_id, session_id, order_index, reason, utc_now()),
+            )
+
+    def passed_slots(self, subject_id: str, session_id: str | None = None) -> list[PassedSlot]:
+        """The plan slots moved past (of one subject, of one session), in slot order."""
+        where, params = where_clause(subject_id=subject_id, session_id=session_id)
+        rows = self._query(
+            "SELECT subject_id, session_id, order_index, reason, passed_at FROM passed_slots"
+            f"{where} ORDER BY session_id, order_index",
+            params,
+        )
+        return [PassedSlot(*r) for r in rows]
+
+    def next_run(self, subject_id: str) -> int:
+        """The run number the subject's next trial will get (files on disk aside)."""
+        ((run,),) = self._query(
+            "SELECT COALESCE(MAX(run) + 1, 1) FROM trials WHERE subject_id=?", (subject_id,)
+        )
+        return int(run)
+
     # ---------------------------------------------------------------- trial lifecycle
 
     def start_trial(self, trial_id: int) -> TrialRecord:
         """Mark a planned trial running; give it the next free run number of its subject and
-        its MCAP path, ``<subject>/<session>/<stem>.mcap`` relative to the data folder (the
-        folders are created). The number skips any whose file already exists on disk."""
+        its MCAP path, ``<subject>/<session>/<stem>.mcap`` relative to the data folder
+        (``<subject>/<session>/practice/<stem>.mcap`` for a practice trial; the folders are
+        created). The number skips any whose file already exists on disk."""
         with self._tx() as db:
             rec = self._get(db, trial_id)
             if rec.status != "planned":
@@ -364,7 +423,8 @@ class Ledger(LedgerQuestionnaires):
             while True:
                 validate_run(run)
                 stem = trial_stem(rec.subject_id, rec.session_id, rec.protocol, rec.strategy, run)
-                rel = f"{rec.subject_id}/{rec.session_id}/{stem}.mcap"
+                practice = "/practice" if rec.practice else ""
+                rel = f"{rec.subject_id}/{rec.session_id}{practice}/{stem}.mcap"
                 if (
                     not (self.data_dir / rel).exists()
                     and not (self.data_dir / (rel + ".partial")).exists()

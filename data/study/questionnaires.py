@@ -2,7 +2,8 @@
 
 Questionnaires are answered (``questionnaires``: raw answers and scores) or skipped by the
 experimenter (``questionnaire_skips``: the trial, the instrument and why), so a questionnaire
-that was skipped is known as such after any restart and is never asked for again.
+that was skipped is known as such after any restart and is not asked for again unless the
+experimenter asks for it again (``questionnaire_reasks``, which keeps the withdrawn skip).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from typing import Any, cast
 from data.study.ids import validate_session_id, validate_subject_id
 from data.study.records import (
     LedgerError,
+    QuestionnaireReask,
     QuestionnaireSkip,
     TrialRecord,
     checked_id,
@@ -185,6 +187,43 @@ class LedgerQuestionnaires:
             f"{where} ORDER BY s.skip_id"
         )
         return [QuestionnaireSkip(*r) for r in self._query(sql, params)]
+
+    def reask_questionnaire(self, trial_id: int, instrument: str) -> QuestionnaireReask:
+        """Withdraw the skip of the questionnaire `instrument` after trial `trial_id`, to ask
+        it again: the skip (reason and time) is kept with the time it was asked again, and
+        the questionnaire is owed until answered or skipped anew. Refused when it was not
+        skipped."""
+        with self._tx() as db:
+            self._get(db, trial_id)
+            row = db.execute(
+                "SELECT skip_id, reason, skipped_at FROM questionnaire_skips "
+                "WHERE trial_id=? AND instrument=?",
+                (trial_id, instrument),
+            ).fetchone()
+            if row is None:
+                raise LedgerError(f"trial {trial_id}: its {instrument} was not skipped")
+            skip_id, reason, skipped_at = row
+            asked = utc_now()
+            cur = db.execute(
+                "INSERT INTO questionnaire_reasks (trial_id, instrument, asked_at, skip_reason, "
+                "skipped_at) VALUES (?, ?, ?, ?, ?)",
+                (trial_id, instrument, asked, reason, skipped_at),
+            )
+            db.execute("DELETE FROM questionnaire_skips WHERE skip_id=?", (skip_id,))
+            reask_id = int(cast(int, cur.lastrowid))
+        return QuestionnaireReask(reask_id, trial_id, instrument, asked, reason, skipped_at)
+
+    def questionnaire_reasks(
+        self, subject_id: str | None = None, instrument: str | None = None
+    ) -> list[QuestionnaireReask]:
+        """Skipped questionnaires asked again (of one subject, of one instrument), in order."""
+        where, params = where_clause(**{"t.subject_id": subject_id, "r.instrument": instrument})
+        sql = (
+            "SELECT r.reask_id, r.trial_id, r.instrument, r.asked_at, r.skip_reason, "
+            "r.skipped_at FROM questionnaire_reasks r JOIN trials t ON t.trial_id = r.trial_id"
+            f"{where} ORDER BY r.reask_id"
+        )
+        return [QuestionnaireReask(*r) for r in self._query(sql, params)]
 
     def questionnaire_settled(self, trial_id: int, instrument: str) -> bool:
         """Whether the questionnaire `instrument` after trial `trial_id` was answered or

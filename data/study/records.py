@@ -105,11 +105,40 @@ class TrialRecord:
     note: str
 
     @property
+    def practice(self) -> bool:
+        """A practice trial: outside the session plan, kept apart from the study's data (its
+        file under ``practice/``, left out of the analysis unless asked for)."""
+        return self.order_index is None
+
+    @property
     def stem(self) -> str:
         """The BIDS-like file stem (needs a run number)."""
         if self.run is None:
             raise LedgerError(f"trial {self.trial_id} has no run number yet (not started)")
         return trial_stem(self.subject_id, self.session_id, self.protocol, self.strategy, self.run)
+
+
+@dataclass(frozen=True)
+class PassedSlot:
+    """A plan slot the experimenter moved past after an aborted or interrupted attempt."""
+
+    subject_id: str
+    session_id: str
+    order_index: int
+    reason: str
+    passed_at: str
+
+
+@dataclass(frozen=True)
+class QuestionnaireReask:
+    """A skipped questionnaire asked again: when, and the skip it withdrew."""
+
+    reask_id: int
+    trial_id: int
+    instrument: str
+    asked_at: str
+    skip_reason: str
+    skipped_at: str
 
 
 @dataclass(frozen=True)

@@ -2,13 +2,14 @@
 
 The schema is versioned (``meta.schema_version``, :data:`SCHEMA_VERSION`). :data:`SCHEMA` creates
 a new ledger at the current version; :data:`MIGRATIONS` upgrades an older one a version at a
-time (version 1 had no ``questionnaire_skips``). :class:`data.study.ledger.Ledger` applies them
+time (version 1 had no ``questionnaire_skips``, version 2 no ``questionnaire_reasks`` and
+``passed_slots``). :class:`data.study.ledger.Ledger` applies them
 when it opens a ledger.
 """
 
 from __future__ import annotations
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 
 #: What schema version 2 added: the questionnaire-skip table (one row per questionnaire the
 #: experimenter skipped, for the trial it followed) and an index of answers by trial.
@@ -22,6 +23,29 @@ _V2_ADDITIONS = (
     UNIQUE (trial_id, instrument)
 )""",
     "CREATE INDEX IF NOT EXISTS questionnaires_by_trial ON questionnaires (trial_id, instrument)",
+)
+
+#: What schema version 3 added: skipped questionnaires asked again (each keeps the skip it
+#: withdrew, with its reason and time) and plan slots the experimenter moved past after an
+#: aborted or interrupted attempt (the slot then counts as settled, never as complete).
+_V3_ADDITIONS = (
+    """CREATE TABLE IF NOT EXISTS questionnaire_reasks (
+    reask_id INTEGER PRIMARY KEY AUTOINCREMENT,
+    trial_id INTEGER NOT NULL REFERENCES trials(trial_id),
+    instrument TEXT NOT NULL,
+    asked_at TEXT NOT NULL,
+    skip_reason TEXT NOT NULL,
+    skipped_at TEXT NOT NULL
+)""",
+    """CREATE TABLE IF NOT EXISTS passed_slots (
+    subject_id TEXT NOT NULL,
+    session_id TEXT NOT NULL,
+    order_index INTEGER NOT NULL,
+    reason TEXT NOT NULL,
+    passed_at TEXT NOT NULL,
+    PRIMARY KEY (subject_id, session_id, order_index),
+    FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
+)""",
 )
 
 #: The full schema of a new ledger (the current version).
@@ -71,7 +95,7 @@ CREATE TABLE IF NOT EXISTS questionnaires (
     submitted_at TEXT NOT NULL,
     FOREIGN KEY (subject_id, session_id) REFERENCES sessions(subject_id, session_id)
 );
-""" + "".join(f"{statement};\n" for statement in _V2_ADDITIONS)
+""" + "".join(f"{statement};\n" for statement in (*_V2_ADDITIONS, *_V3_ADDITIONS))
 
 #: Statements that upgrade a ledger from schema version ``v`` to ``v + 1``, by ``v``.
-MIGRATIONS: dict[int, tuple[str, ...]] = {1: _V2_ADDITIONS}
+MIGRATIONS: dict[int, tuple[str, ...]] = {1: _V2_ADDITIONS, 2: _V3_ADDITIONS}

@@ -25,8 +25,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--include",
         default="complete",
-        help="trial outcomes to analyse, comma-separated: complete, aborted, interrupted, "
-        "unknown (default: complete)",
+        help="what to analyse, comma-separated: the trial outcomes complete, aborted, "
+        "interrupted, unknown, and practice to keep practice trials (left out by default); "
+        "naming only practice keeps the complete trials (default: complete)",
     )
     p.add_argument("--table1-subject", help="subject of Table I and Fig. 3 (default: the first)")
 
@@ -34,9 +35,11 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Analyse; exit code 2 when the source is unusable or holds no trial to analyse."""
     from data.analysis.metrics import to_markdown
-    from data.analysis.recorded import AnalysisError, analyze
+    from data.analysis.recorded import OUTCOMES, AnalysisError, analyze
 
     include = [s.strip() for s in args.include.split(",") if s.strip()]
+    if not any(s in OUTCOMES for s in include):
+        include.append("complete")
     try:
         result = analyze(
             args.source,
@@ -54,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     print(to_markdown(report.table1))
     print("Table II (mean over subjects):")
     print(to_markdown(report.table2))
-    print("Per subject:")
+    print("Per subject (mean over each subject's runs):")
     print(to_markdown(result.per_subject))
     if result.loaded.skipped:
         print(f"{len(result.loaded.skipped)} file(s) left out:")
