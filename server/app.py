@@ -34,12 +34,13 @@ from data.wire.session import open_session
 from protocols.loader import PROTOCOL_DIR
 from ui.actions import (
     AbortTrial,
+    AskQuestionnaireAgain,
     ChooseForceSource,
     ConsoleAction,
     CreateSubject,
     ExportSubject,
     ForceSourceOption,
-    NextTrial,
+    MoveOn,
     OpenSession,
     PauseTrial,
     PlanSession,
@@ -57,6 +58,7 @@ from ui.actions import (
     StartPractice,
     StartTrial,
     Tare,
+    refusal_title,
 )
 from ui.dashboard import Dashboard
 from ui.subject_view import SubjectView
@@ -322,16 +324,14 @@ class ConsoleApp:
 
     # ---------------------------------------------------------------- actions
 
-    def _notify(self, client: viser.ClientHandle | None, text: str, error: bool = True) -> None:
+    def _notify(
+        self, client: viser.ClientHandle | None, text: str, title: str = "Not done"
+    ) -> None:
+        """Show a refusal to `client` under `title` (what was refused)."""
         if client is None:
             return
         try:
-            client.add_notification(
-                "Not done" if error else "Done",
-                text,
-                color="red" if error else "green",
-                auto_close_seconds=8.0,
-            )
+            client.add_notification(title, text, color="red", auto_close_seconds=8.0)
         except Exception:  # the tab closed meanwhile
             pass
 
@@ -343,7 +343,7 @@ class ConsoleApp:
         def done(f: Any) -> None:
             exc = f.exception()
             if exc is not None:
-                self._notify(client, str(exc))
+                self._notify(client, str(exc), refusal_title(action))
 
         fut.add_done_callback(done)
 
@@ -354,15 +354,15 @@ class ConsoleApp:
             # Locked clients' messages are dropped before viser handles them (server.access);
             # this is the second line of that defence.
             log.warning("action %s from a client without the access token refused", name)
-            self._notify(client, "enter the access token first")
+            self._notify(client, "enter the access token first", refusal_title(action))
             return
         try:
             self._handlers[type(action)](client, action)
         except (ManagerError, ControllerError, ConfigError, LedgerError, ValueError) as exc:
-            self._notify(client, str(exc))
+            self._notify(client, str(exc), refusal_title(action))
         except Exception as exc:  # a widget callback must never take the page down
             log.exception("action %s failed", name)
-            self._notify(client, f"{name} failed: {type(exc).__name__}: {exc}")
+            self._notify(client, f"{name} failed: {type(exc).__name__}: {exc}", "Failed")
 
     @functools.cached_property
     def _handlers(self) -> dict[type, Callable[[Any, Any], None]]:
@@ -380,7 +380,8 @@ class ConsoleApp:
             PauseTrial: manager,
             ResumeTrial: manager,
             AbortTrial: manager,
-            NextTrial: manager,
+            MoveOn: manager,
+            AskQuestionnaireAgain: manager,
             ReleaseHold: manager,
             SkipQuestionnaire: manager,
             StartPractice: self._start_practice,
@@ -402,6 +403,7 @@ class ConsoleApp:
 
     def _select_subject(self, client: Any, a: SelectSubject) -> None:
         self._selected_subject = a.subject_id
+        self._submit(client, a)  # closes another subject's open session, or says why not
 
     def _plan_session(self, client: Any, a: PlanSession) -> None:
         if a.subject_id is None:
@@ -516,6 +518,7 @@ class ConsoleApp:
             self._force_options(),
             self._selected_subject,
             self.link.readiness(self.client, self.live.latest),
+            self.subject_screen.presence(),
         )
         self.dashboard.study.show(view)
         self.dashboard.export.set_subjects(view.subjects)

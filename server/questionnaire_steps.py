@@ -16,7 +16,7 @@ from data.trialfiles.layout import TrialFileError
 from data.trialfiles.reader import read_console_events
 from data.trialfiles.writer import TrialRecorder
 
-from .trial_state import LATE_SKIP_REASON, SKIP_REASON, ManagerError, ManagerSnapshot
+from .trial_state import LATE_SKIP_NOTE, ManagerError, ManagerSnapshot
 
 log = logging.getLogger("phri.console.trials")
 
@@ -31,6 +31,7 @@ class QuestionnaireSteps:
     _refresh_plan: Callable[..., None]
     _note: Callable[..., None]
     _close_recorder: Callable[[], None]
+    _settle_between: Callable[[], None]
 
     def _owed_tlx(self, sid: str, ses: str) -> TrialRecord | None:
         """The session's last trial if its NASA TLX is owed: it ended a strategy block as
@@ -62,23 +63,56 @@ class QuestionnaireSteps:
         blocks = self._block_label(record)
         return f"{blocks} finished" if blocks else f"After {record.strategy.upper()}: how was it?"
 
-    def _do_skip_questionnaire(self, reason: str | None = None) -> str:
-        """Skip the pending TLX: recorded in the ledger first (a refused write keeps it
-        pending), then in the trial's file if it is still open. `reason` replaces the default
-        text (:data:`SKIP_REASON`, or :data:`LATE_SKIP_REASON` for a late TLX)."""
+    def _do_skip_questionnaire(self, reason: str) -> str:
+        """Skip the pending TLX for `reason` (required): recorded in the ledger first (a
+        refused write keeps it pending), then in the trial's file if it is still open."""
         s = self._snap
         if not s.questionnaire:
             raise ManagerError("no questionnaire is pending")
+        why = reason.strip()
+        if not why:
+            raise ManagerError(
+                "write why the TLX is skipped in Skip reason first (it is kept in the ledger)"
+            )
         late = self._recorder is None  # asked on reopening the session: its file is closed
-        why = (reason or "").strip() or (LATE_SKIP_REASON if late else SKIP_REASON)
+        if late:
+            why += LATE_SKIP_NOTE
         if s.questionnaire_trial is not None:
             self.ledger.record_questionnaire_skip(s.questionnaire_trial, TLX_INSTRUMENT, why)
         self._note("questionnaire", TLX_INSTRUMENT, why, skipped=True)
         if late:
             log.info("late TLX of trial %s skipped: %s", s.questionnaire_trial, why)
         self._close_recorder()
-        self._update(questionnaire=None, questionnaire_trial=None)
-        return "questionnaire skipped"
+        self._refresh_plan(questionnaire=None, questionnaire_trial=None)
+        self._settle_between()
+        return "questionnaire skipped: " + why
+
+    def _do_ask_again(self, trial_id: int | None) -> str:
+        """Ask again for a TLX skipped earlier in the session (between trials)."""
+        s = self._snap
+        if s.state not in ("ready", "between", "complete"):
+            raise ManagerError(f"ask it again between trials (a trial is {s.state})")
+        if s.questionnaire:
+            raise ManagerError("another questionnaire is pending: wait for it or skip it")
+        known = dict(s.skipped_tlx)
+        if trial_id is None or trial_id not in known:
+            raise ManagerError("pick a skipped TLX of this session first")
+        self.ledger.reask_questionnaire(trial_id, TLX_INSTRUMENT)
+        record = self.ledger.trial(trial_id)
+        self._refresh_plan(
+            questionnaire=f"{self._tlx_title(record)} (asked again)",
+            questionnaire_trial=trial_id,
+        )
+        return f"the subject is asked again for the TLX after {known[trial_id]}"
+
+    def _skipped_tlx(self, sid: str, ses: str) -> tuple[tuple[int, str], ...]:
+        """The session's skipped TLXs (trial id, label), oldest first."""
+        out = []
+        for skip in self.ledger.questionnaire_skips(sid, TLX_INSTRUMENT):
+            if skip.session_id == ses:
+                t = self.ledger.trial(skip.trial_id)
+                out.append((t.trial_id, f"run {t.run} ({t.strategy.upper()})"))
+        return tuple(out)
 
     def _do_submit_tlx(self, response: TlxResponse) -> str:
         s = self._snap
@@ -102,10 +136,8 @@ class QuestionnaireSteps:
             rec.mark_phase("questionnaire_submitted")
         self._close_recorder()
         self._refresh_plan(questionnaire=None, questionnaire_trial=None)
-        return (
-            f"TLX stored: raw {scores.raw_tlx:.1f}, weighted {scores.weighted_tlx:.1f} "
-            "- press Next trial"
-        )
+        self._settle_between()
+        return f"TLX stored: raw {scores.raw_tlx:.1f}, weighted {scores.weighted_tlx:.1f}"
 
     def _blocks(self, record: TrialRecord) -> list[tuple[str, list[int]]]:
         """The session's strategy blocks: (strategy, plan slots) in plan order."""

@@ -42,8 +42,9 @@ class ReviewService:
         labels: dict[str, int] = {}
         for t in self.ledger.trials():
             if t.mcap_path and t.status in ("complete", "aborted", "interrupted"):
+                kind = "PRACTICE " if t.practice else ""
                 label = (
-                    f"{t.subject_id} {t.session_id} run-{t.run:02d} {t.strategy.upper()} "
+                    f"{kind}{t.subject_id} {t.session_id} run-{t.run:02d} {t.strategy.upper()} "
                     f"{t.protocol} ({t.status})"
                 )
                 labels[label] = t.trial_id

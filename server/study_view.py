@@ -1,18 +1,21 @@
 """What the dashboard's study panel shows: the subject, the session, its plan, the next step.
 
 :func:`study_view` composes the panel's :class:`ui.study_panel.StudyView` from the manager's
-snapshot, the ledger and the subject the experimenter picked last.
+snapshot, the ledger, the subject the experimenter picked last and the subject screen's
+connection.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 
 from data.study.ledger import Ledger
 from ui.actions import ForceSourceOption
 from ui.study_panel import StudyView
 
+from .subject_screen import ScreenPresence
 from .trial_state import ManagerSnapshot
 
 #: The protocol the panel offers first.
@@ -26,21 +29,29 @@ def study_view(
     force_options: Sequence[ForceSourceOption],
     selected_subject: str | None,
     controller: str,
+    screen: ScreenPresence,
 ) -> StudyView:
-    """The study panel for `snap`; `selected_subject` is the experimenter's last pick and
-    `controller` the link's readiness ('ok', 'waiting', 'lost', 'hold')."""
+    """The study panel for `snap`. The Subject dropdown shows the open session's subject (the
+    one every trial is recorded under); with no session open, `selected_subject`, the
+    experimenter's last pick. `controller` is the link's readiness ('ok', 'waiting', 'lost',
+    'hold') and `screen` the subject screen's connection."""
     subjects = tuple(ledger.subjects())
-    subject = selected_subject
-    if subject not in subjects:
-        subject = snap.subject if snap.subject in subjects else None
-    if subject is None and subjects:
-        subject = subjects[-1]
+    if snap.subject in subjects:
+        subject: str | None = snap.subject
+    elif selected_subject in subjects:
+        subject = selected_subject
+    else:
+        subject = subjects[-1] if subjects else None
     sessions = tuple(ledger.sessions(subject)) if subject else ()
     fs = snap.force_source
     fs_label = next(
         (o.label for o in force_options if (o.kind, o.subject) == (fs.kind, fs.subject)),
         f"virtual subject {fs.subject}",
     )
+    recording = f"{snap.subject} {snap.session}" if snap.subject and snap.session else None
+    seen = ""
+    if screen.last_seen is not None:
+        seen = time.strftime("%H:%M:%S", time.localtime(screen.last_seen))
     return StudyView(
         state=snap.state,
         message=snap.message,
@@ -52,13 +63,22 @@ def study_view(
         force_source=fs_label,
         subject=subject,
         session=snap.session if snap.subject == subject else (sessions[-1] if sessions else None),
+        recording=recording,
         plan=snap.plan,
         current=snap.current,
+        last=snap.last,
+        upcoming=snap.upcoming,
+        slots=snap.slots,
+        passed=snap.passed,
+        skipped_tlx=snap.skipped_tlx,
+        next_run=ledger.next_run(snap.subject) if snap.subject else None,
         questionnaire=snap.questionnaire,
         trial_line=trial_line(snap),
         suggested_subject=suggest_subject(subjects),
         default_protocol=DEFAULT_PROTOCOL,
         controller=controller,
+        screen_pages=screen.connected,
+        screen_last_seen=seen,
     )
 
 

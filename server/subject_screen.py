@@ -1,15 +1,32 @@
 """The subject view's service: what the subject's screen shows for the study's state.
 
 The app calls :meth:`SubjectScreen.update` with each manager snapshot (5 Hz): the prompt and
-progress, the NASA TLX opened and closed, and every new prompt noted in the trial's file.
+progress, the NASA TLX opened and closed, and every new prompt noted in the trial's file. It
+also watches whether the subject's screen (a tablet, usually) is connected: the dashboard shows
+it, warns when it drops during a trial or while a TLX is owed, and the open trial's file notes
+every connection and loss.
 """
 
 from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import viser
 
 from ui.subject_view import PROMPTS, SubjectPrompt, SubjectView
 
 from .trial_manager import TrialManager
 from .trial_state import ManagerSnapshot
+
+
+@dataclass(frozen=True)
+class ScreenPresence:
+    """Whether the subject's screen is open: how many pages, and when the last one closed."""
+
+    connected: int = 0
+    last_seen: float | None = None  #: [Unix s] when the last page closed (None: never open)
 
 
 class SubjectScreen:
@@ -20,6 +37,30 @@ class SubjectScreen:
         self.manager = manager
         self._last_prompt: tuple[str, int] | None = None
         self._tlx_open_for: int | None = None
+        self._lock = threading.Lock()
+        self._clients: set[int] = set()
+        self._last_seen: float | None = None
+        view.server.on_client_connect(self._connected)
+        view.server.on_client_disconnect(self._disconnected)
+
+    def presence(self) -> ScreenPresence:
+        """The subject screen's connection now."""
+        with self._lock:
+            return ScreenPresence(len(self._clients), self._last_seen)
+
+    def _connected(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._clients.add(client.client_id)
+            n = len(self._clients)
+        self.manager.note_subject_screen(True, n)
+
+    def _disconnected(self, client: viser.ClientHandle) -> None:
+        with self._lock:
+            self._clients.discard(client.client_id)
+            n = len(self._clients)
+            if n == 0:
+                self._last_seen = time.time()
+        self.manager.note_subject_screen(False, n)
 
     def update(self, snap: ManagerSnapshot) -> None:
         """Show the prompt for `snap`; open or close the TLX as the study asks."""

@@ -59,14 +59,16 @@ from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
 from data.wire.frames import StateFrame
 from ui.actions import (
     AbortTrial,
+    AskQuestionnaireAgain,
     ChooseForceSource,
     CreateSubject,
-    NextTrial,
+    MoveOn,
     OpenSession,
     PauseTrial,
     PlanSession,
     ReleaseHold,
     ResumeTrial,
+    SelectSubject,
     SkipQuestionnaire,
     StartPractice,
     StartTrial,
@@ -296,9 +298,11 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
             PauseTrial: lambda a: self._do_pause(),
             ResumeTrial: lambda a: self._do_resume(),
             AbortTrial: lambda a: self._do_abort(),
-            NextTrial: lambda a: self._do_next(),
+            MoveOn: lambda a: self._do_move_on(),
             ReleaseHold: lambda a: self._do_release(),
             SkipQuestionnaire: lambda a: self._do_skip_questionnaire(a.reason),
+            AskQuestionnaireAgain: lambda a: self._do_ask_again(a.trial_id),
+            SelectSubject: lambda a: self._do_select_subject(a.subject_id),
             StartPractice: lambda a: self._do_start_practice(a.strategy, a.protocol or ""),
             ChooseForceSource: lambda a: self._do_set_force_source(a.kind, a.subject),
             Tare: lambda a: self._do_tare(),
@@ -328,9 +332,13 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
         subject = changes.get("subject", s.subject)
         session = changes.get("session", s.session)
         plan: tuple[TrialRecord, ...] = ()
+        passed: tuple[int, ...] = ()
+        skipped: tuple[tuple[int, str], ...] = ()
         if subject and session:
             plan = tuple(self.ledger.trials(subject, session))
-        self._update(plan=plan, **changes)
+            passed = tuple(p.order_index for p in self.ledger.passed_slots(subject, session))
+            skipped = self._skipped_tlx(subject, session)
+        self._update(plan=plan, passed=passed, skipped_tlx=skipped, **changes)
 
     # ---------------------------------------------------------------- study actions
 
@@ -348,7 +356,10 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
         index = self.ledger.add_subject(sid)
         if known:
             return f"{sid} exists already (subject #{index + 1})"
-        return f"subject {sid} created (#{index + 1}; Latin-square row {index})"
+        return (
+            f"subject {sid} created (#{index + 1}; strategy order: row {index + 1} of the "
+            "Latin square)"
+        )
 
     def _do_plan_session(
         self,
@@ -416,25 +427,66 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
             f"({nxt.strategy.upper()} on {nxt.protocol}){late}"
         )
 
+    def _settle_between(self) -> None:
+        """Between trials with nothing owed and no plan slot left: the session is complete."""
+        s = self._snap
+        if s.state == "between" and not s.questionnaire and s.plan and s.next_slot is None:
+            self._update(
+                state="complete",
+                current=None,
+                message=f"{s.subject} {s.session}: session complete, every planned trial done",
+                error=False,
+            )
+
     def _do_note(self, text: str, error: bool = False) -> str:
         self._update(message=text, error=error)
         return ""
 
     # ---------------------------------------------------------------- trial actions
 
-    def _do_next(self) -> str:
+    def _do_select_subject(self, subject_id: str | None) -> str:
+        """The experimenter picked another subject: the open session (another subject's)
+        closes, so that no trial can be recorded under a subject the panel does not show;
+        refused while a trial runs or a TLX is owed."""
         s = self._snap
+        if subject_id == s.subject or s.subject is None:
+            return ""
         if s.state in ACTIVE_STATES:
-            raise ManagerError(f"a trial is {s.state}: abort it first")
-        if s.subject is None or s.session is None:
-            raise ManagerError("open or plan a session first")
+            raise ManagerError(
+                f"{s.subject}'s trial is {s.state}: finish or abort it before choosing "
+                f"{subject_id or 'another subject'}"
+            )
         if s.questionnaire:
-            raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
-        return self._open(s.subject, s.session)
+            raise ManagerError(
+                f"{s.subject}'s NASA TLX is pending: wait for it or skip it before choosing "
+                f"{subject_id or 'another subject'}"
+            )
+        closed = f"{s.subject} {s.session}"
+        self._close_recorder()
+        self._refresh_plan(
+            subject=None,
+            session=None,
+            current=None,
+            last=None,
+            state="no_session",
+            practice=False,
+        )
+        then = f"{subject_id} chosen: plan a session or open one of theirs" if subject_id else ""
+        return f"session {closed} closed; {then}".rstrip("; ")
 
-    # ---------------------------------------------------------------- controller events
-
-    # ---------------------------------------------------------------- recorder
+    def _do_move_on(self) -> str:
+        """Move past the slot of the aborted or interrupted attempt that just ended."""
+        s = self._snap
+        last = s.last
+        if s.state != "between" or last is None or last.status not in ("aborted", "interrupted"):
+            raise ManagerError("moving on is offered after an aborted or interrupted trial only")
+        if last.order_index is None:
+            raise ManagerError("a practice trial has no plan slot to move past")
+        assert s.subject is not None and s.session is not None
+        why = f"moved on by the experimenter after run {last.run} ({last.status})"
+        self.ledger.pass_slot(s.subject, s.session, last.order_index, why)
+        opened = self._open(s.subject, s.session)
+        return f"trial {last.order_index + 1} ({last.strategy.upper()}) moved past; {opened}"
 
     def _note(self, kind: str, name: str, message: str = "", **data: Any) -> None:
         rec = self._recorder
@@ -471,6 +523,13 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
                 log.exception("closing the recorder failed")
         if active is not None and active.ended:
             self._active = None
+
+    def note_subject_screen(self, connected: bool, pages: int) -> None:
+        """Record that a subject-screen page connected or closed (`pages` open now)."""
+        rec = self._recorder
+        if rec is not None:
+            name = "connected" if connected else "disconnected"
+            rec.console_event("subject_screen", name, t=self._progress.t, pages=pages)
 
     def note_prompt(self, phase: str, text: str) -> None:
         """Record that the subject view shows a new prompt (from the app's timer)."""

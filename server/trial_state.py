@@ -18,14 +18,16 @@ from data.wire.commands import CommandReply
 from data.wire.frames import StateFrame
 from ui.actions import (
     AbortTrial,
+    AskQuestionnaireAgain,
     ChooseForceSource,
     CreateSubject,
-    NextTrial,
+    MoveOn,
     OpenSession,
     PauseTrial,
     PlanSession,
     ReleaseHold,
     ResumeTrial,
+    SelectSubject,
     SkipQuestionnaire,
     StartPractice,
     StartTrial,
@@ -40,10 +42,9 @@ State = Literal[
 ]
 ACTIVE_STATES = ("starting", "running", "paused", "stopping")
 RECORDED_TRIAL_STATES = ("running", "paused", "holding")
-#: Why a TLX was skipped, as the ledger and the trial file record it: asked right after its
-#: trial, or late (when its session was reopened, the trial's file closed).
-SKIP_REASON = "skipped by the experimenter"
-LATE_SKIP_REASON = "skipped by the experimenter when asked late, on reopening the session"
+#: What the ledger and the trial file add to the experimenter's reason for a TLX skipped when
+#: asked late (its session reopened, the trial's file closed).
+LATE_SKIP_NOTE = " (asked late, on reopening the session)"
 
 
 class ManagerError(RuntimeError):
@@ -109,6 +110,9 @@ class ManagerSnapshot:
     force_source: ForceSourceChoice = ForceSourceChoice()
     progress: TrialProgress = TrialProgress()
     practice: bool = False  #: the current/last trial is outside the plan
+    passed: tuple[int, ...] = ()  #: plan slots moved past after an aborted attempt
+    #: TLXs of this session skipped and not asked again: (trial id, what the dashboard calls it)
+    skipped_tlx: tuple[tuple[int, str], ...] = ()
     version: int = 0
 
     @property
@@ -126,6 +130,26 @@ class ManagerSnapshot:
                 if t.order_index is not None and t.status == "complete"
             }
         )
+
+    @property
+    def upcoming(self) -> tuple[TrialRecord, ...]:
+        """The plan slots still to do, in order: each slot's latest attempt (slots complete
+        or moved past left out)."""
+        latest: dict[int, TrialRecord] = {}
+        done: set[int] = set()
+        for t in self.plan:
+            if t.order_index is not None:
+                latest[t.order_index] = t
+                if t.status == "complete":
+                    done.add(t.order_index)
+        skip = done | set(self.passed)
+        return tuple(latest[i] for i in sorted(latest) if i not in skip)
+
+    @property
+    def next_slot(self) -> TrialRecord | None:
+        """The plan slot the session goes on with (None when none is left)."""
+        upcoming = self.upcoming
+        return upcoming[0] if upcoming else None
 
 
 @dataclass(frozen=True)
@@ -159,9 +183,11 @@ ManagerAction = (
     | PauseTrial
     | ResumeTrial
     | AbortTrial
-    | NextTrial
+    | MoveOn
     | ReleaseHold
     | SkipQuestionnaire
+    | AskQuestionnaireAgain
+    | SelectSubject
     | StartPractice
     | ChooseForceSource
     | Tare

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from typing import Any
+from typing import Any, cast
 
 from data.config import SubjectParams, SubjectSet, strategy_config
 from data.study.ledger import Ledger, TrialRecord
@@ -65,6 +65,7 @@ class TrialSteps:
     _close_recorder: Callable[[], None]
     _block_ends: Callable[[TrialRecord], bool]
     _tlx_title: Callable[[TrialRecord], str]
+    _settle_between: Callable[[], None]
 
     def _do_set_force_source(self, kind: str, subject: str | None = None) -> str:
         if kind == "subject":
@@ -96,9 +97,10 @@ class TrialSteps:
         s = self._snap
         if s.state not in ("ready", "between"):
             raise ManagerError(
-                "nothing to start: open or plan a session first"
-                if s.state in ("no_session", "complete")
-                else f"cannot start: a trial is {s.state}"
+                {
+                    "no_session": "nothing to start: open or plan a session first",
+                    "complete": "the session is complete: every planned trial is done",
+                }.get(s.state, f"cannot start: a trial is {s.state}")
             )
         if s.questionnaire:
             raise ManagerError("the subject's questionnaire is pending: wait for it or skip it")
@@ -212,8 +214,15 @@ class TrialSteps:
             raise
         recorder.console_event("command", "start", message=reply.message)
         self._refresh_plan(state="running", current=started, last=None)
-        kind = "practice trial" if practice else f"trial {started.order_index + 1}"
-        return f"{kind} running: {strategy.name.upper()} on {entry.config.name}, run {started.run}"
+        kind = (
+            "practice trial"
+            if practice
+            else f"trial {cast(int, started.order_index) + 1} of {self._snap.slots}"
+        )
+        return (
+            f"{started.subject_id} {started.session_id}: {kind} running: "
+            f"{strategy.name.upper()} on {entry.config.name}, run {started.run}"
+        )
 
     def _robot_model_text(self) -> str:
         """The controller's robot model (MJCF), asked once per connection; "" if it has none."""
@@ -356,3 +365,5 @@ class TrialSteps:
         self._refresh_plan(
             state="between", last=record, current=record, message=text, error=status != "complete"
         )
+        if status == "complete":
+            self._settle_between()

@@ -143,8 +143,13 @@ def select_option(page: object, label: str, option: str) -> None:
     page.get_by_role("option", name=option, exact=True).first.click()  # type: ignore[attr-defined]
 
 
-def button(page: object, name: str) -> object:
-    """A button by its exact visible name."""
+#: The study panel's primary button while it starts a trial ("Start trial 2 of 4: MPVA",
+#: "Repeat trial 2: MPVA (new run)").
+START = re.compile(r"^(Start|Repeat) trial \d")
+
+
+def button(page: object, name: str | re.Pattern) -> object:
+    """A button by its exact visible name (or a pattern of it)."""
     return page.get_by_role("button", name=name, exact=True).first  # type: ignore[attr-defined]
 
 

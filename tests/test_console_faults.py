@@ -29,6 +29,7 @@ from data.trialfiles.file_state import check_file
 from data.trialfiles.reader import read_trial
 from data.wire.keys import Keys
 from tests.console_support import (
+    START,
     Stack,
     browser,
     button,
@@ -75,7 +76,7 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
         with browser() as ctx:
             page = open_page(ctx, stack.dashboard_url, "controller connected")
             create_subject_and_plan(page)
-            button(page, "Start trial").click()
+            button(page, START).click()
             wait_for_text(page, "state: running", 60)
             collector.wait_for(
                 lambda: any(f.t > 2.0 for f in running(collector.snapshot()[0])),
@@ -115,7 +116,7 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
             wait_until(lambda: alert.get_attribute("data-kind") == "hold", 10)
             assert "console" in alert.inner_text().lower()
             wait_for_text(page, "no trial can start during a safety hold")
-            assert button(page, "Start trial").is_disabled()
+            assert button(page, START).is_disabled()
             screenshot(page, "faults_console_restarted")
             with Ledger(stack.data) as led:
                 rec_1 = led.trial(first.trial_id)
@@ -133,8 +134,8 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
             # ---- release the hold; the rerun of the slot gets run 2
             button(page, "Release safety hold").click()
             wait_until(lambda: alert.get_attribute("data-kind") == "ok", 10)
-            button(page, "Start trial").click()
-            wait_for_text(page, re.compile(r"trial 1 running: FLA on short_line, run 2"), 60)
+            button(page, START).click()
+            wait_for_text(page, re.compile(r"trial 1 of \d running: FLA on short_line, run 2"), 60)
             collector.wait_for(
                 lambda: any(f.t > 2.0 for f in running(collector.snapshot()[0], hold.t_ns)),
                 20,
@@ -151,7 +152,7 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
             assert shown < 1.0, f"the dashboard showed the controller lost after {shown:.2f} s"
             wait_for_text(page, "trial interrupted (the controller was lost during the trial)")
             wait_for_text(page, "no trial can start: the controller is lost")
-            assert button(page, "Start trial").is_disabled()
+            assert button(page, START).is_disabled()
             screenshot(page, "faults_controller_lost")
     finally:
         collector.close()

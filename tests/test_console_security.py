@@ -52,10 +52,12 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 SHARE_ICON = "svg.tabler-icon-share"  # viser's share button (ControlPanel.tsx, IconShare)
 EXPERIMENTER_CONTROLS = (
-    "Start trial",
+    "Plan or open a session first",
     "Abort trial",
     "Pause",
-    "Next trial",
+    "Move on",
+    "Skip questionnaire...",
+    "Ask the TLX again",
     "Create subject",
     "Plan session",
     "Release safety hold",
@@ -294,7 +296,7 @@ def test_a_client_without_the_token_changes_nothing(stack) -> None:
         owner.click(owner.find("Unlock"))
         wait_until(lambda: not owner.modals, 15)
         wait_until(lambda: "Access token required" in intruder.modals.values(), 15)
-        intruder.find("Start trial")
+        intruder.find("Plan or open a session first")
         time.sleep(1.0)  # every element has arrived
         shared = {
             u for u, e in intruder.elements().items() if e["container"] not in intruder.modals

@@ -17,6 +17,7 @@ from data.study.ledger import Ledger
 from data.study.tlx import PAIRS, SUBSCALES, TITLES
 from data.trialfiles.reader import read_trial
 from tests.console_support import (
+    START,
     Stack,
     button,
     create_subject_and_plan,
@@ -72,6 +73,8 @@ def answer_tlx(page) -> None:
 
 def test_full_session_with_tlx(stack, ctx, dash) -> None:
     page = dash
+    button(page, "Plan or open a session first").wait_for(timeout=15000)
+    assert button(page, "Plan or open a session first").is_disabled()
     screenshot(page, "dashboard_start")
     # A name is refused in the page; a pseudonym is created.
     fill_text(page, "New subject ID", "Anna Smith")
@@ -84,12 +87,12 @@ def test_full_session_with_tlx(stack, ctx, dash) -> None:
     select_option(page, "Protocol", "short_line")
     button(page, "Plan session").click()
     wait_for_text(page, "sub-01 ses-01 planned on short_line")
-    # Subject #1 gets row 0 of the balanced Latin square of 4: FLA, FHA, MPVA, FVA.
+    # Subject #1 gets row 1 of the balanced Latin square of 4: FLA, FHA, MPVA, FVA.
     wait_for_text(page, "FLA -> FHA -> MPVA -> FVA")
 
     subject = open_page(ctx, stack.subject_url, "Get ready")
     before = chart_png(page, "Tracking error [m]")
-    button(page, "Start trial").click()
+    button(page, START).click()
     wait_for_text(page, "state: running", 60)
     wait_for_text(page, re.compile(r"settling - t|cycle 1 of 1: assist"), 10)
     wait_for_text(subject, re.compile("Move with the robot|Hold the handle"), 20)
@@ -105,7 +108,7 @@ def test_full_session_with_tlx(stack, ctx, dash) -> None:
     wait_for_text(page, "waiting for the subject's questionnaire", 40)
     wait_for_text(subject, "Block 1 of 4 finished")
     screenshot(subject, "subject_tlx")
-    assert button(page, "Start trial").is_disabled()
+    assert button(page, "Next: TLX on the tablet").is_disabled()
     answer_tlx(subject)
     wait_for_text(page, "TLX stored", 20)
     screenshot(subject, "subject_tlx_done")
@@ -123,9 +126,9 @@ def test_full_session_with_tlx(stack, ctx, dash) -> None:
     assert "console_questionnaire" in set(td.events["trial_type"])
     assert "console_prompt" in set(td.events["trial_type"])
 
-    # Next trial is offered: FHA.
-    button(page, "Next trial").click()
-    wait_for_text(page, re.compile(r"next: trial 2, FHA"))
+    # The next trial is offered: FHA, on the primary button and in the trial line.
+    button(page, "Start trial 2 of 4: FHA").wait_for(timeout=15000)
+    wait_for_text(page, re.compile(r"next: trial 2 of 4, FHA on short_line, run 02"))
 
 
 def test_review_and_export(stack, dash) -> None:
@@ -225,7 +228,7 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
     page.get_by_test_id("pnf-result").wait_for(timeout=15000)
     from tests.console_support import nudge_slider as nudge
 
-    nudge(page, "SG window", 5)  # 31 -> 41
+    nudge(page, "Smoothing window", 5)  # 31 -> 41
     wait_for_text(page, "savgol window 41 order 3")
     select_option(page, "Timing from", "short_pnf")
     screenshot(page, "pnf_preview")
@@ -251,26 +254,3 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
         td = read_trial(ledger.mcap_file(pnf[0]))
     assert any(name.startswith("path/") for name in td.attachments)
     assert len(td.timeseries) >= 600  # 6.5 s at 100 Hz
-
-
-def test_skip_a_questionnaire_with_a_reason(stack, dash) -> None:
-    """The next planned trial (FHA) ends its block; the experimenter skips the TLX and says why:
-    the ledger keeps the skip with that reason and the skip controls go away."""
-    page = dash
-    page.get_by_role("tab", name="Study").click()
-    button(page, "Start trial").click()
-    wait_for_text(page, "waiting for the subject's questionnaire", 60)
-    fill_text(page, "Skip reason", "subject asked for a break")
-    button(page, "Skip questionnaire").click()
-
-    def skips() -> list:
-        with Ledger(stack.data) as ledger:
-            return ledger.questionnaire_skips("sub-01")
-
-    wait_until(lambda: skips(), 20)
-    (skip,) = skips()
-    assert skip.reason == "subject asked for a break" and skip.instrument == "nasa-tlx"
-    with Ledger(stack.data) as ledger:
-        assert ledger.trial(skip.trial_id).strategy == "fha"
-    button(page, "Skip questionnaire").wait_for(state="hidden", timeout=15000)
-    assert not button(page, "Start trial").is_disabled()

@@ -10,6 +10,7 @@ import pytest
 
 from data.wire.events import LoopStats
 from tests.console_support import (
+    START,
     Stack,
     browser,
     button,
@@ -59,7 +60,7 @@ def test_three_dashboards_two_subject_views_keep_the_loop_on_time(tmp_path) -> N
             idle0 = stack.status().loop
             time.sleep(3.0)
             idle1 = stack.status().loop
-            button(dashes[2], "Start trial").click()  # any dashboard can run it
+            button(dashes[2], START).click()  # any dashboard can run it
             for d in dashes:
                 wait_for_text(d, "state: running", 60)
             # Window 2: the trial running, every tab following it.

@@ -422,3 +422,49 @@ def test_a_newer_or_unreadable_schema_version_is_refused(tmp_path):
     with pytest.raises(LedgerError, match="schema_version is 'two'"):
         Ledger(data)
     assert "questionnaire_skips" not in _tables(data / LEDGER_FILE)  # left as it was
+
+
+def test_a_slot_moved_past_is_settled_and_kept(tmp_path):
+    with Ledger(tmp_path / "d") as led:
+        led.plan_session("sub-01", "ses-01", "line", ["fla", "fha", "fva"])
+        first = led.start_trial(led.next_pending_trial("sub-01", "ses-01").trial_id)
+        led.finish_trial(first.trial_id, "aborted")
+        retry = led.next_pending_trial("sub-01", "ses-01")  # re-planned as a new run
+        assert retry.order_index == 0 and retry.status == "planned"
+        assert led.next_run("sub-01") == 2
+        with pytest.raises(LedgerError, match="no reason"):
+            led.pass_slot("sub-01", "ses-01", 0, " ")
+        led.pass_slot("sub-01", "ses-01", 0, "subject declined the strategy")
+        assert led.next_pending_trial("sub-01", "ses-01").order_index == 1
+        # The aborted attempt stays; the unstarted re-plan is gone; the pass is recorded.
+        assert [(t.order_index, t.status) for t in led.trials("sub-01", "ses-01")] == [
+            (0, "aborted"),
+            (1, "planned"),
+            (2, "planned"),
+        ]
+        (passed,) = led.passed_slots("sub-01", "ses-01")
+        assert (passed.order_index, passed.reason) == (0, "subject declined the strategy")
+        second = led.start_trial(led.next_pending_trial("sub-01", "ses-01").trial_id)
+        with pytest.raises(LedgerError, match="running: nothing to move past"):
+            led.pass_slot("sub-01", "ses-01", 1, "why")
+        led.finish_trial(second.trial_id, "complete")
+        with pytest.raises(LedgerError, match="complete: nothing to move past"):
+            led.pass_slot("sub-01", "ses-01", 1, "why")
+        with pytest.raises(LedgerError, match="no plan slot 9"):
+            led.pass_slot("sub-01", "ses-01", 8, "why")
+    with Ledger(tmp_path / "d") as led:  # kept across reopening
+        assert led.next_pending_trial("sub-01", "ses-01").order_index == 2
+
+
+def test_only_a_skipped_questionnaire_can_be_asked_again(ledger):
+    t = ledger.start_trial(ledger.add_trial("sub-01", "ses-01", "line", "fla").trial_id)
+    with pytest.raises(LedgerError, match="was not skipped"):
+        ledger.reask_questionnaire(t.trial_id, TLX_INSTRUMENT)
+    ledger.record_questionnaire_skip(t.trial_id, TLX_INSTRUMENT, "tablet battery flat")
+    assert ledger.questionnaire_settled(t.trial_id, TLX_INSTRUMENT)
+    reask = ledger.reask_questionnaire(t.trial_id, TLX_INSTRUMENT)
+    assert reask.skip_reason == "tablet battery flat"
+    assert not ledger.questionnaire_settled(t.trial_id, TLX_INSTRUMENT)  # owed again
+    ledger.record_questionnaire_skip(t.trial_id, TLX_INSTRUMENT, "subject had to leave")
+    assert [s.reason for s in ledger.questionnaire_skips("sub-01")] == ["subject had to leave"]
+    assert [r.skip_reason for r in ledger.questionnaire_reasks("sub-01")] == ["tablet battery flat"]

@@ -32,7 +32,7 @@ from data.wire.session import open_session
 from server.controller_client import ControllerClient, ControllerListener
 from server.protocol_library import ProtocolLibrary
 from server.trial_manager import TrialManager
-from server.trial_state import LATE_SKIP_REASON, ManagerError
+from server.trial_state import LATE_SKIP_NOTE, ManagerError
 from tests.console_support import (
     free_port,
     start_controller,
@@ -42,12 +42,13 @@ from tests.console_support import (
 )
 from ui.actions import (
     AbortTrial,
+    AskQuestionnaireAgain,
     CreateSubject,
-    NextTrial,
     OpenSession,
     PauseTrial,
     PlanSession,
     ResumeTrial,
+    SelectSubject,
     SkipQuestionnaire,
     StartTrial,
 )
@@ -171,15 +172,20 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         wait_until(lambda: con.state() == "between", 20)
         snap = m.snapshot()
         assert snap.last.status == "aborted" and snap.questionnaire is None
-        m.do(NextTrial())
-        snap = m.snapshot()
-        assert snap.current.order_index == 1 and snap.current.status == "planned"
+        aborted = snap.last
+        assert snap.next_slot.order_index == 1  # the aborted slot comes again, as a new run
         assert snap.slots_done == 1
+        # Choosing another subject closes this one's session: no trial can then be recorded
+        # under a subject the dashboard does not show.
+        msg = m.do(SelectSubject("sub-01"))
+        assert msg.startswith("session sub-02 ses-01 closed"), msg
+        snap = m.snapshot()
+        assert (snap.state, snap.subject, snap.session, snap.plan) == ("no_session", None, None, ())
 
         # The files say how each trial ended, so `phri analyze` takes the complete one and
         # leaves the aborted one out unless asked for it.
         assert read_trial(con.ledger.mcap_file(first)).outcome == "complete"
-        assert read_trial(con.ledger.mcap_file(snap.last)).outcome == "aborted"
+        assert read_trial(con.ledger.mcap_file(aborted)).outcome == "aborted"
         loaded = load_trials(data_dir)
         assert [(t.subject, t.strategy, t.run, t.outcome) for t in loaded.sources] == [
             ("sub-02", "fha", 1, "complete")
@@ -330,14 +336,17 @@ def test_console_killed_during_the_tlx_keeps_the_trial_and_asks_again(rig) -> No
         msg = m.do(OpenSession("sub-01", "ses-01"))
         assert "every planned trial is complete" in msg and "run 2 (FHA)" in msg, msg
         assert m.snapshot().questionnaire_trial == second
-        assert m.do(SkipQuestionnaire(None)) == "questionnaire skipped"
+        with pytest.raises(ManagerError, match="write why the TLX is skipped"):
+            m.do(SkipQuestionnaire("  "))
+        assert m.snapshot().questionnaire_trial == second  # still owed
+        assert m.do(SkipQuestionnaire("subject left early")).startswith("questionnaire skipped")
         assert m.snapshot().questionnaire is None
         # The late skip is in the ledger (the trial's file is closed: it cannot go there).
         (skip,) = con.ledger.questionnaire_skips("sub-01")
         assert (skip.trial_id, skip.instrument, skip.reason) == (
             second,
             TLX_INSTRUMENT,
-            LATE_SKIP_REASON,
+            "subject left early" + LATE_SKIP_NOTE,
         )
         m.do(OpenSession("sub-01", "ses-01"))
         assert m.snapshot().questionnaire is None and m.snapshot().state == "complete"
@@ -372,7 +381,7 @@ def test_console_killed_during_the_tlx_keeps_the_trial_and_asks_again(rig) -> No
         (2, "fha", "skipped"),
     ]
     assert list(tlx_rows["submitted_at"]) == [stored["submitted_at"], skip.skipped_at]
-    assert list(tlx_rows["skip_reason"].fillna("")) == ["", LATE_SKIP_REASON]
+    assert list(tlx_rows["skip_reason"].fillna("")) == ["", "subject left early" + LATE_SKIP_NOTE]
     assert (tlx_rows["time_after_trial"] > 0).all()
     loaded = load_trials(data_dir)
     assert sorted((s.strategy, s.run) for s in loaded.sources) == [("fha", 2), ("fla", 1)]
@@ -388,7 +397,8 @@ def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) 
         m.do(StartTrial())
         wait_until(lambda: m.snapshot().questionnaire is not None, 60)
         trial = m.snapshot().questionnaire_trial
-        assert m.do(SkipQuestionnaire("subject felt unwell")) == "questionnaire skipped"
+        msg = m.do(SkipQuestionnaire("subject felt unwell"))
+        assert msg == "questionnaire skipped: subject felt unwell"
         snap = m.snapshot()
         assert snap.questionnaire is None and snap.state == "between"
         assert [(k.trial_id, k.reason) for k in con.ledger.questionnaire_skips("sub-03")] == [
@@ -397,7 +407,7 @@ def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) 
         assert con.ledger.questionnaires("sub-03") == []
         assert m.submit_tlx(tlx()) == "no questionnaire is expected now"
         with pytest.raises(ManagerError, match="no questionnaire is pending"):
-            m.do(SkipQuestionnaire(None))
+            m.do(SkipQuestionnaire("again"))
     finally:
         con.close()
     with Ledger(data_dir) as led:
@@ -414,5 +424,22 @@ def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) 
         snap = m.snapshot()
         assert snap.state == "ready" and snap.current.strategy != first
         assert len(con.ledger.questionnaire_skips("sub-03")) == 1
+        # The experimenter asks the skipped TLX again later in the session: both the skip
+        # and the answers are kept, with their times.
+        (listed,) = snap.skipped_tlx
+        assert listed[0] == trial and first.upper() in listed[1]
+        with pytest.raises(ManagerError, match="pick a skipped TLX"):
+            m.do(AskQuestionnaireAgain(None))
+        m.do(AskQuestionnaireAgain(trial))
+        snap = m.snapshot()
+        assert snap.questionnaire.endswith("(asked again)") and snap.questionnaire_trial == trial
+        assert m.submit_tlx(tlx()) is None
+        (answer,) = con.ledger.questionnaires("sub-03")
+        assert answer["trial_id"] == trial
+        (reask,) = con.ledger.questionnaire_reasks("sub-03")
+        assert (reask.trial_id, reask.skip_reason) == (trial, "subject felt unwell")
+        assert reask.skipped_at < reask.asked_at <= answer["submitted_at"]
+        assert con.ledger.questionnaire_skips("sub-03") == []
+        assert m.snapshot().skipped_tlx == ()
     finally:
         con.close()

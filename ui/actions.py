@@ -74,15 +74,23 @@ class AbortTrial:
 
 
 @dataclass(frozen=True)
-class NextTrial:
-    """Move on to the next planned trial."""
+class MoveOn:
+    """After an aborted or interrupted attempt: move past its plan slot to the next one,
+    rather than repeating it as a new run."""
 
 
 @dataclass(frozen=True)
 class SkipQuestionnaire:
-    """Skip the NASA TLX that is owed, with the experimenter's reason."""
+    """Skip the NASA TLX that is owed; the experimenter's reason is required."""
 
-    reason: str | None
+    reason: str
+
+
+@dataclass(frozen=True)
+class AskQuestionnaireAgain:
+    """Ask the subject again for the NASA TLX skipped after trial `trial_id`."""
+
+    trial_id: int | None
 
 
 @dataclass(frozen=True)
@@ -181,8 +189,9 @@ ConsoleAction = (
     | PauseTrial
     | ResumeTrial
     | AbortTrial
-    | NextTrial
+    | MoveOn
     | SkipQuestionnaire
+    | AskQuestionnaireAgain
     | StartPractice
     | ChooseForceSource
     | Tare
@@ -199,3 +208,35 @@ ConsoleAction = (
 
 #: The console's entry point every panel calls.
 OnAction = Callable[[ConsoleAction, "viser.ClientHandle | None"], None]
+
+#: What each action is called in a refusal's title ("Start trial refused").
+TITLES: dict[type, str] = {
+    CreateSubject: "Create subject",
+    SelectSubject: "Subject choice",
+    PlanSession: "Plan session",
+    OpenSession: "Open session",
+    StartTrial: "Start trial",
+    PauseTrial: "Pause",
+    ResumeTrial: "Resume",
+    AbortTrial: "Abort",
+    MoveOn: "Move on",
+    SkipQuestionnaire: "Skip questionnaire",
+    AskQuestionnaireAgain: "Ask the TLX again",
+    StartPractice: "Practice trial",
+    ChooseForceSource: "Force source",
+    Tare: "Tare",
+    ReleaseHold: "Release hold",
+    PnfPreview: "PNF preview",
+    PnfUse: "Use PNF path",
+    ReviewList: "Review list",
+    ReviewOpen: "Open recorded trial",
+    ReviewSeek: "Review cursor",
+    ReviewPlay: "Review playback",
+    ReviewClose: "Back to live",
+    ExportSubject: "Export",
+}
+
+
+def refusal_title(action: object) -> str:
+    """The title of the notification that says `action` was refused."""
+    return f"{TITLES.get(type(action), type(action).__name__)} refused"

@@ -78,8 +78,22 @@ class PnfPanel:
         self.transform = gui.add_text(
             "Camera to base", "0, 0, 0, 0, 0, 0", hint="x, y, z [m], roll, pitch, yaw [deg]"
         )
-        self.window = gui.add_slider("SG window", min=5, max=101, step=2, initial_value=31)
-        self.order = gui.add_slider("SG order", min=1, max=6, step=1, initial_value=3)
+        self.window = gui.add_slider(
+            "Smoothing window",
+            min=5,
+            max=101,
+            step=2,
+            initial_value=31,
+            hint="samples in each Savitzky-Golay smoothing window (odd): wider smooths more",
+        )
+        self.order = gui.add_slider(
+            "Smoothing order",
+            min=1,
+            max=6,
+            step=1,
+            initial_value=3,
+            hint="degree of the Savitzky-Golay polynomial (below the window): lower smooths more",
+        )
         self.points = gui.add_number("Path points", 200, min=8, max=5000, step=1)
         self.name = gui.add_text("Protocol name", "pnf_path")
         self.timing = gui.add_dropdown(
@@ -166,7 +180,8 @@ class PnfPanel:
         body = "<br>".join(html.escape(line) for line in message.splitlines())
         self.result.content = (
             '<div data-testid="pnf-error" style="color:#c92a2a;background:#fff5f5;'
-            f'border-radius:6px;padding:6px;font-size:0.85em"><b>Cannot use this path:</b><br>'
+            'border-radius:6px;padding:6px;font-size:0.85em">'
+            f"<b>The file arrived, but it gives no usable path:</b><br>"
             f"{body}</div>"
         )
         self.use.disabled = True

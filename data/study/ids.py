@@ -53,19 +53,19 @@ def validate_subject_id(subject_id: str) -> str:
     if m is None:
         raise UnsafeIdError(
             f"subject id {_describe(subject_id)} is not of the form sub-<label> with a label of "
-            "1-12 ASCII letters or digits (e.g. sub-01, sub-A7); no spaces, path separators, "
-            "'..' or other characters"
+            "1-12 ASCII letters or digits: use a pseudonym such as sub-07 (or sub-A7); no "
+            "spaces, path separators, '..' or other characters"
         )
     label = m.group(1)
     if not any(c.isdigit() for c in label):
         raise UnsafeIdError(
             f"subject id {_describe(subject_id)}: the label must contain a digit (e.g. sub-01); "
-            "a letters-only label may be a name"
+            "a letters-only label may be a name: use a pseudonym such as sub-07, never a real name"
         )
     if _LETTER_RUN.search(label):
         raise UnsafeIdError(
             f"subject id {_describe(subject_id)}: more than 3 letters in a row looks like a name; "
-            "use a code such as sub-01 or sub-P03"
+            "use a pseudonym such as sub-07 or sub-P03, never a real name"
         )
     if _DIGIT_RUN.search(label):
         raise UnsafeIdError(

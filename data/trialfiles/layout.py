@@ -142,13 +142,18 @@ class FrameHeader(Record):
     holding: bool = Field(description="a safety hold is active")
 
 
-ConsoleEventKind = Literal["phase", "prompt", "command", "questionnaire", "trial", "note"]
+ConsoleEventKind = Literal[
+    "phase", "prompt", "command", "questionnaire", "trial", "note", "subject_screen"
+]
 
 
 class ConsoleEvent(Record):
     """Something the console did or showed (on /console/events)."""
 
-    kind: ConsoleEventKind = Field(description="phase, prompt, command, questionnaire, trial, note")
+    kind: ConsoleEventKind = Field(
+        description="phase, prompt, command, questionnaire, trial, note, subject_screen (the "
+        "subject's page connected or closed)"
+    )
     name: str = Field(description="e.g. the phase, the prompt text's key, the command name")
     t: float | None = Field(None, description="trial time [s], when known")
     data: dict[str, Any] = Field(default_factory=dict, description="free JSON details")

@@ -185,13 +185,14 @@ def _pick_columns(
         if not found_a:
             raise PnfError(
                 f"{name}: no {a} column in the header (line {first_line}: "
-                f"{', '.join(header)}; {table.layout}); name the columns t,x,y,z or x,y,z, or "
-                "choose them with columns="
+                f"{', '.join(header)}; {table.layout}); name the file's columns t,x,y,z or x,y,z "
+                "(or pick others with `phri pnf --columns`)"
             )
         if len(found_a) > 1:
             raise PnfError(
                 f"{name}: several columns look like {a}: "
-                f"{', '.join(header[i] for i in found_a)}; choose with columns="
+                f"{', '.join(header[i] for i in found_a)}; rename the others in the file (or pick "
+                "the columns with `phri pnf --columns`)"
             )
     idx = [axes["x"][0], axes["y"][0], axes["z"][0]]
     names = [header[i] for i in idx]
