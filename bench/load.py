@@ -1,6 +1,6 @@
 """Load: the 100 Hz loop with MPVA, a recorder and N open "tabs", for minutes of trial.
 
-Starts a real `phri controller` (MPVA, virtual subject S01, a trial long enough for the run) on
+Starts a real `phri controller` (MPVA, virtual subject V01, a trial long enough for the run) on
 a loopback port, a recorder process (data.trialfiles.writer.TrialRecorder fed by a Zenoh
 subscriber, as the console records) and N tabs:
 
@@ -312,7 +312,7 @@ def main() -> int:
     try:
         if not args.attach:
             cmd = [sys.executable, "-m", "phri", "controller", "--rig", keys.rig, "--zenoh-port",
-                   str(port), "--strategy", args.strategy, "--subject", "S01",
+                   str(port), "--strategy", args.strategy, "--subject", "V01",
                    "--log-level", "WARNING"]  # fmt: skip
             if args.controller_zenoh_config:
                 cmd += ["--zenoh-config", args.controller_zenoh_config,
@@ -389,7 +389,7 @@ def main() -> int:
         for name, payload in (
             ("configure", json.dumps({"strategy": args.strategy})),
             ("load_protocol", json.dumps({"protocol": long_protocol(seconds)})),
-            ("force_source", json.dumps({"kind": "subject", "subject": "S01"})),
+            ("force_source", json.dumps({"kind": "subject", "subject": "V01"})),
             ("start", None),
         ):
             rep = call(session, keys, name, payload)

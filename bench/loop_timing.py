@@ -95,7 +95,7 @@ def command_rounds(
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--strategy", default="mpva")
-    ap.add_argument("--subject", default="S01")
+    ap.add_argument("--subject", default="V01")
     ap.add_argument("--seconds", type=float, default=20.0, help="trial time to measure [s]")
     ap.add_argument("--no-realtime", action="store_true", help="normal scheduling priority")
     ap.add_argument(

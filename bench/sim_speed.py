@@ -1,6 +1,6 @@
 """Simulation speed: simulated seconds per wall second for a full 3-cycle straight-line trial.
 
-python bench/sim_speed.py [--strategies fla,fha,fva,mpva] [--subject S01] [--repeat 2]
+python bench/sim_speed.py [--strategies fla,fha,fva,mpva] [--subject V01] [--repeat 2]
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ def main() -> None:
     """Print, per strategy, the best of --repeat runs."""
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--strategies", default="fla,fha,fva,mpva")
-    ap.add_argument("--subject", default="S01")
+    ap.add_argument("--subject", default="V01")
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
     protocol = load_protocol("straight_line")

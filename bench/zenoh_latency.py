@@ -48,7 +48,7 @@ def main() -> int:
     keys = Keys("latency")
     cmd = [
         sys.executable, "-m", "phri", "controller", "--rig", keys.rig, "--zenoh-port", str(port),
-        "--strategy", args.strategy, "--subject", "S01", "--no-console-watchdog",
+        "--strategy", args.strategy, "--subject", "V01", "--no-console-watchdog",
         "--log-level", "WARNING",
     ]  # fmt: skip
     proc = subprocess.Popen(cmd, cwd=ROOT)

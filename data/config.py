@@ -351,6 +351,9 @@ class SubjectParams(Strict):
     """A seeded virtual subject: the hand as a spring-damper to an intended trajectory."""
 
     name: str = Field(pattern=r"^[A-Za-z0-9_-]{1,32}$")
+    #: Names earlier versions gave this subject (S01 for V01); still accepted wherever a
+    #: virtual subject is named.
+    former_names: list[str] = Field(default_factory=list)
     seed: int = Field(ge=0)
     hand_stiffness: float = Field(ge=20, le=800, allow_inf_nan=False, description="K_h [N/m]")
     hand_damping: float = Field(ge=0, le=60, allow_inf_nan=False, description="D_h [N s/m]")
@@ -386,16 +389,16 @@ class SubjectSet(Strict):
 
     @model_validator(mode="after")
     def _unique(self) -> SubjectSet:
-        names = [s.name for s in self.subjects]
+        names = [n for s in self.subjects for n in (s.name, *s.former_names)]
         dup = {n for n in names if names.count(n) > 1}
         if dup:
             raise ValueError(f"duplicate subject names: {sorted(dup)}")
         return self
 
     def get(self, name: str) -> SubjectParams:
-        """The subject called `name`; an unknown name lists the known ones."""
+        """The subject called `name` (or formerly so); an unknown name lists the known ones."""
         for s in self.subjects:
-            if s.name == name:
+            if s.name == name or name in s.former_names:
                 return s
         raise ConfigError(
             f"unknown subject {name!r}; known: {', '.join(s.name for s in self.subjects)}"

@@ -22,7 +22,7 @@ def test_simulate_prints_metrics_and_writes_the_time_series(tmp_path):
         "--strategy",
         "fha",
         "--subject",
-        "S03",
+        "V03",
         "--cycles",
         "assist,resist",
         "--out",
@@ -30,11 +30,11 @@ def test_simulate_prints_metrics_and_writes_the_time_series(tmp_path):
         "--no-progress",
     )
     assert r.returncode == 0, r.stderr
-    assert "FHA on S03" in r.stdout and "rmse" in r.stdout and "resist" in r.stdout
-    frame = pd.read_csv(out / "straight_line_fha_S03.csv")
+    assert "FHA on V03" in r.stdout and "rmse" in r.stdout and "resist" in r.stdout
+    frame = pd.read_csv(out / "straight_line_fha_V03.csv")
     assert list(frame.columns) == COLUMN_NAMES
     assert set(frame["phase"]) >= {"settle", "assist", "resist"}
-    assert (out / "straight_line_fha_S03_metrics.json").is_file()
+    assert (out / "straight_line_fha_V03_metrics.json").is_file()
 
 
 def test_bad_input_gets_a_clear_error_and_exit_code_2(tmp_path):
@@ -44,7 +44,7 @@ def test_bad_input_gets_a_clear_error_and_exit_code_2(tmp_path):
     assert r.returncode == 2 and "cycles" in r.stderr
     r = phri("simulate", "--strategy", "mpva", "--set", "mpva.k_min=400")
     assert r.returncode == 2 and "k_min (400.0) must be below k_max" in r.stderr
-    r = phri("study", "--who", "S01..S77")
+    r = phri("study", "--who", "V01..V77")
     assert r.returncode == 2 and "unknown subject" in r.stderr
     assert "Traceback" not in r.stderr
 
@@ -54,7 +54,7 @@ def test_study_writes_tables_and_figures(tmp_path):
     r = phri(
         "study",
         "--who",
-        "S01,S02",
+        "V01,V02",
         "--strategies",
         "fla,fha",
         "--cycles",
@@ -68,7 +68,7 @@ def test_study_writes_tables_and_figures(tmp_path):
     assert t2.loc["fha", "rmse"] < t2.loc["fla", "rmse"]
     per_trial = pd.read_csv(out / "per_trial.csv")
     assert len(per_trial) == 4
-    for name in ("table1.md", "assist_resist.csv", "fig3_S01.png", "fig4.png"):
+    for name in ("table1.md", "assist_resist.csv", "fig3_V01.png", "fig4.png"):
         assert (out / name).stat().st_size > 100
     assert (out / "fig4.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

@@ -96,3 +96,13 @@ def test_unknown_strategy_lists_the_valid_ones():
     with pytest.raises(ConfigError, match="valid strategies: fla, fha, fva, mpva"):
         strategy_config("pid")
     assert strategy_config(" MPVA ").name == "mpva"
+
+
+def test_virtual_subjects_answer_to_their_former_names(shipped_subjects):
+    from phri.commands.study import parse_subjects
+
+    assert shipped_subjects.get("S01").name == "V01"  # the name before V01
+    assert parse_subjects("S01..S03", shipped_subjects) == ["V01", "V02", "V03"]
+    assert parse_subjects("V02,S02,V04", shipped_subjects) == ["V02", "V04"]
+    with pytest.raises(ConfigError, match="unknown subject 'sub-01'; known: V01, V02"):
+        parse_subjects("sub-01", shipped_subjects)

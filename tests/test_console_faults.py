@@ -111,7 +111,7 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
             page = open_page(ctx, stack.dashboard_url, "Create subject")
             wait_for_text(page, re.compile(r"start-up recovery: 1 of 1 unfinished trial file"))
             wait_for_text(page, "Session sub-01 ses-01 reopened")
-            wait_for_text(page, re.compile(r"next: trial 1, FLA on short_line"))
+            wait_for_text(page, re.compile(r"next: trial 1 of 4, FLA on short_line, run 02"))
             alert = page.get_by_test_id("status-alert")
             wait_until(lambda: alert.get_attribute("data-kind") == "hold", 10)
             assert "console" in alert.inner_text().lower()

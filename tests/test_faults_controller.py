@@ -182,7 +182,7 @@ def start_trial(s: ControllerRig, recorder: Proc) -> None:
     while not call(s.session, s.keys, "status").status.console_present:  # type: ignore[union-attr]
         assert time.monotonic() < deadline, "the controller never saw the recorder's token"
         time.sleep(0.05)
-    rep = call(s.session, s.keys, "force_source", json.dumps({"kind": "subject", "subject": "S01"}))
+    rep = call(s.session, s.keys, "force_source", json.dumps({"kind": "subject", "subject": "V01"}))
     assert rep.ok, rep.error
     rep = call(s.session, s.keys, "start")
     assert rep.ok, rep.error

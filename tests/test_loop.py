@@ -25,7 +25,7 @@ def protocol():
 
 @pytest.fixture(scope="module")
 def subject(shipped_subjects):
-    return shipped_subjects.get("S01")
+    return shipped_subjects.get("V01")
 
 
 def test_damped_pinv_is_the_pseudo_inverse_away_from_singularities(kin):

@@ -168,7 +168,7 @@ def test_command_requests() -> None:
     req = decode_request("force_source", b'{"kind": "mouse", "stiffness": 200}')
     assert isinstance(req, ForceSourceRequest) and req.stiffness == 200
     with pytest.raises(MessageError, match="takes no subject"):
-        decode_request("force_source", b'{"kind": "none", "subject": "S01"}')
+        decode_request("force_source", b'{"kind": "none", "subject": "V01"}')
     with pytest.raises(MessageError, match="unknown command 'jump'"):
         decode_request("jump", b"")
     rep = CommandReply(t_ns=1, command="start", ok=False, error="no")

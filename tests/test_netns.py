@@ -405,7 +405,7 @@ def test_link_cut_mid_trial_holds_then_both_reconnect(net: Net, tmp_path: Path) 
         observer.wait("console", kind="PUT")
         pids = (controller.popen.pid, console.popen.pid)
 
-        ok, rep = console.call("force_source", json.dumps({"kind": "subject", "subject": "S01"}))
+        ok, rep = console.call("force_source", json.dumps({"kind": "subject", "subject": "V01"}))
         assert ok, rep
         ok, rep = console.call("start")
         assert ok, rep

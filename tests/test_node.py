@@ -80,9 +80,9 @@ def test_configure_start_stream_stop(rig: ControllerRig, console: Proc) -> None:
     rep = call(s, k, "configure", json.dumps({"strategy": "fha"}))
     assert rep.ok, rep.error
     assert rep.status is not None and rep.status.strategy == "fha"
-    rep = call(s, k, "force_source", json.dumps({"kind": "subject", "subject": "S01"}))
+    rep = call(s, k, "force_source", json.dumps({"kind": "subject", "subject": "V01"}))
     assert rep.ok, rep.error
-    assert rep.status is not None and rep.status.force_source == "subject:S01"
+    assert rep.status is not None and rep.status.force_source == "subject:V01"
 
     t_cmd = time.time_ns()
     rep = call(s, k, "start")
@@ -215,7 +215,7 @@ def test_killing_the_console_during_a_trial_holds_and_reports(
 ) -> None:
     s, k = rig.session, rig.keys
     ensure_idle(rig)
-    assert call(s, k, "force_source", json.dumps({"kind": "subject", "subject": "S02"})).ok
+    assert call(s, k, "force_source", json.dumps({"kind": "subject", "subject": "V02"})).ok
     assert call(s, k, "start").ok
     time.sleep(0.5)
     n_before = len(rig.collector.safety("console_lost"))

@@ -92,10 +92,10 @@ def send_all(client: zenoh.Session, keys: Keys, sent: list[tuple[str, dict]]) ->
 def test_back_to_back_commands_run_in_order_on_prepared_objects() -> None:
     pnf = load_protocol("pnf_d2")
     sent = [
-        ("force_source", {"kind": "subject", "subject": "S02"}),
+        ("force_source", {"kind": "subject", "subject": "V02"}),
         ("load_protocol", {"protocol": pnf.model_dump(mode="json")}),
         ("configure", {"strategy": "fva"}),
-        ("force_source", {"kind": "subject", "subject": "S03"}),
+        ("force_source", {"kind": "subject", "subject": "V03"}),
         ("force_source", {"kind": "subject", "subject": "nobody"}),
     ]
     factory = Factory()
@@ -109,7 +109,7 @@ def test_back_to_back_commands_run_in_order_on_prepared_objects() -> None:
     assert [r.ok for r in replies] == [True, True, True, True, False], replies
     assert "unknown subject 'nobody'" in replies[-1].error
     # Each reply's status shows the state after its own command, in the order sent.
-    assert [r.status.force_source for r in replies[:4]] == ["subject:S02"] * 3 + ["subject:S03"]
+    assert [r.status.force_source for r in replies[:4]] == ["subject:V02"] * 3 + ["subject:V03"]
     assert [r.status.protocol for r in replies] == ["straight_line"] + ["pnf_d2"] * 4
     assert [r.status.strategy for r in replies] == ["fla", "fla", "fva", "fva", "fva"]
     # The loop ends consistent: the reference and the subject follow the protocol loaded.
@@ -117,7 +117,7 @@ def test_back_to_back_commands_run_in_order_on_prepared_objects() -> None:
     assert loop.reference.protocol is loop.protocol
     subject = loop.force_source
     assert isinstance(subject, VirtualSubject)
-    assert subject.params.name == "S03" and subject.protocol is loop.protocol
+    assert subject.params.name == "V03" and subject.protocol is loop.protocol
 
 
 def test_a_stop_refuses_a_start_sent_before_it_that_is_still_being_prepared() -> None:

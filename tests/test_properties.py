@@ -488,7 +488,7 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Any, Keys, 
         wait_alive(session, keys.controller_alive, proc)
         long = {**valid_protocol, "name": "long_line", "cycles": ["assist"] * 50, "period": 120.0}
         assert call(session, keys, "load_protocol", json.dumps({"protocol": long})).ok
-        rep = call(session, keys, "force_source", json.dumps({"kind": "subject", "subject": "S01"}))
+        rep = call(session, keys, "force_source", json.dumps({"kind": "subject", "subject": "V01"}))
         assert rep.ok, rep.error
         rep = call(session, keys, "start")
         assert rep.ok, rep.error
@@ -799,7 +799,7 @@ def test_export_carries_pseudonyms_only(tmp_path: Path) -> None:
                     ProtocolConfig.model_validate(PROTOCOL),
                     virtual_subject=load_subjects(
                         PROTOCOL_DIR / "subjects" / "virtual_subjects.yaml"
-                    ).get("S01"),
+                    ).get("V01"),
                     trial_id=t.trial_id,
                     order_index=t.order_index,
                 )

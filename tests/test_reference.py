@@ -126,7 +126,7 @@ def test_nearest_point_takes_the_stroke_further_along():
 
 def test_virtual_subject_pulls_ahead_then_holds_back_and_is_seeded():
     protocol = load_protocol("straight_line")
-    params = load_subjects(SUBJECTS_FILE).get("S02")
+    params = load_subjects(SUBJECTS_FILE).get("V02")
     a, b = VirtualSubject(params, protocol), VirtualSubject(params, protocol)
     start = np.array([0.45, -0.2, 0.25])
     for s in (a, b):

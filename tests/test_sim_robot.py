@@ -165,7 +165,7 @@ def test_controller_drives_the_sim_robot(remote: tuple) -> None:
     keys, _, s, collector, _, _ = remote
     status = ready(s, keys)
     assert status.plant == "zenoh" and status.plant_ok
-    assert call(s, keys, "force_source", json.dumps({"kind": "subject", "subject": "S01"})).ok
+    assert call(s, keys, "force_source", json.dumps({"kind": "subject", "subject": "V01"})).ok
     assert call(s, keys, "start").ok
     t0 = time.time_ns()
     time.sleep(4.0)  # 2 s settling, then the reference moves along the line

@@ -1,7 +1,7 @@
 """The paper's comparison on virtual subjects (issues: adaptive strategies; MPVA intent).
 
 Runs the full straight-line protocol (2 assist + 1 resist cycles) for every strategy on the
-shipped subjects S01..S05 and on three subjects written here, as a lab would write its own, and
+shipped subjects V01..V05 and on three subjects written here, as a lab would write its own, and
 checks the paper's qualitative results (section 4.C, Tables I and II) and the intent-aware
 trade-off of MPVA's default preset on both groups, so that it does not hinge on the shipped five.
 """
@@ -15,7 +15,7 @@ from data.analysis.report import write_report
 from data.config import SubjectParams, strategy_config
 from protocols.loader import load_protocol
 
-SHIPPED = ["S01", "S02", "S03", "S04", "S05"]
+SHIPPED = ["V01", "V02", "V03", "V04", "V05"]
 #: Subjects unlike the shipped ones: a soft hand that leads far, a stiff one that barely leads
 #: or lags, one with a large offset and a long lag.
 LAB_SUBJECTS = [

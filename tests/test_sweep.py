@@ -37,7 +37,7 @@ def protocol_file(tmp_path_factory):
     return path
 
 
-def short_plan(protocol_file, subjects=("S01",), grid=("mpva.r_k=0.03",), baselines=()):
+def short_plan(protocol_file, subjects=("V01",), grid=("mpva.r_k=0.03",), baselines=()):
     from protocols.loader import load_protocol
 
     protocol: ProtocolConfig = load_protocol(protocol_file)
@@ -48,7 +48,7 @@ def short_plan(protocol_file, subjects=("S01",), grid=("mpva.r_k=0.03",), baseli
 
 def sweep_cli(out, protocol_file, *extra):
     return main(
-        ["sweep", "--protocol", str(protocol_file), "--who", "S01", "--out", str(out), *extra]
+        ["sweep", "--protocol", str(protocol_file), "--who", "V01", "--out", str(out), *extra]
     )
 
 
@@ -112,7 +112,7 @@ def test_a_second_identical_sweep_runs_no_trial_and_writes_the_report(tmp_path, 
 def test_a_killed_sweep_resumes_with_only_the_missing_trials(tmp_path, protocol_file):
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "phri", "sweep", "--protocol", str(protocol_file)]
-    cmd += ["--who", "S01,S02", "--grid", "mpva.r_k=0.03,0.3", "--baselines", ""]
+    cmd += ["--who", "V01,V02", "--grid", "mpva.r_k=0.03,0.3", "--baselines", ""]
     cmd += ["--workers", "1", "--out", str(out)]
     proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)  # fmt: skip
@@ -125,7 +125,7 @@ def test_a_killed_sweep_resumes_with_only_the_missing_trials(tmp_path, protocol_
     proc.wait()
     kept = {p.stem for p in results.glob("*.parquet")}
     assert 2 <= len(kept) < 6
-    plan = short_plan(protocol_file, ("S01", "S02"), ["mpva.r_k=0.03,0.3"])
+    plan = short_plan(protocol_file, ("V01", "V02"), ["mpva.r_k=0.03,0.3"])
     ran = []
     table, count = run_sweep(plan, out, Engine(workers=1), lambda d, t: ran.append(t))
     assert count == 6 - len(kept) and ran[-1] == count
@@ -136,7 +136,7 @@ def test_a_killed_sweep_resumes_with_only_the_missing_trials(tmp_path, protocol_
 def test_dask_cluster_gives_the_numbers_of_the_local_pool(tmp_path, protocol_file):
     from distributed import LocalCluster
 
-    plan = short_plan(protocol_file, ("S01", "S02"), ["mpva.r_k=0.03"], baselines=["fva"])
+    plan = short_plan(protocol_file, ("V01", "V02"), ["mpva.r_k=0.03"], baselines=["fva"])
     local, _ = run_sweep(plan, tmp_path / "local", Engine(workers=2))
     with LocalCluster(
         n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",

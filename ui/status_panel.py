@@ -132,7 +132,7 @@ def alert_html(s: StatusInfo) -> str:
 
 
 def force_label(source: str) -> str:
-    """The controller's force source (``subject:S01``, ``mouse``, ``none``) in words."""
+    """The controller's force source (``subject:V01``, ``mouse``, ``none``) in words."""
     if source.startswith("subject:"):
         return f"virtual subject {source.removeprefix('subject:')}"
     return {"mouse": "mouse (be the subject)", "none": "nobody (real hand / F/T sensor)"}.get(

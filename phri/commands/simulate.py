@@ -21,7 +21,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "series as CSV.",
     )
     p.add_argument("--strategy", required=True, help=f"one of {', '.join(STRATEGY_NAMES)}")
-    p.add_argument("--subject", default="S01", help="virtual subject name (default S01)")
+    p.add_argument("--subject", default="V01", help="virtual subject name (default V01)")
     p.add_argument("--out", default="out/simulate", help="output folder (default out/simulate)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_trial_options(p)

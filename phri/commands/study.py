@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from data.config import STRATEGY_NAMES, ConfigError
+from data.config import STRATEGY_NAMES, ConfigError, SubjectSet
 
 from .common import (
     add_engine_options,
@@ -17,23 +17,30 @@ from .common import (
 )
 
 
-def parse_subjects(spec: str, known: list[str]) -> list[str]:
-    """'S01..S05' or 'S01,S03' into names, checked against the known subjects."""
+def parse_subjects(spec: str, subject_set: SubjectSet) -> list[str]:
+    """'V01..V05' or 'V01,V03' into names of `subject_set` (former names such as S01
+    accepted), in the file's order for a range."""
+    known = [s.name for s in subject_set.subjects]
     names: list[str] = []
+
+    def resolve(name: str) -> str:
+        try:
+            return subject_set.get(name).name
+        except ConfigError:
+            raise ConfigError(
+                f"--who {spec!r}: unknown subject {name!r}; known: {', '.join(known)}"
+            ) from None
+
     for part in spec.split(","):
         part = part.strip()
         if ".." in part:
-            lo, hi = part.split("..", 1)
-            if lo not in known or hi not in known:
-                raise ConfigError(f"--subjects {spec!r}: unknown subject in range; known: {known}")
+            lo, hi = (resolve(p.strip()) for p in part.split("..", 1))
             i, j = known.index(lo), known.index(hi)
             names += known[min(i, j) : max(i, j) + 1]
         elif part:
-            if part not in known:
-                raise ConfigError(f"--subjects {spec!r}: unknown subject {part!r}; known: {known}")
-            names.append(part)
+            names.append(resolve(part))
     if not names:
-        raise ConfigError("--subjects: no subject given")
+        raise ConfigError("--who: no subject given")
     return list(dict.fromkeys(names))
 
 
@@ -50,9 +57,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--subjects-list",
         "--who",
         dest="who",
-        default="S01..S05",
+        default="V01..V05",
         metavar="LIST",
-        help="subjects of --virtual-subjects, e.g. S01..S05 or S01,S03 (default S01..S05)",
+        help="subjects of --virtual-subjects, e.g. V01..V05 or V01,V03 (default V01..V05)",
     )
     p.add_argument(
         "--strategies",
@@ -76,12 +83,13 @@ def run(args: argparse.Namespace) -> int:
     try:
         protocol = protocol_from_args(args)
         subject_set = load_subjects(args.subjects)
-        known = [s.name for s in subject_set.subjects]
-        subjects = [subject_set.get(n) for n in parse_subjects(args.who, known)]
+        subjects = [subject_set.get(n) for n in parse_subjects(args.who, subject_set)]
         names = [n.strip() for n in args.strategies.split(",") if n.strip()]
         strategies = [strategy_from_args(n, args.set) for n in names]
-        if args.table1_subject and args.table1_subject not in [s.name for s in subjects]:
-            raise ConfigError(f"--table1-subject {args.table1_subject!r} is not in the study")
+        if args.table1_subject:
+            args.table1_subject = subject_set.get(args.table1_subject).name
+            if args.table1_subject not in [s.name for s in subjects]:
+                raise ConfigError(f"--table1-subject {args.table1_subject!r} is not in the study")
         engine = engine_from_args(args)
     except ConfigError as exc:
         return fail(str(exc))

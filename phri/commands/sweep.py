@@ -52,8 +52,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the random draws (default 0)")
     p.add_argument(
         "--who",
-        default="S01..S05",
-        help="subjects of --subjects, e.g. S01..S05 or S01,S03 (default S01..S05)",
+        default="V01..V05",
+        help="subjects of --subjects, e.g. V01..V05 or V01,V03 (default V01..V05)",
     )
     p.add_argument(
         "--baselines",
@@ -87,8 +87,7 @@ def run(args: argparse.Namespace) -> int:
                 raise ConfigError(f"--baselines: unknown strategy {b!r}")
         protocol = protocol_from_args(args)
         subject_set = load_subjects(args.subjects)
-        known = [s.name for s in subject_set.subjects]
-        subjects = [subject_set.get(n) for n in parse_subjects(args.who, known)]
+        subjects = [subject_set.get(n) for n in parse_subjects(args.who, subject_set)]
         grid = parse_grid(args.grid, strategy)
         ranges = parse_ranges(args.range, strategy)
         settings = expand(strategy, grid, ranges, args.random, args.seed)

@@ -1,10 +1,13 @@
-# Virtual subjects (controller/subject.py): the hand is a spring-damper to an intended trajectory
-# that leads the reference while assisting and lags it while resisting. Units: N/m, N s/m, s, m, N.
+# Virtual subjects (controller/subject.py), named V01, V02, ... apart from the pseudonyms of
+# real subjects (sub-01); S01, ... (their names before) are still accepted. The hand is a
+# spring-damper to an intended trajectory that leads the reference while assisting and lags it
+# while resisting. Units: N/m, N s/m, s, m, N.
 # Hand stiffness and damping lie in the ranges of published pHRI simulations; the leads and lags
 # are long (0.7-1.5 s) so that the hand, as in the paper's trials, pulls the arm
 # well off the reference when the admittance is soft.
 subjects:
-  - name: S01
+  - name: V01
+    former_names: [S01]
     seed: 101
     hand_stiffness: 100
     hand_damping: 12
@@ -17,7 +20,8 @@ subjects:
     tremor_amplitude: 0.3
     tremor_frequency: 8.0
     reaction_time: 0.3
-  - name: S02
+  - name: V02
+    former_names: [S02]
     seed: 202
     hand_stiffness: 160
     hand_damping: 15
@@ -30,7 +34,8 @@ subjects:
     tremor_amplitude: 0.2
     tremor_frequency: 9.0
     reaction_time: 0.25
-  - name: S03
+  - name: V03
+    former_names: [S03]
     seed: 303
     hand_stiffness: 70
     hand_damping: 10
@@ -43,7 +48,8 @@ subjects:
     tremor_amplitude: 0.5
     tremor_frequency: 7.0
     reaction_time: 0.4
-  - name: S04
+  - name: V04
+    former_names: [S04]
     seed: 404
     hand_stiffness: 200
     hand_damping: 18
@@ -56,7 +62,8 @@ subjects:
     tremor_amplitude: 0.2
     tremor_frequency: 10.0
     reaction_time: 0.2
-  - name: S05
+  - name: V05
+    former_names: [S05]
     seed: 505
     hand_stiffness: 120
     hand_damping: 14
@@ -69,7 +76,8 @@ subjects:
     tremor_amplitude: 0.4
     tremor_frequency: 6.0
     reaction_time: 0.35
-  - name: S06
+  - name: V06
+    former_names: [S06]
     seed: 606
     hand_stiffness: 50
     hand_damping: 8

@@ -28,7 +28,7 @@ PROTOCOL = ProtocolConfig.model_validate(
     }
 )
 STRATEGIES = ("fla", "fva", "mpva")
-SUBJECT = "S02"
+SUBJECT = "V02"
 #: Columns that depend on the machine's speed, not on the science.
 TIMING_COLUMNS = ("t_comp",)
 
