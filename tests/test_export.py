@@ -12,17 +12,15 @@ import pytest
 from data.analysis.metrics import METRIC_COLUMNS, trial_metrics
 from data.study.export import (
     BEH_EXTRA_COLUMNS,
-    TLX_ID_COLUMNS,
-    TLX_RESPONSE_LEVELS,
     TRIALS_COLUMNS,
     ExportError,
     archive_file,
     export_subject,
-    read_tsv,
 )
 from data.study.ledger import Ledger
 from data.study.questionnaires import TLX_INSTRUMENT
 from data.study.tlx import PAIRS, SUBSCALES, TSV_COLUMNS, TlxResponse, score_tlx
+from data.study.tlx_table import TLX_ID_COLUMNS, TLX_RESPONSE_LEVELS, read_tsv
 from data.synthetic import synthetic_frames
 from data.timeseries import COLUMN_NAMES, UNITS
 from data.trialfiles.layout import trial_metadata

@@ -20,10 +20,11 @@ import pytest
 
 from data.analysis.recorded import load_trials
 from data.config import SubjectSet, load_model
-from data.study.export import export_subject, read_tsv
+from data.study.export import export_subject
 from data.study.ledger import Ledger
 from data.study.questionnaires import TLX_INSTRUMENT
 from data.study.tlx import PAIRS, SUBSCALES, TlxResponse
+from data.study.tlx_table import read_tsv
 from data.trialfiles.file_state import check_file
 from data.trialfiles.reader import read_trial
 from data.trialfiles.recovery import recover_data_dir

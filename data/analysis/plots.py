@@ -1,6 +1,8 @@
-"""Figures in the style of the paper: Fig. 3 (one subject over time) and Fig. 4 (per subject).
+"""Figures in the style of the paper: Fig. 3 (one subject over time), Fig. 4 (per subject) and
+Fig. 5 (NASA TLX per strategy).
 
-Both take the time series of data/timeseries.py (as pandas DataFrames) and write PNG files.
+Figs. 3 and 4 take the time series of data/timeseries.py (as pandas DataFrames), Fig. 5 a long
+table of TLX scores; all write PNG files.
 """
 
 from __future__ import annotations
@@ -105,6 +107,60 @@ def figure_4(per_trial: pd.DataFrame, path: str | Path, title: str = "") -> Path
     for ax in axes:
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle(title or "Error, input power and passivity per subject")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def figure_5(
+    tlx: pd.DataFrame,
+    path: str | Path,
+    titles: Mapping[str, str],
+    strategies: list[str],
+    title: str = "",
+) -> Path:
+    """NASA TLX per strategy, as the paper's Fig. 5: one panel per score (`titles`, e.g. raw
+    and weighted TLX, then the six subscales), a box per strategy with every subject's value
+    over it (slightly jittered; a subject's points joined across strategies). `tlx` is a long
+    table (subject, strategy, measure, value), NaN where a TLX is missing."""
+    path = Path(path)
+    cols = 4
+    rows = -(-len(titles) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.1 * rows), squeeze=False)
+    x = np.arange(len(strategies))
+    rng = np.random.default_rng(0)  # the same jitter on every run
+    for ax, (measure, label) in zip(axes.flat, titles.items(), strict=False):
+        part = tlx[tlx["measure"] == measure]
+        wide = part.pivot_table(
+            index="subject", columns="strategy", values="value", aggfunc="mean", dropna=False
+        ).reindex(columns=strategies)
+        boxes = [wide[s].dropna().to_numpy() for s in strategies]
+        drawn = [i for i, b in enumerate(boxes) if len(b)]
+        if drawn:
+            bp = ax.boxplot(
+                [boxes[i] for i in drawn],
+                positions=x[drawn],
+                widths=0.55,
+                patch_artist=True,
+                showfliers=False,
+                medianprops={"color": "k"},
+            )
+            for patch, i in zip(bp["boxes"], drawn, strict=True):
+                patch.set_facecolor(COLORS.get(strategies[i], "#adb5bd"))
+                patch.set_alpha(0.35)
+        for _, values in wide.iterrows():
+            jitter = x + rng.uniform(-0.12, 0.12, len(x))
+            ax.plot(jitter, values.to_numpy(), color="#495057", lw=0.5, alpha=0.5)
+            ax.scatter(jitter, values.to_numpy(), color="#212529", s=12, zorder=3)
+        ax.set_xticks(x, [s.upper() for s in strategies])
+        ax.set_ylim(-5, 105)
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+    for ax in list(axes.flat)[len(titles) :]:
+        ax.axis("off")
+    axes[0][0].set_ylabel("score (0-100)")
+    fig.suptitle(title or "NASA TLX per strategy (box: subjects; dots: each subject)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -17,14 +17,17 @@ from __future__ import annotations
 
 import functools
 import io
+import itertools
 import re
 import zipfile
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
 
+from data.analysis.publication import Publication, StudyDesign
+from data.analysis.report import Report
 from data.trialfiles.layout import TrialFileError
 from data.trialfiles.reader import TrialData, read_trial
 
@@ -56,6 +59,8 @@ class TrialSource:
     rows: int
     gaps: int
     practice: bool = False
+    order_index: int | None = None  #: its slot in the session plan (None: outside it)
+    recorded_with: str = ""  #: the phri-console version that recorded it
 
 
 @dataclass
@@ -134,11 +139,13 @@ def load_trials(
     source: str | Path,
     include: Iterable[str] = ("complete",),
     progress: Callable[[str], None] | None = None,
+    into: LoadedTrials | None = None,
 ) -> LoadedTrials:
     """Read every trial of a source into time-series DataFrames (see the module docstring).
 
     include: the outcomes to analyse (``complete``, ``aborted``, ``interrupted``, ``unknown``),
-    and ``practice`` to keep practice trials.
+    and ``practice`` to keep practice trials. into: add to these trials (of other sources; a
+    trial read already is left out as a duplicate).
     """
     say = progress or (lambda _m: None)
     wanted = set(include)
@@ -146,7 +153,7 @@ def load_trials(
     if bad:
         valid = ", ".join((*OUTCOMES, PRACTICE))
         raise AnalysisError(f"unknown --include values {sorted(bad)}; valid: {valid}")
-    out = LoadedTrials()
+    out = into if into is not None else LoadedTrials()
     entries = _list_files(Path(source))
     for i, (label, read) in enumerate(entries, 1):
         step = f"[{i}/{len(entries)}]"
@@ -175,7 +182,10 @@ def load_trials(
             say(f"{step} skipped: {msg}")
             continue
         if (subject, strategy, run) in out.series:
-            msg = f"{label}: {subject} {strategy} run {run} was already read; duplicate left out"
+            msg = (
+                f"{label}: {subject} {strategy} run {run} was already read (from this or "
+                "another source); duplicate left out"
+            )
             out.skipped.append(msg)
             say(f"{step} skipped: {msg}")
             continue
@@ -197,39 +207,100 @@ def load_trials(
                 len(td.timeseries),
                 td.gaps,
                 practice,
+                td.trial.get("order_index"),
+                str(td.metadata.get("phri.software", {}).get("phri-console", "")),
             )  # fmt: skip
         )
         say(f"{step} {subject} {session} {strategy} run {run}: {len(td.timeseries)} rows")
     return out
 
 
+def load_sources(
+    sources: Sequence[str | Path],
+    include: Iterable[str] = ("complete",),
+    progress: Callable[[str], None] | None = None,
+) -> tuple[LoadedTrials, list[str]]:
+    """The trials of several sources read as one study, and one line per source saying what
+    was read from it (subjects, sessions, trials) and how many files were left out."""
+    loaded = LoadedTrials()
+    read: list[str] = []
+    for source in sources:
+        n_sources, n_skipped = len(loaded.sources), len(loaded.skipped)
+        load_trials(source, include, progress, into=loaded)
+        mine = loaded.sources[n_sources:]
+        subjects = sorted({s.subject for s in mine})
+        sessions = sorted({f"{s.subject} {s.session}" for s in mine})
+        read.append(
+            f"{source}: {len(mine)} trial(s) of {len(subjects)} subject(s) "
+            f"({', '.join(subjects) or 'none'}; sessions {', '.join(sessions) or 'none'}), "
+            f"{len(loaded.skipped) - n_skipped} file(s) left out"
+        )
+    return loaded, read
+
+
+def study_design(loaded: LoadedTrials, report: Report, read: list[str]) -> StudyDesign:
+    """The design of a recorded study, as its trials' metadata tell it."""
+    from data.trialfiles.layout import software_versions
+
+    sources = loaded.sources
+    orders: dict[str, list[str]] = {}
+    for subject in dict.fromkeys(s.subject for s in sources):
+        planned = sorted(
+            (s for s in sources if s.subject == subject and s.order_index is not None),
+            key=lambda s: (s.session, s.order_index or 0),
+        )
+        orders[subject] = [k for k, _ in itertools.groupby(s.strategy for s in planned)]
+    return StudyDesign(
+        source="recorded trials",
+        protocols=sorted({s.protocol for s in sources if s.protocol}),
+        strategies=list(dict.fromkeys(report.per_trial["strategy"])),
+        subjects=list(dict.fromkeys(report.per_trial["subject"])),
+        orders={k: v for k, v in orders.items() if v},
+        repetitions=int(report.per_trial["repetition"].max()),
+        sessions=sorted({f"{s.subject} {s.session}" for s in sources}),
+        software=software_versions(),
+        recorded_with=sorted({s.recorded_with for s in sources if s.recorded_with}),
+        exclusions=list(loaded.skipped),
+        read=read,
+    )
+
+
 @dataclass
 class AnalysisResult:
-    """The report's tables and files, the per-subject table, the sources and the skipped."""
+    """The report's tables and files, the per-subject table, the sources and the skipped, the
+    statistics."""
 
-    report: object  # data.analysis.report.Report
+    report: Report
     per_subject: pd.DataFrame
     loaded: LoadedTrials
     files: list[Path]
+    publication: Publication
+    read: list[str]
 
 
 def analyze(
-    source: str | Path,
+    sources: str | Path | Sequence[str | Path],
     out_dir: str | Path,
     include: Iterable[str] = ("complete",),
     table1_subject: str | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> AnalysisResult:
-    """Load the trials of `source` and write the study report to `out_dir`: per_trial,
-    per_cycle, table1, table2, assist_resist (CSV + Markdown), per_subject (means per subject
-    and strategy), sources.csv (which file each trial came from) and fig3/fig4 PNGs."""
+    """Load the trials of `sources` (one or several, read as one study) and write the study
+    report to `out_dir`: per_trial, per_cycle, table1, table2, assist_resist (CSV +
+    Markdown), per_subject (means per subject and strategy), sources.csv (which file each
+    trial came from), fig3/fig4 PNGs, and (data.analysis.publication) Fig. 5, the statistics
+    and report.html."""
     from data.analysis.metrics import to_markdown
+    from data.analysis.publication import write_publication
+    from data.analysis.questionnaires import load_tlx
     from data.analysis.report import write_report
 
-    loaded = load_trials(source, include, progress)
+    given = [sources] if isinstance(sources, str | Path) else list(sources)
+    loaded, read = load_sources(given, include, progress)
     if not loaded.series:
         why = "; ".join(loaded.skipped[:5]) or "no MCAP files found"
-        raise AnalysisError(f"{source}: no trial to analyse ({why})")
+        names = ", ".join(str(s) for s in given)
+        raise AnalysisError(f"{names}: no trial to analyse ({why})")
     out = Path(out_dir)
     protocols = sorted({s.protocol for s in loaded.sources if s.protocol})
     report = write_report(loaded.series, out, table1_subject, label=", ".join(protocols))
@@ -239,6 +310,12 @@ def analyze(
     (out / "per_subject.md").write_text(to_markdown(per_subject))
     loaded.sources_table().to_csv(out / "sources.csv", index=False)
     files += [out / "per_subject.csv", out / "per_subject.md", out / "sources.csv"]
+    tlx = load_tlx(given)
+    read += tlx.notes
+    design = study_design(loaded, report, read)
+    has_tlx = not tlx.table.empty
+    publication = write_publication(report, tlx.table if has_tlx else None, design, out)
+    files += publication.files
     if progress:
-        progress(f"analysed {len(loaded.series)} trials; report in {out}")
-    return AnalysisResult(report, per_subject, loaded, files)
+        progress(f"analysed {len(loaded.series)} trials; report in {out / 'report.html'}")
+    return AnalysisResult(report, per_subject, loaded, files, publication, read)

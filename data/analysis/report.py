@@ -35,6 +35,10 @@ class Report:
     files: list[Path]
     #: means per subject and strategy over the runs, with ``runs``: how many
     per_subject: pd.DataFrame
+    #: means per strategy and mode (assist, resist)
+    assist_resist: pd.DataFrame
+    #: the subject of Table I and Fig. 3
+    table1_subject: str
 
 
 def metrics_tables(trials: Mapping[TrialKey, pd.DataFrame]) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -112,7 +116,7 @@ def write_report(
         )
     )
     files.append(figure_4(means, out / "fig4.png", title=f"{label} per subject".strip()))
-    return Report(per_trial, per_cycle, table1, table2, files, per_subject)
+    return Report(per_trial, per_cycle, table1, table2, files, per_subject, split, subject)
 
 
 def repetition_table(per_trial: pd.DataFrame) -> pd.DataFrame:

@@ -1,4 +1,6 @@
-"""One zip per subject in a BIDS-like layout (https://bids-specification.readthedocs.io).
+"""One zip per subject, or one for the whole study (every subject, one ``participants.tsv``
+and ``phenotype/nasatlx.tsv`` for all), in a BIDS-like layout
+(https://bids-specification.readthedocs.io).
 
 Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<strategy>_run-NN``)::
 
@@ -38,7 +40,6 @@ Nothing but pseudonyms enters the archive: ids are checked by :mod:`data.study.i
 
 from __future__ import annotations
 
-import io
 import json
 import os
 import tempfile
@@ -56,48 +57,26 @@ from data.study.ids import UnsafeIdError, validate_subject_id
 from data.study.ledger import Ledger
 from data.study.questionnaires import TLX_INSTRUMENT
 from data.study.records import LEDGER_FILE, QuestionnaireSkip, TrialRecord
-from data.study.tlx import SUBSCALES, TlxResponse, tsv_row
 from data.study.tlx import TSV_COLUMNS as TLX_COLUMNS
 from data.study.tlx import TSV_DESCRIPTIONS as TLX_DESCRIPTIONS
+from data.study.tlx_table import (
+    TLX_ID_COLUMNS,
+    TLX_RESPONSE_LEVELS,
+    tlx_table,
+    write_tsv,
+)
 from data.timeseries import NUMERIC_COLUMNS, TEXT_COLUMNS
 from data.trialfiles.file_state import check_file, describe_state
 from data.trialfiles.layout import TrialFileError, software_versions
 from data.trialfiles.reader import EVENT_COLUMNS, TrialData, read_trial
 
 BIDS_VERSION = "1.9.0"
-NA = "n/a"
 
 #: Extra columns of ``*_beh.tsv`` after those of data/timeseries.py.
 BEH_EXTRA_COLUMNS: list[tuple[str, str, str]] = [
     ("seq", "1", "controller tick counter (gaps mark lost ticks)"),
     ("trial_state", "", "controller trial state: running, paused, holding, done, idle"),
 ]
-#: Columns of ``phenotype/nasatlx.tsv`` before the TLX columns: the trial it followed, and
-#: whether, when and why not it was answered.
-TLX_ID_COLUMNS: list[tuple[str, str]] = [
-    ("participant_id", "subject pseudonym"),
-    ("session_id", "session"),
-    ("run", "run number of the trial the questionnaire followed (n/a if none)"),
-    ("acq", "strategy of that trial"),
-    ("task", "protocol of that trial"),
-    ("response", "answered, or skipped by the experimenter (every TLX column n/a)"),
-    (
-        "submitted_at",
-        "when the ledger stored the answers or the skip: ISO 8601 date and time, UTC",
-    ),
-    (
-        "time_after_trial",
-        "seconds from the end of the trial to submitted_at; a TLX answered or skipped late "
-        "(asked again when the session was reopened after a console restart) shows as a long "
-        "time (n/a if no trial or no end time)",
-    ),
-    ("skip_reason", "why the TLX was skipped, as recorded by the console (n/a if answered)"),
-]
-#: Levels of the ``response`` column of ``phenotype/nasatlx.tsv``.
-TLX_RESPONSE_LEVELS = {
-    "answered": "the subject answered; the rating, choice, weight and score columns hold it",
-    "skipped": "the experimenter skipped the questionnaire; those columns are n/a",
-}
 #: ``phenotype/nasatlx.tsv`` columns with units, for the sidecar.
 TLX_UNITS = {"time_after_trial": "s"}
 TRIALS_COLUMNS: list[tuple[str, str]] = [
@@ -126,10 +105,6 @@ class ExportResult:
     trials: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     files: list[str] = field(default_factory=list)
-
-
-def _tsv(df: pd.DataFrame) -> bytes:
-    return df.to_csv(sep="\t", index=False, na_rep=NA, lineterminator="\n").encode()
 
 
 def _json(obj: Any) -> bytes:
@@ -202,22 +177,71 @@ def export_subject(
     file and moved into place, so a failed export leaves no partial archive.
     Default output: ``<data_dir>/exports/<subject>.zip``.
     """
-    say = progress or (lambda _m: None)
     try:
         sid = validate_subject_id(subject_id)
     except UnsafeIdError as exc:
         raise ExportError(str(exc)) from None
+    return _export(Path(data_dir), [sid], out_zip, f"{sid}.zip", progress)
+
+
+def export_study(
+    data_dir: str | Path,
+    out_zip: str | Path | None = None,
+    progress: Callable[[str], None] | None = print,
+) -> ExportResult:
+    """Every subject of the data folder in one BIDS-like zip, laid out as a subject's (one
+    ``participants.tsv`` and ``phenotype/nasatlx.tsv`` for all); what `phri analyze` and the
+    study report read as one study. Default output: ``<data_dir>/exports/study.zip``."""
     data = Path(data_dir)
+    _check_ledger(data)
+    with Ledger(data) as ledger:
+        subjects = ledger.subjects()
+    if not subjects:
+        raise ExportError(f"{data}: the ledger has no subject yet")
+    return _export(data, subjects, out_zip, "study.zip", progress)
+
+
+def _check_ledger(data: Path) -> None:
     if not (data / LEDGER_FILE).is_file():
         raise ExportError(f"{data}: no study ledger ({LEDGER_FILE}) in this folder")
+
+
+@dataclass
+class _SubjectData:
+    sid: str
+    trials: list[TrialRecord]
+    questionnaires: list[dict[str, Any]]
+    skips: list[QuestionnaireSkip]
+    files: dict[int, Path]
+
+
+def _export(
+    data: Path,
+    subjects: list[str],
+    out_zip: str | Path | None,
+    default_name: str,
+    progress: Callable[[str], None] | None,
+) -> ExportResult:
+    """Write the archive of `subjects` (see export_subject and export_study)."""
+    say = progress or (lambda _m: None)
+    _check_ledger(data)
+    parts: list[_SubjectData] = []
     with Ledger(data) as ledger:
-        if sid not in ledger.subjects():
-            raise ExportError(f"{data}: no subject {sid} in the ledger")
-        trials = ledger.trials(subject_id=sid)
-        questionnaires = ledger.questionnaires(sid)
-        skips = ledger.questionnaire_skips(sid, TLX_INSTRUMENT)
-        files = {t.trial_id: ledger.mcap_file(t) for t in trials if t.mcap_path}
-    out = Path(out_zip) if out_zip is not None else data / "exports" / f"{sid}.zip"
+        known = ledger.subjects()
+        for sid in subjects:
+            if sid not in known:
+                raise ExportError(f"{data}: no subject {sid} in the ledger")
+            trials = ledger.trials(subject_id=sid)
+            parts.append(
+                _SubjectData(
+                    sid,
+                    trials,
+                    ledger.questionnaires(sid),
+                    ledger.questionnaire_skips(sid, TLX_INSTRUMENT),
+                    {t.trial_id: ledger.mcap_file(t) for t in trials if t.mcap_path},
+                )
+            )
+    out = Path(out_zip) if out_zip is not None else data / "exports" / default_name
     out.parent.mkdir(parents=True, exist_ok=True)
     result = ExportResult(path=out)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
@@ -225,8 +249,9 @@ def export_subject(
     tmp = Path(tmp_name)
     try:
         with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-            _write_trials(zf, sid, trials, files, result, say)
-            _write_common(zf, sid, trials, questionnaires, skips, result)
+            for part in parts:
+                _write_trials(zf, part.sid, part.trials, part.files, result, say)
+            _write_common(zf, parts, result)
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
@@ -272,31 +297,25 @@ def _write_trials(
         _add(zf, archive_file(trial), path.read_bytes(), result, store=True)
         beh = _derived_prefix(trial)
         ts = td.timeseries.drop(columns=["t_ns"])
-        _add(zf, f"{beh}_beh.tsv", _tsv(ts), result)
+        _add(zf, f"{beh}_beh.tsv", write_tsv(ts), result)
         _add(zf, f"{beh}_beh.json", _json(beh_sidecar(td, trial)), result)
         ev = td.events.drop(columns=["t_ns"])
-        _add(zf, f"{beh}_events.tsv", _tsv(ev), result)
+        _add(zf, f"{beh}_events.tsv", write_tsv(ev), result)
         _add(zf, f"{beh}_events.json", _json(events_sidecar()), result)
-        _add(zf, f"{beh}_metrics.tsv", _tsv(trial_metrics_table(td.timeseries)), result)
+        _add(zf, f"{beh}_metrics.tsv", write_tsv(trial_metrics_table(td.timeseries)), result)
         result.trials.append(stem)
         say(f"[{i}/{len(todo)}] {stem}: {len(ts)} rows, {len(ev)} events ({trial.status})")
 
 
-def _write_common(
-    zf: zipfile.ZipFile,
-    sid: str,
-    trials: list[TrialRecord],
-    questionnaires: list[dict[str, Any]],
-    skips: list[QuestionnaireSkip],
-    result: ExportResult,
-) -> None:
+def _write_common(zf: zipfile.ZipFile, parts: list[_SubjectData], result: ExportResult) -> None:
     version = software_versions().get("phri-console", "unknown")
+    sids = [p.sid for p in parts]
     _add(
         zf,
         "dataset_description.json",
         _json(
             {
-                "Name": f"pHRI admittance-control trials, {sid}",
+                "Name": f"pHRI admittance-control trials, {', '.join(sids)}",
                 "BIDSVersion": BIDS_VERSION,
                 "DatasetType": "raw",
                 "GeneratedBy": [{"Name": "phri-console", "Version": version}],
@@ -305,16 +324,28 @@ def _write_common(
         result,
     )
     _add(zf, "README.md", (__doc__ or "").encode(), result)
-    _add(zf, "participants.tsv", _tsv(pd.DataFrame({"participant_id": [sid]})), result)
+    _add(zf, "participants.tsv", write_tsv(pd.DataFrame({"participant_id": sids})), result)
     _add(
         zf,
         "participants.json",
         _json({"participant_id": {"Description": "subject pseudonym (never a real identity)"}}),
         result,
     )
-    _add(zf, "phenotype/nasatlx.tsv", _tsv(tlx_table(sid, trials, questionnaires, skips)), result)
+    tlx = [tlx_table(p.sid, p.trials, p.questionnaires, p.skips) for p in parts]
+    _add(zf, "phenotype/nasatlx.tsv", write_tsv(pd.concat(tlx, ignore_index=True)), result)
     _add(zf, "phenotype/nasatlx.json", _json(tlx_sidecar()), result)
     exported = set(result.trials)
+    for part in parts:
+        _add(
+            zf,
+            f"{part.sid}/{part.sid}_trials.tsv",
+            write_tsv(_trials_table(part.trials, exported)),
+            result,
+        )
+
+
+def _trials_table(trials: list[TrialRecord], exported: set[str]) -> pd.DataFrame:
+    """``sub-XX_trials.tsv``: every trial of the ledger, with its file in the archive."""
     listing = []
     for t in trials:
         stem = t.stem if t.run is not None else None
@@ -336,7 +367,7 @@ def _write_common(
     table = pd.DataFrame(listing, columns=[c for c, _ in TRIALS_COLUMNS])
     for c in ("run", "order_index", "message_count"):
         table[c] = table[c].astype("Int64")
-    _add(zf, f"{sid}/{sid}_trials.tsv", _tsv(table), result)
+    return table
 
 
 def archive_file(trial: TrialRecord) -> str:
@@ -354,57 +385,6 @@ def _derived_prefix(trial: TrialRecord) -> str:
     return f"{trial.subject_id}/{trial.session_id}/beh/{trial.stem}"
 
 
-def _seconds_between(start: str | None, end: str) -> float | None:
-    """Seconds from ISO time `start` to ISO time `end` (None without a start)."""
-    if not start:
-        return None
-    delta = pd.Timestamp(end) - pd.Timestamp(start)
-    return round(delta.total_seconds(), 3)
-
-
-def tlx_table(
-    sid: str,
-    trials: list[TrialRecord],
-    questionnaires: list[dict[str, Any]],
-    skips: list[QuestionnaireSkip],
-) -> pd.DataFrame:
-    """``phenotype/nasatlx.tsv``: every NASA TLX answered or skipped, in the order stored."""
-    by_id = {t.trial_id: t for t in trials}
-    rows: list[tuple[str, int, dict[str, Any]]] = []
-
-    def ids(trial_id: int | None, session_id: str, at: str) -> dict[str, Any]:
-        t = by_id.get(trial_id) if trial_id is not None else None
-        return {
-            "participant_id": sid,
-            "session_id": session_id,
-            "run": t.run if t else None,
-            "acq": t.strategy if t else None,
-            "task": t.protocol if t else None,
-            "submitted_at": at,
-            "time_after_trial": _seconds_between(t.ended_at if t else None, at),
-        }
-
-    for q in questionnaires:
-        if q["instrument"] != TLX_INSTRUMENT:
-            continue
-        row = ids(q["trial_id"], q["session_id"], q["submitted_at"])
-        row.update(response="answered", skip_reason=None)
-        row.update(tsv_row(TlxResponse.model_validate(q["answers"])))
-        rows.append((q["submitted_at"], 0, row))
-    for k in skips:
-        row = ids(k.trial_id, k.session_id, k.skipped_at)
-        row.update(response="skipped", skip_reason=k.reason)
-        rows.append((k.skipped_at, 1, row))
-    rows.sort(key=lambda r: (r[0], r[1]))  # ISO 8601 UTC strings of one format sort as times
-    cols = [c for c, _ in TLX_ID_COLUMNS] + TLX_COLUMNS
-    table = pd.DataFrame([r for _, _, r in rows], columns=cols)
-    # Whole numbers stay whole next to the n/a of a skipped row.
-    ints = ["run"] + [f"{s}_{kind}" for s in SUBSCALES for kind in ("rating", "weight")]
-    for c in ints:
-        table[c] = table[c].astype("Int64")
-    return table
-
-
 def tlx_sidecar() -> dict[str, Any]:
     """The JSON sidecar of ``phenotype/nasatlx.tsv``: every column's description (units and
     levels where it has them)."""
@@ -414,9 +394,3 @@ def tlx_sidecar() -> dict[str, Any]:
     for c, unit in TLX_UNITS.items():
         side[c]["Units"] = unit
     return side
-
-
-def read_tsv(data: bytes | str | Path | io.BytesIO) -> pd.DataFrame:
-    """Load one of the exported TSV files with pandas (``n/a`` read as missing)."""
-    src = io.BytesIO(data) if isinstance(data, bytes) else data
-    return pd.read_csv(src, sep="\t", na_values=[NA], keep_default_na=False)

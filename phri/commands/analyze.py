@@ -1,7 +1,9 @@
-"""`phri analyze ARCHIVE_OR_DATA_DIR [--out DIR]`: Tables I/II and Figs. 3/4 from MCAP files.
+"""`phri analyze SOURCE... [--out DIR]`: the study report from recorded MCAP files.
 
-Reads the recorded trial files (a data folder, an export zip or folder, or one .mcap file),
-never a running process, and writes the same report as `phri study` (data/analysis/report.py).
+Reads the recorded trial files of one or several sources (data folders, export zips or their
+folders, single .mcap files) as one study, never a running process, and writes the same report
+as `phri study` (data/analysis/report.py) plus Fig. 5, the statistics across subjects and
+report.html (data/analysis/publication.py).
 """
 
 from __future__ import annotations
@@ -15,12 +17,20 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     """Register the subcommand."""
     p = subparsers.add_parser(
         "analyze",
-        help="metrics tables and figures from recorded MCAP trials",
-        description="Read recorded trials into pandas and write Table I (one subject), Table II "
-        "(per strategy), per-trial, per-subject and per-cycle (assist/resist) tables as CSV and "
-        "Markdown, and Figs. 3 and 4 as PNG. Bad files are reported and left untouched.",
+        help="the study report (tables, Figs. 3-5, statistics, report.html) from recorded trials",
+        description="Read recorded trials of one or several sources as one study and write "
+        "Table I (one subject), Table II (per strategy), per-trial, per-subject and per-cycle "
+        "(assist/resist) tables as CSV and Markdown, Figs. 3-5 as PNG (Fig. 5: NASA TLX), the "
+        "statistics across subjects (Friedman / Wilcoxon, Holm post-hoc, effect sizes) and one "
+        "self-contained report.html. Bad files are reported and left untouched.",
     )
-    p.add_argument("source", help="data folder, export zip (or its folder), or one .mcap file")
+    p.add_argument(
+        "sources",
+        nargs="+",
+        metavar="SOURCE",
+        help="data folder, export zip (or its folder), or one .mcap file; several are read as "
+        "one study",
+    )
     p.add_argument("--out", default="out/analysis", help="output folder (default out/analysis)")
     p.add_argument(
         "--include",
@@ -42,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
         include.append("complete")
     try:
         result = analyze(
-            args.source,
+            args.sources,
             args.out,
             include=include,
             table1_subject=args.table1_subject,
@@ -53,6 +63,9 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:  # e.g. --table1-subject not among the trials
         return fail(str(exc))
     report = result.report
+    print("\nRead:")
+    for line in result.read:
+        print(f"  {line}")
     print("\nTable I:")
     print(to_markdown(report.table1))
     print("Table II (mean over subjects):")
@@ -63,5 +76,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"{len(result.loaded.skipped)} file(s) left out:")
         for why in result.loaded.skipped:
             print(f"  {why}")
+    tests = result.publication.stats.tests
+    print("Statistics across subjects:")
+    for _, t in tests.iterrows():
+        if t["test"] != "none":
+            print(
+                f"  {t['measure']}: {t['test']} n={t['n']} statistic={t['statistic']:.4g} "
+                f"p={t['p']:.4g} {t['effect']}={t['effect_size']:.3g}"
+            )
+    for line in result.publication.stats.missing:
+        print(f"  {line}")
     print("written:", ", ".join(str(f) for f in result.files if f.suffix != ".md"))
     return 0

@@ -111,6 +111,18 @@ def run(args: argparse.Namespace) -> int:
         frame.to_csv(series / f"{protocol.name}_{strategy}_{subject}.csv", index=False)
     report = write_report(trials, out, args.table1_subject, label=protocol.name)
     from data.analysis.metrics import to_markdown
+    from data.analysis.publication import StudyDesign, write_publication
+    from data.trialfiles.layout import software_versions
+
+    design = StudyDesign(
+        source="simulated trials (virtual subjects)",
+        protocols=[protocol.name],
+        strategies=[s.name for s in strategies],
+        subjects=[s.name for s in subjects],
+        software=software_versions(),
+        read=[f"{len(trials)} simulated trial(s): {len(subjects)} virtual subject(s)"],
+    )
+    publication = write_publication(report, None, design, out)
 
     print(f"\nTable I ({args.table1_subject or subjects[0].name}):")
     print(to_markdown(report.table1))
@@ -119,5 +131,6 @@ def run(args: argparse.Namespace) -> int:
     for (subject, strategy), (failed, late) in fallbacks.items():
         if failed or late:
             print(f"{strategy} on {subject}: {failed} failed and {late} late MPC solves")
-    print("written:", ", ".join(str(f) for f in report.files if f.suffix != ".md"))
+    files = [*report.files, *publication.files]
+    print("written:", ", ".join(str(f) for f in files if f.suffix != ".md"))
     return 0
