@@ -179,12 +179,25 @@ h1{font-size:1.6em}h2{font-size:1.25em;margin-top:1.8em;border-bottom:1px solid 
 table{border-collapse:collapse;font-size:0.85em;margin:8px 0}
 th,td{border:1px solid #dee2e6;padding:3px 7px;text-align:right}th{background:#f1f3f5}
 td:first-child,th:first-child{text-align:left}img{max-width:100%;border:1px solid #dee2e6}
+table.design td{text-align:left}
 .note{color:#495057;font-size:0.9em}ul{font-size:0.9em}
 """
 
 
 def _table(df: pd.DataFrame, index: bool = True) -> str:
     return df.to_html(index=index, float_format=lambda v: f"{v:.4g}", na_rep="n/a", border=0)
+
+
+def _metrics_table(df: pd.DataFrame) -> str:
+    """A metrics table with the paper's column names; |K̇| N/A for the fixed gains."""
+    shown = df.copy()
+    if "strategy" in (shown.index.names or []):
+        fixed = shown.index.get_level_values("strategy").isin(FIXED)
+        for col in ("kdot", "kdot_path"):
+            if col in shown:
+                shown[col] = shown[col].astype(float)
+                shown.loc[fixed, col] = float("nan")
+    return _table(shown.rename(columns=METRIC_COLUMNS))
 
 
 def _image(path: Path | None, alt: str) -> str:
@@ -242,18 +255,19 @@ def _report_html(
 <p class="note">{html.escape(design.source)}; {len(design.subjects)} subject(s) ×
 {len(design.strategies)} strategies; written by phri analyze / phri study.</p>
 <h2>Design</h2>
-<table><tr><th>protocol(s)</th><td>{html.escape(", ".join(design.protocols))}</td></tr>
+<table class="design">
+<tr><th>protocol(s)</th><td>{html.escape(", ".join(design.protocols))}</td></tr>
 <tr><th>strategies</th><td>{html.escape(", ".join(s.upper() for s in design.strategies))}</td></tr>
 <tr><th>subjects</th><td>{html.escape(", ".join(design.subjects))}</td></tr>
 <tr><th>sessions</th><td>{html.escape(", ".join(design.sessions) or "n/a")}</td></tr>
 <tr><th>repetitions</th><td>{design.repetitions}</td></tr></table>
-<h3>Strategy order per subject (counterbalanced)</h3><table>{orders}</table>
+<h3>Strategy order per subject (counterbalanced)</h3><table class="design">{orders}</table>
 <h2>Sources and exclusions</h2>{_list(design.read)}
 <h3>Left out</h3>{_list(design.exclusions)}
-<h2>Table I (subject {html.escape(str(report.table1_subject))})</h2>{_table(report.table1)}
-<h2>Table II (mean over subjects)</h2>{_table(report.table2)}
-<h2>Assist / resist</h2>{_table(report.assist_resist)}
-<h2>Per subject (mean over each subject's runs)</h2>{_table(report.per_subject)}
+<h2>Table I (subject {html.escape(str(report.table1_subject))})</h2>{_metrics_table(report.table1)}
+<h2>Table II (mean over subjects)</h2>{_metrics_table(report.table2)}
+<h2>Assist / resist</h2>{_metrics_table(report.assist_resist)}
+<h2>Per subject (mean over each subject's runs)</h2>{_metrics_table(report.per_subject)}
 <h2>Fig. 3</h2>{_image(fig3, "Fig. 3")}
 <h2>Fig. 4</h2>{_image(figs.get("fig4.png"), "Fig. 4")}
 <h2>Fig. 5: NASA TLX</h2>{tlx_section}

@@ -245,9 +245,10 @@ def study_design(loaded: LoadedTrials, report: Report, read: list[str]) -> Study
     sources = loaded.sources
     orders: dict[str, list[str]] = {}
     for subject in dict.fromkeys(s.subject for s in sources):
+        # The plan's order where the files carry it, else the order the runs were made in.
         planned = sorted(
-            (s for s in sources if s.subject == subject and s.order_index is not None),
-            key=lambda s: (s.session, s.order_index or 0),
+            (s for s in sources if s.subject == subject and not s.practice),
+            key=lambda s: (s.session, s.order_index if s.order_index is not None else s.run),
         )
         orders[subject] = [k for k, _ in itertools.groupby(s.strategy for s in planned)]
     return StudyDesign(
