@@ -98,8 +98,14 @@ def test_a_second_identical_sweep_runs_no_trial_and_writes_the_report(tmp_path, 
     first = pd.read_csv(out / "trials.csv")
     assert len(first) == 3 and len(list((out / "results").glob("*.parquet"))) == 3
     stamps = {p: p.stat().st_mtime_ns for p in (out / "results").glob("*.parquet")}
-    for name in ("settings.csv", "pareto.csv", "pareto.png", "summary.md"):
+    for name in ("settings.csv", "pareto.csv", "pareto.png", "summary.md", "report.html"):
         assert (out / name).stat().st_size > 0
+    page = (out / "report.html").read_text()
+    assert "Statistics across subjects" in page and "data:image/png;base64," in page
+    tests = pd.read_csv(out / "stats_tests.csv")
+    # One subject: nothing to test across subjects, and the table says so.
+    assert set(tests["measure"]) == {"rmse", "force", "kdot_path", "p_out_max"}
+    assert set(tests["test"]) == {"none"} and set(tests["n"]) == {1}
     assert sweep_cli(out, protocol_file, *args) == 0
     assert {p: p.stat().st_mtime_ns for p in (out / "results").glob("*.parquet")} == stamps
     second = pd.read_csv(out / "trials.csv")

@@ -10,7 +10,6 @@ subjects) and a description of the study's design; it writes ``fig5.png`` (when 
 
 from __future__ import annotations
 
-import base64
 import html
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from .html_page import CSS, image_html, list_html, table_html
 from .metrics import METRIC_COLUMNS
 from .plots import figure_5
 from .questionnaires import TLX_MEASURES, tlx_values
@@ -172,21 +172,6 @@ def write_publication(
 
 # -------------------------------------------------------------------------------- report.html
 
-_CSS = """
-body{font-family:system-ui,sans-serif;max-width:1100px;margin:24px auto;padding:0 16px;
-color:#212529;line-height:1.45}
-h1{font-size:1.6em}h2{font-size:1.25em;margin-top:1.8em;border-bottom:1px solid #dee2e6}
-table{border-collapse:collapse;font-size:0.85em;margin:8px 0}
-th,td{border:1px solid #dee2e6;padding:3px 7px;text-align:right}th{background:#f1f3f5}
-td:first-child,th:first-child{text-align:left}img{max-width:100%;border:1px solid #dee2e6}
-table.design td{text-align:left}
-.note{color:#495057;font-size:0.9em}ul{font-size:0.9em}
-"""
-
-
-def _table(df: pd.DataFrame, index: bool = True) -> str:
-    return df.to_html(index=index, float_format=lambda v: f"{v:.4g}", na_rep="n/a", border=0)
-
 
 def _metrics_table(df: pd.DataFrame) -> str:
     """A metrics table with the paper's column names; |K̇| N/A for the fixed gains."""
@@ -197,20 +182,7 @@ def _metrics_table(df: pd.DataFrame) -> str:
             if col in shown:
                 shown[col] = shown[col].astype(float)
                 shown.loc[fixed, col] = float("nan")
-    return _table(shown.rename(columns=METRIC_COLUMNS))
-
-
-def _image(path: Path | None, alt: str) -> str:
-    if path is None or not path.exists():
-        return ""
-    data = base64.b64encode(path.read_bytes()).decode()
-    return f'<img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
-
-
-def _list(items: Sequence[str]) -> str:
-    if not items:
-        return "<p class='note'>none</p>"
-    return "<ul>" + "".join(f"<li>{html.escape(i)}</li>" for i in items) + "</ul>"
+    return table_html(shown.rename(columns=METRIC_COLUMNS))
 
 
 def _report_html(
@@ -233,13 +205,13 @@ def _report_html(
     tests = stats.tests.copy()
     tests.insert(1, "label", [_label(m) for m in tests["measure"]])
     tlx_section = (
-        f"{_table(tlx)}{_image(fig5, 'Fig. 5')}"
+        f"{table_html(tlx)}{image_html(fig5, 'Fig. 5')}"
         if fig5 is not None
         else "<p class='note'>No NASA TLX: virtual subjects do not answer questionnaires, so "
         "Fig. 5 and the TLX statistics are not part of this report.</p>"
     )
     posthoc = (
-        _table(stats.posthoc, index=False)
+        table_html(stats.posthoc, index=False)
         if not stats.posthoc.empty
         else "<p class='note'>none (no Friedman test over three or more strategies)</p>"
     )
@@ -250,7 +222,7 @@ def _report_html(
     recorded = ", ".join(design.recorded_with) or "n/a"
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>Study report</title>
-<style>{_CSS}</style></head><body>
+<style>{CSS}</style></head><body>
 <h1>Study report: {html.escape(", ".join(design.protocols) or "study")}</h1>
 <p class="note">{html.escape(design.source)}; {len(design.subjects)} subject(s) ×
 {len(design.strategies)} strategies; written by phri analyze / phri study.</p>
@@ -262,22 +234,22 @@ def _report_html(
 <tr><th>sessions</th><td>{html.escape(", ".join(design.sessions) or "n/a")}</td></tr>
 <tr><th>repetitions</th><td>{design.repetitions}</td></tr></table>
 <h3>Strategy order per subject (counterbalanced)</h3><table class="design">{orders}</table>
-<h2>Sources and exclusions</h2>{_list(design.read)}
-<h3>Left out</h3>{_list(design.exclusions)}
+<h2>Sources and exclusions</h2>{list_html(design.read)}
+<h3>Left out</h3>{list_html(design.exclusions)}
 <h2>Table I (subject {html.escape(str(report.table1_subject))})</h2>{_metrics_table(report.table1)}
 <h2>Table II (mean over subjects)</h2>{_metrics_table(report.table2)}
 <h2>Assist / resist</h2>{_metrics_table(report.assist_resist)}
 <h2>Per subject (mean over each subject's runs)</h2>{_metrics_table(report.per_subject)}
-<h2>Fig. 3</h2>{_image(fig3, "Fig. 3")}
-<h2>Fig. 4</h2>{_image(figs.get("fig4.png"), "Fig. 4")}
+<h2>Fig. 3</h2>{image_html(fig3, "Fig. 3")}
+<h2>Fig. 4</h2>{image_html(figs.get("fig4.png"), "Fig. 4")}
 <h2>Fig. 5: NASA TLX</h2>{tlx_section}
 <h2>Statistics across subjects</h2>
 <p class="note">Repeated measures on complete cases: Friedman with Kendall's W (three or more
 strategies), Wilcoxon signed-rank with the rank-biserial r (two); after Friedman, pairwise
 Wilcoxon with the Holm correction (pingouin). |K̇| is compared between the variable strategies
-only.</p>{_table(tests, index=False)}
+only.</p>{table_html(tests, index=False)}
 <h3>Post-hoc comparisons</h3>{posthoc}
-<h3>Missing cells</h3>{_list(stats.missing)}
+<h3>Missing cells</h3>{list_html(stats.missing)}
 <h2>Software</h2><table>{software}</table>
 <p class="note">Trials recorded with phri-console {html.escape(recorded)}.</p>
 </body></html>

@@ -1,4 +1,6 @@
-"""A sweep's report: per-setting means, the Pareto set on RMSE vs force, its figure, a summary.
+"""A sweep's report: per-setting means, the Pareto set on RMSE vs force, its figure, a summary,
+the statistics across subjects between the Pareto settings, the default and the baselines, and
+one self-contained report.html.
 
 Input: the sweep's trial table (one row per trial: ``setting``, ``role`` sweep/baseline,
 ``label``, the parameter columns and the metric columns of data/analysis/metrics.py plus
@@ -7,12 +9,16 @@ Input: the sweep's trial table (one row per trial: ``setting``, ``role`` sweep/b
 
 from __future__ import annotations
 
+import html
 from dataclasses import dataclass
 from pathlib import Path
 from typing import cast
 
 import numpy as np
 import pandas as pd
+
+from .html_page import CSS, image_html, list_html, table_html
+from .stats import StudyStatistics, study_statistics
 
 #: max P_out above which a setting counts as injecting energy [W].
 P_OUT_LIMIT = 0.05
@@ -161,7 +167,8 @@ def _md(table: pd.DataFrame, columns: list[str]) -> str:
 def write_sweep_report(
     trials: pd.DataFrame, out_dir: str | Path, parameters: list[str], title: str
 ) -> SweepReport:
-    """Write trials.csv/.parquet, settings.csv, pareto.csv, pareto.png and summary.md."""
+    """Write trials.csv/.parquet, settings.csv, pareto.csv, pareto.png, summary.md, the
+    statistics across subjects (stats_tests.csv, stats_posthoc.csv) and report.html."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -208,4 +215,69 @@ def write_sweep_report(
         lines += ["## Default setting", "", _md(default, cols)]
     (out / "summary.md").write_text("\n".join(lines))
     files.append(out / "summary.md")
+    stats = compared_statistics(trials, table)
+    stats.tests.to_csv(out / "stats_tests.csv", index=False)
+    stats.posthoc.to_csv(out / "stats_posthoc.csv", index=False)
+    files += [out / "stats_tests.csv", out / "stats_posthoc.csv"]
+    page = _report_html(title, table, pareto, base, default, cols, stats, out / "pareto.png")
+    (out / "report.html").write_text(page, encoding="utf-8")
+    files.append(out / "report.html")
     return SweepReport(table, pareto, files)
+
+
+#: The metrics compared across subjects between the Pareto settings, the default and the
+#: baselines.
+COMPARED_METRICS = ("rmse", "force", "kdot_path", "p_out_max")
+
+
+def compared_statistics(trials: pd.DataFrame, table: pd.DataFrame) -> StudyStatistics:
+    """Statistics across subjects (data.analysis.stats) between the Pareto settings, the
+    default setting and the baselines: every subject ran each of them."""
+    chosen = table[table["pareto"] | (table["setting"] == 0) | (table["role"] == "baseline")]
+    labels = list(dict.fromkeys(chosen["label"]))
+    metrics = [m for m in COMPARED_METRICS if m in trials.columns]
+    long = trials[trials["label"].isin(labels)][["subject", "label", *metrics]].melt(
+        id_vars=["subject", "label"], var_name="measure", value_name="value"
+    )
+    long = long.rename(columns={"label": "strategy"})
+    return study_statistics(long, labels)
+
+
+def _report_html(
+    title: str,
+    table: pd.DataFrame,
+    pareto: pd.DataFrame,
+    base: pd.DataFrame,
+    default: pd.DataFrame,
+    cols: list[str],
+    stats: StudyStatistics,
+    figure: Path,
+) -> str:
+    """The sweep as one self-contained HTML page."""
+
+    def shown(t: pd.DataFrame) -> str:
+        return table_html(t[[c for c in cols if c in t.columns]], index=False)
+
+    posthoc = (
+        table_html(stats.posthoc, index=False)
+        if not stats.posthoc.empty
+        else "<p class='note'>none (fewer than three settings compared)</p>"
+    )
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>Sweep report</title>
+<style>{CSS}</style></head><body>
+<h1>{html.escape(title)}</h1>
+<p class="note">{len(table[table["role"] == "sweep"])} settings; means over subjects. Virtual
+subjects answer no NASA TLX: this report has no Fig. 5.</p>
+<h2>Pareto set (RMSE vs mean |F|)</h2>{shown(pareto)}{image_html(figure, "Pareto front")}
+<h2>Default setting</h2>{shown(default)}
+<h2>Baselines (their default gains)</h2>{shown(base)}
+<h2>Statistics across subjects</h2>
+<p class="note">The Pareto settings, the default and the baselines, on the subjects that ran
+each: Friedman with Kendall's W (three or more), Wilcoxon signed-rank with the rank-biserial r
+(two); pairwise Wilcoxon with the Holm correction after Friedman (pingouin).</p>
+{table_html(stats.tests, index=False)}<h3>Post-hoc comparisons</h3>{posthoc}
+<h3>Missing cells</h3>{list_html(stats.missing)}
+<h2>Every setting</h2>{shown(table)}
+</body></html>
+"""
