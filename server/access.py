@@ -8,26 +8,32 @@ guards its two servers itself:
   tunnel to this machine.
 - :class:`AccessGate` (the experimenter dashboard, when it is bound beyond loopback or a token
   is given): every client that connects gets its own modal (a per-client viser GUI that the page
-  cannot close) asking for the access token. Until that client enters it, every message it sends
-  to the shared GUI or the scene is dropped **before viser handles it**: no callback runs, and no
-  widget value changes for anyone (viser would otherwise store and broadcast a client's new value
-  before any callback could refuse it). Only the client's own modal answers it. The comparison
-  is constant-time (:func:`hmac.compare_digest` of SHA-256 digests, so neither content nor
-  length leaks through timing), wrong tokens are counted per remote address (10 per 5 minutes,
-  then refused unchecked), and the token is never logged, never put in a URL and never sent
-  to a browser.
+  cannot close) asking for the access token, and nothing else:
 
-What an unauthenticated client still receives is what the dashboard displays (pseudonymous
-subject IDs, the plan, the robot's live state) behind the modal; it cannot change anything.
-The pages are plain HTTP/WebSocket: on a network that is not trusted, reach them through an
-SSH tunnel or a TLS proxy instead of binding them beyond loopback.
+  * **Nothing goes out to it.** Everything the dashboard shows (panels, values, plots, the 3D
+    scene, notifications of shared state) travels in viser's broadcast stream, which is
+    withheld from a client until it has entered the token; only its own messages (the modal,
+    the page's theme and title) reach it. Once it has, the broadcast stream starts for it as for
+    a newly connected page: the current state first, then every change.
+  * **Nothing it sends is handled.** Until it enters the token, every message it sends to the
+    shared GUI or the scene is dropped **before viser handles it**: no callback runs, and no
+    widget value changes for anyone (viser would otherwise store and broadcast a client's new
+    value before any callback could refuse it). Only the client's own modal answers it.
 
-The gate hooks ``ViserServer._websock_server._handle_incoming_message`` (viser 1.1.1, pinned);
-tests/test_console_security.py fails if that hook stops working.
+  The comparison is constant-time (:func:`hmac.compare_digest` of SHA-256 digests, so neither
+  content nor length leaks through timing), wrong tokens are counted per remote address (10 per
+  5 minutes, then refused unchecked), and the token is never logged, never put in a URL and never
+  sent to a browser.
+
+Both hooks use private parts of viser 1.1.1 (pinned): the dispatch
+``ViserServer._websock_server._handle_incoming_message`` and the broadcast buffer's
+``window_generator``. tests/test_console_security.py and tests/test_console_lan.py fail if either
+stops working.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import hmac
 import ipaddress
@@ -36,7 +42,7 @@ import secrets
 import threading
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import AsyncGenerator, Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -149,6 +155,8 @@ class _Hook:
         self._drop: tuple[type, ...] = ()
         self.allow: Callable[[int], bool] = lambda _cid: True
         self.dropped = 0
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._waiting: dict[int, asyncio.Event] = {}  #: withheld streams (event loop only)
 
         async def gated(client_id: Any, message: Any) -> None:
             if isinstance(message, self._drop) or not self.allow(int(client_id)):
@@ -169,6 +177,49 @@ class _Hook:
     def drop_always(self, types: tuple[type, ...]) -> None:
         self._drop = tuple({*self._drop, *types})
 
+    def withhold_broadcasts(self) -> None:
+        """From now on, start a client's broadcast stream only once :attr:`allow` accepts it
+        (see :meth:`release`); connections already open are closed (their pages reconnect)."""
+        buffer = self._ws._broadcast_buffer
+        inner = buffer.window_generator
+        self._loop = buffer.event_loop
+
+        async def gated(client_id: int, done: Any) -> AsyncGenerator[Sequence[Any], None]:
+            if not self.allow(client_id):
+                wake = self._waiting[client_id] = asyncio.Event()
+                try:
+                    while not self.allow(client_id):
+                        await wake.wait()
+                        wake.clear()
+                finally:
+                    self._waiting.pop(client_id, None)
+            # Created only now: the replay is the state at this moment, then every change.
+            windows = inner(client_id, backlog_done_message=done)
+            try:
+                async for window in windows:
+                    yield window
+            finally:
+                await windows.aclose()
+
+        def window_generator(
+            client_id: int, backlog_done_message: Any = None
+        ) -> AsyncGenerator[Sequence[Any], None]:
+            return gated(client_id, backlog_done_message)
+
+        buffer.window_generator = window_generator  # type: ignore[method-assign]
+        self._ws.disconnect_all_clients()  # none may keep an ungated stream
+
+    def release(self, client_id: int) -> None:
+        """Wake `client_id`'s withheld broadcast stream (from any thread)."""
+
+        def wake() -> None:
+            event = self._waiting.get(client_id)
+            if event is not None:
+                event.set()
+
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(wake)
+
     def remote(self, client_id: int) -> str:
         conn = self._ws._live_connections.get(client_id)
         try:
@@ -181,20 +232,33 @@ class AccessGate:
     """Asks every client of `server` for the access token before it may use the page.
 
     `token` None: open to everyone (loopback). Call :meth:`allowed` with a client to check it
-    (the console's action dispatcher does, besides the transport-level drop).
+    (the console's action dispatcher does, besides the transport-level drop). `theme` (keyword
+    arguments of viser's ``configure_theme``) and `title` are sent to each waiting client on its
+    own, so the prompt looks like the page it guards.
     """
 
-    def __init__(self, server: viser.ViserServer, token: str | None, *, page: str = "dashboard"):
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        token: str | None,
+        *,
+        page: str = "dashboard",
+        theme: Mapping[str, Any] | None = None,
+        title: str | None = None,
+    ):
         self.server = server
         self.page = page
         self.required = token is not None
         self._checker = TokenChecker(token) if token is not None else None
+        self._theme = dict(theme or {})
+        self._title = title
         self._unlocked: set[int] = set()
         self._lock = threading.Lock()
         self._hook = _Hook.of(server)
         harden(server)
         if self.required:
             self._hook.allow = self._allowed_id
+            self._hook.withhold_broadcasts()
             server.on_client_connect(self._on_connect)
             server.on_client_disconnect(self._on_disconnect)
 
@@ -219,6 +283,9 @@ class AccessGate:
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         gui = client.gui
+        gui.configure_theme(**self._theme)
+        if self._title is not None:
+            gui.set_panel_label(self._title)
         modal = gui.add_modal("Access token required")
         with modal:
             gui.add_markdown(
@@ -240,6 +307,7 @@ class AccessGate:
             if verdict.ok:
                 with self._lock:
                     self._unlocked.add(client.client_id)
+                self._hook.release(client.client_id)
                 modal.close()
                 log.info("%s: client %d (%s) unlocked", self.page, client.client_id, address)
                 return

@@ -1,9 +1,13 @@
 """The console process: two viser pages, the controller link, the trial manager, the recorder.
 
 - Experimenter dashboard (default 127.0.0.1:8080): status, 3D scene, live charts, study
-  management, PNF path loading, "be the subject", trial review, export.
+  management, PNF path loading, "be the subject", trial review, export. Beyond loopback, a
+  client receives nothing but the access-token prompt until it enters the token
+  (server/access.py).
 - Subject view (default 127.0.0.1:8081): prompts, progress, the NASA TLX; no experimenter
   control.
+
+Both pages speak HTTPS when given a certificate and key (server/tls.py).
 
 Threads: Zenoh's callbacks enqueue; the link's ingest thread decodes and fans out (ring buffer
 for the charts, latest frame for the scene, the open trial's recorder); the trial manager's
@@ -17,6 +21,7 @@ from __future__ import annotations
 import functools
 import logging
 import socket
+import ssl
 import threading
 import time
 from collections.abc import Callable
@@ -60,7 +65,7 @@ from ui.actions import (
     Tare,
     refusal_title,
 )
-from ui.dashboard import Dashboard
+from ui.dashboard import THEME, TITLE, Dashboard
 from ui.subject_view import SubjectView
 
 from .access import AccessGate, check_token, harden, is_loopback, new_token
@@ -73,6 +78,7 @@ from .review_service import ReviewService
 from .scene_paths import ScenePaths
 from .study_view import study_view
 from .subject_screen import SubjectScreen
+from .tls import TlsError, load_tls, serving_tls
 from .trial_manager import TrialManager
 from .trial_state import ManagerAction, ManagerError, Note
 
@@ -105,6 +111,9 @@ class ConsoleOptions:
     token: str | None = None
     #: [s] between flushes + fsyncs of a trial file: what a crash of the console can lose.
     flush_interval: float = 0.25
+    #: PEM certificate (chain) and unencrypted key: both pages over HTTPS. None: plain HTTP.
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
 
 
 def check_port(host: str, port: int, what: str) -> None:
@@ -121,11 +130,14 @@ def check_port(host: str, port: int, what: str) -> None:
             ) from None
 
 
-def open_page_server(host: str, port: int, what: str) -> viser.ViserServer:
-    """A hardened viser server on `host`:`port` for the page `what` (ConsoleError if the port
-    is taken)."""
+def open_page_server(
+    host: str, port: int, what: str, tls: ssl.SSLContext | None = None
+) -> viser.ViserServer:
+    """A hardened viser server on `host`:`port` for the page `what`, over HTTPS with `tls`
+    (ConsoleError if the port is taken)."""
     check_port(host, port, what)
-    server = viser.ViserServer(host=host, port=port, verbose=False)
+    with serving_tls(host, port, tls):
+        server = viser.ViserServer(host=host, port=port, verbose=False)
     harden(server)  # before any client can send a share request
     if server.get_port() != port:  # viser moves to the next free port on a race
         server.stop()
@@ -170,6 +182,24 @@ class ConsoleApp:
         self.token_generated = given is None and self.token is not None
         self.gate: AccessGate | None = None
         self._status_lock = threading.Lock()
+        self.tls = self._load_tls(options)
+
+    @staticmethod
+    def _load_tls(options: ConsoleOptions) -> ssl.SSLContext | None:
+        """The pages' SSL context from the options (None: plain HTTP)."""
+        if options.tls_cert is None and options.tls_key is None:
+            return None
+        if options.tls_cert is None or options.tls_key is None:
+            given, missing = (
+                ("--tls-cert", "--tls-key")
+                if options.tls_key is None
+                else ("--tls-key", "--tls-cert")
+            )
+            raise ConsoleError(f"{given} needs {missing} too (the certificate and its key)")
+        try:
+            return load_tls(options.tls_cert, options.tls_key)
+        except TlsError as exc:
+            raise ConsoleError(str(exc)) from None
 
     # ---------------------------------------------------------------- lifecycle
 
@@ -204,10 +234,14 @@ class ConsoleApp:
             on_presence=self._on_presence,
         )
         try:
-            self.dashboard_server = open_page_server(self.opt.host, self.opt.port, "dashboard")
-            self.gate = AccessGate(self.dashboard_server, self.token, page="dashboard")
+            self.dashboard_server = open_page_server(
+                self.opt.host, self.opt.port, "dashboard", self.tls
+            )
+            self.gate = AccessGate(
+                self.dashboard_server, self.token, page="dashboard", theme=THEME, title=TITLE
+            )
             self.subject_server = open_page_server(
-                self.opt.host, self.opt.subject_port, "subject view"
+                self.opt.host, self.opt.subject_port, "subject view", self.tls
             )
         except ConsoleError:
             self.close()
@@ -247,9 +281,11 @@ class ConsoleApp:
     @property
     def urls(self) -> tuple[str, str]:
         """The dashboard's and the subject view's URLs."""
+        scheme = "https" if self.tls is not None else "http"
+        host = f"[{self.opt.host}]" if ":" in self.opt.host else self.opt.host
         return (
-            f"http://{self.opt.host}:{self.opt.port}",
-            f"http://{self.opt.host}:{self.opt.subject_port}",
+            f"{scheme}://{host}:{self.opt.port}",
+            f"{scheme}://{host}:{self.opt.subject_port}",
         )
 
     def close(self) -> None:

@@ -314,9 +314,12 @@ class Stack:
         nice: int = 0,
         realtime: bool = True,
         console_args: tuple[str, ...] = (),
+        host: str = "127.0.0.1",
+        scheme: str = "http",
     ) -> None:
         self.root = Path(root)
         self.console_args = tuple(console_args)
+        self.host, self.scheme = host, scheme  # where the pages are opened
         self.data = self.root / "data"
         write_short_protocol(self.data, period=period, settle=settle)
         # Timing for PNF trials: one slow lap (a ~1 m loop at < 0.5 m/s, the speed limit).
@@ -364,11 +367,15 @@ class Stack:
 
     @property
     def dashboard_url(self) -> str:
-        return f"http://127.0.0.1:{self.port}"
+        return f"{self.scheme}://{self.host}:{self.port}"
 
     @property
     def subject_url(self) -> str:
-        return f"http://127.0.0.1:{self.subject_port}"
+        return f"{self.scheme}://{self.host}:{self.subject_port}"
+
+    def ws_url(self, port: int) -> str:
+        """The WebSocket URL of the page on `port` (ws:// or wss://)."""
+        return f"{'wss' if self.scheme == 'https' else 'ws'}://{self.host}:{port}"
 
     def status(self):
         """The controller's Status, asked over Zenoh from this (test) process."""
@@ -408,9 +415,13 @@ class Stack:
 class RawViserClient:
     """Speaks viser's WebSocket protocol directly: keeps every GUI element the server sends
     (shared and per-client, with their latest props) and sends any message, as a page that
-    ignores the UI (disabled buttons, modals, value ranges) could."""
+    ignores the UI (disabled buttons, modals, value ranges) could. `record`: also keep every
+    message received (:attr:`messages`) and every frame, decompressed (:attr:`frames`). `ssl`:
+    the client SSL context for a ``wss://`` URL."""
 
-    def __init__(self, url: str, timeout: float = 20.0) -> None:
+    def __init__(
+        self, url: str, timeout: float = 20.0, *, record: bool = False, ssl: object = None
+    ) -> None:
         import threading
 
         import msgspec
@@ -425,7 +436,11 @@ class RawViserClient:
             subprotocols=[f"viser-v{viser.__version__}"],  # type: ignore[list-item]
             max_size=None,
             open_timeout=timeout,
+            **({"ssl": ssl} if ssl is not None else {}),  # type: ignore[arg-type]
         )
+        self.record = record
+        self.messages: list[dict] = []  #: every message received (with record)
+        self.frames: list[bytes] = []  #: every frame, its msgpack part decompressed (with record)
         self.gui: dict[str, dict] = {}  #: uuid -> {"type", "props", "value", "container"}
         self.modals: dict[str, str] = {}  #: uuid -> title
         self.types: set[str] = set()  #: every message type received
@@ -461,7 +476,11 @@ class RawViserClient:
             inner = self._zstd.decompress(bytes(raw[16 : 16 + n]))
             batch = self._msgpack.decode(inner)
             with self._lock:
+                if self.record:
+                    self.frames.append(bytes(raw[:16]) + inner + bytes(raw[16 + n :]))
                 for msg in batch.get("messages", ()):
+                    if self.record:
+                        self.messages.append(msg)
                     self._note(msg)
 
     def _note(self, msg: dict) -> None:

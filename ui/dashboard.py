@@ -9,6 +9,7 @@ decides anything about a trial.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import viser
 
@@ -19,6 +20,16 @@ from .review_panel import ExportPanel, ReviewPanel
 from .scene import ArmScene
 from .status_panel import StatusPanel
 from .study_panel import StudyPanel
+
+#: The dashboard's theme (viser's ``configure_theme`` keywords); also sent on its own to a client
+#: that has not entered the access token yet (server.access.AccessGate).
+THEME: dict[str, Any] = {
+    "show_share_button": False,
+    "show_logo": False,
+    "control_width": "large",
+    "dark_mode": False,
+}
+TITLE = "pHRI console"
 
 
 class Dashboard:
@@ -31,13 +42,11 @@ class Dashboard:
         *,
         pnf_presets: dict[str, str],
         protocols: Sequence[str] = (),
-        title: str = "pHRI console",
+        title: str = TITLE,
     ) -> None:
         self.server = server
         gui = server.gui
-        gui.configure_theme(
-            show_share_button=False, show_logo=False, control_width="large", dark_mode=False
-        )
+        gui.configure_theme(**THEME)
         gui.set_panel_label(title)
         server.initial_camera.position = (1.25, -1.05, 0.85)
         server.initial_camera.look_at = (0.3, 0.0, 0.3)

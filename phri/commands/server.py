@@ -48,6 +48,15 @@ def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> 
         "whatever --host; not given and --host is not loopback, a random one is printed at "
         "start",
     )
+    p.add_argument(
+        "--tls-cert",
+        metavar="FILE",
+        help="PEM certificate (chain) for the address the browsers open: both pages are then "
+        "served over HTTPS (with --tls-key; see docs/SECURITY.md)",
+    )
+    p.add_argument(
+        "--tls-key", metavar="FILE", help="the certificate's unencrypted PEM private key"
+    )
     p.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
     p.add_argument(
         "--subject-port", type=int, default=8081, help="subject view port (default 8081)"
@@ -94,6 +103,8 @@ def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> 
         zenoh=settings,  # type: ignore[arg-type]
         subjects_file=Path(args.subjects) if args.subjects else DEFAULT_SUBJECTS,
         token=token,
+        tls_cert=Path(args.tls_cert) if getattr(args, "tls_cert", None) else None,
+        tls_key=Path(args.tls_key) if getattr(args, "tls_key", None) else None,
     )
 
 
@@ -112,10 +123,16 @@ def serve(options: object, stop: threading.Event) -> int:
     dash, subj = app.urls
     host = getattr(options, "host", "127.0.0.1")
     if not is_loopback(host):
+        transport = (
+            "over HTTPS"
+            if app.tls is not None
+            else "plain HTTP: the access token crosses the network in clear (give --tls-cert "
+            "and --tls-key)"
+        )
         print(
             f"phri: warning: the pages are bound to {host}: anyone who can reach this address "
             "can open the subject view (prompts and questionnaires only) and, with the access "
-            "token, the experimenter dashboard; the pages are plain HTTP",
+            f"token, the experimenter dashboard; the pages are {transport}",
             file=sys.stderr,
             flush=True,
         )
