@@ -290,7 +290,7 @@ class AccessGate:
         with modal:
             gui.add_markdown(
                 "This console is reachable from the network. Enter the **access token** that "
-                "`phri server` printed when it started (ask the experimenter running it)."
+                "`phri server` printed when it started (ask the experimenter who started it)."
             )
             box = gui.add_text("Access token", "")
             unlock = gui.add_button("Unlock", color="blue", icon=viser.Icon.LOCK_OPEN)

@@ -12,7 +12,7 @@ import re
 import shutil
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pytest
@@ -46,8 +46,8 @@ def free_port() -> int:
 
 
 @contextlib.contextmanager
-def browser(width: int = 1500, height: int = 950) -> Iterator[object]:
-    """A headless Chromium BrowserContext with a fresh profile."""
+def browser(width: int = 1500, height: int = 950, args: Sequence[str] = ()) -> Iterator[object]:
+    """A headless Chromium BrowserContext with a fresh profile (`args`: more Chromium flags)."""
     from playwright.sync_api import sync_playwright
 
     profile = tempfile.mkdtemp(prefix="phri-chromium-")
@@ -56,7 +56,7 @@ def browser(width: int = 1500, height: int = 950) -> Iterator[object]:
             ctx = p.chromium.launch_persistent_context(
                 profile,
                 executable_path=CHROMIUM,
-                args=CHROMIUM_ARGS,
+                args=[*CHROMIUM_ARGS, *args],
                 headless=True,
                 viewport={"width": width, "height": height},
                 accept_downloads=True,

@@ -2,10 +2,12 @@
 
 - Both pages bind 127.0.0.1 unless told otherwise, and then ask for nothing.
 - Bound to any other address (here 0.0.0.0, reached through 127.0.0.1 only), the dashboard asks
-  every client for the access token printed at start; a client without it, even one that
-  speaks viser's protocol directly and ignores the modal, changes nothing (no callback, no
-  widget value, no file, no controller command). The token shows once in the console's output
-  and nowhere else.
+  every client for the access token printed at start; a client without it receives none of the
+  dashboard's elements, and even one that speaks viser's protocol directly, ignores the modal
+  and knows the elements' ids, changes nothing (no callback, no widget value, no file, no
+  controller command). The token shows once in the console's output and nowhere else.
+  (What such a client receives, message by message, on a lab address and over HTTPS:
+  tests/test_console_lan.py.)
 - The subject page holds no experimenter control, and whatever a client sends to it cannot
   start or stop a trial.
 - viser's share button is absent on both pages, and share requests sent anyway are dropped.
@@ -269,9 +271,10 @@ def test_dashboard_asks_for_the_token_subject_page_has_no_controls(stack, ctx, d
     subject.close()
 
 
-def _hostile_values(raw: RawViserClient) -> None:
-    """Set every shared input to a hostile value and press every shared button."""
-    for uuid, el in raw.elements().items():
+def _hostile_values(raw: RawViserClient, elements: dict[str, dict] | None = None) -> None:
+    """From `raw`, set every input to a hostile value and press every button: of `elements`
+    (ids learnt elsewhere), by default of the elements `raw` has received."""
+    for uuid, el in (raw.elements() if elements is None else elements).items():
         kind, props = el["type"], el["props"]
         if kind == "GuiButtonMessage":
             raw.click(uuid)
@@ -292,25 +295,30 @@ def test_a_client_without_the_token_changes_nothing(stack) -> None:
     intruder = RawViserClient(f"ws://127.0.0.1:{stack.port}")
     try:
         wait_until(lambda: "Access token required" in owner.modals.values(), 15)
+        (owner_modal,) = owner.modals
         owner.set(owner.find("Access token"), stack.token)
         owner.click(owner.find("Unlock"))
         wait_until(lambda: not owner.modals, 15)
         wait_until(lambda: "Access token required" in intruder.modals.values(), 15)
-        intruder.find("Plan or open a session first")
+        owner.find("Plan or open a session first")
         time.sleep(1.0)  # every element has arrived
-        shared = {
-            u for u, e in intruder.elements().items() if e["container"] not in intruder.modals
+        elements = {
+            u: e
+            for u, e in owner.elements().items()
+            if u != owner_modal and e["container"] != owner_modal
         }
-        before_values = {u: e["value"] for u, e in owner.elements().items() if u in shared}
+        shared = set(elements)
+        # The intruder has its own modal and nothing else; it sends to the ids the owner got.
+        (intruder_modal,) = intruder.modals
+        assert all(e["container"] == intruder_modal for e in intruder.elements().values())
+        before_values = {u: e["value"] for u, e in elements.items()}
         before_files = files_under(stack.root)
         before_status = stack.status()
         with Ledger(stack.data) as led:
             before_subjects = led.subjects()
-        assert (
-            len([e for e in intruder.elements().values() if e["type"] == "GuiButtonMessage"]) > 15
-        )
+        assert len([e for e in elements.values() if e["type"] == "GuiButtonMessage"]) > 15
 
-        _hostile_values(intruder)
+        _hostile_values(intruder, elements)
         time.sleep(2.0)
 
         after_values = {u: e["value"] for u, e in owner.elements().items() if u in shared}

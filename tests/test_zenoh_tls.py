@@ -42,7 +42,7 @@ from tests.helpers_zenoh import (
 # --------------------------------------------------------------------------------------------
 
 
-def _make_with_cryptography(d: Path) -> None:
+def _make_with_cryptography(d: Path, server_ip: str) -> None:
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -100,7 +100,7 @@ def _make_with_cryptography(d: Path) -> None:
         key = ec.generate_private_key(ec.SECP256R1())
         names: list[x509.GeneralName] = [x509.DNSName("localhost" if server else name)]
         if server:
-            names.append(x509.IPAddress(ipaddress.ip_address("127.0.0.1")))
+            names.append(x509.IPAddress(ipaddress.ip_address(server_ip)))
         usage = ExtendedKeyUsageOID.SERVER_AUTH if server else ExtendedKeyUsageOID.CLIENT_AUTH
         cert = (
             builder(name, ca_cert.subject, key)
@@ -122,13 +122,13 @@ def _openssl(*args: str, cwd: Path) -> None:
     subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True)
 
 
-def _make_with_openssl(d: Path) -> None:
+def _make_with_openssl(d: Path, server_ip: str) -> None:
     ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
     for name, cn in (("ca", "phri lab CA"), ("rogue-ca", "someone else's CA")):
         _openssl("req", "-x509", *ec, "-keyout", f"{name}.key", "-out", f"{name}.pem",
                  "-days", "1", "-subj", f"/CN={cn}", cwd=d)  # fmt: skip
     leaves = (
-        ("controller", "ca", "serverAuth", "DNS:localhost,IP:127.0.0.1"),
+        ("controller", "ca", "serverAuth", f"DNS:localhost,IP:{server_ip}"),
         ("console", "ca", "clientAuth", "DNS:console"),
         ("intruder", "rogue-ca", "clientAuth", "DNS:intruder"),
     )
@@ -143,8 +143,9 @@ def _make_with_openssl(d: Path) -> None:
                  cwd=d)  # fmt: skip
 
 
-def make_certificates(d: Path, how: str = "auto") -> str:
-    """Write the lab's and an intruder's certificates into `d`; returns the tool used."""
+def make_certificates(d: Path, how: str = "auto", server_ip: str = "127.0.0.1") -> str:
+    """Write the lab's and an intruder's certificates into `d` (the server's, controller.pem,
+    for localhost and `server_ip`); returns the tool used."""
     d.mkdir(parents=True, exist_ok=True)
     if how in ("auto", "cryptography"):
         try:
@@ -153,11 +154,11 @@ def make_certificates(d: Path, how: str = "auto") -> str:
             if how == "cryptography":
                 pytest.skip("Python's cryptography package is not installed")
         else:
-            _make_with_cryptography(d)
+            _make_with_cryptography(d, server_ip)
             return "cryptography"
     if shutil.which("openssl") is None:
         pytest.skip("neither Python's cryptography package nor the openssl command is available")
-    _make_with_openssl(d)
+    _make_with_openssl(d, server_ip)
     return "openssl"
 
 
