@@ -227,9 +227,7 @@ def test_a_client_without_the_token_receives_only_its_prompt(
             (trial,) = [t for t in led.trials(SUBJECT, SESSION) if t.mcap_path]
             trial_file = led.mcap_file(trial)
         # While it runs, the intruder presses everything it has learnt of (Export included).
-        shared = {
-            u: e for u, e in owner.elements().items() if e["props"].get("label") != "Unlock"
-        }
+        shared = {u: e for u, e in owner.elements().items() if e["props"].get("label") != "Unlock"}
         for uuid, el in shared.items():
             if el["props"].get("label") == "Export subject":
                 intruder.set(uuid, SUBJECT)
