@@ -27,6 +27,10 @@ if [ "$want_test" = 1 ]; then
   if ! command -v ip >/dev/null 2>&1; then
     DEBIAN_FRONTEND=noninteractive apt-get install -y -qq iproute2 || true
   fi
+  if ! command -v openssl >/dev/null 2>&1; then
+    # test certificates (Zenoh over TLS, the pages over HTTPS)
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq openssl
+  fi
 else
   "$PY" -m pip install -q -e .
 fi

@@ -11,10 +11,10 @@ guards its two servers itself:
   cannot close) asking for the access token, and nothing else:
 
   * **Nothing goes out to it.** Everything the dashboard shows (panels, values, plots, the 3D
-    scene, notifications of shared state) travels in viser's broadcast stream, which is
-    withheld from a client until it has entered the token; only its own messages (the modal,
-    the page's theme and title) reach it. Once it has, the broadcast stream starts for it as for
-    a newly connected page: the current state first, then every change.
+    scene) travels in viser's broadcast stream, which is withheld from a client until it has
+    entered the token; only its own messages (the modal, the page's theme and title) reach it.
+    Once it has, the broadcast stream starts for it as for a newly connected page: the current
+    state first, then every change.
   * **Nothing it sends is handled.** Until it enters the token, every message it sends to the
     shared GUI or the scene is dropped **before viser handles it**: no callback runs, and no
     widget value changes for anyone (viser would otherwise store and broadcast a client's new

@@ -150,6 +150,7 @@ class ConsoleApp:
 
     def __init__(self, options: ConsoleOptions) -> None:
         self.opt = options
+        self.tls = self._load_tls(options)  # first: nothing is opened yet when it fails
         self.keys = Keys(options.rig)
         try:
             self.subjects = load_model(SubjectSet, options.subjects_file)
@@ -182,7 +183,6 @@ class ConsoleApp:
         self.token_generated = given is None and self.token is not None
         self.gate: AccessGate | None = None
         self._status_lock = threading.Lock()
-        self.tls = self._load_tls(options)
 
     @staticmethod
     def _load_tls(options: ConsoleOptions) -> ssl.SSLContext | None:

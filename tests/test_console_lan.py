@@ -331,8 +331,9 @@ def test_a_browser_without_the_token_shows_only_the_prompt(stack: Stack, certs: 
         # With the token: the whole dashboard arrives over wss://.
         fill_text(page, "Access token", stack.token)
         button(page, "Unlock").click()
-        page.get_by_text("Access token required").wait_for(state="hidden", timeout=20000)
-        wait_for_text(page, re.compile(rf"{SUBJECT} {SESSION}"), 30)
+        # The dashboard only starts to arrive now (as a page load does on loopback).
+        page.get_by_text("Access token required").wait_for(state="hidden", timeout=60000)
+        wait_for_text(page, re.compile(rf"{SUBJECT} {SESSION}"), 60)
         screenshot(page, "lan_dashboard_unlocked")
         assert page.locator(".uplot").count() > 0 and page.get_by_role("tab").count() > 0
         assert page.url.startswith("https://")
@@ -341,3 +342,43 @@ def test_a_browser_without_the_token_shows_only_the_prompt(stack: Stack, certs: 
         wait_for_text(subject, re.compile("Please wait|Get ready|A few questions|finished"), 60)
         assert subject.get_by_text("Access token required").count() == 0
         screenshot(subject, "lan_subject_view")
+
+
+def test_certificate_files_are_checked(tmp_path: Path) -> None:
+    """A missing, non-PEM, encrypted or mismatched certificate or key stops the console before
+    it opens anything, with a message naming the flag and the file."""
+    from server.app import ConsoleApp, ConsoleError, ConsoleOptions
+
+    make_certificates(tmp_path)
+    cert, key, other = (tmp_path / n for n in ("controller.pem", "controller.key", "ca.key"))
+    garbage = tmp_path / "notes.txt"
+    garbage.write_text("not a certificate\n")
+    cases: list[tuple[Path | None, Path | None, str]] = [
+        (tmp_path / "missing.pem", key, f"--tls-cert {tmp_path / 'missing.pem'}: no such file"),
+        (cert, tmp_path, f"--tls-key {tmp_path}: no such file"),
+        (garbage, key, f"--tls-cert {garbage}: not a PEM certificate"),
+        (cert, garbage, f"--tls-key {garbage}: not a PEM private key"),
+        (cert, other, f"--tls-key {other} does not belong to the certificate --tls-cert {cert}"),
+        (cert, None, "--tls-cert needs --tls-key too"),
+        (None, key, "--tls-key needs --tls-cert too"),
+    ]
+    if shutil.which("openssl") is not None:
+        locked = tmp_path / "locked.key"
+        subprocess.run(
+            ["openssl", "pkey", "-in", str(key), "-aes256", "-passout", "pass:secret-pass",
+             "-out", str(locked)],
+            check=True,
+            capture_output=True,
+        )  # fmt: skip
+        cases.append((cert, locked, f"--tls-key {locked}: the key is encrypted"))
+    data = tmp_path / "data"
+    for c, k, message in cases:
+        with pytest.raises(ConsoleError) as err:
+            ConsoleApp(ConsoleOptions(data_dir=data, tls_cert=c, tls_key=k))
+        assert message in str(err.value), (str(err.value), message)
+    assert not data.exists()  # refused before the data folder was opened
+    app = ConsoleApp(ConsoleOptions(data_dir=data, tls_cert=cert, tls_key=key))
+    try:
+        assert app.tls is not None and app.urls[0].startswith("https://127.0.0.1:")
+    finally:
+        app.ledger.close()

@@ -111,12 +111,14 @@ def files_under(root: Path) -> set[str]:
 
 
 def unlock(page, token: str) -> None:
-    """Enter the access token in the dashboard's modal (if it still asks)."""
+    """Enter the access token in the dashboard's modal (if it still asks), then wait for the
+    dashboard: it only starts to arrive now (as a page load does on loopback)."""
     if not page.get_by_text("Access token required").is_visible():
         return
     fill_text(page, "Access token", token)
     button(page, "Unlock").click()
-    page.get_by_text("Access token required").wait_for(state="hidden", timeout=15000)
+    page.get_by_text("Access token required").wait_for(state="hidden", timeout=60000)
+    page.get_by_text("Create subject").first.wait_for(timeout=60000)
 
 
 # --------------------------------------------------------------------------------------------
