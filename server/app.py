@@ -43,6 +43,7 @@ from ui.actions import (
     ChooseForceSource,
     ConsoleAction,
     CreateSubject,
+    ExportStudy,
     ExportSubject,
     ForceSourceOption,
     MoveOn,
@@ -70,6 +71,7 @@ from ui.subject_view import SubjectView
 
 from .access import AccessGate, check_token, harden, is_loopback, new_token
 from .controller_client import ControllerClient, ControllerError, ControllerListener
+from .export_service import ExportService
 from .link_watch import LinkWatch
 from .live import LiveBuffer, frame_pose
 from .pnf_service import PnfService
@@ -258,6 +260,7 @@ class ConsoleApp:
         )
         self.scene = ScenePaths(self.dashboard, self.protocols, self.client.put_mouse)
         self.reviews = ReviewService(self.ledger, self.dashboard, self.scene.show_path)
+        self.exports = ExportService(self.data_dir, self.dashboard.export)
         self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
         self.subject_screen = SubjectScreen(
             SubjectView(self.subject_server, self.manager.submit_tlx), self.manager
@@ -430,7 +433,8 @@ class ConsoleApp:
             ReviewSeek: lambda client, a: self.reviews.seek(a.t),
             ReviewPlay: lambda client, a: self.reviews.play(a.on),
             ReviewClose: self._review_close,
-            ExportSubject: self._export,
+            ExportSubject: lambda client, a: self.exports.subject(client, a.subject_id),
+            ExportStudy: lambda client, a: self.exports.study(client),
         }
 
     def _create_subject(self, client: Any, a: CreateSubject) -> None:
@@ -478,24 +482,6 @@ class ConsoleApp:
     def _review_close(self, client: Any, a: ReviewClose) -> None:
         self.reviews.close()
         self.scene.forget_path()
-
-    def _export(self, client: Any, a: ExportSubject) -> None:
-        from data.study.export import ExportError, export_subject
-
-        if a.subject_id is None:
-            self.dashboard.export.say("pick a subject first", error=True)
-            return
-        try:
-            result = export_subject(self.data_dir, a.subject_id, progress=log.info)
-        except (ExportError, OSError) as exc:
-            self.dashboard.export.say(str(exc), error=True)
-            return
-        content = Path(result.path).read_bytes()
-        skipped = getattr(result, "skipped", None)
-        note = f"; skipped: {len(skipped)}" if skipped else ""
-        self.dashboard.export.say(f"{Path(result.path).name}: {len(content)} bytes{note}")
-        if client is not None:
-            client.send_file_download(Path(result.path).name, content, save_immediately=True)
 
     # ---------------------------------------------------------------- UI refresh
 

@@ -160,6 +160,17 @@ def test_review_and_export(stack, dash) -> None:
     names = zipfile.ZipFile(io.BytesIO(data)).namelist()
     assert any(n.startswith("sourcedata/") and n.endswith(".mcap") for n in names), names
     assert any(n.endswith("phenotype/nasatlx.tsv") for n in names), names
+    # The whole study: one archive and its report, analysed as `phri analyze` would.
+    downloads: list = []
+    page.on("download", downloads.append)
+    button(page, "Download the whole study (zip + report)").click()
+    wait_for_text(page, "report.html sent", 120)
+    wait_until(lambda: len(downloads) == 2, 30)
+    assert sorted(d.suggested_filename for d in downloads) == ["report.html", "study.zip"]
+    report = next(d for d in downloads if d.suggested_filename == "report.html")
+    text = Path(report.path()).read_text()
+    assert "Fig. 5: NASA TLX" in text and "data:image/png;base64," in text
+    assert "sub-01" in text
     page.get_by_role("tab", name="Study").click()
 
 

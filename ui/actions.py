@@ -180,6 +180,11 @@ class ExportSubject:
     subject_id: str | None
 
 
+@dataclass(frozen=True)
+class ExportStudy:
+    """Export every subject as one zip, with the study report (report.html)."""
+
+
 ConsoleAction = (
     CreateSubject
     | SelectSubject
@@ -204,6 +209,7 @@ ConsoleAction = (
     | ReviewPlay
     | ReviewClose
     | ExportSubject
+    | ExportStudy
 )
 
 #: The console's entry point every panel calls.
@@ -234,6 +240,7 @@ TITLES: dict[type, str] = {
     ReviewPlay: "Review playback",
     ReviewClose: "Back to live",
     ExportSubject: "Export",
+    ExportStudy: "Export the study",
 }
 
 

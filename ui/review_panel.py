@@ -13,6 +13,7 @@ from collections.abc import Sequence
 import viser
 
 from .actions import (
+    ExportStudy,
     ExportSubject,
     OnAction,
     ReviewClose,
@@ -94,11 +95,18 @@ class ReviewPanel:
 
 
 class ExportPanel:
-    """The subject archive download, in the current GUI container."""
+    """The subject archive and the whole study's (with its report), in the current GUI
+    container."""
 
     def __init__(self, gui: viser.GuiApi, on_action: OnAction) -> None:
         self.subject = gui.add_dropdown("Export subject", ("(none)",), initial_value="(none)")
         self.download = gui.add_button("Download export (zip)", icon=viser.Icon.DOWNLOAD)
+        self.study = gui.add_button(
+            "Download the whole study (zip + report)",
+            icon=viser.Icon.REPORT_ANALYTICS,
+            hint="every subject in one archive, and report.html: Tables I/II, Figs. 3-5, the "
+            "statistics across subjects",
+        )
         self.info = gui.add_html("")
         self.download.on_click(
             lambda e: on_action(
@@ -106,6 +114,7 @@ class ExportPanel:
                 e.client,
             )
         )
+        self.study.on_click(lambda e: on_action(ExportStudy(), e.client))
 
     def set_subjects(self, subjects: Sequence[str]) -> None:
         """The subjects one can export."""
