@@ -9,10 +9,11 @@ by the measured torque only when `use_torques` is on (the paper assumes a rigid 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+import pinocchio as pin
 
 from data.config import AdmittanceConfig
 
@@ -38,10 +39,11 @@ def power_terms(
     stiffness_rate: np.ndarray,
 ) -> PowerTerms:
     """Input (v~'f), storage (1/2 x~' dK x~), dissipated (v~' D v~), output power and V (eq. 12)."""
-    p_in = float(np.dot(rate, force))
-    p_store = float(0.5 * np.sum(stiffness_rate * deviation**2))
-    p_diss = float(np.sum(damping * rate**2))
-    storage = float(0.5 * mass * np.dot(rate, rate) + 0.5 * np.sum(stiffness * deviation**2))
+    p_in = float(rate.dot(force))
+    dev2 = deviation**2
+    p_store = float(0.5 * (stiffness_rate * dev2).sum())
+    p_diss = float((damping * rate**2).sum())
+    storage = float(0.5 * mass * rate.dot(rate) + 0.5 * (stiffness * dev2).sum())
     return PowerTerms(p_in, p_store, p_diss, p_store - p_diss, storage)
 
 
@@ -83,19 +85,20 @@ class Admittance:
         acc = (new_rate - self.rate) / dt
         self.rate = new_rate
         self.deviation = self.deviation + dt * self.rate
-        n = float(np.linalg.norm(self.deviation))
+        n = math.sqrt(self.deviation.dot(self.deviation))  # np.linalg.norm's formula
         if n > c.max_deviation:
             # Hold the deviation on the cap and drop the outward part of its rate.
             u = self.deviation / n
             self.deviation = u * c.max_deviation
             self.rate = self.rate - u * max(0.0, float(np.dot(self.rate, u)))
-        mu = torque if c.use_torques else np.zeros(3)
+        mu = torque if c.use_torques else 0.0
         self.rot_rate = (
             self.rot_rate + dt * (mu - c.rot_stiffness * self.rot_deviation) / c.rot_inertia
         ) / (1.0 + dt * c.rot_damping / c.rot_inertia)
         self.rot_deviation = self.rot_deviation + dt * self.rot_rate
         return acc
 
-    def desired_orientation(self, reference: Rotation) -> Rotation:
-        """o_d = o_r * exp(rotation deviation)."""
-        return reference * Rotation.from_rotvec(self.rot_deviation)
+    def desired_orientation(self, reference: np.ndarray) -> np.ndarray:
+        """o_d = o_r * exp(rotation deviation), rotation matrices (Pinocchio's SO(3) exp)."""
+        o_d: np.ndarray = reference @ pin.exp3(self.rot_deviation)
+        return o_d

@@ -9,17 +9,19 @@ the direction of motion is kept.
 
 from __future__ import annotations
 
+import math
 from typing import Protocol
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+import pinocchio as pin
 
 from data.config import ClikConfig
 
 
 class KinematicModel(Protocol):
     """What the loop and the CLIK need of a robot model (controller.kinematics.Kinematics
-    provides it): limits, home pose, forward kinematics, Jacobian, the joints in space."""
+    provides it): limits, home pose, forward kinematics, pose and Jacobian in one pass, the
+    joints in space."""
 
     q_lower: np.ndarray
     q_upper: np.ndarray
@@ -28,22 +30,27 @@ class KinematicModel(Protocol):
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
-    def jacobian(self, q: np.ndarray) -> np.ndarray: ...
+    def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
     def chain_points(self, q: np.ndarray) -> np.ndarray: ...
 
 
-def damped_pinv(J: np.ndarray, damping: float, threshold: float) -> np.ndarray:
-    """J^T (J J^T + lambda^2 I)^-1 with lambda growing as manipulability falls below threshold."""
+def damped_pinv(
+    J: np.ndarray, damping: float, threshold: float, eye: np.ndarray | None = None
+) -> np.ndarray:
+    """J^T (J J^T + lambda^2 I)^-1 with lambda growing as manipulability falls below threshold.
+    ``eye``: the identity of J's row count, if the caller keeps one (saves two allocations)."""
+    if eye is None:
+        eye = np.eye(J.shape[0])
     JJt = J @ J.T
-    w = float(np.sqrt(max(np.linalg.det(JJt), 0.0)))
+    w = math.sqrt(max(float(np.linalg.det(JJt)), 0.0))
     lam2 = 0.0 if w >= threshold else damping**2 * (1.0 - w / threshold) ** 2
-    return J.T @ np.linalg.solve(JJt + (lam2 + 1e-10) * np.eye(J.shape[0]), np.eye(J.shape[0]))
+    return J.T @ np.linalg.solve(JJt + (lam2 + 1e-10) * eye, eye)
 
 
 def orientation_error(R_d: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Rotation vector taking R to R_d, in the base frame [rad]."""
-    rotvec: np.ndarray = Rotation.from_matrix(R_d @ R.T).as_rotvec()
+    """Rotation vector taking R to R_d, in the base frame [rad] (Pinocchio's SO(3) log)."""
+    rotvec: np.ndarray = pin.log3(R_d @ R.T)
     return rotvec
 
 
@@ -58,6 +65,8 @@ class Clik:
         margin = config.joint_limit_margin
         self._lo = model.q_lower + margin
         self._hi = model.q_upper - margin
+        self._eye_task = np.eye(6)
+        self._eye_joints = np.eye(len(self.q_home))
 
     def reset(self, q: np.ndarray) -> None:
         """Start from the measured configuration q."""
@@ -74,11 +83,10 @@ class Clik:
     ) -> np.ndarray:
         """One tick: update q_d toward the desired pose; returns the joint velocity command."""
         c = self.config
-        p, R = self.model.fk(self.q_d)
+        p, R, J = self.model.fk_jacobian(self.q_d)
         twist = np.concatenate([v_d + c.k_ik * (p_d - p), w_d + c.k_ik * orientation_error(R_d, R)])
-        J = self.model.jacobian(self.q_d)
-        J_pinv = damped_pinv(J, c.damping, c.manipulability_threshold)
-        null = np.eye(J.shape[1]) - J_pinv @ J
+        J_pinv = damped_pinv(J, c.damping, c.manipulability_threshold, self._eye_task)
+        null = self._eye_joints - J_pinv @ J
         dq_d = J_pinv @ twist + null @ (c.null_space_gain * (self.q_home - self.q_d))
         dq_d = self._cap(dq_d)
         q_next = self.q_d + dt * dq_d
@@ -89,5 +97,5 @@ class Clik:
 
     def _cap(self, dq: np.ndarray) -> np.ndarray:
         """Scale dq down uniformly so no joint exceeds its speed limit."""
-        ratio = float(np.max(np.abs(dq) / self.model.v_max))
+        ratio = float((np.abs(dq) / self.model.v_max).max())
         return dq / ratio if ratio > 1.0 else dq

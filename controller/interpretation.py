@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from data.config import InterpretationConfig
@@ -47,13 +49,16 @@ class Interpreter:
         lagging or leading arm still moves, and while it starts off, the path near a lagging arm
         is still slow."""
         c = self.config
-        v_now_abs = float(np.linalg.norm(v_ref if v_now is None else v_now))
-        f_abs = float(np.linalg.norm(force))
-        v_abs = float(np.linalg.norm(v_ref))
+        # Norms as √(x·x), which is what np.linalg.norm computes for a vector, without its
+        # overhead.
+        v_now = v_ref if v_now is None else v_now
+        v_now_abs = math.sqrt(v_now.dot(v_now))
+        f_abs = math.sqrt(force.dot(force))
+        v_abs = math.sqrt(v_ref.dot(v_ref))
         if f_abs <= c.force_deadband or v_abs < REST_SPEED:
             return Interpretation(0.0, 0.0, np.zeros(3), self.mode, False)
-        along = float(np.dot(force, v_ref)) / v_abs  # force along the path [N]
-        cos_theta = float(np.clip(along / f_abs, -1.0, 1.0))
+        along = float(force.dot(v_ref)) / v_abs  # force along the path [N]
+        cos_theta = min(max(along / f_abs, -1.0), 1.0)
         moving = v_now_abs >= c.min_reference_speed
         if moving and abs(along) > c.decision_force:
             candidate: Mode = "assist" if cos_theta > 0 else "resist"

@@ -137,7 +137,7 @@ class Kinematics:
             q_home[outside] = 0.5 * (lower[outside] + upper[outside])
         self.q_home: np.ndarray = self._check_q(q_home, "q_home").copy()
 
-        self._q_cached: np.ndarray | None = None
+        self._q_cached: bytes | None = None  # q of the last kinematics pass, as raw bytes
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -191,18 +191,20 @@ class Kinematics:
         arr = np.asarray(q, dtype=float)
         if arr.shape != (self.nq,):
             raise ValueError(f"{what}: expected shape ({self.nq},), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
+        if not np.isfinite(arr).all():
             raise ValueError(f"{what}: contains NaN or inf: {arr}")
         return arr
 
     def _update(self, q: np.ndarray) -> None:
         q = self._check_q(q)
-        if self._q_cached is not None and np.array_equal(q, self._q_cached):
+        # The raw bytes are the cheapest exact comparison (a -0.0 for a 0.0 only costs a pass).
+        key = q.tobytes()
+        if key == self._q_cached:
             return
         # One pass: joint placements and all joint Jacobians, then the frame placements.
         pin.computeJointJacobians(self.model, self.data, q)
         pin.updateFramePlacements(self.model, self.data)
-        self._q_cached = q.copy()
+        self._q_cached = key
 
     def fk(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """End-effector position p [m] (3,) and rotation R (3, 3) in the base frame."""
@@ -218,15 +220,20 @@ class Kinematics:
     def jacobian(self, q: np.ndarray) -> np.ndarray:
         """End-effector Jacobian (6, nq), LOCAL_WORLD_ALIGNED: rows v [m/s] then ω [rad/s]."""
         self._update(q)
+        # getFrameJacobian returns a new array: no copy needed.
         J: np.ndarray = pin.getFrameJacobian(
             self.model, self.data, self._ee_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
-        ).copy()
+        )
         return J
 
     def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(p, R, J) of the end effector in one call; see :meth:`fk` and :meth:`jacobian`."""
-        p, R = self.fk(q)
-        return p, R, self.jacobian(q)
+        self._update(q)
+        oMf = self.data.oMf[self._ee_id]
+        J: np.ndarray = pin.getFrameJacobian(
+            self.model, self.data, self._ee_id, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )
+        return oMf.translation.copy(), oMf.rotation.copy(), J
 
     def chain_points(self, q: np.ndarray) -> np.ndarray:
         """Base origin, every joint origin and the end effector [m], shape (nq + 2, 3): the arm

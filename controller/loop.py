@@ -19,7 +19,6 @@ from typing import Literal
 
 import numpy as np
 import pinocchio as pin
-from scipy.spatial.transform import Rotation
 
 from data.config import LoopConfig, ProtocolConfig
 from data.timeseries import TickRecord
@@ -44,9 +43,10 @@ HOLD_RAMP = 0.1  # s to ramp the damping up to HOLD_DAMPING
 def _matrix_wxyz(R: np.ndarray) -> tuple[float, float, float, float]:
     """(w, x, y, z) of a rotation matrix, w ≥ 0 (Pinocchio's conversion: a few µs, where
     scipy's Rotation.from_matrix costs ≈ 0.2 ms a tick)."""
-    x, y, z, w = pin.Quaternion(np.asarray(R, dtype=float)).coeffs()
-    sign = -1.0 if w < 0 else 1.0
-    return (sign * float(w), sign * float(x), sign * float(y), sign * float(z))
+    x, y, z, w = pin.Quaternion(R).coeffs().tolist()
+    if w < 0:
+        return (-w, -x, -y, -z)
+    return (w, x, y, z)
 
 
 class ControlLoop:
@@ -61,6 +61,7 @@ class ControlLoop:
         config: LoopConfig | None = None,
         force_source: ForceSource | None = None,
         q_home: np.ndarray | None = None,
+        draw_links: bool = True,
     ) -> None:
         self.plant = plant
         self.kinematics = kinematics
@@ -68,6 +69,9 @@ class ControlLoop:
         self.protocol = protocol
         self.config = config or LoopConfig()
         self.force_source: ForceSource = force_source or NoForce()
+        #: Whether tick records carry the arm's joint positions (``links``, for drawing it); a
+        #: simulated trial draws nothing and saves their cost.
+        self.draw_links = draw_links
         self.q_home = np.asarray(q_home if q_home is not None else kinematics.q_home, dtype=float)
         self.dt = self.config.dt
         self.mass = self.config.admittance.mass
@@ -99,7 +103,7 @@ class ControlLoop:
         self.interpreter.reset()
         p, R = self.kinematics.fk(reading.q)
         self._hold_point = p
-        self._R_ref = Rotation.from_matrix(R)
+        self._R_ref = R
         self._quat_ref = _matrix_wxyz(R)
         self.trial_state = "idle"
         self.hold_reason = ""
@@ -197,8 +201,7 @@ class ControlLoop:
         reading = self.plant.read()
         self._reading = reading
         q, dq = reading.q, reading.dq
-        p, R = self.kinematics.fk(q)
-        J = self.kinematics.jacobian(q)
+        p, R, J = self.kinematics.fk_jacobian(q)
         v_ee = J[:3] @ dq
         raw = np.asarray(reading.wrench, dtype=float)
         self._update_tare(raw)
@@ -239,8 +242,8 @@ class ControlLoop:
 
         p_d = ref.p + adm.deviation
         v_d = ref.v + adm.rate
-        R_d = adm.desired_orientation(self._R_ref).as_matrix()
-        w_d = self._R_ref.apply(adm.rot_rate)
+        R_d = adm.desired_orientation(self._R_ref)
+        w_d = self._R_ref @ adm.rot_rate
         dq_cmd = self.clik.step(dt, p_d, R_d, v_d, w_d, q)
         self.plant.command(dq_cmd)
         f_human = self.force_source.force(self.t, p, v_ee)
@@ -281,7 +284,7 @@ class ControlLoop:
             p_out=power.p_out,
             storage=power.storage,
             t_comp=t_comp,
-            links=self.kinematics.chain_points(q),
+            links=self.kinematics.chain_points(q) if self.draw_links else None,
         )
 
     # ----------------------------------------------------------------------------------------
@@ -371,10 +374,10 @@ class ControlLoop:
         if (
             K.shape != (3,)
             or D.shape != (3,)
-            or not (np.all(np.isfinite(K)) and np.all(np.isfinite(D)))
+            or not (np.isfinite(K).all() and np.isfinite(D).all())
         ):
             return self._gains
-        if np.any(K <= 0) or np.any(D <= 0):
+        if (K <= 0).any() or (D <= 0).any():
             return self._gains
         return gains
 

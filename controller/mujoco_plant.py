@@ -117,6 +117,7 @@ class MujocoPlant(Plant):
         if np.any(~np.isfinite(noise)) or np.any(noise < 0):
             raise MujocoPlantError(f"ft_noise_std must be finite and >= 0, got {ft_noise_std}")
         self.ft_noise_std = noise
+        self._noisy = bool(np.any(noise > 0))
         bias = np.zeros(6) if ft_bias is None else np.asarray(ft_bias, dtype=float)
         if bias.shape != (6,) or not np.all(np.isfinite(bias)):
             raise MujocoPlantError(f"ft_bias must be 6 finite numbers, got {ft_bias}")
@@ -184,22 +185,28 @@ class MujocoPlant(Plant):
         d.ctrl[self._pos_act] = u
         d.ctrl[self._vel_act] = u
         self._apply_force()
-        mujoco.mj_step(self.model, d, nstep=n)
+        # The state has not moved since the last mj_forward (end of the previous step, or the
+        # reset): its position and velocity stages stand, and a new command or force changes
+        # only the later stages. So the first physics step is mj_step2 alone (MuJoCo's split
+        # step), the same numbers as mj_step for one mj_forward less per loop period.
+        mujoco.mj_step2(self.model, d)
+        if n > 1:
+            mujoco.mj_step(self.model, d, nstep=n - 1)
         # mj_step leaves derived quantities (poses, sensors) at the start of its last substep:
         # recompute them so that q, the pose and the wrench of a sample are of one instant.
         mujoco.mj_forward(self.model, d)
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
             raise FloatingPointError("MuJoCo state is not finite (simulation diverged)")
         self._seq += 1
         self._sample()
 
     def apply_human_force(self, force: np.ndarray) -> None:
-        """The human's force [N] on the handle at the ee point, base frame; held until changed."""
+        """The human's force [N] on the handle at the ee point, base frame; held until changed
+        (it acts from the next step on)."""
         f = np.asarray(force, dtype=float)
         if f.shape != (3,) or not np.all(np.isfinite(f)):
             raise MujocoPlantError(f"force must be 3 finite numbers [N], got {force}")
         self._f_human = f.copy()
-        self._apply_force()
 
     # ------------------------------------------------------------------ helpers
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -225,15 +232,24 @@ class MujocoPlant(Plant):
 
     def _apply_force(self) -> None:
         d = self.data
-        # xfrc_applied acts at the body's centre of mass: add the moment of f about it.
-        r = d.site_xpos[self._ee_site] - d.xipos[self._handle]
-        d.xfrc_applied[self._handle, :3] = self._f_human
-        d.xfrc_applied[self._handle, 3:] = np.cross(r, self._f_human)
+        # xfrc_applied acts at the body's centre of mass: add the moment r × f of f about it.
+        # The cross product is written out on floats: np.cross costs ≈ 10 µs on 3-vectors, and
+        # these are the same IEEE operations it performs (the same bits).
+        rx, ry, rz = (d.site_xpos[self._ee_site] - d.xipos[self._handle]).tolist()
+        fx, fy, fz = self._f_human.tolist()
+        d.xfrc_applied[self._handle] = (
+            fx,
+            fy,
+            fz,
+            ry * fz - rz * fy,
+            rz * fx - rx * fz,
+            rx * fy - ry * fx,
+        )
 
     def _sample(self) -> None:
         d = self.data
         wrench = self.true_wrench() + self.ft_bias
-        if np.any(self.ft_noise_std > 0):
+        if self._noisy:
             wrench = wrench + self._rng.normal(0.0, 1.0, 6) * self.ft_noise_std
         self._reading = PlantReading(
             t=float(d.time),

@@ -12,11 +12,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from data.config import LinePath, PointsPath, ProtocolConfig
+
+if TYPE_CHECKING:
+    from scipy.interpolate import CubicSpline
 
 TABLE_SIZE = 2000  # samples of the nearest-point look-up table per cycle
 NEAREST_WINDOW = 0.15  # cycles searched around the current phase
@@ -39,8 +42,12 @@ class ReferencePath:
         if isinstance(path, LinePath):
             self._a = np.asarray(path.start, dtype=float)
             self._b = np.asarray(path.end, dtype=float)
-            self._spline = None
+            self._spline: CubicSpline | None = None
         else:
+            # Imported here: only point paths need scipy, and a line trial's worker process does
+            # without its start-up cost.
+            from scipy.interpolate import CubicSpline
+
             pts = np.asarray(path.points, dtype=float)
             closed = np.vstack([pts, pts[:1]])
             seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
@@ -57,6 +64,9 @@ class ReferencePath:
         else:
             self.table_p = self._spline(s)
             self.table_dp = self._spline(s, 1)
+        # The tables by coordinate, contiguous, for the nearest-point search.
+        self._columns_p = tuple(np.ascontiguousarray(c) for c in self.table_p.T)
+        self._columns_dp = tuple(np.ascontiguousarray(c) for c in self.table_dp.T)
 
     def position(self, s: float) -> np.ndarray:
         """p(s) [m]."""
@@ -95,16 +105,37 @@ class ReferencePath:
         already, while a lagging hand that still pulls the arm along the previous stroke after
         the reference turned acts against the reference's new stroke.
         """
-        ds = (self.table_s - s_guess + 0.5) % 1.0 - 0.5  # signed phase distance
-        mask = np.abs(ds) <= window
-        ds = ds[mask]
-        d2 = np.sum((self.table_p[mask] - p) ** 2, axis=1)
+        idx = self._window(s_guess, window)
+        ds = (self.table_s[idx] - s_guess + 0.5) % 1.0 - 0.5  # signed phase distance
+        # Squared distances summed coordinate by coordinate, ((x² + y²) + z²): numpy's sum over a
+        # row of three adds in that order, and a reduction over rows of three costs ≈ 0.1 µs a
+        # row. Phases outside the window count as infinitely far.
+        px, py, pz = self._columns_p
+        d2 = (px[idx] - p[0]) ** 2 + (py[idx] - p[1]) ** 2 + (pz[idx] - p[2]) ** 2
+        d2[np.abs(ds) > window] = np.inf
         i = int(np.argmin(d2 + PHASE_TIE * ds * ds))
         if velocity is not None:
-            dv = self.table_dp[mask] / period - velocity
-            j = int(np.argmin(d2 + STROKE_TIME**2 * np.sum(dv * dv, axis=1)))
+            vx, vy, vz = self._columns_dp
+            dx = vx[idx] / period - velocity[0]
+            dy = vy[idx] / period - velocity[1]
+            dz = vz[idx] / period - velocity[2]
+            j = int(np.argmin(d2 + STROKE_TIME**2 * (dx * dx + dy * dy + dz * dz)))
             i = max(i, j, key=lambda k: ds[k])
-        return float(self.table_s[mask][i])
+        return float(self.table_s[idx[i]])
+
+    def _window(self, s_guess: float, window: float) -> np.ndarray:
+        """Table indices, ascending, of every phase within `window` of s_guess and a few more
+        (the caller masks them exactly): a search over these alone costs a third of one over the
+        whole table and finds the same point, ties included (same order, same arithmetic)."""
+        n = len(self.table_s)
+        half = int(window * n) + 2
+        if 2 * half + 1 >= n:
+            return np.arange(n)
+        centre = int(round((s_guess % 1.0) * n))
+        idx = np.arange(centre - half, centre + half + 1)
+        if idx[0] < 0 or idx[-1] >= n:
+            idx = np.sort(idx % n)
+        return idx
 
     def nearest_ahead(self, p: np.ndarray, s_now: float, ahead: float) -> float:
         """The phase in [s_now, s_now + ahead] nearest to p, as an unwrapped phase >= s_now."""

@@ -47,7 +47,7 @@ def run_trial(
     plant = MujocoPlant(ft_noise_std=ft_noise_std, seed=subject.seed)
     strat = make_strategy(strategy, realtime=False)
     source = VirtualSubject(subject, protocol)
-    loop = ControlLoop(plant, kin, strat, protocol, config, force_source=source)
+    loop = ControlLoop(plant, kin, strat, protocol, config, force_source=source, draw_links=False)
     try:
         loop.reset()
         for _ in range(IDLE_TICKS):

@@ -143,6 +143,29 @@ class TickRecord:
         return row
 
 
+#: TickRecord fields of the numeric columns, in column order: vectors (with their lengths), then
+#: scalars (as 0/1 for the flags).
+_VECTOR_FIELDS = [(name, N_JOINTS) for name in ("q", "dq", "dq_cmd")] + [
+    (name, len(AXES))
+    for name in ("p", "p_r", "v_r", "p_d", "v_d", "f", "f_raw", "K", "D", "Kdot", "K_t", "f_n")
+]
+_SCALAR_FIELDS = ("cos_theta", "assist", "error", "p_in", "p_store", "p_diss", "p_out", "storage",
+                  "t_comp", "holding")  # fmt: skip
+
+
 def records_to_frame(records: list[TickRecord]) -> pd.DataFrame:
-    """The time-series table (COLUMN_NAMES) of a list of tick records."""
-    return pd.DataFrame([r.row() for r in records], columns=COLUMN_NAMES)
+    """The time-series table (COLUMN_NAMES) of a list of tick records: the same numbers as
+    their rows (:meth:`TickRecord.row`), gathered field by field into one float array."""
+    n = len(records)
+
+    def scalars(name: str) -> np.ndarray:
+        return np.fromiter((getattr(r, name) for r in records), dtype=float, count=n)
+
+    parts = [scalars("t")[:, None], scalars("cycle")[:, None]]
+    for name, width in _VECTOR_FIELDS:
+        parts.append(np.array([getattr(r, name) for r in records], dtype=float).reshape(n, width))
+    parts += [scalars(name)[:, None] for name in _SCALAR_FIELDS]
+    numeric = [c[0] for c in NUMERIC_COLUMNS]
+    frame = pd.DataFrame(np.hstack(parts), columns=numeric)
+    frame["phase"] = [r.phase for r in records]
+    return frame

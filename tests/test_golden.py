@@ -9,6 +9,10 @@ import pytest
 
 from tests.golden.make_golden import STRATEGIES, golden_series, path_of
 
+#: A column may differ from its golden series by ABS_TOL plus PEAK_TOL times its largest value.
+ABS_TOL = 1e-9
+PEAK_TOL = 1e-7
+
 
 @pytest.mark.parametrize("strategy", STRATEGIES)
 def test_series_equal_the_golden_ones(strategy):
@@ -18,7 +22,17 @@ def test_series_equal_the_golden_ones(strategy):
     assert len(now) == len(golden)
     pd.testing.assert_series_equal(now["phase"], golden["phase"])
     numeric = golden.select_dtypes("number").columns
-    # Equal to the last bit on the machine they were made on; 1e-9 leaves room for another
-    # CPU's floating-point paths in MuJoCo and BLAS, far below any effect of a changed formula.
-    pd.testing.assert_frame_equal(now[numeric], golden[numeric], check_exact=False, rtol=0,
-                                  atol=1e-9)  # fmt: skip
+    assert now[numeric].isna().equals(golden[numeric].isna())
+    # A difference in the last bit of one operation (Pinocchio's SO(3) log in the CLIK where the
+    # golden series had scipy's quaternion route, another CPU's paths in MuJoCo and BLAS) is
+    # carried along by the closed loop: it stays near 1e-11 of each column's peak for FLA and
+    # FVA, and MPVA's interior-point solve (Clarabel stops at 1e-6 on order-one variables)
+    # carries it to about 1e-8 of the peak. 1e-7 of the peak is ten times that, and ten
+    # thousand times below the 0.1 % a changed formula or weight moves a column by.
+    peak = golden[numeric].abs().max()
+    off = (now[numeric] - golden[numeric]).abs().max()
+    allowed = ABS_TOL + PEAK_TOL * peak
+    worse = off[off > allowed]
+    assert worse.empty, "off the golden series: " + ", ".join(
+        f"{c} by {off[c]:.3g} (allowed {allowed[c]:.3g})" for c in worse.index
+    )

@@ -118,7 +118,8 @@ class CompiledQP:
         self._p_ptr = np.searchsorted(self._p_cols, np.arange(self.n_x + 1))
         self._a_ptr = np.searchsorted(self._a_cols, np.arange(self.n_x + 1))
         n_p, n_a = len(p_keys), len(a_keys)
-        self._split = np.cumsum([n_p, self.n_q, n_a])
+        ends = np.cumsum([n_p, self.n_q, n_a, self.n_b])
+        self._parts = [slice(int(a), int(b)) for a, b in zip([0, *ends[:-1]], ends, strict=True)]
 
         def stacked(pr: tuple[np.ndarray, ...]) -> np.ndarray:
             out = np.zeros(n_p + self.n_q + n_a + self.n_b)
@@ -166,7 +167,7 @@ class CompiledQP:
 
     def _data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         vals = self._map @ self._theta
-        p_vals, q, a_vals, b = np.split(vals, self._split)
+        p_vals, q, a_vals, b = (vals[part] for part in self._parts)
         return p_vals, q, a_vals, b
 
     def solve(self) -> dict[str, np.ndarray]:

@@ -94,6 +94,7 @@ its parameter values (linearization, condensing); :class:`CompiledQP`
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Literal, cast
@@ -334,15 +335,15 @@ class MPVAStrategy(Strategy):
         force = np.asarray(observation.force, dtype=float)
         mass, dt = float(observation.mass), float(observation.dt)
         finite = bool(
-            np.all(np.isfinite(dev))
-            and np.all(np.isfinite(rate))
-            and np.all(np.isfinite(force))
-            and np.isfinite(mass)
+            np.isfinite(dev).all()
+            and np.isfinite(rate).all()
+            and np.isfinite(force).all()
+            and math.isfinite(mass)
             and mass > 0
-            and np.isfinite(dt)
+            and math.isfinite(dt)
             and dt > 0
         )
-        if np.isfinite(dt) and dt > 0:
+        if math.isfinite(dt) and dt > 0:
             self.last_target = self.target.update(observation.interpretation, dt)
         if not finite:
             self.stats.failures += 1
@@ -384,7 +385,7 @@ class MPVAStrategy(Strategy):
             self.last_error = f"{type(exc).__name__}: {exc}"
             return self._hold(mass)
         wall = time.perf_counter() - t0
-        if not all(np.all(np.isfinite(v)) for v in (ks, ds, ss)):
+        if not (np.isfinite(ks).all() and np.isfinite(ds).all() and np.isfinite(ss).all()):
             self.stats.failures += 1
             self.last_error = "solver returned non-finite values"
             return self._hold(mass)
@@ -408,7 +409,7 @@ class MPVAStrategy(Strategy):
             slack=slack,
             storage=0.5 * dstart * dstart * (k_blocks - k_before) / dt,
             dissipation=ds * qp.d_scale * wstart * wstart,
-            deviation=delta + jac[:, :, -1] + np.einsum("ijk,ik->ij", jac[:, :, :-1], u),
+            deviation=delta + jac[:, :, -1] + (jac[:, :, :-1] @ u[:, :, None])[:, :, 0],
             target=k_target,
             inaccurate=inaccurate,
             solve_time=solve_time,
