@@ -78,7 +78,6 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.study import run_study
     from controller.subject import load_subjects
-    from data.analysis.report import write_report
 
     try:
         protocol = protocol_from_args(args)
@@ -109,11 +108,14 @@ def run(args: argparse.Namespace) -> int:
     series.mkdir(parents=True, exist_ok=True)
     for (subject, strategy, _), frame in trials.items():
         frame.to_csv(series / f"{protocol.name}_{strategy}_{subject}.csv", index=False)
-    report = write_report(trials, out, args.table1_subject, label=protocol.name)
+    # The report's modules (pandas' plotting, scipy.signal, matplotlib) are imported only now:
+    # imported before the trials, they would hold up the worker pool's start by seconds.
     from data.analysis.metrics import to_markdown
     from data.analysis.publication import StudyDesign, write_publication
+    from data.analysis.report import write_report
     from data.trialfiles.layout import software_versions
 
+    report = write_report(trials, out, args.table1_subject, label=protocol.name)
     design = StudyDesign(
         source="simulated trials (virtual subjects)",
         protocols=[protocol.name],
