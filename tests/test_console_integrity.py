@@ -16,6 +16,7 @@ from data.study.questionnaires import TLX_INSTRUMENT
 from tests.console_support import (
     START,
     Stack,
+    browser,
     button,
     fill_text,
     need_browser,
@@ -31,13 +32,21 @@ from tests.test_console_session import answer_tlx
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture
 def stack(tmp_path_factory):
+    """A fresh console for each attempt (the test walks one session from its start)."""
     need_browser()
     s = Stack(tmp_path_factory.mktemp("integrity"), period=5.0, settle=0.5)
     yield s
     rc = s.close()
     assert rc[0] == 0, (s.root / "console.log").read_text()[-3000:]
+
+
+@pytest.fixture
+def ctx(stack):
+    """A browser for the attempt's console."""
+    with browser() as c:
+        yield c
 
 
 def primary(page, label: str | re.Pattern) -> object:
@@ -109,6 +118,10 @@ def test_one_subject_per_trial_practice_apart_and_the_buttons_through_a_session(
     primary(page, f"Start trial 1 of 2: {first}").click()
     wait_for_text(page, f"sub-02 ses-01: trial 1 of 2 running: {first} on short_line, run 2", 60)
     assert primary(page, "Trial running").is_disabled()
+    # Paused, the trial waits for the experimenter however slow the machine is.
+    button(page, "Pause").click()
+    wait_for_text(page, "state: paused", 30)
+    assert primary(page, "Trial paused").is_disabled()
     subject.close()
     wait_for_text(page, "the trial goes on; reopen the subject screen", 15)
     screenshot(page, "integrity_subject_screen_closed")

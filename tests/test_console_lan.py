@@ -222,7 +222,14 @@ def test_a_client_without_the_token_receives_only_its_prompt(
 
         wait_until(lambda: start_button() is not None, 20)
         owner.click(start_button())
-        wait_until(lambda: stack.status().trial_state == "running", 60)
+
+        def trial_state() -> str | None:
+            try:
+                return stack.status().trial_state
+            except AssertionError:  # no reply within 5 s (a starved machine): ask again
+                return None
+
+        wait_until(lambda: trial_state() == "running", 60)
         with Ledger(stack.data) as led:
             (trial,) = [t for t in led.trials(SUBJECT, SESSION) if t.mcap_path]
             trial_file = led.mcap_file(trial)

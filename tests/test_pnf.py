@@ -296,7 +296,7 @@ def test_bad_header_missing_a_column(tmp_path):
     _bad_file(
         tmp_path, text,
         r"no z column in the header \(line 1: t, x, y; line 1 separates its columns with ','\); "
-        r"name the columns t,x,y,z or x,y,z",
+        r"name the file.s columns t,x,y,z or x,y,z",
     )  # fmt: skip
 
 
