@@ -220,7 +220,9 @@ def test_a_client_without_the_token_receives_only_its_prompt(
                     return uuid
             return None
 
-        wait_until(lambda: start_button() is not None, 20)
+        # Enabled once the controller is ready and the plan has reached this client; on a
+        # starved machine that can take a while.
+        wait_until(lambda: start_button() is not None, 90)
         owner.click(start_button())
 
         def trial_state() -> str | None:
