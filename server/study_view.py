@@ -71,7 +71,7 @@ def study_view(
         slots=snap.slots,
         passed=snap.passed,
         skipped_tlx=snap.skipped_tlx,
-        next_run=ledger.next_run(snap.subject) if snap.subject else None,
+        next_run=snap.next_run,
         questionnaire=snap.questionnaire,
         trial_line=trial_line(snap),
         suggested_subject=suggest_subject(subjects),

@@ -338,7 +338,8 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
             plan = tuple(self.ledger.trials(subject, session))
             passed = tuple(p.order_index for p in self.ledger.passed_slots(subject, session))
             skipped = self._skipped_tlx(subject, session)
-        self._update(plan=plan, passed=passed, skipped_tlx=skipped, **changes)
+        next_run = self.ledger.next_run(subject) if subject else None
+        self._update(plan=plan, passed=passed, skipped_tlx=skipped, next_run=next_run, **changes)
 
     # ---------------------------------------------------------------- study actions
 

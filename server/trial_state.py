@@ -113,6 +113,7 @@ class ManagerSnapshot:
     passed: tuple[int, ...] = ()  #: plan slots moved past after an aborted attempt
     #: TLXs of this session skipped and not asked again: (trial id, what the dashboard calls it)
     skipped_tlx: tuple[tuple[int, str], ...] = ()
+    next_run: int | None = None  #: the run number the subject's next trial gets
     version: int = 0
 
     @property
