@@ -222,12 +222,23 @@ def test_a_client_without_the_token_receives_only_its_prompt(
 
         # Enabled once the controller is ready and the plan has reached this client; on a
         # starved machine that can take a while.
-        wait_until(lambda: start_button() is not None, 90)
+        try:
+            wait_until(lambda: start_button() is not None, 90)
+        except AssertionError as e:
+            buttons = [
+                (el["props"].get("label"), el["props"].get("disabled"))
+                for el in owner.elements("GuiButtonMessage").values()
+            ]
+            raise AssertionError(
+                f"no enabled start button; buttons {buttons}\n"
+                f"console: {stack.console_log.read_text()[-3000:]}\n"
+                f"controller: {(stack.root / 'controller.log').read_text()[-3000:]}"
+            ) from e
         owner.click(start_button())
 
         def trial_state() -> str | None:
             try:
-                return stack.status().trial_state
+                return stack.status(fresh_process=True).trial_state
             except AssertionError:  # no reply within 5 s (a starved machine): ask again
                 return None
 
@@ -244,7 +255,8 @@ def test_a_client_without_the_token_receives_only_its_prompt(
             if el["type"] == "GuiButtonMessage":
                 intruder.click(uuid)
         time.sleep(RECORD_RUNNING)
-        assert stack.status().trial_state == "running"  # all 10 s within the trial
+        # All 10 s within the trial:
+        assert stack.status(fresh_process=True).trial_state == "running"
     finally:
         intruder.close()
         owner.close()
