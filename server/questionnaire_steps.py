@@ -58,10 +58,26 @@ class QuestionnaireSteps:
             return None  # submitted or skipped while the trial's file was open
         return last
 
+    def _reasked_tlx(self, sid: str, ses: str) -> TrialRecord | None:
+        """The session's latest skipped TLX that the experimenter asked for again and that
+        is still neither answered nor skipped anew (the console stopped while the subject was
+        asked): it is owed, whichever trial came after it."""
+        for reask in reversed(self.ledger.questionnaire_reasks(sid, TLX_INSTRUMENT)):
+            record = self.ledger.trial(reask.trial_id)
+            if record.session_id != ses:
+                continue
+            if not self.ledger.questionnaire_settled(record.trial_id, TLX_INSTRUMENT):
+                return record
+        return None
+
     def _tlx_title(self, record: TrialRecord) -> str:
         """The title the subject sees on the TLX after `record`'s block."""
         blocks = self._block_label(record)
         return f"{blocks} finished" if blocks else f"After {record.strategy.upper()}: how was it?"
+
+    def _reasked_title(self, record: TrialRecord) -> str:
+        """The title of a skipped TLX asked again."""
+        return f"{self._tlx_title(record)} (asked again)"
 
     def _do_skip_questionnaire(self, reason: str) -> str:
         """Skip the pending TLX for `reason` (required): recorded in the ledger first (a
@@ -100,7 +116,7 @@ class QuestionnaireSteps:
         self.ledger.reask_questionnaire(trial_id, TLX_INSTRUMENT)
         record = self.ledger.trial(trial_id)
         self._refresh_plan(
-            questionnaire=f"{self._tlx_title(record)} (asked again)",
+            questionnaire=self._reasked_title(record),
             questionnaire_trial=trial_id,
         )
         return f"the subject is asked again for the TLX after {known[trial_id]}"

@@ -400,23 +400,31 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
         self._close_recorder()
         nxt = self.ledger.next_pending_trial(sid, ses)
         owed = self._owed_tlx(sid, ses)
+        reasked = None if owed is not None else self._reasked_tlx(sid, ses)
         state: State = "ready" if nxt is not None else "complete"
         extra: dict[str, Any] = {} if owed is None else {"last": owed}
+        title = None
+        if owed is not None:
+            title = self._tlx_title(owed)
+        elif reasked is not None:
+            title = self._reasked_title(reasked)
+        asked = owed or reasked
         self._refresh_plan(
             subject=sid,
             session=ses,
             current=nxt,
             state=state,
-            questionnaire=None if owed is None else self._tlx_title(owed),
-            questionnaire_trial=None if owed is None else owed.trial_id,
+            questionnaire=title,
+            questionnaire_trial=None if asked is None else asked.trial_id,
             practice=False,
             **extra,
         )
         late = ""
-        if owed is not None:
+        if asked is not None:
+            again = " (asked again before the console stopped)" if reasked is not None else ""
             late = (
-                f"; the NASA TLX after run {owed.run} ({owed.strategy.upper()}) was never "
-                "submitted: the subject is asked for it now (or skip it)"
+                f"; the NASA TLX after run {asked.run} ({asked.strategy.upper()}){again} was "
+                "never submitted: the subject is asked for it now (or skip it)"
             )
         if nxt is None:
             return f"{sid} {ses}: every planned trial is complete{late}"

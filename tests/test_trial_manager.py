@@ -434,6 +434,16 @@ def test_a_skipped_tlx_is_in_the_ledger_and_the_file_and_never_asked_again(rig) 
         m.do(AskQuestionnaireAgain(trial))
         snap = m.snapshot()
         assert snap.questionnaire.endswith("(asked again)") and snap.questionnaire_trial == trial
+    finally:
+        con.close()
+    # The console stops while the subject is asked again: the reopened session owes that TLX.
+    con = Console(data_dir, port, name)
+    m = con.manager
+    try:
+        msg = m.do(OpenSession("sub-03", "ses-01"))
+        assert "asked again before the console stopped" in msg, msg
+        snap = m.snapshot()
+        assert snap.questionnaire.endswith("(asked again)") and snap.questionnaire_trial == trial
         assert m.submit_tlx(tlx()) is None
         (answer,) = con.ledger.questionnaires("sub-03")
         assert answer["trial_id"] == trial
