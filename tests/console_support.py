@@ -377,34 +377,8 @@ class Stack:
         """The WebSocket URL of the page on `port` (ws:// or wss://)."""
         return f"{'wss' if self.scheme == 'https' else 'ws'}://{self.host}:{port}"
 
-    def status(self, *, fresh_process: bool = False):
-        """The controller's Status, asked over Zenoh from this (test) process.
-
-        `fresh_process`: ask from a new Python process instead. Zenoh keeps one runtime per
-        process, its threads made at the first session; a test that has moved its main thread
-        into another network namespace (``setns``) would otherwise ask from the namespace those
-        threads were born in."""
-        if fresh_process:
-            import subprocess
-            import sys
-
-            from data.wire.events import Status
-
-            code = (
-                "import sys; from tests.console_support import Stack; "
-                "s = Stack.__new__(Stack); s.zenoh_port, s.rig = int(sys.argv[1]), sys.argv[2]; "
-                "print(s.status().model_dump_json())"
-            )
-            res = subprocess.run(
-                [sys.executable, "-c", code, str(self.zenoh_port), self.rig],
-                capture_output=True,
-                text=True,
-                timeout=60,
-                cwd=Path(__file__).resolve().parent.parent,
-            )
-            if res.returncode != 0:
-                raise AssertionError(f"no status reply from the controller: {res.stderr[-500:]}")
-            return Status.model_validate_json(res.stdout)
+    def status(self):
+        """The controller's Status, asked over Zenoh from this (test) process."""
         import zenoh
 
         from data.wire.commands import CommandReply

@@ -236,15 +236,17 @@ def test_a_client_without_the_token_receives_only_its_prompt(
             ) from e
         owner.click(start_button())
 
-        def trial_state() -> str | None:
-            try:
-                return stack.status(fresh_process=True).trial_state
-            except AssertionError:  # no reply within 5 s (a starved machine): ask again
-                return None
+        # The trial's state from the ledger (running from when its file opens), not from
+        # stack.status(): Zenoh keeps one runtime per process, its threads in the network
+        # namespace of the process's first session (an earlier test's, outside this one).
+        def running_trial():
+            with Ledger(stack.data) as led:
+                found = [t for t in led.trials(SUBJECT, SESSION) if t.status == "running"]
+                return found[0] if found else None
 
-        wait_until(lambda: trial_state() == "running", 60)
+        wait_until(lambda: running_trial() is not None, 60)
+        trial = running_trial()
         with Ledger(stack.data) as led:
-            (trial,) = [t for t in led.trials(SUBJECT, SESSION) if t.mcap_path]
             trial_file = led.mcap_file(trial)
         # While it runs, the intruder presses everything it has learnt of (Export included).
         shared = {u: e for u, e in owner.elements().items() if e["props"].get("label") != "Unlock"}
@@ -255,8 +257,8 @@ def test_a_client_without_the_token_receives_only_its_prompt(
             if el["type"] == "GuiButtonMessage":
                 intruder.click(uuid)
         time.sleep(RECORD_RUNNING)
-        # All 10 s within the trial:
-        assert stack.status(fresh_process=True).trial_state == "running"
+        still = running_trial()  # all 10 s within the trial
+        assert still is not None and still.trial_id == trial.trial_id
     finally:
         intruder.close()
         owner.close()
