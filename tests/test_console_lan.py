@@ -33,6 +33,7 @@ import time
 import urllib.error
 import urllib.request
 from collections.abc import Iterator
+from datetime import UTC, datetime
 from pathlib import Path
 
 import pytest
@@ -257,11 +258,20 @@ def test_a_client_without_the_token_receives_only_its_prompt(
             if el["type"] == "GuiButtonMessage":
                 intruder.click(uuid)
         time.sleep(RECORD_RUNNING)
-        still = running_trial()  # all 10 s within the trial
-        assert still is not None and still.trial_id == trial.trial_id
+        recorded_until = datetime.now(UTC)
     finally:
         intruder.close()
         owner.close()
+
+    # Both clients recorded at least RECORD_RUNNING s of the running trial (it started after
+    # they connected; it ran until the recording ended, or ended within it).
+    with Ledger(stack.data) as led:
+        done = led.trial(trial.trial_id)
+    assert done.status in ("running", "complete") and done.started_at is not None, done
+    started = datetime.fromisoformat(done.started_at)
+    ended = datetime.fromisoformat(done.ended_at) if done.ended_at else recorded_until
+    overlap = (min(ended, recorded_until) - started).total_seconds()
+    assert overlap >= RECORD_RUNNING - 0.5, (overlap, done)
 
     seen, control = _recorded_text(intruder), _recorded_text(owner)
     forbidden = {
