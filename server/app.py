@@ -74,6 +74,7 @@ from .controller_client import ControllerClient, ControllerError, ControllerList
 from .export_service import ExportService
 from .link_watch import LinkWatch
 from .live import LiveBuffer, frame_pose
+from .lsl_bridge import LslHub, LslTrialRecorder
 from .pnf_service import PnfService
 from .protocol_library import ProtocolLibrary
 from .review_service import ReviewService
@@ -116,6 +117,12 @@ class ConsoleOptions:
     #: PEM certificate (chain) and unencrypted key: both pages over HTTPS. None: plain HTTP.
     tls_cert: Path | None = None
     tls_key: Path | None = None
+    #: Lab Streaming Layer: open the state and marker outlets; record the streams these
+    #: predicates match with every trial (and any the dashboard switches on); the bound on one
+    #: stream [values/s].
+    lsl_out: bool = False
+    lsl_record: tuple[str, ...] = ()
+    lsl_max_values: float = 20_000.0
 
 
 def check_port(host: str, port: int, what: str) -> None:
@@ -166,6 +173,7 @@ class ConsoleApp:
         self.protocols = ProtocolLibrary(self.data_dir)
         self.live = LiveBuffer()
         self.session: Any = None
+        self.lsl: LslHub | None = None
         self.client: ControllerClient | None = None
         self.manager: TrialManager | None = None
         self.dashboard_server: viser.ViserServer | None = None
@@ -219,6 +227,7 @@ class ConsoleApp:
         except ValueError as exc:
             raise ConsoleError(str(exc)) from None
         self.client = ControllerClient(self.session, self.keys, heartbeat_settings=self.opt.zenoh)
+        self.lsl = self._open_lsl()
         self.manager = TrialManager(
             self.ledger,
             self.client,
@@ -226,10 +235,16 @@ class ConsoleApp:
             self.subjects,
             rig=self.keys.rig,
             extra_metadata={"console": {"data_dir": str(self.data_dir.name)}},
-            recorder_factory=functools.partial(
-                TrialRecorder, flush_interval=self.opt.flush_interval
+            recorder_factory=(
+                functools.partial(TrialRecorder, flush_interval=self.opt.flush_interval)
+                if self.lsl is None
+                else functools.partial(
+                    LslTrialRecorder, hub=self.lsl, flush_interval=self.opt.flush_interval
+                )
             ),
         )
+        if self.lsl is not None:
+            self.manager.add_listener(self.lsl.on_snapshot)
         self.client.listener = ControllerListener(
             on_frame=self._on_frame,
             on_event=self._on_event,
@@ -306,6 +321,8 @@ class ConsoleApp:
                     srv.stop()
                 except Exception:
                     pass
+        if self.lsl is not None:
+            self.lsl.close()
         if self.session is not None:
             try:
                 self.session.close()
@@ -315,13 +332,40 @@ class ConsoleApp:
 
     # ---------------------------------------------------------------- link fan-out
 
+    def _open_lsl(self) -> LslHub | None:
+        """The LSL outlets and stream recorder the options ask for (None: LSL unused)."""
+        if not self.opt.lsl_out and not self.opt.lsl_record:
+            return None
+        from .lsl_out import LslError, LslOutlets
+        from .lsl_record import LslRecorder
+
+        try:
+            outlets = LslOutlets(self.keys.rig) if self.opt.lsl_out else None
+            recorder = LslRecorder(
+                self.opt.lsl_record,
+                max_values_per_s=self.opt.lsl_max_values,
+                on_note=self._lsl_note,
+            )
+        except (LslError, ValueError) as exc:
+            raise ConsoleError(str(exc)) from None
+        recorder.start()
+        return LslHub(outlets, recorder)
+
+    def _lsl_note(self, text: str, error: bool) -> None:
+        if self.manager is not None:
+            self.manager.submit(Note(text, error=error))
+
     def _on_frame(self, frame: Any) -> None:
         self.live.append(frame)
+        if self.lsl is not None:
+            self.lsl.on_frame(frame)
         assert self.manager is not None
         self.manager.on_frame(frame)
 
     def _on_event(self, event: Any) -> None:
         self.link.on_event(event)
+        if self.lsl is not None:
+            self.lsl.on_event(event)
         assert self.manager is not None
         self.manager.on_event(event)
 

@@ -23,6 +23,9 @@ Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<stra
                                      source, detail (data.trialfiles.reader.EVENT_COLUMNS)
     sub-01/ses-01/beh/<stem>_metrics.tsv        Table I metrics (data.analysis.metrics), trial:
                                      one row for the whole trial, one per mode (assist, resist)
+    sub-01/ses-01/beh/<stem>_recording-<label>_physio.tsv.gz / .json   an LSL stream recorded
+                                     with the trial (EMG, EEG, ...): time on the trial clock and
+                                     one column per channel (data.study.physio)
     sourcedata/sub-01/ses-01/practice/<stem>.mcap, <stem>_beh.tsv, ...
                                      a practice trial (outside the plan): its file and the
                                      same derived files, kept out of the BIDS ``beh/`` folders
@@ -55,6 +58,7 @@ import pandas as pd
 from data.analysis.metrics import cycle_metrics, trial_metrics
 from data.study.ids import UnsafeIdError, validate_subject_id
 from data.study.ledger import Ledger
+from data.study.physio import physio_files
 from data.study.questionnaires import TLX_INSTRUMENT
 from data.study.records import LEDGER_FILE, QuestionnaireSkip, TrialRecord
 from data.study.tlx import TSV_COLUMNS as TLX_COLUMNS
@@ -303,6 +307,9 @@ def _write_trials(
         _add(zf, f"{beh}_events.tsv", write_tsv(ev), result)
         _add(zf, f"{beh}_events.json", _json(events_sidecar()), result)
         _add(zf, f"{beh}_metrics.tsv", write_tsv(trial_metrics_table(td.timeseries)), result)
+        for suffix, body, sidecar in physio_files(td):  # LSL streams recorded with the trial
+            _add(zf, f"{beh}{suffix}.tsv.gz", body, result, store=True)
+            _add(zf, f"{beh}{suffix}.json", _json(sidecar), result)
         result.trials.append(stem)
         say(f"[{i}/{len(todo)}] {stem}: {len(ts)} rows, {len(ev)} events ({trial.status})")
 

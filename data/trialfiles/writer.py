@@ -294,6 +294,14 @@ class TrialRecorder:
         self._put(("sync",))
         return ok
 
+    def add_metadata(self, name: str, record: Mapping[str, Any]) -> bool:
+        """Queue one more MCAP metadata record (values JSON-encoded), e.g. the description of a
+        stream recorded with the trial. RecorderError for a bad record; False if not
+        accepted."""
+        if not isinstance(name, str) or not name:
+            raise RecorderError(f"metadata record names must be non-empty strings, got {name!r}")
+        return self._put(("metadata", name, encode_metadata(record)))
+
     def stats(self) -> RecorderStats:
         """A snapshot of the counters."""
         with self._count_lock:
@@ -354,6 +362,8 @@ class TrialRecorder:
                 if item is not None:
                     if item[0] == "sync":
                         next_sync = 0.0
+                    elif item[0] == "metadata":
+                        self._writer.add_metadata(item[1], item[2])
                     elif item[0] == "outcome":
                         # The last chunk first: the outcome closes the data.
                         self._writer.flush()  # type: ignore[no-untyped-call]  # mcap leaves Writer.flush unannotated

@@ -68,6 +68,29 @@ def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> 
         help="data folder: ledger, trial files, exports (default ./phri-data or $PHRI_DATA_DIR)",
     )
     add_virtual_subjects_option(p, None)
+    p.add_argument(
+        "--lsl-out",
+        action="store_true",
+        help="open Lab Streaming Layer outlets: the controller's state at 100 Hz and the "
+        "trial markers (discovery on this machine only unless LSLAPICFG names a lab's "
+        "lsl_api.cfg)",
+    )
+    p.add_argument(
+        "--lsl-record",
+        action="append",
+        default=[],
+        metavar="QUERY",
+        help="record the LSL streams this predicate matches (e.g. \"type='EMG'\") with every "
+        "trial, on /lsl/<stream name>; repeatable",
+    )
+    p.add_argument(
+        "--lsl-max-rate",
+        type=float,
+        default=20_000.0,
+        metavar="VALUES",
+        help="bound on one recorded LSL stream [values/s = channels x Hz]; a faster stream is "
+        "refused (default 20000)",
+    )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     if zenoh:
         from data.wire.session import add_zenoh_arguments
@@ -105,7 +128,16 @@ def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> 
         token=token,
         tls_cert=Path(args.tls_cert) if getattr(args, "tls_cert", None) else None,
         tls_key=Path(args.tls_key) if getattr(args, "tls_key", None) else None,
+        lsl_out=bool(getattr(args, "lsl_out", False)),
+        lsl_record=tuple(getattr(args, "lsl_record", ())),
+        lsl_max_values=_positive(getattr(args, "lsl_max_rate", 20_000.0), "--lsl-max-rate"),
     )
+
+
+def _positive(value: float, flag: str) -> float:
+    if not value > 0:
+        raise ValueError(f"{flag} must be > 0, got {value:g}")
+    return value
 
 
 def serve(options: object, stop: threading.Event) -> int:

@@ -1,0 +1,129 @@
+"""One console trial with LSL streams around it, run inside a loopback-only network namespace
+(by tests/test_lsl.py through :func:`tests.lsl_support.run_isolated`; every process here is
+born inside it).
+
+``python -m tests.lsl_scenario ROOT`` starts a controller and a console with ``--lsl-out`` and
+``--lsl-record "type='EMG'"``, a synthetic 8-channel EMG outlet at 2 kHz, a 4-channel one
+(``Doomed``, 200 Hz) that is killed mid-trial and started again, a 64 x 1 kHz one (``Wide``,
+over the bound) and, later, ``Doomed`` once more with 2 channels (a changed shape); an inlet on
+the console's marker stream and one on its state stream read all along. A practice trial is
+driven over viser's WebSocket. ROOT/result.json gets what the inlets received and the outlets'
+clocks; the test reads it with the trial's file.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import threading
+import time
+from pathlib import Path
+
+from data.study.ledger import Ledger
+from server.lsl_out import load_pylsl
+from tests.console_support import RawViserClient, Stack, wait_until, write_short_protocol
+from tests.lsl_support import start_outlet
+
+SUBJECT = "sub-42"
+PROTOCOL = "lsl_line"
+
+
+def _pull(pylsl: object, pred: str, out: dict, key: str, quit: threading.Event) -> None:
+    res = pylsl.resolve_bypred(pred, timeout=30.0)  # type: ignore[attr-defined]
+    if not res:
+        out[key + "_error"] = f"no stream for {pred}"
+        return
+    inlet = pylsl.StreamInlet(res[0])  # type: ignore[attr-defined]
+    out[key + "_xml"] = inlet.info(timeout=10.0).as_xml()
+    rows: list = []
+    stamps: list = []
+    while not quit.is_set():
+        s, t = inlet.pull_chunk(timeout=0.2)
+        rows += s
+        stamps += t
+    out[key] = rows
+    out[key + "_ts"] = stamps
+    out[key + "_tc"] = inlet.time_correction(timeout=5.0)
+
+
+def main(root: Path) -> None:
+    pylsl = load_pylsl()
+    data = root / "data"
+    write_short_protocol(data, name=PROTOCOL, period=2.5, cycles="assist, resist, assist, resist")
+    result: dict = {"outlets": {}}
+    procs = []
+    emg, result["outlets"]["EMG-test"] = start_outlet("EMG-test", "EMG", 8, 2000.0, root / "e.json")
+    doomed, result["outlets"]["Doomed"] = start_outlet("Doomed", "EMG", 4, 200.0, root / "d.json")
+    wide, _ = start_outlet("Wide", "EMG", 64, 1000.0, root / "w.json")
+    procs += [emg, doomed, wide]
+    stack = Stack(root, console_args=("--lsl-out", "--lsl-record", "type='EMG'"))
+    quit = threading.Event()
+    rig = stack.rig
+    readers = [
+        threading.Thread(
+            target=_pull, args=(pylsl, f"name='phri-markers-{rig}'", result, "markers", quit)
+        ),
+        threading.Thread(
+            target=_pull, args=(pylsl, f"name='phri-state-{rig}'", result, "state", quit)
+        ),
+    ]
+    for r in readers:
+        r.start()
+    client = RawViserClient(stack.ws_url(stack.port))
+    try:
+        client.set(client.find("New subject ID"), SUBJECT)
+        client.click(client.find("Create subject"))
+        with Ledger(data) as led:
+            wait_until(lambda: SUBJECT in led.subjects(), 30)
+        client.set(client.find("Protocol"), PROTOCOL)
+        time.sleep(0.5)
+        client.click(client.find("Plan session"))
+        with Ledger(data) as led:
+            wait_until(lambda: led.sessions(SUBJECT), 30)
+        time.sleep(3.0)  # the streams are found and their readers open before the trial
+        practice = client.find("Run practice trial")
+        wait_until(lambda: not client.elements()[practice]["props"].get("disabled"), 90)
+        client.click(practice)
+
+        def trial() -> object:
+            with Ledger(data) as led:
+                trials = [t for t in led.trials(SUBJECT) if t.mcap_path]
+                return trials[0] if trials else None
+
+        wait_until(lambda: trial() is not None, 60)
+        time.sleep(3.5)
+        doomed.kill()  # mid-trial: the stream vanishes
+        doomed.wait()
+        time.sleep(1.5)
+        doomed, result["outlets"]["Doomed-2"] = start_outlet(
+            "Doomed", "EMG", 4, 200.0, root / "d2.json"
+        )
+        procs.append(doomed)
+        time.sleep(2.0)
+        doomed.kill()
+        doomed.wait()
+        time.sleep(0.5)
+        doomed, _ = start_outlet("Doomed", "EMG", 2, 200.0, root / "d3.json")  # changed shape
+        procs.append(doomed)
+
+        def ended() -> bool:
+            t = trial()
+            return t is not None and getattr(t, "status", "") in ("complete", "aborted")
+
+        wait_until(ended, 90)
+        time.sleep(1.0)  # the last markers reach the inlet
+        result["trial"] = {"status": trial().status, "mcap": str(trial().mcap_path)}  # type: ignore[union-attr]
+    finally:
+        quit.set()
+        for r in readers:
+            r.join(10)
+        client.close()
+        result["console_rc"], result["controller_rc"] = stack.close()
+        for p in procs:
+            p.kill()
+            p.wait()
+        (root / "result.json").write_text(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]))
