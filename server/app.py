@@ -67,6 +67,7 @@ from ui.actions import (
     refusal_title,
 )
 from ui.dashboard import THEME, TITLE, Dashboard
+from ui.lsl_panel import LslPanel
 from ui.subject_view import SubjectView
 
 from .access import AccessGate, check_token, harden, is_loopback, new_token
@@ -174,6 +175,7 @@ class ConsoleApp:
         self.live = LiveBuffer()
         self.session: Any = None
         self.lsl: LslHub | None = None
+        self.lsl_panel: LslPanel | None = None
         self.client: ControllerClient | None = None
         self.manager: TrialManager | None = None
         self.dashboard_server: viser.ViserServer | None = None
@@ -277,6 +279,10 @@ class ConsoleApp:
         self.reviews = ReviewService(self.ledger, self.dashboard, self.scene.show_path)
         self.exports = ExportService(self.data_dir, self.dashboard.export)
         self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
+        if self.lsl is not None and self.lsl.recorder is not None:
+            with self.dashboard.tabs.add_tab("LSL", viser.Icon.WAVE_SINE):
+                self.lsl_panel = LslPanel(self.dashboard_server.gui, self._lsl_switch)
+            threading.Thread(target=self._lsl_loop, name="phri-console-lsl", daemon=True).start()
         self.subject_screen = SubjectScreen(
             SubjectView(self.subject_server, self.manager.submit_tlx), self.manager
         )
@@ -354,6 +360,26 @@ class ConsoleApp:
     def _lsl_note(self, text: str, error: bool) -> None:
         if self.manager is not None:
             self.manager.submit(Note(text, error=error))
+
+    def _lsl_switch(self, name: str, on: bool, client: viser.ClientHandle | None) -> None:
+        """The LSL tab's "record with trials" switch (refused to a client without access)."""
+        if self.gate is not None and not self.gate.allowed(client):
+            return
+        assert self.lsl is not None and self.lsl.recorder is not None
+        try:
+            self.lsl.recorder.set_recording(name, on)
+        except ValueError as exc:
+            self._notify(client, str(exc))
+
+    def _lsl_loop(self) -> None:
+        """The LSL tab's table, once a second."""
+        assert self.lsl is not None and self.lsl.recorder is not None
+        assert self.lsl_panel is not None
+        while not self._quit.wait(1.0):
+            try:
+                self.lsl_panel.update(self.lsl.recorder.streams())
+            except Exception:  # a page closing meanwhile must not end the refresh
+                log.exception("LSL tab refresh failed")
 
     def _on_frame(self, frame: Any) -> None:
         self.live.append(frame)

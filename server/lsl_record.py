@@ -25,7 +25,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 from data.trialfiles.lsl_channels import (
@@ -36,6 +36,7 @@ from data.trialfiles.lsl_channels import (
     stream_topic,
 )
 from data.trialfiles.writer import TrialRecorder
+from ui.lsl_panel import StreamStatus
 
 from .lsl_out import ClockMap, load_pylsl
 
@@ -45,26 +46,6 @@ log = logging.getLogger("phri.console.lsl")
 MAX_VALUES_PER_S = 20_000.0
 _PULL = 0.1  # [s] one chunk per pull
 _TC_EVERY = 2.0  # [s] between time-correction reads
-
-
-@dataclass(frozen=True)
-class StreamStatus:
-    """One stream as the dashboard shows it."""
-
-    name: str
-    type: str
-    channels: int
-    nominal_rate: float
-    channel_format: str
-    host: str
-    #: found (not recorded), recording, lost, refused, gone (no longer found, not recorded)
-    state: str
-    record: bool
-    rate: float = 0.0  #: [samples/s] measured over the last second
-    samples: int = 0
-    drops: int = 0  #: samples missing (timestamp gaps of a regular stream, chunks not queued)
-    decimation: int = 1
-    message: str = ""
 
 
 def _describe(info: Any) -> dict[str, Any]:
@@ -252,7 +233,7 @@ class LslRecorder:
             out = dict(self._status)
             for name, r in self._readers.items():
                 out[name] = r.status
-        return [out[k] for k in sorted(out)]
+            return [replace(out[k], record=self._switch.get(k, False)) for k in sorted(out)]
 
     def set_recording(self, name: str, on: bool) -> None:
         """The dashboard's switch: record stream `name` with trials or not."""

@@ -22,7 +22,7 @@ from pathlib import Path
 from data.study.ledger import Ledger
 from server.lsl_out import load_pylsl
 from tests.console_support import RawViserClient, Stack, wait_until, write_short_protocol
-from tests.lsl_support import start_outlet
+from tests.lsl_support import lsl_to_unix, start_outlet
 
 SUBJECT = "sub-42"
 PROTOCOL = "lsl_line"
@@ -50,7 +50,7 @@ def main(root: Path) -> None:
     pylsl = load_pylsl()
     data = root / "data"
     write_short_protocol(data, name=PROTOCOL, period=2.5, cycles="assist, resist, assist, resist")
-    result: dict = {"outlets": {}}
+    result: dict = {"outlets": {}, "lsl_to_unix": lsl_to_unix(pylsl.local_clock)}
     procs = []
     emg, result["outlets"]["EMG-test"] = start_outlet("EMG-test", "EMG", 8, 2000.0, root / "e.json")
     doomed, result["outlets"]["Doomed"] = start_outlet("Doomed", "EMG", 4, 200.0, root / "d.json")

@@ -80,7 +80,8 @@ def start_outlet(
     raise AssertionError(f"outlet {name} not streaming within {timeout} s")
 
 
-def _lsl_to_unix(local_clock: object) -> float:
+def lsl_to_unix(local_clock: object) -> float:
+    """[s] Unix time minus LSL time on this machine (one bracketed reading)."""
     best = None
     for _ in range(7):
         a = time.time_ns()
@@ -109,7 +110,7 @@ def _outlet(name: str, kind: str, channels: int, rate: float, info_path: Path) -
     t0 = pylsl.local_clock()
     tmp = info_path.with_suffix(".tmp")
     tmp.write_text(
-        json.dumps({"t0": t0, "rate": rate, "lsl_to_unix": _lsl_to_unix(pylsl.local_clock)})
+        json.dumps({"t0": t0, "rate": rate, "lsl_to_unix": lsl_to_unix(pylsl.local_clock)})
     )
     tmp.replace(info_path)
     sent = 0
