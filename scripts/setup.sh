@@ -34,3 +34,6 @@ if [ "$want_test" = 1 ]; then
 else
   "$PY" -m pip install -q -e .
 fi
+# pylsl's Linux wheel ships liblsl (the Lab Streaming Layer); check that it loads.
+"$PY" -c "import pylsl; pylsl.library_info()" >/dev/null \
+  || echo "setup: warning: pylsl cannot load its liblsl (phri server --lsl-out/--lsl-record)" >&2

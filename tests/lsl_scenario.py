@@ -4,8 +4,8 @@ born inside it).
 
 ``python -m tests.lsl_scenario ROOT`` starts a controller and a console with ``--lsl-out`` and
 ``--lsl-record "type='EMG'"``, a synthetic 8-channel EMG outlet at 2 kHz, a 4-channel one
-(``Doomed``, 200 Hz) that is killed mid-trial and started again, a 64 x 1 kHz one (``Wide``,
-over the bound) and, later, ``Doomed`` once more with 2 channels (a changed shape); an inlet on
+(``Doomed``, 200 Hz) that is killed mid-trial and comes back, then comes back once more with 2
+channels (a changed shape), a 64 x 1 kHz one (``Wide``, over the bound); an inlet on
 the console's marker stream and one on its state stream read all along. A practice trial is
 driven over viser's WebSocket. ROOT/result.json gets what the inlets received and the outlets'
 clocks; the test reads it with the trial's file.
@@ -22,7 +22,7 @@ from pathlib import Path
 from data.study.ledger import Ledger
 from server.lsl_out import load_pylsl
 from tests.console_support import RawViserClient, Stack, wait_until, write_short_protocol
-from tests.lsl_support import lsl_to_unix, start_outlet
+from tests.lsl_support import lsl_to_unix, spawn_outlet, start_outlet, wait_outlet
 
 SUBJECT = "sub-42"
 PROTOCOL = "lsl_line"
@@ -49,13 +49,18 @@ def _pull(pylsl: object, pred: str, out: dict, key: str, quit: threading.Event) 
 def main(root: Path) -> None:
     pylsl = load_pylsl()
     data = root / "data"
-    write_short_protocol(data, name=PROTOCOL, period=2.5, cycles="assist, resist, assist, resist")
+    write_short_protocol(
+        data, name=PROTOCOL, period=2.5, cycles=", ".join(["assist", "resist"] * 3)
+    )
     result: dict = {"outlets": {}, "lsl_to_unix": lsl_to_unix(pylsl.local_clock)}
     procs = []
     emg, result["outlets"]["EMG-test"] = start_outlet("EMG-test", "EMG", 8, 2000.0, root / "e.json")
     doomed, result["outlets"]["Doomed"] = start_outlet("Doomed", "EMG", 4, 200.0, root / "d.json")
     wide, _ = start_outlet("Wide", "EMG", 64, 1000.0, root / "w.json")
-    procs += [emg, doomed, wide]
+    # Both comebacks of Doomed wait, started, for their go file (a quick return).
+    back = spawn_outlet("Doomed", "EMG", 4, 200.0, root / "d2.json", root / "go2")
+    shifted = spawn_outlet("Doomed", "EMG", 2, 200.0, root / "d3.json", root / "go3")
+    procs += [emg, doomed, wide, back, shifted]
     stack = Stack(root, console_args=("--lsl-out", "--lsl-record", "type='EMG'"))
     quit = threading.Event()
     rig = stack.rig
@@ -91,20 +96,18 @@ def main(root: Path) -> None:
                 return trials[0] if trials else None
 
         wait_until(lambda: trial() is not None, 60)
-        time.sleep(3.5)
+        time.sleep(3.0)
         doomed.kill()  # mid-trial: the stream vanishes
         doomed.wait()
-        time.sleep(1.5)
-        doomed, result["outlets"]["Doomed-2"] = start_outlet(
-            "Doomed", "EMG", 4, 200.0, root / "d2.json"
-        )
-        procs.append(doomed)
-        time.sleep(2.0)
-        doomed.kill()
-        doomed.wait()
+        time.sleep(1.0)
+        (root / "go2").touch()  # it comes back
+        result["outlets"]["Doomed-2"] = wait_outlet(back, root / "d2.json")
+        time.sleep(2.5)
+        back.kill()
+        back.wait()
         time.sleep(0.5)
-        doomed, _ = start_outlet("Doomed", "EMG", 2, 200.0, root / "d3.json")  # changed shape
-        procs.append(doomed)
+        (root / "go3").touch()  # it comes back with 2 channels
+        wait_outlet(shifted, root / "d3.json")
 
         def ended() -> bool:
             t = trial()

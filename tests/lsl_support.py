@@ -2,17 +2,17 @@
 to run a script in a network namespace of its own (loopback only), so that no LSL discovery
 packet leaves the machine and the processes' liblsl threads are all born inside it.
 
-``python -m tests.lsl_support NAME TYPE CHANNELS RATE INFO_JSON`` streams float32 samples whose
-channel 0 is the sample's index (exact in float32 up to 2**24) and the others a sine per
-channel; sample i has the LSL timestamp ``t0 + i / RATE``. It writes INFO_JSON once the outlet
-is open: ``t0``, the rate and ``lsl_to_unix`` (Unix time minus LSL time, measured here), then
-streams until SIGTERM/SIGKILL.
+``python -m tests.lsl_support NAME TYPE CHANNELS RATE INFO_JSON [GO_FILE]`` streams float32
+samples whose channel 0 is the sample's index (exact in float32 up to 2**24) and the others a
+ramp per channel; sample i has the LSL timestamp ``t0 + i / RATE``. With GO_FILE it opens its
+outlet only once that file exists (so a stream can come back at a chosen moment without the
+interpreter's start-up). It writes INFO_JSON once the outlet is open: ``t0``, the rate and
+``lsl_to_unix`` (Unix time minus LSL time, measured here), then streams until SIGTERM/SIGKILL.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import os
 import shutil
 import signal
@@ -50,34 +50,36 @@ def run_isolated(args: list[str], timeout: float, log: Path) -> subprocess.Compl
         )
 
 
+def spawn_outlet(
+    name: str, kind: str, channels: int, rate: float, info: Path, go: Path | None = None
+) -> subprocess.Popen:
+    """Start a synthetic outlet process (streaming once `go` exists, when given)."""
+    info.unlink(missing_ok=True)
+    args = [name, kind, str(channels), str(rate), str(info), *([str(go)] if go else [])]
+    return subprocess.Popen(
+        [sys.executable, "-m", "tests.lsl_support", *args], cwd=str(ROOT), start_new_session=True
+    )
+
+
+def wait_outlet(proc: subprocess.Popen, info: Path, timeout: float = 60.0) -> dict:
+    """The INFO_JSON of an outlet process once it streams."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if info.exists():
+            return json.loads(info.read_text())
+        if proc.poll() is not None:
+            raise AssertionError(f"outlet {info.stem} exited with {proc.returncode}")
+        time.sleep(0.02)
+    proc.kill()
+    raise AssertionError(f"outlet {info.stem} not streaming within {timeout} s")
+
+
 def start_outlet(
     name: str, kind: str, channels: int, rate: float, info: Path, timeout: float = 60.0
 ) -> tuple[subprocess.Popen, dict]:
     """Start a synthetic outlet process; (the process, its INFO_JSON) once it streams."""
-    info.unlink(missing_ok=True)
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "tests.lsl_support",
-            name,
-            kind,
-            str(channels),
-            str(rate),
-            str(info),
-        ],
-        cwd=str(ROOT),
-        start_new_session=True,
-    )
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        if info.exists():
-            return proc, json.loads(info.read_text())
-        if proc.poll() is not None:
-            raise AssertionError(f"outlet {name} exited with {proc.returncode}")
-        time.sleep(0.05)
-    proc.kill()
-    raise AssertionError(f"outlet {name} not streaming within {timeout} s")
+    proc = spawn_outlet(name, kind, channels, rate, info)
+    return proc, wait_outlet(proc, info, timeout)
 
 
 def lsl_to_unix(local_clock: object) -> float:
@@ -93,9 +95,14 @@ def lsl_to_unix(local_clock: object) -> float:
     return best[1]
 
 
-def _outlet(name: str, kind: str, channels: int, rate: float, info_path: Path) -> None:
+def _outlet(
+    name: str, kind: str, channels: int, rate: float, info_path: Path, go: Path | None
+) -> None:
     os.environ.setdefault("LSLAPICFG", str(ROOT / "server" / "lsl_api.cfg"))
     import pylsl
+
+    while go is not None and not go.exists():
+        time.sleep(0.01)
 
     info = pylsl.StreamInfo(name, kind, channels, rate, pylsl.cf_float32, f"synthetic-{name}")
     chans = info.desc().append_child("channels")
@@ -118,14 +125,14 @@ def _outlet(name: str, kind: str, channels: int, rate: float, info_path: Path) -
         due = int((pylsl.local_clock() - t0) * rate)
         if due > sent:
             rows = [
-                [float(i)] + [math.sin(2 * math.pi * c * i / rate) for c in range(1, channels)]
+                [float(i)] + [float((i * c) % 1000) for c in range(1, channels)]
                 for i in range(sent, due)
             ]
             outlet.push_chunk(rows, [t0 + i / rate for i in range(sent, due)])
             sent = due
-        time.sleep(0.005)
+        time.sleep(0.01)
 
 
 if __name__ == "__main__":
     n, k, c, r, p = sys.argv[1:6]
-    _outlet(n, k, int(c), float(r), Path(p))
+    _outlet(n, k, int(c), float(r), Path(p), Path(sys.argv[6]) if len(sys.argv) > 6 else None)

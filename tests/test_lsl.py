@@ -3,8 +3,8 @@
 One scenario (tests/lsl_scenario.py) runs for the whole module in a namespace of its own, all
 its processes born inside it (liblsl's threads keep the namespace of the process that made
 them): a real controller and console with ``--lsl-out --lsl-record "type='EMG'"``, a synthetic
-8-channel EMG outlet at 2 kHz, a 4-channel stream killed mid-trial and started again, then
-started with 2 channels, a 64 x 1 kHz stream over the rate bound, and inlets on the console's
+8-channel EMG outlet at 2 kHz, a 4-channel stream killed mid-trial that comes back, then comes
+back with 2 channels, a 64 x 1 kHz stream over the rate bound, and inlets on the console's
 marker and state streams; a practice trial driven over viser's WebSocket. The tests read what
 the inlets received and the trial's file.
 """
@@ -108,7 +108,7 @@ def test_marker_stream_has_every_phase_of_the_trial_in_order(scenario: Scenario)
     phases = [m["phase"] for m in markers if m["event"] == "phase"]
     recorded = [m.data["phase"] for m in scenario.td.channels["/controller/events/phase"].messages]
     assert phases == recorded
-    assert phases[:5] == ["settle", "assist", "resist", "assist", "resist"], phases
+    assert phases[:7] == ["settle", *["assist", "resist"] * 3], phases
     # The phase markers carry the controller's tick times: in order, within the trial.
     stamps = np.array(scenario.result["markers_ts"])[[e == "phase" for e in events]]
     unix = stamps + scenario.result["markers_tc"] + scenario.result["lsl_to_unix"]
@@ -142,9 +142,10 @@ def test_a_stream_killed_mid_trial_is_noted_and_picked_up_again(scenario: Scenar
     assert any(re.search(r"LSL stream Doomed was lost.*the trial goes on", n) for n in notes)
     assert any("LSL stream Doomed is back" in n for n in notes), notes
     assert scenario.trial.status == "complete"
-    # Started again with 2 channels (after the trial, on a loaded machine): refused, named.
-    log = (scenario.root / "console.log").read_text()
-    assert "LSL stream Doomed refused: it had 4 float32 channels and now has 2 float32" in log
+    assert any(
+        "LSL stream Doomed refused: it had 4 float32 channels and now has 2 float32" in n
+        for n in notes
+    ), notes
     doomed = scenario.streams["Doomed"]
     assert doomed.samples.shape[1] == 4
     # Samples of both outlets: the first one's up to its death, the second one's after.
