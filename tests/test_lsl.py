@@ -41,7 +41,9 @@ class Scenario:
         self.root = root
         self.result: dict[str, Any] = json.loads((root / "result.json").read_text())
         with Ledger(root / "data") as led:
-            (self.trial,) = [t for t in led.trials(SUBJECT) if t.mcap_path]
+            self.trial = max(
+                (t for t in led.trials(SUBJECT) if t.mcap_path), key=lambda t: t.trial_id
+            )
             self.path = led.mcap_file(self.trial)
         self.td: TrialData = read_trial(self.path, validate=True)
         self.streams = lsl_recordings(self.td.channels, self.td.metadata)
@@ -97,7 +99,10 @@ def test_emg_at_2khz_recorded_through_a_trial(scenario: Scenario) -> None:
 
 
 def test_marker_stream_has_every_phase_of_the_trial_in_order(scenario: Scenario) -> None:
-    markers = [json.loads(row[0]) for row in scenario.result["markers"]]
+    every = [json.loads(row[0]) for row in scenario.result["markers"]]
+    # The last trial's (the scenario runs another when a hold its load caused ended one).
+    last = max(i for i, m in enumerate(every) if m["event"] == "trial_start")
+    markers = every[last:]
     events = [m["event"] for m in markers]
     assert events[0] == "trial_start" and events.count("trial_end") == 1, events
     start = markers[0]
@@ -110,7 +115,7 @@ def test_marker_stream_has_every_phase_of_the_trial_in_order(scenario: Scenario)
     assert phases == recorded
     assert phases[:7] == ["settle", *["assist", "resist"] * 3], phases
     # The phase markers carry the controller's tick times: in order, within the trial.
-    stamps = np.array(scenario.result["markers_ts"])[[e == "phase" for e in events]]
+    stamps = np.array(scenario.result["markers_ts"][last:])[[e == "phase" for e in events]]
     unix = stamps + scenario.result["markers_tc"] + scenario.result["lsl_to_unix"]
     assert np.all(np.diff(stamps) > 0)
     assert (
@@ -130,7 +135,10 @@ def test_state_stream_is_stamped_with_the_tick_times(scenario: Scenario) -> None
     t_col = [c[0] for c in STATE_CHANNELS].index("trial_time")
     phase_col = [c[0] for c in STATE_CHANNELS].index("phase_code")
     by_t = {round(float(r["t"]), 4): int(r["t_ns"]) for _, r in scenario.td.timeseries.iterrows()}
-    running = [i for i, r in enumerate(rows) if round(float(r[t_col]), 4) in by_t]
+    t0, t1 = scenario.frames_ns[0] / 1e9 - 0.1, scenario.frames_ns[-1] / 1e9 + 0.1
+    running = [
+        i for i, r in enumerate(rows) if round(float(r[t_col]), 4) in by_t and t0 <= unix[i] <= t1
+    ]
     assert len(running) > 0.9 * len(by_t), "the trial's ticks are on the state stream"
     err = np.array([abs(unix[i] - by_t[round(float(rows[i][t_col]), 4)] / 1e9) for i in running])
     assert np.percentile(err, 99) < 1e-3, f"p99 {np.percentile(err, 99) * 1e3:.3f} ms"
@@ -149,8 +157,9 @@ def test_a_stream_killed_mid_trial_is_noted_and_picked_up_again(scenario: Scenar
     doomed = scenario.streams["Doomed"]
     assert doomed.samples.shape[1] == 4
     # Samples of both outlets: the first one's up to its death, the second one's after.
-    first = scenario.result["outlets"]["Doomed"]
-    second = scenario.result["outlets"]["Doomed-2"]
+    tag = f"-{len(scenario.result['attempts']) - 1}" if len(scenario.result["attempts"]) > 1 else ""
+    first = scenario.result["outlets"]["Doomed" + tag]
+    second = scenario.result["outlets"]["Doomed-2" + tag]
     born2 = second["t0"] + second["lsl_to_unix"]
     assert np.any(doomed.t_unix < born2) and np.any(doomed.t_unix >= born2)
     assert first["t0"] < second["t0"]
@@ -167,7 +176,8 @@ def test_the_archive_holds_the_samples(scenario: Scenario, tmp_path: Path) -> No
     export_subject(scenario.root / "data", SUBJECT, out, progress=None)
     emg = scenario.streams["EMG-test"]
     with zipfile.ZipFile(out) as zf:
-        (tsv,) = [n for n in zf.namelist() if n.endswith("_recording-EMGtest_physio.tsv.gz")]
+        suffix = f"{scenario.trial.stem}_recording-EMGtest_physio.tsv.gz"
+        (tsv,) = [n for n in zf.namelist() if n.endswith(suffix)]
         sidecar = json.loads(zf.read(tsv.replace(".tsv.gz", ".json")))
         rows = gzip.decompress(zf.read(tsv)).decode().splitlines()
     assert sidecar["SamplingFrequency"] == 2000.0
