@@ -52,6 +52,17 @@ def _pull(pylsl: object, pred: str, out: dict, key: str, quit: threading.Event) 
     out[key + "_tc"] = inlet.time_correction(timeout=5.0)
 
 
+def _lsl_tab(client: RawViserClient) -> dict:
+    """The LSL tab as the client has it: the table's HTML and every switch's value."""
+    out: dict = {"switches": {}}
+    for el in client.elements().values():
+        if el["type"] == "GuiHtmlMessage" and "<th" in str(el["props"].get("content", "")):
+            out["table"] = el["props"]["content"]
+        if el["type"] == "GuiCheckboxMessage":
+            out["switches"][el["props"].get("label")] = el["value"]
+    return out
+
+
 def _latest(data: Path) -> Any:
     with Ledger(data) as led:
         trials = [t for t in led.trials(SUBJECT) if t.mcap_path]
@@ -146,6 +157,11 @@ def main(root: Path) -> None:
             client.click(client.find("Release safety hold"))
             time.sleep(2.0)
         time.sleep(1.0)  # the last markers reach the inlet
+        # The dashboard's LSL tab: the table, then EMG-test switched off there.
+        result["lsl_tab"] = _lsl_tab(client)
+        client.set(client.find("EMG-test", "GuiCheckboxMessage"), False)
+        time.sleep(2.5)
+        result["lsl_tab_off"] = _lsl_tab(client)
     finally:
         quit.set()
         for r in readers:

@@ -186,3 +186,19 @@ def test_the_archive_holds_the_samples(scenario: Scenario, tmp_path: Path) -> No
     table = np.array([[float(v) for v in r.split("\t")] for r in rows])
     np.testing.assert_array_equal(table[:, 1:], emg.samples.astype(np.float64))
     assert sidecar["StartTime"] == pytest.approx(table[0, 0])
+
+
+def test_the_dashboard_lists_the_streams_with_a_switch_each(scenario: Scenario) -> None:
+    tab = scenario.result["lsl_tab"]
+    rows = dict(re.findall(r"<tr><td[^>]*>([^<]+)</td>(.*?)(?=<tr>|</table>)", tab["table"]))
+    assert "recording" in rows["EMG-test"] and "8 float32 @ 2000 Hz" in rows["EMG-test"]
+    rate = re.search(r">(\d+)/s<", rows["EMG-test"])
+    assert rate is not None and 1800 <= int(rate.group(1)) <= 2200, rows["EMG-test"]
+    assert "refused" in rows["Wide"]
+    assert "64000 values/s is over the bound" in tab["table"]
+    assert tab["switches"]["EMG-test"] is True  # the query matched it
+    # Switched off on the dashboard: no longer recorded.
+    off = scenario.result["lsl_tab_off"]
+    rows_off = dict(re.findall(r"<tr><td[^>]*>([^<]+)</td>(.*?)(?=<tr>|</table>)", off["table"]))
+    assert "recording" not in rows_off["EMG-test"] and "found" in rows_off["EMG-test"]
+    assert off["switches"]["EMG-test"] is False
