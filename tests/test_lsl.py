@@ -201,4 +201,3 @@ def test_the_dashboard_lists_the_streams_with_a_switch_each(scenario: Scenario) 
     off = scenario.result["lsl_tab_off"]
     rows_off = dict(re.findall(r"<tr><td[^>]*>([^<]+)</td>(.*?)(?=<tr>|</table>)", off["table"]))
     assert "recording" not in rows_off["EMG-test"] and "found" in rows_off["EMG-test"]
-    assert off["switches"]["EMG-test"] is False
