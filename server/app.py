@@ -67,6 +67,7 @@ from ui.actions import (
     refusal_title,
 )
 from ui.dashboard import THEME, TITLE, Dashboard
+from ui.lsl_panel import LslPanel
 from ui.subject_view import SubjectView
 
 from .access import AccessGate, check_token, harden, is_loopback, new_token
@@ -74,6 +75,7 @@ from .controller_client import ControllerClient, ControllerError, ControllerList
 from .export_service import ExportService
 from .link_watch import LinkWatch
 from .live import LiveBuffer, frame_pose
+from .lsl_bridge import LslHub, LslTrialRecorder
 from .pnf_service import PnfService
 from .protocol_library import ProtocolLibrary
 from .review_service import ReviewService
@@ -116,6 +118,12 @@ class ConsoleOptions:
     #: PEM certificate (chain) and unencrypted key: both pages over HTTPS. None: plain HTTP.
     tls_cert: Path | None = None
     tls_key: Path | None = None
+    #: Lab Streaming Layer: open the state and marker outlets; record the streams these
+    #: predicates match with every trial (and any the dashboard switches on); the bound on one
+    #: stream [values/s].
+    lsl_out: bool = False
+    lsl_record: tuple[str, ...] = ()
+    lsl_max_values: float = 20_000.0
 
 
 def check_port(host: str, port: int, what: str) -> None:
@@ -166,6 +174,8 @@ class ConsoleApp:
         self.protocols = ProtocolLibrary(self.data_dir)
         self.live = LiveBuffer()
         self.session: Any = None
+        self.lsl: LslHub | None = None
+        self.lsl_panel: LslPanel | None = None
         self.client: ControllerClient | None = None
         self.manager: TrialManager | None = None
         self.dashboard_server: viser.ViserServer | None = None
@@ -219,6 +229,7 @@ class ConsoleApp:
         except ValueError as exc:
             raise ConsoleError(str(exc)) from None
         self.client = ControllerClient(self.session, self.keys, heartbeat_settings=self.opt.zenoh)
+        self.lsl = self._open_lsl()
         self.manager = TrialManager(
             self.ledger,
             self.client,
@@ -226,10 +237,16 @@ class ConsoleApp:
             self.subjects,
             rig=self.keys.rig,
             extra_metadata={"console": {"data_dir": str(self.data_dir.name)}},
-            recorder_factory=functools.partial(
-                TrialRecorder, flush_interval=self.opt.flush_interval
+            recorder_factory=(
+                functools.partial(TrialRecorder, flush_interval=self.opt.flush_interval)
+                if self.lsl is None
+                else functools.partial(
+                    LslTrialRecorder, hub=self.lsl, flush_interval=self.opt.flush_interval
+                )
             ),
         )
+        if self.lsl is not None:
+            self.manager.add_listener(self.lsl.on_snapshot)
         self.client.listener = ControllerListener(
             on_frame=self._on_frame,
             on_event=self._on_event,
@@ -262,6 +279,10 @@ class ConsoleApp:
         self.reviews = ReviewService(self.ledger, self.dashboard, self.scene.show_path)
         self.exports = ExportService(self.data_dir, self.dashboard.export)
         self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
+        if self.lsl is not None and self.lsl.recorder is not None:
+            with self.dashboard.tabs.add_tab("LSL", viser.Icon.WAVE_SINE):
+                self.lsl_panel = LslPanel(self.dashboard_server.gui, self._lsl_switch)
+            threading.Thread(target=self._lsl_loop, name="phri-console-lsl", daemon=True).start()
         self.subject_screen = SubjectScreen(
             SubjectView(self.subject_server, self.manager.submit_tlx), self.manager
         )
@@ -306,6 +327,8 @@ class ConsoleApp:
                     srv.stop()
                 except Exception:
                     pass
+        if self.lsl is not None:
+            self.lsl.close()
         if self.session is not None:
             try:
                 self.session.close()
@@ -315,13 +338,60 @@ class ConsoleApp:
 
     # ---------------------------------------------------------------- link fan-out
 
+    def _open_lsl(self) -> LslHub | None:
+        """The LSL outlets and stream recorder the options ask for (None: LSL unused)."""
+        if not self.opt.lsl_out and not self.opt.lsl_record:
+            return None
+        from .lsl_out import LslError, LslOutlets
+        from .lsl_record import LslRecorder
+
+        try:
+            outlets = LslOutlets(self.keys.rig) if self.opt.lsl_out else None
+            recorder = LslRecorder(
+                self.opt.lsl_record,
+                max_values_per_s=self.opt.lsl_max_values,
+                on_note=self._lsl_note,
+            )
+        except (LslError, ValueError) as exc:
+            raise ConsoleError(str(exc)) from None
+        recorder.start()
+        return LslHub(outlets, recorder)
+
+    def _lsl_note(self, text: str, error: bool) -> None:
+        if self.manager is not None:
+            self.manager.submit(Note(text, error=error))
+
+    def _lsl_switch(self, name: str, on: bool, client: viser.ClientHandle | None) -> None:
+        """The LSL tab's "record with trials" switch (refused to a client without access)."""
+        if self.gate is not None and not self.gate.allowed(client):
+            return
+        assert self.lsl is not None and self.lsl.recorder is not None
+        try:
+            self.lsl.recorder.set_recording(name, on)
+        except ValueError as exc:
+            self._notify(client, str(exc))
+
+    def _lsl_loop(self) -> None:
+        """The LSL tab's table, once a second."""
+        assert self.lsl is not None and self.lsl.recorder is not None
+        assert self.lsl_panel is not None
+        while not self._quit.wait(1.0):
+            try:
+                self.lsl_panel.update(self.lsl.recorder.streams())
+            except Exception:  # a page closing meanwhile must not end the refresh
+                log.exception("LSL tab refresh failed")
+
     def _on_frame(self, frame: Any) -> None:
         self.live.append(frame)
+        if self.lsl is not None:
+            self.lsl.on_frame(frame)
         assert self.manager is not None
         self.manager.on_frame(frame)
 
     def _on_event(self, event: Any) -> None:
         self.link.on_event(event)
+        if self.lsl is not None:
+            self.lsl.on_event(event)
         assert self.manager is not None
         self.manager.on_event(event)
 
