@@ -25,6 +25,8 @@ in the sensor frame.
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 
 try:
@@ -46,7 +48,9 @@ class MujocoPlant(Plant):
     xml: MJCF text or file path (default: the project's Jaco-2 model). ft_noise_std: standard
     deviation of the F/T noise [N, N m], a scalar or (6,) (force then torque); ft_bias: constant
     F/T bias (6,) [N, N m]; seed: seed of the noise generator; physics_dt: MuJoCo step [s];
-    v_max: joint speed limits [rad/s] (default: the Jaco-2's, or unlimited for another model).
+    v_max: joint speed limits [rad/s] (default: the Jaco-2's, or unlimited for another model);
+    model: an already compiled model following the same conventions (controller/arms.py), instead
+    of the MJCF.
     """
 
     def __init__(
@@ -58,18 +62,24 @@ class MujocoPlant(Plant):
         seed: int = 0,
         physics_dt: float = 0.001,
         v_max: np.ndarray | None = None,
+        model: mujoco.MjModel | None = None,
     ) -> None:
         if not (np.isfinite(physics_dt) and physics_dt > 0):
             raise MujocoPlantError(f"physics_dt must be > 0 s, got {physics_dt}")
-        default_model = xml is None
-        text = jaco2_mjcf() if xml is None else xml
-        try:
-            if text.lstrip().startswith("<"):
-                self.model = mujoco.MjModel.from_xml_string(text)
-            else:
-                self.model = mujoco.MjModel.from_xml_path(text)
-        except Exception as exc:  # mujoco raises ValueError with the parser's message
-            raise MujocoPlantError(f"cannot load MJCF: {exc}") from exc
+        if model is not None and xml is not None:
+            raise MujocoPlantError("give the MJCF or a compiled model, not both")
+        default_model = xml is None and model is None
+        if model is not None:
+            self.model = copy.copy(model)  # the timestep is set below: keep the caller's intact
+        else:
+            text = jaco2_mjcf() if xml is None else xml
+            try:
+                if text.lstrip().startswith("<"):
+                    self.model = mujoco.MjModel.from_xml_string(text)
+                else:
+                    self.model = mujoco.MjModel.from_xml_path(text)
+            except Exception as exc:  # mujoco raises ValueError with the parser's message
+                raise MujocoPlantError(f"cannot load MJCF: {exc}") from exc
         self.model.opt.timestep = physics_dt
         self.data = mujoco.MjData(self.model)
         self.physics_dt = float(physics_dt)

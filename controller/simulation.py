@@ -8,12 +8,12 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from data.config import LoopConfig, ProtocolConfig, StrategyConfig, SubjectParams
+from data.config import ConfigError, LoopConfig, ProtocolConfig, StrategyConfig, SubjectParams
 from data.timeseries import records_to_frame
 
-from .kinematics import Kinematics
+from .arms import DEFAULT_ROBOT, Arm, load_robot
 from .loop import ControlLoop
-from .mujoco_plant import MujocoPlant
+from .reach import check_path
 from .strategies import make_strategy
 from .strategies.base import StrategyStats
 from .subject import VirtualSubject
@@ -30,6 +30,7 @@ class TrialResult:
     subject: str
     protocol: str
     stats: StrategyStats
+    robot: str = DEFAULT_ROBOT
 
 
 def run_trial(
@@ -39,12 +40,18 @@ def run_trial(
     loop_config: LoopConfig | None = None,
     ft_noise_std: float = 0.0,
     progress: Callable[[float], None] | None = None,
+    robot: Arm | str = DEFAULT_ROBOT,
 ) -> TrialResult:
-    """Simulate one trial to the end; `progress(fraction)` is called about once per second
-    of simulated time."""
+    """Simulate one trial to the end on `robot` (an Arm, or a name or description file for
+    controller.arms.load_robot); `progress(fraction)` is called about once per second of
+    simulated time. A protocol given relative to the home pose is placed on the arm, and its
+    path is checked first (controller/reach.py: ReachError when the arm cannot follow it)."""
     config = loop_config or LoopConfig()
-    kin = Kinematics.jaco2()
-    plant = MujocoPlant(ft_noise_std=ft_noise_std, seed=subject.seed)
+    arm = robot if isinstance(robot, Arm) else load_robot(robot)
+    kin = arm.kinematics()
+    protocol = place_protocol(protocol, arm)
+    check_path(kin, protocol, arm.name)
+    plant = arm.plant(ft_noise_std=ft_noise_std, seed=subject.seed)
     strat = make_strategy(strategy, realtime=False)
     source = VirtualSubject(subject, protocol)
     loop = ControlLoop(plant, kin, strat, protocol, config, force_source=source, draw_links=False)
@@ -68,4 +75,13 @@ def run_trial(
         strat.close()
         plant.close()
     frame = records_to_frame(records)
-    return TrialResult(frame, strategy.name, subject.name, protocol.name, strat.stats)
+    return TrialResult(frame, strategy.name, subject.name, protocol.name, strat.stats, arm.name)
+
+
+def place_protocol(protocol: ProtocolConfig, arm: Arm) -> ProtocolConfig:
+    """The protocol on this arm: a path given relative to the home pose moved to the arm's
+    home point, in its workspace (ConfigError naming the point when it falls outside)."""
+    try:
+        return protocol.placed_at(arm.home_point(), arm.workspace)
+    except ValueError as exc:
+        raise ConfigError(f"protocol {protocol.name} on {arm.name}: {exc}") from None

@@ -463,9 +463,16 @@ class ProtocolConfig(Strict):
         "nearest to the end effector, advancing only forward",
     )
     workspace: Workspace = Workspace()
+    origin: Literal["base", "home"] = Field(
+        "base",
+        description="base: path points in the robot base frame; home: relative to the robot's "
+        "home point (its description's protocol_origin), placed there for the chosen arm",
+    )
 
     @model_validator(mode="after")
     def _inside(self) -> ProtocolConfig:
+        if self.origin == "home":
+            return self  # checked once placed on an arm (placed_at)
         pts = (
             [self.path.start, self.path.end]
             if isinstance(self.path, LinePath)
@@ -484,6 +491,30 @@ class ProtocolConfig(Strict):
     def duration(self) -> float:
         """Settling plus all cycles [s]."""
         return self.settle + self.period * len(self.cycles)
+
+    def placed_at(self, home: Vec3, workspace: Workspace) -> ProtocolConfig:
+        """This protocol in the base frame of an arm whose home point is `home` [m] and whose
+        workspace is `workspace` (used unless the protocol gives its own). A protocol already in
+        the base frame is returned as it is. ValueError if a placed point leaves the workspace."""
+        if self.origin == "base":
+            return self
+        data = self.model_dump()
+        data["origin"] = "base"
+        if "workspace" not in self.model_fields_set:
+            data["workspace"] = workspace.model_dump()
+
+        def shift(p: tuple[float, float, float]) -> list[float]:
+            return [p[k] + home[k] for k in range(3)]
+
+        if isinstance(self.path, LinePath):
+            data["path"] = {
+                "kind": "line",
+                "start": shift(self.path.start),
+                "end": shift(self.path.end),
+            }
+        else:
+            data["path"]["points"] = [shift(p) for p in self.path.points]
+        return ProtocolConfig.model_validate(data)
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,128 @@
+"""Is a protocol's path reachable on this arm? Inverse kinematics along the whole path.
+
+Before a trial starts, :func:`check_path` samples the path, solves the inverse kinematics of each
+point in turn (each from the previous solution, the first from the home pose) with the handle's
+orientation at home, and refuses a path that leaves the workspace, that the arm cannot reach, or
+that takes a joint within ``joint_margin`` of its limit. The error names the first such point and
+by how much it misses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from data.config import ConfigError, LinePath, ProtocolConfig, Workspace
+
+from .clik import KinematicModel, damped_pinv, orientation_error
+
+POSITION_TOLERANCE = 1e-3  # m: a point is reached when the grasp point is this close
+ORIENTATION_TOLERANCE = 0.02  # rad
+JOINT_MARGIN = 0.1  # rad kept from every joint limit along the path
+SAMPLES = 41  # points along the path
+
+
+class ReachError(ConfigError):
+    """A path the arm cannot follow; the message names the first bad point."""
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """An inverse kinematics solution: joints [rad], position [m] and orientation [rad] errors."""
+
+    q: np.ndarray
+    position_error: float
+    orientation_error: float
+
+
+def solve_ik(
+    kin: KinematicModel,
+    p: np.ndarray,
+    R: np.ndarray,
+    q0: np.ndarray,
+    *,
+    iterations: int = 200,
+    posture: np.ndarray | None = None,
+) -> IkResult:
+    """Damped least squares from q0 to the pose (p [m], R), joints kept within their limits;
+    the null space pulls toward ``posture`` (default q0)."""
+    q = np.asarray(q0, dtype=float).copy()
+    rest = q.copy() if posture is None else np.asarray(posture, dtype=float)
+    eye6, eyen = np.eye(6), np.eye(q.size)
+    for _ in range(iterations):
+        p_q, R_q, J = kin.fk_jacobian(q)
+        err = np.concatenate([p - p_q, orientation_error(R, R_q)])
+        if np.linalg.norm(err[:3]) < 1e-5 and np.linalg.norm(err[3:]) < 1e-4:
+            break
+        J_pinv = damped_pinv(J, 0.05, 0.02, eye6)
+        dq = J_pinv @ err + (eyen - J_pinv @ J) @ (0.1 * (rest - q))
+        step = float(np.max(np.abs(dq)))
+        if step > 0.2:
+            dq *= 0.2 / step
+        q = np.clip(q + dq, kin.q_lower, kin.q_upper)
+    p_q, R_q = kin.fk(q)
+    return IkResult(
+        q, float(np.linalg.norm(p - p_q)), float(np.linalg.norm(orientation_error(R, R_q)))
+    )
+
+
+def path_points(protocol: ProtocolConfig, samples: int = SAMPLES) -> np.ndarray:
+    """Points along the protocol's path in order [m], shape (n, 3)."""
+    path = protocol.path
+    if isinstance(path, LinePath):
+        s = np.linspace(0.0, 1.0, samples)[:, None]
+        return np.asarray(path.start) + s * (np.asarray(path.end) - np.asarray(path.start))
+    pts = np.asarray(path.points, dtype=float)
+    closed = np.vstack([pts, pts[:1]])
+    seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
+    arc = np.concatenate([[0.0], np.cumsum(seg)])
+    at = np.linspace(0.0, arc[-1], max(samples, len(pts)), endpoint=False)
+    return np.column_stack([np.interp(at, arc, closed[:, k]) for k in range(3)])
+
+
+def _outside(workspace: Workspace, p: np.ndarray) -> float:
+    r = float(np.linalg.norm(p - np.asarray(workspace.center)))
+    return max(workspace.min_radius - r, r - workspace.max_radius, workspace.min_z - p[2], 0.0)
+
+
+def check_path(
+    kin: KinematicModel,
+    protocol: ProtocolConfig,
+    robot: str,
+    *,
+    workspace: Workspace | None = None,
+    joint_margin: float = JOINT_MARGIN,
+    samples: int = SAMPLES,
+) -> list[np.ndarray]:
+    """The joint configurations along the path; ReachError at the first point outside the
+    workspace (default the protocol's), unreachable with the handle's home orientation, or
+    within joint_margin [rad] of a joint limit."""
+    ws = workspace or protocol.workspace
+    _, R_home = kin.fk(kin.q_home)
+    q = kin.q_home.copy()
+    solutions = []
+    lo, hi = kin.q_lower + joint_margin, kin.q_upper - joint_margin
+    for i, p in enumerate(path_points(protocol, samples)):
+        where = f"protocol {protocol.name} on {robot}: path point {i} {tuple(np.round(p, 3))} m"
+        out = _outside(ws, p)
+        if out > 0:
+            raise ReachError(f"{where} lies {out:.3f} m outside the workspace")
+        result = solve_ik(kin, p, R_home, q, posture=kin.q_home)
+        if result.position_error > POSITION_TOLERANCE:
+            raise ReachError(f"{where} is out of reach by {result.position_error:.3f} m")
+        if result.orientation_error > ORIENTATION_TOLERANCE:
+            raise ReachError(
+                f"{where} is reachable only {result.orientation_error:.3f} rad off the "
+                "handle's orientation"
+            )
+        gap = np.minimum(result.q - lo, hi - result.q)
+        j = int(np.argmin(gap))
+        if gap[j] < 0:
+            raise ReachError(
+                f"{where} takes joint {j + 1} to {result.q[j]:.3f} rad, "
+                f"{joint_margin + gap[j]:.3f} rad from its limit (margin {joint_margin} rad)"
+            )
+        q = result.q
+        solutions.append(q.copy())
+    return solutions
