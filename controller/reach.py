@@ -72,7 +72,9 @@ def path_points(protocol: ProtocolConfig, samples: int = SAMPLES) -> np.ndarray:
     path = protocol.path
     if isinstance(path, LinePath):
         s = np.linspace(0.0, 1.0, samples)[:, None]
-        return np.asarray(path.start) + s * (np.asarray(path.end) - np.asarray(path.start))
+        start, end = np.asarray(path.start, dtype=float), np.asarray(path.end, dtype=float)
+        line: np.ndarray = start + s * (end - start)
+        return line
     pts = np.asarray(path.points, dtype=float)
     closed = np.vstack([pts, pts[:1]])
     seg = np.linalg.norm(np.diff(closed, axis=0), axis=1)
@@ -83,7 +85,9 @@ def path_points(protocol: ProtocolConfig, samples: int = SAMPLES) -> np.ndarray:
 
 def _outside(workspace: Workspace, p: np.ndarray) -> float:
     r = float(np.linalg.norm(p - np.asarray(workspace.center)))
-    return max(workspace.min_radius - r, r - workspace.max_radius, workspace.min_z - p[2], 0.0)
+    return max(
+        workspace.min_radius - r, r - workspace.max_radius, workspace.min_z - float(p[2]), 0.0
+    )
 
 
 def check_path(

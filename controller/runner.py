@@ -50,17 +50,22 @@ class TrialSpec:
     ft_noise_std: float = 0.0
     #: Free labels carried to the result (e.g. the sweep setting's number); not in the key.
     labels: dict[str, object] = field(default_factory=dict, compare=False)
+    #: The arm: a shipped robot's name or a robot description file (controller/arms.py).
+    robot: str = "jaco2"
 
     def key(self) -> str:
-        """Hash of protocol, strategy parameters, subject (seed included), noise and software
-        version: equal keys, equal results."""
-        doc = {
+        """Hash of protocol, strategy parameters, subject (seed included), noise, robot (when
+        not the default Jaco-2, so earlier results keep their keys) and software version:
+        equal keys, equal results."""
+        doc: dict[str, object] = {
             "protocol": self.protocol.model_dump(mode="json"),
             "strategy": self.strategy.model_dump(mode="json"),
             "subject": self.subject.model_dump(mode="json"),
             "ft_noise_std": self.ft_noise_std,
             "software": software_version(),
         }
+        if self.robot != "jaco2":
+            doc["robot"] = self.robot
         text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
         return f"trial-{hashlib.sha256(text.encode()).hexdigest()[:20]}"
 
@@ -80,7 +85,13 @@ def run_spec(spec: TrialSpec) -> TrialOutcome:
     """Run one trial in this process (what every worker calls)."""
     from .simulation import run_trial
 
-    result = run_trial(spec.protocol, spec.strategy, spec.subject, ft_noise_std=spec.ft_noise_std)
+    result = run_trial(
+        spec.protocol,
+        spec.strategy,
+        spec.subject,
+        ft_noise_std=spec.ft_noise_std,
+        robot=spec.robot,
+    )
     return TrialOutcome(spec.key(), spec, result.frame, result.stats.failures, result.stats.late)
 
 

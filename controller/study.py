@@ -19,13 +19,18 @@ def run_study(
     ft_noise_std: float = 0.0,
     progress: Callable[[str], None] | None = None,
     engine: Engine | None = None,
+    robot: str = "jaco2",
 ) -> tuple[dict[tuple[str, str, int], pd.DataFrame], dict[tuple[str, str], tuple[int, int]]]:
     """Simulate each (subject, strategy) once; returns the time series keyed (subject, strategy,
     run=1) and the strategy fallback counters (failed, late) per (subject, strategy).
     `progress(label)` is called as each trial finishes. Runs on `engine` (default: a local pool
-    of `workers` processes, all cores when None)."""
+    of `workers` processes, all cores when None), on `robot` (a name or description file)."""
     engine = engine or Engine(workers=workers or 0)
-    specs = [TrialSpec(protocol, s, subj, ft_noise_std) for subj in subjects for s in strategies]
+    specs = [
+        TrialSpec(protocol, s, subj, ft_noise_std, robot=robot)
+        for subj in subjects
+        for s in strategies
+    ]
 
     def report(outcome: TrialOutcome) -> None:
         if progress is not None:

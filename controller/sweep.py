@@ -189,9 +189,11 @@ def plan_sweep(
     protocol: ProtocolConfig,
     baselines: list[str],
     ft_noise_std: float = 0.0,
+    robot: str = "jaco2",
 ) -> SweepPlan:
-    """Validate every setting (before any trial runs) and list the trials. A setting equal to
-    an earlier one (e.g. a grid point at the defaults) is dropped."""
+    """Validate every setting (before any trial runs) and list the trials on `robot` (a name
+    or description file). A setting equal to an earlier one (e.g. a grid point at the
+    defaults) is dropped."""
     specs: list[TrialSpec] = []
     kept: list[Setting] = []
     configs: list[StrategyConfig] = []
@@ -206,12 +208,12 @@ def plan_sweep(
         kept.append(setting)
         for subject in subjects:
             labels = {"setting": setting.index, "role": "sweep", "label": setting.label()}
-            specs.append(TrialSpec(protocol, config, subject, ft_noise_std, labels))
+            specs.append(TrialSpec(protocol, config, subject, ft_noise_std, labels, robot))
     for name in baselines:
         config = strategy_config(name)
         for subject in subjects:
             labels = {"setting": -1, "role": "baseline", "label": name.upper()}
-            specs.append(TrialSpec(protocol, config, subject, ft_noise_std, labels))
+            specs.append(TrialSpec(protocol, config, subject, ft_noise_std, labels, robot))
     return SweepPlan(strategy, kept, baselines, specs)
 
 

@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("export", "export one subject's trials as a BIDS-like zip"),
     "analyze": ("analyze", "metrics tables and figures from recorded MCAP trials"),
     "pnf": ("pnf", "build PNF paths from wrist CSVs, pose landmarks or video"),
+    "robots": ("robots", "list the arms --robot can name and where their models come from"),
 }
 
 

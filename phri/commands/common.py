@@ -22,6 +22,7 @@ from data.config import (
 if TYPE_CHECKING:
     import zenoh
 
+    from controller.arms import Arm
     from controller.runner import Engine
     from data.wire.keys import Keys
 
@@ -103,8 +104,38 @@ def add_virtual_subjects_option(parser: argparse.ArgumentParser, default: str | 
     )
 
 
+def add_robot_option(parser: argparse.ArgumentParser) -> None:
+    """--robot NAME|FILE: the arm (a shipped description, see `phri robots`, or a file)."""
+    parser.add_argument(
+        "--robot",
+        default="jaco2",
+        metavar="NAME|FILE",
+        help="the arm: a shipped robot (jaco2, panda, gen3, iiwa, xarm7; `phri robots` lists "
+        "them) or a robot description YAML file (default jaco2)",
+    )
+
+
+def robot_from_args(args: argparse.Namespace) -> Arm:
+    """The arm of --robot; ConfigError (RobotError) says what is wrong."""
+    from controller.arms import load_robot
+
+    return load_robot(args.robot)
+
+
+def place_and_check(protocol: ProtocolConfig, arm: Arm) -> ProtocolConfig:
+    """The protocol placed on the arm and checked along its whole path (reach, workspace,
+    joint margins); ConfigError naming the first bad point."""
+    from controller.reach import check_path
+    from controller.simulation import place_protocol
+
+    placed = place_protocol(protocol, arm)
+    check_path(arm.kinematics(), placed, arm.name)
+    return placed
+
+
 def add_trial_options(parser: argparse.ArgumentParser) -> None:
-    """--protocol, --subjects, --cycles, --set, --ft-noise."""
+    """--robot, --protocol, --subjects, --cycles, --set, --ft-noise."""
+    add_robot_option(parser)
     parser.add_argument(
         "--protocol",
         default="straight_line",
@@ -135,7 +166,7 @@ def protocol_from_args(args: argparse.Namespace) -> ProtocolConfig:
     protocol = load_protocol(args.protocol)
     if args.cycles:
         cycles = [c.strip() for c in args.cycles.split(",") if c.strip()]
-        data = protocol.model_dump()
+        data = protocol.model_dump(exclude_unset=True)  # a default workspace stays a default
         data["cycles"] = cycles
         try:
             protocol = ProtocolConfig.model_validate(data)

@@ -8,7 +8,14 @@ from pathlib import Path
 
 from data.config import STRATEGY_NAMES, ConfigError
 
-from .common import add_trial_options, fail, protocol_from_args, strategy_from_args
+from .common import (
+    add_trial_options,
+    fail,
+    place_and_check,
+    protocol_from_args,
+    robot_from_args,
+    strategy_from_args,
+)
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -16,7 +23,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "simulate",
         help="run one simulated trial and print its metrics",
-        description="Run one trial of a protocol with the simulated Jaco-2 and a virtual subject; "
+        description="Run one trial of a protocol with a simulated arm (--robot, default the "
+        "Jaco-2) and a virtual subject; "
         "print the Table I metrics (whole trial and per assist/resist cycle) and write the time "
         "series as CSV.",
     )
@@ -39,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
         strategy = strategy_from_args(args.strategy, args.set)
         protocol = protocol_from_args(args)
         subject = load_subjects(args.subjects).get(args.subject)
+        arm = robot_from_args(args)
+        protocol = place_and_check(protocol, arm)
     except ConfigError as exc:
         return fail(str(exc))
 
@@ -52,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
     def progress(fraction: float) -> None:
         bar.update(round(fraction * 100) - bar.n)
 
-    result = run_trial(protocol, strategy, subject, ft_noise_std=args.ft_noise, progress=progress)
+    result = run_trial(
+        protocol, strategy, subject, ft_noise_std=args.ft_noise, progress=progress, robot=arm
+    )
     bar.close()
     metrics = trial_metrics(result.frame)
     per_cycle = cycle_metrics(result.frame)
@@ -67,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
                 "strategy": strategy.model_dump(),
                 "subject": subject.model_dump(),
                 "protocol": protocol.name,
+                "robot": arm.description.model_dump(mode="json"),
                 "metrics": metrics,
                 "per_cycle": per_cycle.to_dict(orient="index"),
                 "strategy_failures": result.stats.failures,
@@ -75,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
             indent=2,
         )
     )
-    print(f"\n{strategy.name.upper()} on {subject.name}, {protocol.name}:")
+    print(f"\n{strategy.name.upper()} on {subject.name}, {protocol.name}, {arm.name}:")
     print(per_cycle.assign(**{}).T.assign(trial=metrics).T.round(4).to_string())
     if result.stats.failures or result.stats.late:
         print(f"strategy fallbacks: {result.stats.failures} failed, {result.stats.late} late")

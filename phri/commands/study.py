@@ -12,7 +12,9 @@ from .common import (
     add_trial_options,
     engine_from_args,
     fail,
+    place_and_check,
     protocol_from_args,
+    robot_from_args,
     strategy_from_args,
 )
 
@@ -90,6 +92,8 @@ def run(args: argparse.Namespace) -> int:
             if args.table1_subject not in [s.name for s in subjects]:
                 raise ConfigError(f"--table1-subject {args.table1_subject!r} is not in the study")
         engine = engine_from_args(args)
+        arm = robot_from_args(args)
+        protocol = place_and_check(protocol, arm)
     except ConfigError as exc:
         return fail(str(exc))
 
@@ -102,6 +106,7 @@ def run(args: argparse.Namespace) -> int:
             subjects,
             ft_noise_std=args.ft_noise,
             engine=engine,
+            robot=args.robot,
             progress=lambda label: (bar.set_postfix_str(label), bar.update(1)),
         )
     series = out / "series"
@@ -115,9 +120,10 @@ def run(args: argparse.Namespace) -> int:
     from data.analysis.report import write_report
     from data.trialfiles.layout import software_versions
 
-    report = write_report(trials, out, args.table1_subject, label=protocol.name)
+    label = protocol.name if arm.is_default else f"{protocol.name}, {arm.name}"
+    report = write_report(trials, out, args.table1_subject, label=label)
     design = StudyDesign(
-        source="simulated trials (virtual subjects)",
+        source=f"simulated trials (virtual subjects, {arm.description.description})",
         protocols=[protocol.name],
         strategies=[s.name for s in strategies],
         subjects=[s.name for s in subjects],

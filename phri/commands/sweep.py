@@ -12,7 +12,9 @@ from .common import (
     add_trial_options,
     engine_from_args,
     fail,
+    place_and_check,
     protocol_from_args,
+    robot_from_args,
 )
 from .study import parse_subjects
 
@@ -91,7 +93,11 @@ def run(args: argparse.Namespace) -> int:
         grid = parse_grid(args.grid, strategy)
         ranges = parse_ranges(args.range, strategy)
         settings = expand(strategy, grid, ranges, args.random, args.seed)
-        plan = plan_sweep(strategy, settings, subjects, protocol, baselines, args.ft_noise)
+        arm = robot_from_args(args)
+        protocol = place_and_check(protocol, arm)
+        plan = plan_sweep(
+            strategy, settings, subjects, protocol, baselines, args.ft_noise, args.robot
+        )
         settings = plan.settings
         engine = engine_from_args(args)
     except ConfigError as exc:
@@ -125,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     parameters = sorted({n for s in settings for n in s.params})
-    title = f"{strategy.upper()} sweep, {protocol.name}"
+    title = f"{strategy.upper()} sweep, {protocol.name}, {arm.name}"
     report = write_sweep_report(table, out, parameters, title)
     cached = len({s.key() for s in plan.specs}) - ran
     print(f"sweep: ran {ran} trials, {cached} found in {out / 'results'}")
