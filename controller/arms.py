@@ -27,6 +27,7 @@ from data.robot_description import RobotDescription, ServoGains
 
 from .kinematics import CONTINUOUS_LIMIT, Kinematics
 from .mujoco_plant import MujocoPlant
+from .reach import Placement
 from .robot import EE_FRAME, FT_SITE, HANDLE_BODY, Jaco2Params, jaco2_mjcf
 
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
@@ -341,11 +342,17 @@ class Arm:
 
     def home_point(self) -> tuple[float, float, float]:
         """Where 'origin: home' protocols are placed [m, base frame]."""
+        return self.placement().home_point
+
+    def placement(self, kinematics: Kinematics | None = None) -> Placement:
+        """What places and checks protocols on this arm (with `kinematics`, or its own)."""
+        kin = kinematics or self.kinematics()
         if self.description.protocol_origin is not None:
-            return self.description.protocol_origin
-        kin = self.kinematics()
-        p, _ = kin.fk(kin.q_home)
-        return (float(p[0]), float(p[1]), float(p[2]))
+            home = self.description.protocol_origin
+        else:
+            p, _ = kin.fk(kin.q_home)
+            home = (float(p[0]), float(p[1]), float(p[2]))
+        return Placement(self.name, home, self.workspace, kin)
 
     @property
     def workspace(self) -> Workspace:

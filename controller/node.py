@@ -52,6 +52,7 @@ from .node_commands import (
     RetryLaterError,
 )
 from .periodic import PeriodicService, normal_priority
+from .reach import Placement
 from .safety import SafetyMonitor, SafetyTrip
 
 log = logging.getLogger("phri.controller")
@@ -73,6 +74,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
     'force_source' command can pick; subject_factory(params, protocol): builds a virtual subject
     (controller.subject.VirtualSubject); strategy_name: the loop's strategy at start.
     realtime_priority: SCHED_FIFO priority of the loop thread (0: normal scheduling).
+    robot_model: the arm's MJCF text, served by the robot_model command; placement: places
+    and checks protocols on the arm (controller/reach.py).
     """
 
     thread_name = "phri-loop"
@@ -93,9 +96,14 @@ class ControllerNode(CommandHandlers, PeriodicService):
         status_period: float = 0.5,
         realtime_priority: int = 0,
         robot_model: str = "",
+        placement: Placement | None = None,
     ) -> None:
         super().__init__(session, keys, loop.dt, realtime_priority)
         self.robot_model = robot_model  # MJCF text of the arm, served by robot_model
+        #: Places the protocols load_protocol brings on the arm and checks their reach (its own
+        #: kinematics: it runs on the preparation thread); its robot and home point are in the
+        #: status. None: protocols are taken as given, in the base frame.
+        self.placement = placement
         self.loop = loop
         self.plant = loop.plant
         self.plant_kind = plant_kind
@@ -467,6 +475,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
             console_watchdog=self.safety.limits.console_watchdog,
             realtime=self.realtime,
             loop=self.ticker.stats(),
+            robot=self.placement.robot if self.placement is not None else "",
+            home_point=self.placement.home_point if self.placement is not None else None,
         )
 
     # ------------------------------------------------------------------ commands

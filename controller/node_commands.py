@@ -26,6 +26,7 @@ from data.wire.records import now_ns
 from .force import ForceSource, NoForce, SpringForce
 from .loop import ControlLoop
 from .plant import Plant
+from .reach import Placement
 from .reference import ReferenceGenerator
 from .safety import SafetyMonitor
 from .strategies import Strategy, make_strategy
@@ -82,6 +83,7 @@ class CommandHandlers:
     strategy_name: str
     force_source_name: str
     _subject_params: SubjectParams | None
+    placement: Placement | None
     _planned_protocol: ProtocolConfig
     _planned_subject: SubjectParams | None
     _last_reason: str
@@ -103,12 +105,23 @@ class CommandHandlers:
     def prepare_load_protocol(self, pending: Pending) -> None:
         req = pending.request
         assert isinstance(req, LoadProtocolRequest)
+        protocol = req.protocol
+        if self.placement is not None:  # on this arm: placed at its home point, reach checked
+            try:
+                protocol = self.placement.place(protocol)
+            except ConfigError as exc:
+                raise CommandError(str(exc)) from exc
+        elif protocol.origin == "home":
+            raise CommandError(
+                f"protocol {protocol.name} is given relative to the home pose and this "
+                "controller has no robot description to place it"
+            )
         params = self._planned_subject  # the virtual subject follows the new protocol too
         subject = None
         if params is not None and self.subject_factory is not None:
-            subject = self.subject_factory(params, req.protocol)
-        pending.prepared = PreparedProtocol(ReferenceGenerator(req.protocol), params, subject)
-        self._planned_protocol = req.protocol
+            subject = self.subject_factory(params, protocol)
+        pending.prepared = PreparedProtocol(ReferenceGenerator(protocol), params, subject)
+        self._planned_protocol = protocol
 
     def prepare_force_source(self, pending: Pending) -> None:
         req = pending.request
@@ -150,7 +163,7 @@ class CommandHandlers:
         prepared = p.prepared
         assert isinstance(prepared, PreparedProtocol)
         self.not_in_trial("load a protocol")
-        protocol = req.protocol
+        protocol = prepared.reference.protocol  # as placed on the arm
         self.loop.set_protocol(protocol, prepared.reference)
         self.safety.set_workspace(protocol.workspace)
         params = self._subject_params

@@ -130,3 +130,24 @@ def check_path(
         q = result.q
         solutions.append(q.copy())
     return solutions
+
+
+@dataclass
+class Placement:
+    """Places protocols on one arm and checks them (its own kinematics, so it may run off the
+    loop thread): ``home_point`` [m] and ``workspace`` are the arm's."""
+
+    robot: str
+    home_point: tuple[float, float, float]
+    workspace: Workspace
+    kinematics: KinematicModel
+
+    def place(self, protocol: ProtocolConfig) -> ProtocolConfig:
+        """The protocol in the arm's base frame, checked along its whole path; ReachError (a
+        ConfigError) names the first point that is out of the workspace or out of reach."""
+        try:
+            placed = protocol.placed_at(self.home_point, self.workspace)
+        except ValueError as exc:
+            raise ReachError(f"protocol {protocol.name} on {self.robot}: {exc}") from None
+        check_path(self.kinematics, placed, self.robot)
+        return placed

@@ -40,6 +40,7 @@ class SimRobotServer(PeriodicService):
 
     cmd_timeout: a command older than this [s] is replaced by zero joint velocity.
     realtime_priority: SCHED_FIFO priority of the simulation thread (0: normal scheduling).
+    robot: the arm's name (as `--robot` gives it), told in driver/info.
     """
 
     thread_name = "phri-sim-robot"
@@ -54,6 +55,7 @@ class SimRobotServer(PeriodicService):
         cmd_timeout: float = 0.1,
         name: str = "mujoco-sim",
         realtime_priority: int = 0,
+        robot: str = "",
     ) -> None:
         super().__init__(session, keys, 1.0 / rate_hz, realtime_priority)
         self.plant = plant
@@ -61,6 +63,7 @@ class SimRobotServer(PeriodicService):
         self.rate_hz = rate_hz
         self.cmd_timeout = cmd_timeout
         self.name = name
+        self.robot = robot
         self._zero = np.zeros(plant.dof)
         self._resets: queue.SimpleQueue[tuple[zenoh.Query, DriverResetRequest]] = (
             queue.SimpleQueue()
@@ -119,6 +122,7 @@ class SimRobotServer(PeriodicService):
             dof=self.plant.dof,
             rate_hz=self.rate_hz,
             simulated=True,
+            robot=self.robot,
         )
         query.reply(query.key_expr, info.to_json())
         query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated

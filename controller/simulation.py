@@ -8,12 +8,11 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from data.config import ConfigError, LoopConfig, ProtocolConfig, StrategyConfig, SubjectParams
+from data.config import LoopConfig, ProtocolConfig, StrategyConfig, SubjectParams
 from data.timeseries import records_to_frame
 
 from .arms import DEFAULT_ROBOT, Arm, load_robot
 from .loop import ControlLoop
-from .reach import check_path
 from .strategies import make_strategy
 from .strategies.base import StrategyStats
 from .subject import VirtualSubject
@@ -49,8 +48,7 @@ def run_trial(
     config = loop_config or LoopConfig()
     arm = robot if isinstance(robot, Arm) else load_robot(robot)
     kin = arm.kinematics()
-    protocol = place_protocol(protocol, arm)
-    check_path(kin, protocol, arm.name)
+    protocol = arm.placement(kin).place(protocol)
     plant = arm.plant(ft_noise_std=ft_noise_std, seed=subject.seed)
     strat = make_strategy(strategy, realtime=False)
     source = VirtualSubject(subject, protocol)
@@ -76,12 +74,3 @@ def run_trial(
         plant.close()
     frame = records_to_frame(records)
     return TrialResult(frame, strategy.name, subject.name, protocol.name, strat.stats, arm.name)
-
-
-def place_protocol(protocol: ProtocolConfig, arm: Arm) -> ProtocolConfig:
-    """The protocol on this arm: a path given relative to the home pose moved to the arm's
-    home point, in its workspace (ConfigError naming the point when it falls outside)."""
-    try:
-        return protocol.placed_at(arm.home_point(), arm.workspace)
-    except ValueError as exc:
-        raise ConfigError(f"protocol {protocol.name} on {arm.name}: {exc}") from None

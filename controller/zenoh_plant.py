@@ -170,16 +170,22 @@ class ZenohPlant(Plant):
         refused = f"; the last message was refused: {self.last_error}" if self.last_error else ""
         raise PlantError(f"no driver state within {timeout:g} s on: {', '.join(missing)}{refused}")
 
-    def connect(self, timeout: float) -> DriverInfo | None:
+    def connect(self, timeout: float, robot: str = "") -> DriverInfo | None:
         """Wait for the driver's first state, then ask what it serves and check it drives as
-        many joints as the robot model has. Returns the driver's info (None if it serves no
-        driver/info); PlantError says what is missing or does not match."""
+        many joints as the robot model has and, when both say, the same arm as `robot` (the
+        controller's --robot). Returns the driver's info (None if it serves no driver/info);
+        PlantError says what is missing or does not match."""
         self.wait_for_state(timeout)
         info = self.query_info()
         if info is not None and info.dof != self.dof:
             raise PlantError(
                 f"{self.keys.driver_info}: the driver {info.name!r} has {info.dof} joints, "
                 f"the robot model {self.dof}"
+            )
+        if info is not None and robot and info.robot and info.robot != robot:
+            raise PlantError(
+                f"{self.keys.driver_info}: the driver {info.name!r} serves the robot "
+                f"{info.robot!r}, this controller was started for {robot!r} (--robot)"
             )
         return info
 

@@ -60,6 +60,9 @@ class DriverInfo(Record):
     rate_hz: Annotated[float, Field(gt=0, allow_inf_nan=False)]
     simulated: bool
     has_ft: bool = True
+    robot: str = Field(
+        "", description="the arm served, as `--robot` names it (e.g. jaco2, panda); '' unknown"
+    )
 
 
 #: Every message record by name, e.g. for registering MCAP schemas.

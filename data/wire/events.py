@@ -9,7 +9,16 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from data.config import format_validation_error
 
-from .records import MESSAGE_VERSION, Finite, MessageError, Mode, NonNegative, Record, TrialState
+from .records import (
+    MESSAGE_VERSION,
+    Finite,
+    MessageError,
+    Mode,
+    NonNegative,
+    Record,
+    TrialState,
+    Vec3,
+)
 
 # --------------------------------------------------------------------------------------------
 # Events and status
@@ -130,3 +139,8 @@ class Status(Record):
     console_watchdog: bool = Field(description="console presence is required during a trial")
     realtime: bool = Field(False, description="the loop thread runs with real-time priority")
     loop: LoopStats
+    robot: str = Field("", description="the arm the controller drives, as `--robot` names it")
+    home_point: Vec3 | None = Field(
+        None,
+        description="where protocols given relative to the home pose are placed [m, base frame]",
+    )

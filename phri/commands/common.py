@@ -125,12 +125,7 @@ def robot_from_args(args: argparse.Namespace) -> Arm:
 def place_and_check(protocol: ProtocolConfig, arm: Arm) -> ProtocolConfig:
     """The protocol placed on the arm and checked along its whole path (reach, workspace,
     joint margins); ConfigError naming the first bad point."""
-    from controller.reach import check_path
-    from controller.simulation import place_protocol
-
-    placed = place_protocol(protocol, arm)
-    check_path(arm.kinematics(), placed, arm.name)
-    return placed
+    return arm.placement().place(protocol)
 
 
 def add_trial_options(parser: argparse.ArgumentParser) -> None:

@@ -19,7 +19,9 @@ from .common import (
     catch_stop_signals,
     fail,
     open_rig_session,
+    place_and_check,
     protocol_from_args,
+    robot_from_args,
     run_until_signal,
     setup_logging,
     strategy_from_args,
@@ -79,11 +81,9 @@ def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     from pydantic import ValidationError
 
-    from controller.kinematics import Kinematics
     from controller.loop import ControlLoop
     from controller.node import ControllerNode
     from controller.periodic import REALTIME_PRIORITY
-    from controller.robot import jaco2_mjcf
     from controller.safety import SafetyLimits, SafetyMonitor
     from controller.strategies import make_strategy
     from controller.subject import VirtualSubject, load_subjects
@@ -95,7 +95,15 @@ def run(args: argparse.Namespace) -> int:
         protocol = protocol_from_args(args)
         subjects = load_subjects(args.subjects)
         subject = subjects.get(args.subject) if args.subject else None
-        limits = load_model(SafetyLimits, args.safety) if args.safety else SafetyLimits()
+        arm = robot_from_args(args)
+        protocol = place_and_check(protocol, arm)
+        limits = (
+            load_model(SafetyLimits, args.safety)
+            if args.safety
+            else SafetyLimits(
+                max_force=arm.description.max_force, max_speed=arm.description.max_speed
+            )
+        )
         if args.no_console_watchdog:
             limits = limits.model_copy(update={"console_watchdog": False})
     except (ConfigError, ValueError, ValidationError) as exc:
@@ -110,13 +118,13 @@ def run(args: argparse.Namespace) -> int:
     plant = None
     node = None
     try:
-        kin = Kinematics.jaco2()
+        kin = arm.kinematics()
         if args.plant == "zenoh":
             from controller.zenoh_plant import PlantError, ZenohPlant
 
             plant = ZenohPlant(session, keys, kin.nq, wait=args.plant_wait)
             try:
-                info = plant.connect(args.plant_wait)
+                info = plant.connect(args.plant_wait, arm.name)
             except PlantError as exc:
                 print(f"phri: error: {exc} (is the driver of rig {keys.rig} up?)", file=sys.stderr)
                 return 1
@@ -124,8 +132,9 @@ def run(args: argparse.Namespace) -> int:
                 log.info("driver of rig %s: state arriving; it serves no driver/info", keys.rig)
             else:
                 log.info(
-                    "driver %r of rig %s: %d joints at %g Hz, %s, %s F/T sensor",
+                    "driver %r of rig %s: %s, %d joints at %g Hz, %s, %s F/T sensor",
                     info.name,
+                    info.robot or "arm not named",
                     keys.rig,
                     info.dof,
                     info.rate_hz,
@@ -133,9 +142,7 @@ def run(args: argparse.Namespace) -> int:
                     "with" if info.has_ft else "without",
                 )
         else:
-            from controller.mujoco_plant import MujocoPlant
-
-            plant = MujocoPlant(ft_noise_std=args.ft_noise)
+            plant = arm.plant(ft_noise_std=args.ft_noise)
         source = VirtualSubject(subject, protocol) if subject is not None else None
         config = LoopConfig()
         loop = ControlLoop(
@@ -155,12 +162,14 @@ def run(args: argparse.Namespace) -> int:
             force_source_name=f"subject:{subject.name}" if subject else "none",
             subject_params=subject,
             realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
-            robot_model=jaco2_mjcf(),
+            robot_model=arm.mjcf,
+            placement=arm.placement(),
         )
         node.start()
         log.info(
-            "controller up: rig %s, plant %s, strategy %s, protocol %s; state on %s, "
+            "controller up: %s, rig %s, plant %s, strategy %s, protocol %s; state on %s, "
             "commands on %s",
+            arm.name,
             keys.rig,
             args.plant,
             strategy_cfg.name,
