@@ -172,6 +172,11 @@ class ReferenceGenerator:
     """The reference of a trial: a transit to the path start while settling, then the cycles."""
 
     def __init__(self, protocol: ProtocolConfig) -> None:
+        if protocol.origin != "base":
+            raise ValueError(
+                f"protocol {protocol.name} is given relative to the robot's home pose: place it "
+                "on the arm first (controller.arms.Arm.placement)"
+            )
         self.protocol = protocol
         self.path = ReferencePath(protocol.path)
         self.period = protocol.period

@@ -472,6 +472,11 @@ class ProtocolConfig(Strict):
     @model_validator(mode="after")
     def _inside(self) -> ProtocolConfig:
         if self.origin == "home":
+            if self.workspace != Workspace():
+                raise ValueError(
+                    "a protocol given relative to the home pose (origin: home) takes the "
+                    "robot's workspace: give no workspace"
+                )
             return self  # checked once placed on an arm (placed_at)
         pts = (
             [self.path.start, self.path.end]
@@ -494,14 +499,13 @@ class ProtocolConfig(Strict):
 
     def placed_at(self, home: Vec3, workspace: Workspace) -> ProtocolConfig:
         """This protocol in the base frame of an arm whose home point is `home` [m] and whose
-        workspace is `workspace` (used unless the protocol gives its own). A protocol already in
-        the base frame is returned as it is. ValueError if a placed point leaves the workspace."""
+        workspace is `workspace`. A protocol already in the base frame is returned as it is (its
+        own workspace kept). ValueError if a placed point leaves the workspace."""
         if self.origin == "base":
             return self
         data = self.model_dump()
         data["origin"] = "base"
-        if "workspace" not in self.model_fields_set:
-            data["workspace"] = workspace.model_dump()
+        data["workspace"] = workspace.model_dump()
 
         def shift(p: tuple[float, float, float]) -> list[float]:
             return [p[k] + home[k] for k in range(3)]

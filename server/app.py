@@ -275,7 +275,9 @@ class ConsoleApp:
             pnf_presets=presets,
             protocols=self.protocols.names(),
         )
-        self.scene = ScenePaths(self.dashboard, self.protocols, self.client.put_mouse)
+        self.scene = ScenePaths(
+            self.dashboard, self.protocols, self.client.put_mouse, self._home_point
+        )
         self.reviews = ReviewService(self.ledger, self.dashboard, self.scene.show_path)
         self.exports = ExportService(self.data_dir, self.dashboard.export)
         self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
@@ -455,6 +457,11 @@ class ConsoleApp:
                 self._notify(client, str(exc), refusal_title(action))
 
         fut.add_done_callback(done)
+
+    def _home_point(self) -> tuple[float, float, float] | None:
+        """The robot's home point the controller reports (None before its first status)."""
+        status = self.client.status
+        return status.home_point if status is not None else None
 
     def _on_action(self, action: ConsoleAction, client: viser.ClientHandle | None) -> None:
         """A dashboard action: dispatched on its type (ui/actions.py); refusals are shown."""

@@ -103,7 +103,10 @@ class ProtocolLibrary:
         if old is not None and old.origin != "pnf":
             raise ConfigError(f"protocol {name!r} exists already ({old.origin}); pick another name")
         data = base.model_dump(mode="json")
-        data.update(name=name, description=description, path=path.model_dump(mode="json"))
+        # The PNF path's points are in the robot base frame, whatever the base protocol's origin.
+        data.update(
+            name=name, description=description, path=path.model_dump(mode="json"), origin="base"
+        )
         data["path"]["points"] = [list(p) for p in path.points]
         try:
             config = ProtocolConfig.model_validate(data)

@@ -30,10 +30,14 @@ class ScenePaths:
         dashboard: Dashboard,
         protocols: ProtocolLibrary,
         put_mouse: Callable[[Sequence[float] | None], None],
+        home_point: Callable[[], Sequence[float] | None] = lambda: None,
     ) -> None:
         self.dashboard = dashboard
         self.protocols = protocols
         self.put_mouse = put_mouse
+        #: The home point the controller reports (its status): where a protocol given relative
+        #: to the robot's home pose (origin: home) is drawn; None until a status has come.
+        self.home_point = home_point
         self._shown_path: str | None = None
         self._mouse_on = False
 
@@ -71,17 +75,26 @@ class ScenePaths:
         if name is None:
             chosen = self.dashboard.study.protocol.value
             name = chosen if chosen != NO_CHOICE else None
-        if name == self._shown_path:
-            return
-        self._shown_path = name
-        if name is None:
-            self.dashboard.scene.show_path(None, False)
-            return
         try:
-            cfg = self.protocols.get(name).config
+            cfg = self.protocols.get(name).config if name is not None else None
         except ConfigError:
             return
+        offset = np.zeros(3)
+        shown = name
+        if cfg is not None and cfg.origin == "home":
+            home = self.home_point()
+            if home is None:
+                return  # drawn once the controller has said where its home point is
+            offset = np.asarray(home, dtype=float)
+            shown = f"{name}@{tuple(round(float(c), 4) for c in home)}"
+        if shown == self._shown_path:
+            return
+        self._shown_path = shown
+        if cfg is None:
+            self.dashboard.scene.show_path(None, False)
+            return
         if isinstance(cfg.path, LinePath):
-            self.dashboard.scene.show_path(np.array([cfg.path.start, cfg.path.end]), False)
+            points = np.array([cfg.path.start, cfg.path.end]) + offset
+            self.dashboard.scene.show_path(points, False)
         else:
-            self.dashboard.scene.show_path(np.array(cfg.path.points), True)
+            self.dashboard.scene.show_path(np.array(cfg.path.points) + offset, True)

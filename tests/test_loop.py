@@ -13,12 +13,12 @@ from controller.strategies.base import Gains, Observation, Strategy
 from controller.subject import VirtualSubject
 from data.analysis.metrics import trial_metrics
 from data.config import ClikConfig, ProtocolConfig, strategy_config
-from protocols.loader import load_protocol
+from tests.protocol_support import jaco2_protocol
 
 
 @pytest.fixture(scope="module")
 def protocol():
-    data = load_protocol("straight_line").model_dump()
+    data = jaco2_protocol("straight_line").model_dump()
     data.update(cycles=["assist", "resist"], period=6.0, settle=1.0)
     return ProtocolConfig.model_validate(data)
 

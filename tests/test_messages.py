@@ -39,6 +39,7 @@ from data.wire.frames import (
 from data.wire.keys import COMMANDS, Keys, ZenohSettings
 from data.wire.records import MessageError, decode, json_schema, schema_name
 from protocols.loader import load_protocol
+from tests.protocol_support import jaco2_protocol
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +50,7 @@ def loop_rows() -> list[TickRecord]:
         plant,
         Kinematics.jaco2(),
         make_strategy(strategy_config("fva")),
-        load_protocol("straight_line"),
+        jaco2_protocol("straight_line"),
         LoopConfig(),
     )
     loop.reset()

@@ -26,12 +26,13 @@ from data.wire.keys import Keys, ZenohSettings
 from data.wire.records import decode
 from protocols.loader import load_protocol
 from tests.helpers_zenoh import free_ports, unique_rig
+from tests.protocol_support import jaco2_protocol
 
 SUBJECTS = Path(__file__).resolve().parents[1] / "protocols" / "subjects" / "virtual_subjects.yaml"
 
 
 KIN = Kinematics.jaco2()
-LINE = load_protocol("straight_line")
+LINE = jaco2_protocol("straight_line")
 
 
 class Factory:

@@ -8,7 +8,7 @@ from controller.reference import ReferenceGenerator, ReferencePath
 from controller.subject import VirtualSubject, load_subjects
 from data.config import InterpretationConfig, LinePath, PointsPath, ProtocolConfig
 from phri.commands.common import SUBJECTS_FILE
-from protocols.loader import load_protocol
+from tests.protocol_support import jaco2_protocol
 
 
 def test_line_goes_there_and_back_at_rest_at_the_ends():
@@ -33,7 +33,7 @@ def test_points_path_is_closed_and_smooth():
 
 
 def test_generator_settles_then_runs_cycles_then_holds():
-    protocol = load_protocol("straight_line")
+    protocol = jaco2_protocol("straight_line")
     gen = ReferenceGenerator(protocol)
     gen.begin(np.array([0.45, 0.0, 0.25]))
     assert gen.cycle_at(0.0) == (-1, "settle")
@@ -45,7 +45,7 @@ def test_generator_settles_then_runs_cycles_then_holds():
 
 
 def test_nearest_mode_only_advances():
-    data = load_protocol("straight_line").model_dump()
+    data = jaco2_protocol("straight_line").model_dump()
     data["reference_mode"] = "nearest"
     gen = ReferenceGenerator(ProtocolConfig.model_validate(data))
     gen.begin(np.array([0.45, -0.2, 0.25]))
@@ -102,7 +102,7 @@ def test_interpretation_needs_a_force_along_the_path_and_a_dwell_to_switch():
 
 
 def test_nearest_point_takes_the_stroke_further_along():
-    protocol = load_protocol("straight_line")
+    protocol = jaco2_protocol("straight_line")
     path = ReferenceGenerator(protocol).path
     period = protocol.period
     p_end = path.position(0.45)  # equal to p(0.55): the line's two strokes meet here
@@ -125,7 +125,7 @@ def test_nearest_point_takes_the_stroke_further_along():
 
 
 def test_virtual_subject_pulls_ahead_then_holds_back_and_is_seeded():
-    protocol = load_protocol("straight_line")
+    protocol = jaco2_protocol("straight_line")
     params = load_subjects(SUBJECTS_FILE).get("V02")
     a, b = VirtualSubject(params, protocol), VirtualSubject(params, protocol)
     start = np.array([0.45, -0.2, 0.25])

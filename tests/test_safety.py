@@ -25,11 +25,11 @@ from data.config import LoopConfig, strategy_config
 from data.wire.commands import MouseTarget
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.records import now_ns
-from protocols.loader import load_protocol
 from tests.helpers_zenoh import Collector, free_ports, unique_rig
+from tests.protocol_support import jaco2_protocol
 
 KIN = Kinematics.jaco2()
-PROTOCOL = load_protocol("straight_line")
+PROTOCOL = jaco2_protocol("straight_line")
 DT = 0.01
 
 

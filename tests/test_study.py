@@ -13,7 +13,7 @@ from controller.study import run_study
 from data.analysis.metrics import cycle_metrics, intent_shares, trial_metrics
 from data.analysis.report import write_report
 from data.config import SubjectParams, strategy_config
-from protocols.loader import load_protocol
+from tests.protocol_support import jaco2_protocol
 
 SHIPPED = ["V01", "V02", "V03", "V04", "V05"]
 #: Subjects unlike the shipped ones: a soft hand that leads far, a stiff one that barely leads
@@ -40,7 +40,7 @@ LAB_SUBJECTS = [
 def study(tmp_path_factory, shipped_subjects):
     subjects = [shipped_subjects.get(n) for n in SHIPPED] + LAB_SUBJECTS
     trials, fallbacks = run_study(
-        load_protocol("straight_line"),
+        jaco2_protocol("straight_line"),
         [strategy_config(n) for n in ("fla", "fha", "fva", "mpva")],
         subjects,
     )

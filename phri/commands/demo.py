@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 
+from .common import add_robot_option
 from .server import add_console_arguments, console_options, serve
 
 
@@ -26,11 +27,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "demo",
         help="run the controller with the simulated arm and the console together",
-        description="Start `phri controller` with the simulated Jaco-2 as a child process and "
+        description="Start `phri controller` with a simulated arm (--robot, default the Jaco-2) "
+        "as a child process and "
         "serve the console for it: open the dashboard URL it prints.",
     )
     add_console_arguments(p, zenoh=False)
     p.add_argument("--rig", default="sim", help="rig name in the Zenoh keys (default: sim)")
+    add_robot_option(p)
     p.add_argument(
         "--zenoh-port",
         type=int,
@@ -101,6 +104,8 @@ def start_controller(args: argparse.Namespace) -> subprocess.Popen:
         str(args.zenoh_port),
         "--log-level",
         args.log_level,
+        "--robot",
+        args.robot,
         *args.controller_arg,
     ]
     if _listening(args.zenoh_port):
