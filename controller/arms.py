@@ -15,6 +15,7 @@ that text, so kinematics and simulation read one model. Body and joint names sta
 from __future__ import annotations
 
 import importlib.util
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +25,7 @@ import pinocchio as pin
 
 from data.config import ConfigError, Workspace, load_model
 from data.robot_description import RobotDescription, ServoGains
+from data.timeseries import N_JOINTS
 
 from .kinematics import CONTINUOUS_LIMIT, Kinematics
 from .mujoco_plant import MujocoPlant
@@ -140,6 +142,7 @@ def build_spec(desc: RobotDescription, path: Path) -> mujoco.MjSpec:
     spec.meshdir = str((path.parent / spec.meshdir).resolve()) if spec.meshdir else str(path.parent)
     spec.texturedir = str((path.parent / spec.texturedir).resolve())
     spec.compiler.degree = False  # everything below is in radians
+    spec.compiler.fusestatic = False  # keep the flange, sensor and handle bodies (URDF fuses them)
     spec.option.timestep = Jaco2Params().timestep
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.gravity = [0.0, 0.0, -9.81]
@@ -159,6 +162,11 @@ def build_spec(desc: RobotDescription, path: Path) -> mujoco.MjSpec:
     if len(joints) != len(spec.joints) or not joints:
         raise RobotError(f"{path}: the model must have hinge joints only (a fixed-base arm)")
     n = len(joints)
+    if n != N_JOINTS:
+        raise RobotError(
+            f"{path}: the arm has {n} joints; the time series, trial files and wire frames "
+            f"carry {N_JOINTS} (data/timeseries.py), so only {N_JOINTS}-joint arms are supported"
+        )
     servo: ServoGains = desc.servo
     kp = _per_joint(servo.kp, n, "kp")
     kv = _per_joint(servo.kv, n, "kv")
@@ -298,6 +306,7 @@ class Arm:
     mjcf: str
     source: str
     model: mujoco.MjModel | None = None  # None: the Jaco-2, whose plant builds its own
+    model_file: Path | None = None  # the MJCF or URDF the model was built from
 
     @property
     def name(self) -> str:
@@ -317,7 +326,7 @@ class Arm:
         kin = Kinematics.from_mjcf(self.mjcf, EE_FRAME)
         assert self.model is not None
         _place_sites(kin, self.model)
-        v_max = d.joints.velocity or None
+        v_max = d.joints.velocity or self._urdf_velocities(kin.joint_names)
         if v_max is not None and len(v_max) != kin.nq:
             raise RobotError(f"robot {d.name}: joints.velocity: {len(v_max)} values for {kin.nq}")
         if len(d.home) != kin.nq:
@@ -329,6 +338,25 @@ class Arm:
         if v_max is not None:
             kin.v_max = np.array(v_max, dtype=float)
         return kin
+
+    def _urdf_velocities(self, joints: list[str]) -> list[float] | None:
+        """A URDF's joint speed limits [rad/s] (MuJoCo's MJCF, which Pinocchio reads, has
+        none); None unless every joint gives one."""
+        if self.model_file is None or self.model_file.suffix.lower() != ".urdf":
+            return None
+        try:
+            root = ET.parse(self.model_file).getroot()
+        except ET.ParseError as exc:
+            raise RobotError(f"cannot parse URDF {self.model_file}: {exc}") from exc
+        found: dict[str, float] = {}
+        for joint in root.iter("joint"):
+            limit = joint.find("limit")
+            speed = limit.get("velocity") if limit is not None else None
+            if speed is not None and float(speed) > 0:
+                found[str(joint.get("name"))] = float(speed)
+        if not all(name in found for name in joints):
+            return None
+        return [found[name] for name in joints]
 
     def plant(self, *, ft_noise_std: float = 0.0, seed: int = 0) -> MujocoPlant:
         """A MuJoCo plant of the arm at its home pose."""
@@ -400,7 +428,7 @@ def load_robot(name_or_path: str | Path = DEFAULT_ROBOT) -> Arm:
         raise RobotError(
             f"{origin}: field 'home': {len(desc.home)} joints, the model has {model.njnt}"
         )
-    return Arm(desc, spec.to_xml(), model_origin(desc, origin), model)
+    return Arm(desc, spec.to_xml(), model_origin(desc, origin), model, path)
 
 
 def robot_table() -> list[dict[str, str]]:

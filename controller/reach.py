@@ -12,8 +12,15 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import ValidationError
 
-from data.config import ConfigError, LinePath, ProtocolConfig, Workspace
+from data.config import (
+    ConfigError,
+    LinePath,
+    ProtocolConfig,
+    Workspace,
+    format_validation_error,
+)
 
 from .clik import KinematicModel, damped_pinv, orientation_error
 
@@ -108,7 +115,8 @@ def check_path(
     solutions = []
     lo, hi = kin.q_lower + joint_margin, kin.q_upper - joint_margin
     for i, p in enumerate(path_points(protocol, samples)):
-        where = f"protocol {protocol.name} on {robot}: path point {i} {tuple(np.round(p, 3))} m"
+        point = tuple(round(float(c), 3) for c in p)
+        where = f"protocol {protocol.name} on {robot}: path point {i} {point} m"
         out = _outside(ws, p)
         if out > 0:
             raise ReachError(f"{where} lies {out:.3f} m outside the workspace")
@@ -147,7 +155,8 @@ class Placement:
         ConfigError) names the first point that is out of the workspace or out of reach."""
         try:
             placed = protocol.placed_at(self.home_point, self.workspace)
-        except ValueError as exc:
-            raise ReachError(f"protocol {protocol.name} on {self.robot}: {exc}") from None
+        except ValidationError as exc:  # a placed point outside the arm's workspace
+            where = f"protocol {protocol.name} on {self.robot}"
+            raise ReachError(format_validation_error(exc, where)) from None
         check_path(self.kinematics, placed, self.robot)
         return placed
