@@ -75,7 +75,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
     (controller.subject.VirtualSubject); strategy_name: the loop's strategy at start.
     realtime_priority: SCHED_FIFO priority of the loop thread (0: normal scheduling).
     robot_model: the arm's MJCF text, served by the robot_model command; placement: places
-    and checks protocols on the arm (controller/reach.py).
+    and checks protocols on the arm (controller/reach.py); robot_description: the arm's
+    description as JSON, served by the robot_description command.
     """
 
     thread_name = "phri-loop"
@@ -97,9 +98,13 @@ class ControllerNode(CommandHandlers, PeriodicService):
         realtime_priority: int = 0,
         robot_model: str = "",
         placement: Placement | None = None,
+        robot_description: str = "",
     ) -> None:
         super().__init__(session, keys, loop.dt, realtime_priority)
         self.robot_model = robot_model  # MJCF text of the arm, served by robot_model
+        #: The arm's robot description as JSON (data/robot_description.py), served by
+        #: robot_description for the trial files.
+        self.robot_description = robot_description
         #: Places the protocols load_protocol brings on the arm and checks their reach (its own
         #: kinematics: it runs on the preparation thread); its robot and home point are in the
         #: status. None: protocols are taken as given, in the base frame.
@@ -229,11 +234,12 @@ class ControllerNode(CommandHandlers, PeriodicService):
             self._reply(query, name, error=str(exc))
             query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
             return
-        if name == "robot_model":  # read-only: answered here, off the loop thread
-            if self.robot_model:
-                self._reply(query, name, message=self.robot_model)
+        if name in ("robot_model", "robot_description"):  # read-only: answered off the loop
+            text = self.robot_model if name == "robot_model" else self.robot_description
+            if text:
+                self._reply(query, name, message=text)
             else:
-                self._reply(query, name, error="robot_model: this controller has no model text")
+                self._reply(query, name, error=f"{name}: this controller has none")
             query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
             return
         pending = Pending(name, request, query)

@@ -158,7 +158,9 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
         self._recorder: TrialRecorder | None = None  # read by the ingest thread
         self._progress = TrialProgress()
         self._controller_was_lost = False
-        self._robot_model: str | None = None  # the controller's MJCF ("" when it has none)
+        #: The controller's robot_model (MJCF) and robot_description (JSON) texts, asked once
+        #: per connection ("" when it has none).
+        self._robot_texts: dict[str, str] = {}
         self._thread: threading.Thread | None = None
         self._quit = threading.Event()
 

@@ -54,7 +54,7 @@ class TrialSteps:
     _recorder: TrialRecorder | None
     _progress: TrialProgress
     _controller_was_lost: bool
-    _robot_model: str | None
+    _robot_texts: dict[str, str]
     _update: Callable[..., None]
     _refresh_plan: Callable[..., None]
     _state: Callable[[], State]
@@ -169,6 +169,7 @@ class TrialSteps:
             practice=practice,
             force_source=source.label,
             rig=self.rig,
+            **self._robot_metadata(),
             **self.extra_metadata,
         )
         attachments = [
@@ -182,9 +183,12 @@ class TrialSteps:
                     entry.path_text.encode(),
                 )
             )
-        model = self._robot_model_text()
+        model = self._robot_text("robot_model")
         if model:
             attachments.append(("robot/model.mjcf.xml", "application/xml", model.encode()))
+        description = self._robot_text("robot_description")
+        if description:
+            attachments.append(("robot/description.json", "application/json", description.encode()))
         try:
             recorder = self.recorder_factory(path, metadata, attachments)
         except RecorderError as exc:
@@ -224,15 +228,26 @@ class TrialSteps:
             f"{strategy.name.upper()} on {entry.config.name}, run {started.run}"
         )
 
-    def _robot_model_text(self) -> str:
-        """The controller's robot model (MJCF), asked once per connection; "" if it has none."""
-        if self._robot_model is None:
+    def _robot_metadata(self) -> dict[str, Any]:
+        """The arm the controller drives and where it placed a protocol given relative to the
+        home pose (from its status; empty for a controller that does not say)."""
+        status = self.controller.status
+        if status is None or not status.robot:
+            return {}
+        return {"robot": status.robot, "home_point": status.home_point}
+
+    def _robot_text(self, command: str) -> str:
+        """The controller's robot_model (MJCF) or robot_description (JSON), asked once per
+        connection; "" if it has none."""
+        if command not in self._robot_texts:
             try:
-                self._robot_model = self.controller.call("robot_model", None, timeout=5.0).message
-            except Exception as exc:  # an older controller, or one without a model text
-                log.info("no robot model from the controller: %s", exc)
-                self._robot_model = ""
-        return self._robot_model
+                self._robot_texts[command] = self.controller.call(
+                    command, None, timeout=5.0
+                ).message
+            except Exception as exc:  # an older controller, or one without that text
+                log.info("no %s from the controller: %s", command, exc)
+                self._robot_texts[command] = ""
+        return self._robot_texts[command]
 
     def _force_request(self, source: ForceSourceChoice) -> ForceSourceRequest:
         if source.kind == "subject":
@@ -314,7 +329,7 @@ class TrialSteps:
         return ""
 
     def _do_presence(self, present: bool) -> str:
-        self._robot_model = None  # ask the (maybe another) controller again
+        self._robot_texts.clear()  # ask the (maybe another) controller again
         if present:
             if self._controller_was_lost:  # the first connection needs no message
                 self._controller_was_lost = False

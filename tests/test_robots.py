@@ -13,6 +13,7 @@ from pathlib import Path
 
 import mujoco
 import numpy as np
+import pandas as pd
 import pytest
 
 from controller.arms import Arm, RobotError, load_robot, shipped_robots
@@ -20,8 +21,13 @@ from controller.reach import ReachError, check_path
 from controller.simulation import TrialResult, run_trial
 from controller.subject import load_subjects
 from data.analysis.metrics import trial_metrics
+from data.analysis.recorded import AnalysisError, analyze, analyze_by_robot
 from data.config import ConfigError, ProtocolConfig, Workspace, strategy_config
+from data.synthetic import synthetic_frames
+from data.trialfiles.layout import trial_metadata
+from data.trialfiles.writer import TrialRecorder
 from data.wire.keys import Keys
+from phri.cli import main
 from phri.commands.common import SUBJECTS_FILE
 from protocols.loader import load_protocol
 from tests.helpers_zenoh import (
@@ -302,6 +308,57 @@ def test_bad_descriptions_get_clear_errors(tmp_path: Path) -> None:
         load_robot(str(bad))
     with pytest.raises(RobotError, match=r"not a file, nor a shipped robot \(gen3, iiwa, jaco2"):
         load_robot("ur5")
+
+
+# --------------------------------------------------------------------------------------------
+# Recorded trials of several arms: `phri analyze` groups by robot
+# --------------------------------------------------------------------------------------------
+
+
+def record_trial(folder: Path, run: int, strategy: str, robot: str, seed: int) -> None:
+    """A synthetic recorded trial of sub-01 on `robot`, as the console writes it."""
+    md = trial_metadata("sub-01", "ses-01", run, strategy, "straight_line", robot=robot)
+    path = folder / f"sub-01_ses-01_task-straight_line_acq-{strategy}_run-{run:02d}.mcap"
+    recorder = TrialRecorder(path, md, [])
+    stiffness = 40.0 if strategy == "fla" else None
+    t0 = 1_765_000_000_000_000_000 + run * 10**10
+    phase = None
+    for frame in synthetic_frames(700, t0_ns=t0, period=2.0, stiffness=stiffness, seed=seed):
+        if frame.phase != phase:
+            phase = frame.phase
+            recorder.mark_phase(phase, t=frame.t, log_time_ns=frame.t_ns, cycle=frame.cycle)
+        recorder.write_frame(frame)
+    recorder.close(outcome="complete")
+
+
+def test_analyze_groups_trials_by_robot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Trials of the Jaco-2 and of the Panda: one report per robot, never averaged together,
+    and Table II with a robot column."""
+    data = tmp_path / "data"
+    data.mkdir()
+    record_trial(data, 1, "fla", "jaco2", seed=1)
+    record_trial(data, 2, "mpva", "jaco2", seed=2)
+    record_trial(data, 3, "fla", "panda", seed=3)
+    record_trial(data, 4, "mpva", "panda", seed=4)
+    with pytest.raises(AnalysisError, match=r"several robots \(jaco2, panda\)"):
+        analyze(data, tmp_path / "mixed")
+    out = tmp_path / "report"
+    results, table = analyze_by_robot(data, out)
+    assert set(results) == {"jaco2", "panda"}
+    assert set(table.index) == {(r, s) for r in ("jaco2", "panda") for s in ("fla", "mpva")}
+    for robot, runs in (("jaco2", {1, 2}), ("panda", {3, 4})):
+        per_trial = results[robot].report.per_trial
+        assert set(per_trial["run"]) == runs
+        assert (out / robot / "table2.csv").is_file()
+        assert set(pd.read_csv(out / robot / "sources.csv")["robot"]) == {robot}
+        fla = per_trial[per_trial["strategy"] == "fla"]
+        assert table.loc[(robot, "fla"), "rmse"] == pytest.approx(float(fla["rmse"].iloc[0]))
+    assert table.loc[("jaco2", "fla"), "rmse"] != table.loc[("panda", "fla"), "rmse"]
+    by_robot = pd.read_csv(out / "table2_by_robot.csv")
+    assert list(by_robot.columns[:2]) == ["robot", "strategy"]
+    assert main(["analyze", str(data), "--out", str(tmp_path / "cli")]) == 0
+    text = capsys.readouterr().out
+    assert "===== panda =====" in text and "Table II by robot" in text
 
 
 # --------------------------------------------------------------------------------------------

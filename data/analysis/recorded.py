@@ -45,6 +45,10 @@ class AnalysisError(ValueError):
     """A source that cannot be analysed at all (not a folder, zip or MCAP; nothing readable)."""
 
 
+#: The arm of trial files recorded before trials named theirs (the project's only arm then).
+DEFAULT_ROBOT = "jaco2"
+
+
 @dataclass(frozen=True)
 class TrialSource:
     """Where one analysed trial came from, and what its metadata says."""
@@ -61,6 +65,8 @@ class TrialSource:
     practice: bool = False
     order_index: int | None = None  #: its slot in the session plan (None: outside it)
     recorded_with: str = ""  #: the phri-console version that recorded it
+    #: the arm it ran on (metadata ``robot``; files from before arms were named: the Jaco-2)
+    robot: str = DEFAULT_ROBOT
 
 
 @dataclass
@@ -209,6 +215,7 @@ def load_trials(
                 practice,
                 td.trial.get("order_index"),
                 str(td.metadata.get("phri.software", {}).get("phri-console", "")),
+                str(td.trial.get("robot") or DEFAULT_ROBOT),
             )  # fmt: skip
         )
         say(f"{step} {subject} {session} {strategy} run {run}: {len(td.timeseries)} rows")
@@ -290,14 +297,70 @@ def analyze(
     report to `out_dir`: per_trial, per_cycle, table1, table2, assist_resist (CSV +
     Markdown), per_subject (means per subject and strategy), sources.csv (which file each
     trial came from), fig3/fig4 PNGs, and (data.analysis.publication) Fig. 5, the statistics
-    and report.html."""
+    and report.html. The trials must be of one robot (see :func:`analyze_by_robot`)."""
+    given = [sources] if isinstance(sources, str | Path) else list(sources)
+    loaded, read = load_sources(given, include, progress)
+    robots = sorted({s.robot for s in loaded.sources})
+    if len(robots) > 1:
+        raise AnalysisError(
+            f"trials of several robots ({', '.join(robots)}) are not averaged together: "
+            "analyse them with analyze_by_robot"
+        )
+    return _analyze_loaded(loaded, read, given, out_dir, table1_subject, progress)
+
+
+def analyze_by_robot(
+    sources: str | Path | Sequence[str | Path],
+    out_dir: str | Path,
+    include: Iterable[str] = ("complete",),
+    table1_subject: str | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict[str, AnalysisResult], pd.DataFrame]:
+    """Like :func:`analyze`, one report per robot the trials ran on: with one robot in
+    `out_dir` itself, with several in ``out_dir/<robot>/``. Returns the results by robot and
+    Table II with a robot column (written as ``table2_by_robot`` CSV and Markdown)."""
+    from data.analysis.metrics import to_markdown
+
+    given = [sources] if isinstance(sources, str | Path) else list(sources)
+    loaded, read = load_sources(given, include, progress)
+    robots = sorted({s.robot for s in loaded.sources})
+    out = Path(out_dir)
+    results: dict[str, AnalysisResult] = {}
+    for robot in robots or [DEFAULT_ROBOT]:
+        mine = LoadedTrials(skipped=list(loaded.skipped))
+        mine.sources = [s for s in loaded.sources if s.robot == robot]
+        keys = {(s.subject, s.strategy, s.run) for s in mine.sources}
+        mine.series = {k: v for k, v in loaded.series.items() if k in keys}
+        where = out if len(robots) <= 1 else out / robot
+        subject = table1_subject
+        if (
+            subject is not None
+            and len(robots) > 1
+            and subject not in {s.subject for s in mine.sources}
+        ):
+            subject = None  # Table I of that subject where it ran; the first subject elsewhere
+        results[robot] = _analyze_loaded(mine, read, given, where, subject, progress)
+    table = pd.concat({robot: r.report.table2 for robot, r in results.items()}, names=["robot"])
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "table2_by_robot.csv")
+    (out / "table2_by_robot.md").write_text(to_markdown(table))
+    return results, table
+
+
+def _analyze_loaded(
+    loaded: LoadedTrials,
+    read: list[str],
+    given: list[str | Path],
+    out_dir: str | Path,
+    table1_subject: str | None,
+    progress: Callable[[str], None] | None,
+) -> AnalysisResult:
+    """The study report of trials already loaded (one robot's)."""
     from data.analysis.metrics import to_markdown
     from data.analysis.publication import write_publication
     from data.analysis.questionnaires import load_tlx
     from data.analysis.report import write_report
 
-    given = [sources] if isinstance(sources, str | Path) else list(sources)
-    loaded, read = load_sources(given, include, progress)
     if not loaded.series:
         why = "; ".join(loaded.skipped[:5]) or "no MCAP files found"
         names = ", ".join(str(s) for s in given)

@@ -9,8 +9,12 @@ report.html (data/analysis/publication.py).
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
 
 from .common import fail
+
+if TYPE_CHECKING:
+    from data.analysis.recorded import AnalysisResult
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -45,13 +49,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     """Analyse; exit code 2 when the source is unusable or holds no trial to analyse."""
     from data.analysis.metrics import to_markdown
-    from data.analysis.recorded import OUTCOMES, AnalysisError, analyze
+    from data.analysis.recorded import OUTCOMES, AnalysisError, analyze_by_robot
 
     include = [s.strip() for s in args.include.split(",") if s.strip()]
     if not any(s in OUTCOMES for s in include):
         include.append("complete")
     try:
-        result = analyze(
+        results, by_robot = analyze_by_robot(
             args.sources,
             args.out,
             include=include,
@@ -62,6 +66,20 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
     except ValueError as exc:  # e.g. --table1-subject not among the trials
         return fail(str(exc))
+    for robot, result in results.items():
+        if len(results) > 1:
+            print(f"\n===== {robot} =====")
+        show(result)
+    if len(results) > 1:
+        print("\nTable II by robot (trials of different robots are not averaged together):")
+        print(to_markdown(by_robot))
+    return 0
+
+
+def show(result: AnalysisResult) -> None:
+    """Print one robot's report: what was read, Tables I/II, per subject, statistics."""
+    from data.analysis.metrics import to_markdown
+
     report = result.report
     print("\nRead:")
     for line in result.read:
@@ -87,4 +105,3 @@ def run(args: argparse.Namespace) -> int:
     for line in result.publication.stats.missing:
         print(f"  {line}")
     print("written:", ", ".join(str(f) for f in result.files if f.suffix != ".md"))
-    return 0

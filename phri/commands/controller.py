@@ -164,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
             realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
             robot_model=arm.mjcf,
             placement=arm.placement(),
+            robot_description=arm.description.model_dump_json(),
         )
         node.start()
         log.info(
