@@ -32,6 +32,7 @@ from tests.helpers_zenoh import (
     unique_rig,
     wait_alive,
 )
+from tests.protocol_support import jaco2_protocol
 
 STREAM_SECONDS = 4.0
 
@@ -142,7 +143,7 @@ def test_bad_commands_get_errors_and_the_rate_holds(rig: ControllerRig, console:
         assert not rep.ok, name
         assert expected in rep.error, (name, rep.error)
     # A protocol whose path leaves the workspace is refused with the field named.
-    proto = load_protocol("straight_line").model_dump()
+    proto = jaco2_protocol("straight_line").model_dump()
     proto["path"]["end"] = [2.0, 0.0, 0.25]
     rep = call(s, k, "load_protocol", json.dumps({"protocol": proto}))
     assert not rep.ok and "field 'protocol'" in rep.error and "outside the workspace" in rep.error
