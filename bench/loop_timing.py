@@ -32,9 +32,8 @@ import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from controller.kinematics import Kinematics  # noqa: E402
+from controller.arms import load_robot  # noqa: E402
 from controller.loop import ControlLoop  # noqa: E402
-from controller.mujoco_plant import MujocoPlant  # noqa: E402
 from controller.node import ControllerNode  # noqa: E402
 from controller.periodic import REALTIME_PRIORITY, Ticker  # noqa: E402
 from controller.safety import SafetyLimits, SafetyMonitor  # noqa: E402
@@ -103,11 +102,12 @@ def main() -> int:
     )
     args = ap.parse_args()
 
-    protocol = load_protocol("straight_line")
+    arm = load_robot("jaco2")
+    protocol = arm.placement().place(load_protocol("straight_line"))
     subjects = load_subjects(SUBJECTS)
     subject = subjects.get(args.subject)
-    kin = Kinematics.jaco2()
-    plant = MujocoPlant(ft_noise_std=0.2)
+    kin = arm.kinematics()
+    plant = arm.plant(ft_noise_std=0.2)
     config = LoopConfig()
     strategy = make_strategy(strategy_config(args.strategy))
     loop = ControlLoop(
@@ -133,6 +133,7 @@ def main() -> int:
         subjects=subjects,
         subject_factory=VirtualSubject,
         realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
+        placement=arm.placement(),
     )
     n_ticks = int(args.seconds * config.rate_hz) + 200
     node.ticker = Ticker(config.dt, window=n_ticks)  # keep every tick of the run
