@@ -13,9 +13,9 @@ plant reset (an explicit command outside trials).
 Deadline accounting (controller/periodic.py's Ticker) goes into each frame (TickTiming) and into
 the 2 Hz Status. The commands' prepare and apply steps are in controller/node_commands.py.
 
-A stop always wins: a stop request sets a flag read first in every tick, any other command
-queued in the same tick is refused, and so is every command that arrived before the stop and
-was still being prepared (commands are numbered as they arrive).
+A stop always wins: a stop request (stop, or hold: a person's STOP) sets a flag read first in
+every tick, any other command queued in the same tick is refused, and so is every command that
+arrived before the stop and was still being prepared (commands are numbered as they arrive).
 """
 
 from __future__ import annotations
@@ -58,6 +58,9 @@ log = logging.getLogger("phri.controller")
 
 GIL_SWITCH_INTERVAL = 0.0005  # s; see ControllerNode.start
 RETRY_FOR = 1.0  # s a deferred command waits before it is refused
+#: Commands that skip the preparation thread and win over everything queued with them: a stop,
+#: and a person's STOP (hold).
+URGENT = ("stop", "hold")
 
 
 # --------------------------------------------------------------------------------------------
@@ -231,10 +234,10 @@ class ControllerNode(CommandHandlers, PeriodicService):
         pending = Pending(name, request, query)
         with self._arrival_lock:
             pending.arrival = next(self._arrivals)
-            if name == "stop":
+            if name in URGENT:
                 self._last_stop = pending.arrival
-        if name in ("stop", "status"):  # a stop overtakes whatever is being prepared
-            if name == "stop":
+        if name in (*URGENT, "status"):  # a stop overtakes whatever is being prepared
+            if name in URGENT:
                 self._stop_requested.set()
             self._queue.put(pending)
             return
@@ -481,8 +484,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
         if stop:
             self._stop_requested.clear()
             # A stop wins: carry it out first, refuse what arrived with it.
-            stops = [p for p in batch if p.name == "stop"]
-            others = [p for p in batch if p.name != "stop"]
+            stops = [p for p in batch if p.name in URGENT]
+            others = [p for p in batch if p.name not in URGENT]
             others = self._retry + others
             self._retry = []
             for p in stops or [Pending("stop", None, None)]:
@@ -515,7 +518,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
         p.query = None
 
     def _execute(self, p: Pending) -> None:
-        if p.name not in ("stop", "status") and p.arrival < self._last_stop:
+        if p.name not in (*URGENT, "status") and p.arrival < self._last_stop:
             self._finish(p, error=f"{p.name} refused: a stop arrived after it")
             return
         if "error" in p.result:

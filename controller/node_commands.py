@@ -18,7 +18,13 @@ from typing import Any
 import zenoh
 
 from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet, strategy_config
-from data.wire.commands import ConfigureRequest, ForceSourceRequest, LoadProtocolRequest, Request
+from data.wire.commands import (
+    ConfigureRequest,
+    ForceSourceRequest,
+    HoldRequest,
+    LoadProtocolRequest,
+    Request,
+)
 from data.wire.events import SafetyEvent
 from data.wire.keys import Keys
 from data.wire.records import now_ns
@@ -87,6 +93,7 @@ class CommandHandlers:
     _last_reason: str
     _seq: dict[str, int]
     _safety_pub: Any
+    _cause: str
 
     def _console_alive(self, now: float) -> bool:
         raise NotImplementedError  # the node's
@@ -231,6 +238,36 @@ class CommandHandlers:
             return "stopped; the safety hold stays until release"
         return f"nothing to stop (trial is {state})"
 
+    def apply_hold(self, p: Pending) -> str:
+        """A person's STOP: the safety hold now, whatever the trial state; reported as a
+        safety event (kind operator_stop) with the delay from the click, when given [s]."""
+        req = p.request
+        assert isinstance(req, HoldRequest)
+        loop = self.loop
+        was = loop.trial_state
+        reason = f"STOP pressed on the {req.source}"
+        if was == "holding":
+            reason += f" (already holding: {loop.hold_reason})"
+        else:
+            loop.hold(f"operator_stop: {reason}")
+            self._cause = "operator stop"
+        now = now_ns()
+        delay = None if req.clicked_ns is None else max(0.0, (now - req.clicked_ns) / 1e9)
+        self._seq["safety"] += 1
+        ev = SafetyEvent(
+            t_ns=now,
+            seq=self._seq["safety"],
+            kind="operator_stop",
+            reason=reason,
+            value=delay,
+            holding=True,
+            passive=loop.passive_only,
+        )
+        self._safety_pub.put(ev.to_json())
+        if was == "holding":
+            return "already holding; release it from the dashboard"
+        return f"holding ({reason}, trial was {was}); release it from the dashboard"
+
     def apply_tare(self, p: Pending) -> str:
         self.not_in_trial("tare the F/T sensor")
         self.loop.tare()
@@ -284,6 +321,7 @@ APPLY: dict[str, Callable[[CommandHandlers, Pending], str]] = {
     "pause": CommandHandlers.apply_pause,
     "resume": CommandHandlers.apply_resume,
     "stop": CommandHandlers.apply_stop,
+    "hold": CommandHandlers.apply_hold,
     "tare": CommandHandlers.apply_tare,
     "reset": CommandHandlers.apply_reset,
     "release": CommandHandlers.apply_release,

@@ -137,3 +137,44 @@ def test_a_stop_refuses_a_start_sent_before_it_that_is_still_being_prepared() ->
         assert "trial stopped" in stop.message, stop
     else:
         assert "start refused: a stop arrived after it" in start.error, start
+
+
+def test_hold_puts_the_arm_in_the_safety_hold_in_or_out_of_a_trial_and_reports_it() -> None:
+    """A person's STOP (hold): held whether or not a trial runs, reported as an operator_stop
+    safety event with the delay from the click; a start is refused until the release."""
+    from data.wire.events import SafetyEvent
+
+    events: list[SafetyEvent] = []
+    with node_and_client(Factory()) as (node, client, keys):
+        sub = client.declare_subscriber(
+            keys.safety_events,
+            lambda s: events.append(decode(SafetyEvent, s.payload.to_bytes(), "safety")),
+        )
+        try:
+            clicked = time.time_ns()
+            (idle_hold,) = send_all(
+                client, keys, [("hold", {"source": "subject", "clicked_ns": clicked})]
+            )
+            assert idle_hold.ok and idle_hold.status.trial_state == "holding", idle_hold
+            assert "STOP pressed on the subject" in idle_hold.status.hold_reason
+            start, release, start2 = send_all(
+                client, keys, [("start", {}), ("release", {}), ("start", {})]
+            )
+            assert not start.ok and "safety hold is active" in start.error
+            assert release.ok and start2.ok and start2.status.trial_state == "running"
+            (running_hold,) = send_all(client, keys, [("hold", {"source": "dashboard"})])
+            assert running_hold.ok and running_hold.status.trial_state == "holding"
+            assert "trial was running" in running_hold.message
+            (bad,) = send_all(client, keys, [("hold", {"source": "hallway"})])
+            assert not bad.ok and "source" in bad.error
+            deadline = time.monotonic() + 5
+            while len([e for e in events if e.kind == "operator_stop"]) < 2:
+                assert time.monotonic() < deadline, events
+                time.sleep(0.02)
+        finally:
+            sub.undeclare()
+    stops = [e for e in events if e.kind == "operator_stop"]
+    assert [e.holding for e in stops] == [True, True]
+    assert "subject" in stops[0].reason and "dashboard" in stops[1].reason
+    assert stops[0].value is not None and 0 <= stops[0].value < 1.0
+    assert stops[1].value is None

@@ -29,6 +29,18 @@ class EmptyRequest(Request):
     """
 
 
+class HoldRequest(Request):
+    """Hold the arm now (a person pressed STOP), whether or not a trial runs.
+
+    source: the page the STOP came from; clicked_ns: when it was pressed [Unix ns], as the
+    console saw the click (the controller reports the delay to its own arrival time).
+    Only the experimenter releases the hold (the release command).
+    """
+
+    source: Literal["dashboard", "subject"]
+    clicked_ns: int | None = Field(None, ge=0, description="when STOP was pressed [Unix ns]")
+
+
 class ConfigureRequest(Request):
     """Choose the strategy and its parameters (only when no trial is running).
 
@@ -93,6 +105,7 @@ COMMAND_REQUESTS: dict[str, type[Request]] = {
     "pause": EmptyRequest,
     "resume": EmptyRequest,
     "stop": EmptyRequest,
+    "hold": HoldRequest,
     "tare": EmptyRequest,
     "reset": EmptyRequest,
     "release": EmptyRequest,

@@ -50,6 +50,7 @@ SafetyKind = Literal[
     "invalid_state",
     "plant_error",
     "stop",
+    "operator_stop",
     "released",
 ]
 
@@ -58,7 +59,8 @@ class SafetyEvent(Record):
     """A safety monitor or watchdog acted (published on events/safety).
 
     holding: whether the motion is (now) held; kind 'passivity' means the passive gains are
-    forced (holding stays as it was); 'released' ends a hold.
+    forced (holding stays as it was); 'operator_stop' is a person's STOP (the hold command,
+    from the dashboard or the subject screen); 'released' ends a hold.
     """
 
     type: Literal["safety"] = "safety"
