@@ -463,6 +463,14 @@ class ProtocolConfig(Strict):
         "nearest to the end effector, advancing only forward",
     )
     workspace: Workspace = Workspace()
+    subject_feedback: Literal["none", "path"] = Field(
+        "none",
+        description="what the subject screen draws besides the prompts: none, or path (the "
+        "path, the point the robot follows and the handle, as a simple display)",
+    )
+    subject_stop: bool = Field(
+        False, description="a STOP button on the subject screen (holds the arm, as the dashboard's)"
+    )
 
     @model_validator(mode="after")
     def _inside(self) -> ProtocolConfig:

@@ -34,6 +34,7 @@ import viser
 from data.config import ConfigError, SubjectSet, load_model
 from data.study.ledger import Ledger, LedgerError
 from data.trialfiles.writer import TrialRecorder
+from data.wire.commands import HoldRequest
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.session import open_session
 from protocols.loader import PROTOCOL_DIR
@@ -46,6 +47,7 @@ from ui.actions import (
     ExportStudy,
     ExportSubject,
     ForceSourceOption,
+    HoldNow,
     MoveOn,
     OpenSession,
     PauseTrial,
@@ -284,7 +286,8 @@ class ConsoleApp:
                 self.lsl_panel = LslPanel(self.dashboard_server.gui, self._lsl_switch)
             threading.Thread(target=self._lsl_loop, name="phri-console-lsl", daemon=True).start()
         self.subject_screen = SubjectScreen(
-            SubjectView(self.subject_server, self.manager.submit_tlx), self.manager
+            SubjectView(self.subject_server, self.manager.submit_tlx, on_stop=self._subject_stop),
+            self.manager,
         )
         self.manager.start()
         self.client.start()
@@ -491,6 +494,7 @@ class ConsoleApp:
             AbortTrial: manager,
             MoveOn: manager,
             AskQuestionnaireAgain: manager,
+            HoldNow: self._hold_now,
             ReleaseHold: manager,
             SkipQuestionnaire: manager,
             StartPractice: self._start_practice,
@@ -506,6 +510,34 @@ class ConsoleApp:
             ExportSubject: lambda client, a: self.exports.subject(client, a.subject_id),
             ExportStudy: lambda client, a: self.exports.study(client),
         }
+
+    def _hold_now(self, client: Any, a: HoldNow) -> None:
+        """STOP: the controller's hold at once, from this callback's thread (not behind the
+        trial manager's queue, which may be busy configuring a solver); recorded as a safety
+        event in the open trial's file, and in the console's log always."""
+        clicked = time.time_ns()
+        assert self.client is not None and self.manager is not None
+        try:
+            reply = self.client.call(
+                "hold", HoldRequest(source=a.source, clicked_ns=clicked), timeout=2.0
+            )
+        except ControllerError as exc:
+            log.error("STOP from the %s page NOT carried out: %s", a.source, exc)
+            self.manager.note_stop(a.source, f"STOP NOT carried out: {exc}", ok=False)
+            raise
+        log.warning("STOP pressed on the %s page: %s", a.source, reply.message)
+        self.manager.note_stop(a.source, reply.message, ok=True)
+
+    def _subject_stop(self, client: viser.ClientHandle | None) -> None:
+        """STOP on the subject screen (offered when the trial's protocol has subject_stop)."""
+        stop = self.subject_screen.view.stop
+        if stop is None or not stop.visible:
+            log.warning("a STOP from a subject screen without the button was ignored")
+            return
+        try:
+            self._hold_now(client, HoldNow("subject"))
+        except Exception:  # logged and on the dashboard already; the subject sees the prompt
+            log.exception("STOP from the subject screen failed")
 
     def _create_subject(self, client: Any, a: CreateSubject) -> None:
         self._selected_subject = a.subject_id.strip()
@@ -579,6 +611,7 @@ class ConsoleApp:
                 if now >= next_scene:
                     next_scene = now + scene_dt
                     frame = self.live.latest
+                    self.subject_screen.feedback(frame)
                     if not reviewing and frame is not None and self.live.version != seen_scene:
                         seen_scene = self.live.version
                         self.dashboard.scene.show_pose(frame_pose(frame))
@@ -614,8 +647,9 @@ class ConsoleApp:
         )
         self.dashboard.study.show(view)
         self.dashboard.export.set_subjects(view.subjects)
-        self.subject_screen.update(snap)
-        self.scene.update(snap, self.live.latest, self.reviews.active)
+        latest = self.live.latest
+        self.subject_screen.update(snap, latest is not None and latest.trial_state == "holding")
+        self.scene.update(snap, latest, self.reviews.active)
 
 
 def _preferred_timing(names: list[str]) -> str | None:

@@ -1,8 +1,10 @@
 """The subject view's service: what the subject's screen shows for the study's state.
 
 The app calls :meth:`SubjectScreen.update` with each manager snapshot (5 Hz): the prompt and
-progress, the NASA TLX opened and closed, and every new prompt noted in the trial's file. It
-also watches whether the subject's screen (a tablet, usually) is connected: the dashboard shows
+progress, the NASA TLX opened and closed, and every new prompt noted in the trial's file. The
+trial's protocol decides whether the page has a STOP button (``subject_stop``) and a path display
+(``subject_feedback: path``, redrawn at 10 Hz from the latest state frame). It also watches
+whether the subject's screen (a tablet, usually) is connected: the dashboard shows
 it, warns when it drops during a trial or while a TLX is owed, and the open trial's file notes
 every connection and loss.
 """
@@ -15,10 +17,15 @@ from dataclasses import dataclass
 
 import viser
 
-from ui.subject_view import PROMPTS, SubjectPrompt, SubjectView
+from data.config import LinePath, ProtocolConfig
+from data.wire.frames import StateFrame
+from ui.subject_view import PROMPTS, FeedbackPicture, SubjectPrompt, SubjectView
 
 from .trial_manager import TrialManager
 from .trial_state import ManagerSnapshot
+
+#: [s] between redraws of the subject's path display (only when something moved).
+FEEDBACK_PERIOD = 0.1
 
 
 @dataclass(frozen=True)
@@ -40,6 +47,8 @@ class SubjectScreen:
         self._lock = threading.Lock()
         self._clients: set[int] = set()
         self._last_seen: float | None = None
+        self._protocol: ProtocolConfig | None = None
+        self._feedback_at = 0.0
         view.server.on_client_connect(self._connected)
         view.server.on_client_disconnect(self._disconnected)
 
@@ -62,9 +71,46 @@ class SubjectScreen:
                 self._last_seen = time.time()
         self.manager.note_subject_screen(False, n)
 
-    def update(self, snap: ManagerSnapshot) -> None:
-        """Show the prompt for `snap`; open or close the TLX as the study asks."""
-        prompt = subject_prompt(snap)
+    def _trial_protocol(self, snap: ManagerSnapshot) -> ProtocolConfig | None:
+        """The protocol of the trial running or next (None: no session, or not in the library)."""
+        rec = snap.current
+        if rec is None:
+            return None
+        if self._protocol is not None and self._protocol.name == rec.protocol:
+            return self._protocol
+        try:
+            return self.manager.protocols.get(rec.protocol).config
+        except Exception:  # a protocol file removed meanwhile: no options
+            return None
+
+    def feedback(self, frame: StateFrame | None) -> None:
+        """Redraw the path display from the latest frame (at most every FEEDBACK_PERIOD;
+        nothing when the protocol has none)."""
+        proto = self._protocol
+        if proto is None or proto.subject_feedback != "path":
+            return
+        now = time.monotonic()
+        if now < self._feedback_at:
+            return
+        self._feedback_at = now + FEEDBACK_PERIOD
+        self.view.show_feedback(
+            FeedbackPicture(
+                path=path_points(proto),
+                reference=None if frame is None else tuple(frame.poses.p_r),  # type: ignore[arg-type]
+                handle=None if frame is None else tuple(frame.ee.p),  # type: ignore[arg-type]
+            )
+        )
+
+    def update(self, snap: ManagerSnapshot, holding: bool = False) -> None:
+        """Show the prompt for `snap` (`holding`: the arm is in a safety hold); open or close
+        the TLX as the study asks."""
+        proto = self._trial_protocol(snap)
+        self._protocol = proto
+        self.view.set_options(
+            stop=proto is not None and proto.subject_stop,
+            feedback=proto is not None and proto.subject_feedback == "path",
+        )
+        prompt = subject_prompt(snap, holding)
         self.view.show(prompt)
         key = (prompt.phase, prompt.cycle)
         if snap.state in ("running", "paused") and key != self._last_prompt:
@@ -81,8 +127,18 @@ class SubjectScreen:
                 self._tlx_open_for = None
 
 
-def subject_prompt(snap: ManagerSnapshot) -> SubjectPrompt:
-    """What the subject page shows for a manager snapshot."""
+def path_points(protocol: ProtocolConfig) -> tuple[tuple[float, float, float], ...]:
+    """The protocol's path as points [m, base frame] (a line: its two ends)."""
+    path = protocol.path
+    if isinstance(path, LinePath):
+        return (tuple(path.start), tuple(path.end))  # type: ignore[return-value]
+    return tuple(tuple(p) for p in path.points)  # type: ignore[misc]
+
+
+def subject_prompt(snap: ManagerSnapshot, holding: bool = False) -> SubjectPrompt:
+    """What the subject page shows for a manager snapshot (`holding`: the arm is held)."""
+    if holding and not snap.questionnaire:
+        return SubjectPrompt(phase="holding")
     p = snap.progress
     frac = p.t / p.duration if p.duration else 0.0
     block = ""

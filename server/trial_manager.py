@@ -540,6 +540,17 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
             name = "connected" if connected else "disconnected"
             rec.console_event("subject_screen", name, t=self._progress.t, pages=pages)
 
+    def note_stop(self, source: str, message: str, ok: bool) -> None:
+        """Record a person's STOP (from `source`: dashboard or subject): a console event in the
+        open trial's file, and the dashboard's message (any thread; never blocks)."""
+        rec = self._recorder
+        if rec is not None:
+            rec.console_event(
+                "note", "operator_stop", t=self._progress.t, source=source, ok=ok, message=message
+            )
+        who = "the subject" if source == "subject" else "the dashboard"
+        self.submit(Note(f"STOP from {who}: {message}", error=True))
+
     def note_prompt(self, phase: str, text: str) -> None:
         """Record that the subject view shows a new prompt (from the app's timer)."""
         rec = self._recorder

@@ -169,6 +169,10 @@ class TrialSteps:
             practice=practice,
             force_source=source.label,
             rig=self.rig,
+            subject_screen={
+                "feedback": entry.config.subject_feedback,
+                "stop": entry.config.subject_stop,
+            },
             **self.extra_metadata,
         )
         attachments = [

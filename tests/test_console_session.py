@@ -106,7 +106,7 @@ def test_full_session_with_tlx(stack, ctx, dash) -> None:
 
     # The trial ends; the strategy block ends: the subject page asks the TLX.
     wait_for_text(page, "waiting for the subject's questionnaire", 40)
-    wait_for_text(subject, "Block 1 of 4 finished")
+    wait_for_text(subject, "Part 1 of 4 done")
     screenshot(subject, "subject_tlx")
     assert button(page, "Next: TLX on the tablet").is_disabled()
     answer_tlx(subject)

@@ -52,7 +52,7 @@ def test_three_dashboards_two_subject_views_follow_one_trial(tmp_path) -> None:
             for d in dashes:
                 wait_for_text(d, "waiting for the subject's questionnaire", 40)
             for s in subjects:
-                wait_for_text(s, "Block 1 of 4 finished", 20)
+                wait_for_text(s, "Part 1 of 4 done", 20)
             screenshot(dashes[1], "tabs_dashboard_2")
             screenshot(subjects[1], "tabs_subject_2")
     finally:

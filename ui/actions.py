@@ -124,6 +124,14 @@ class Tare:
 
 
 @dataclass(frozen=True)
+class HoldNow:
+    """STOP: the arm into the safety hold now, whether or not a trial runs (from the dashboard
+    or, when the protocol allows it, the subject screen). Only the experimenter releases it."""
+
+    source: Literal["dashboard", "subject"] = "dashboard"
+
+
+@dataclass(frozen=True)
 class ReleaseHold:
     """Leave a safety hold."""
 
@@ -200,6 +208,7 @@ ConsoleAction = (
     | StartPractice
     | ChooseForceSource
     | Tare
+    | HoldNow
     | ReleaseHold
     | PnfPreview
     | PnfUse
@@ -231,6 +240,7 @@ TITLES: dict[type, str] = {
     StartPractice: "Practice trial",
     ChooseForceSource: "Force source",
     Tare: "Tare",
+    HoldNow: "STOP",
     ReleaseHold: "Release hold",
     PnfPreview: "PNF preview",
     PnfUse: "Use PNF path",

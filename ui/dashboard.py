@@ -1,9 +1,9 @@
 """The experimenter dashboard: its layout on one viser server.
 
-Left: status and the live charts. Middle: the 3D scene. Right: study management, PNF path
-loading, trial review and export, as tabs. Every control calls one ``on_action(action, client)``
-function with a typed action of ui/actions.py (the console dispatches on its type); nothing here
-decides anything about a trial.
+Left: status and the live charts. Middle: the 3D scene. Right: the STOP button (and its key, S)
+above study management, PNF path loading, trial review and export, as tabs. Every control calls
+one ``on_action(action, client)`` function with a typed action of ui/actions.py (the console
+dispatches on its type); nothing here decides anything about a trial.
 """
 
 from __future__ import annotations
@@ -13,12 +13,13 @@ from typing import Any
 
 import viser
 
-from .actions import OnAction
+from .actions import HoldNow, OnAction
 from .plots import TrialPlots
 from .pnf_panel import PnfPanel
 from .review_panel import ExportPanel, ReviewPanel
 from .scene import ArmScene
 from .status_panel import StatusPanel
+from .stop_control import StopControl
 from .study_panel import StudyPanel
 
 #: The dashboard's theme (viser's ``configure_theme`` keywords); also sent on its own to a client
@@ -64,6 +65,8 @@ class Dashboard:
         main = gui.main_panel
         main.dock_right()
         main.set_width(440)
+        # Above the tabs: in reach on every tab, at the top of the panel at any window size.
+        self.stop = StopControl(gui, lambda client: on_action(HoldNow("dashboard"), client))
         tabs = gui.add_tab_group()
         with tabs.add_tab("Study", viser.Icon.USERS):
             self.study = StudyPanel(gui, on_action)

@@ -1,0 +1,245 @@
+"""A stop always in reach and a subject screen made for a tablet, in headless Chromium against
+real processes: the dashboard's STOP is on screen on every tab at 1280x720 and 1920x1080 and
+holds the arm out of a trial (button and key S) within 200 ms of the click, measured on the
+controller's own state frames; the subject screen fills a tablet at 1024x768 and 768x1024 (no
+canvas, no viser controls), draws the path when the protocol asks, and its STOP holds a running
+trial within 200 ms; both stops are recorded as safety events (the trial's file, the console's
+log); only the dashboard releases the hold; the TLX fills the tablet."""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import time
+
+import pytest
+import zenoh
+
+from data.study.ledger import Ledger
+from data.trialfiles.reader import read_trial
+from data.wire.keys import Keys, ZenohSettings
+from tests.console_support import (
+    START,
+    Stack,
+    browser,
+    button,
+    fill_text,
+    need_browser,
+    open_page,
+    row_of,
+    screenshot,
+    select_option,
+    wait_for_text,
+    wait_until,
+)
+from ui.stop_control import STOP_LABEL
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+TABLET_PROTOCOL = """\
+name: tablet_line
+description: short line with the subject's STOP and path display
+path:
+  kind: line
+  start: [0.45, -0.10, 0.25]
+  end: [0.45, 0.10, 0.25]
+period: 2.0
+cycles: [assist]
+settle: 0.5
+reference_mode: timed
+subject_feedback: path
+subject_stop: true
+"""
+LIMIT = 0.2  # s from the click to the first held state frame
+
+
+class HoldWatch:
+    """The controller's state frames, as the test sees them: when the first frame that says
+    'holding' came after a moment (Unix ns, the frame's own stamp)."""
+
+    def __init__(self, zenoh_port: int, rig: str) -> None:
+        conf = ZenohSettings.for_role("client", zenoh_port).apply(zenoh.Config())
+        self.session = zenoh.open(conf)
+        self._lock = threading.Lock()
+        self._held: list[int] = []
+        self._sub = self.session.declare_subscriber(Keys(rig).state, self._on_state)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        raw = sample.payload.to_bytes()
+        if b'"holding"' not in raw:
+            return
+        frame = json.loads(raw)
+        if frame.get("trial_state") == "holding":
+            with self._lock:
+                self._held.append(int(frame["t_ns"]))
+
+    def held_after(self, t_ns: int, timeout: float = 5.0) -> float:
+        """Seconds from t_ns to the first held frame stamped after it (AssertionError if none)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                later = [t for t in self._held if t >= t_ns]
+            if later:
+                return (min(later) - t_ns) / 1e9
+            time.sleep(0.01)
+        raise AssertionError(f"no held state frame within {timeout} s of the click")
+
+    def close(self) -> None:
+        """Undeclare and close."""
+        self._sub.undeclare()
+        self.session.close()
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    need_browser()
+    s = Stack(tmp_path_factory.mktemp("stop"), period=2.0, settle=0.5)
+    (s.data / "protocols" / "tablet_line.yaml").write_text(TABLET_PROTOCOL, encoding="utf-8")
+    yield s
+    rc = s.close()
+    assert rc[0] == 0, (s.root / "console.log").read_text()[-3000:]
+
+
+@pytest.fixture(scope="module")
+def watch(stack):
+    w = HoldWatch(stack.zenoh_port, stack.rig)
+    yield w
+    w.close()
+
+
+def stop_on_screen(page) -> bool:
+    """Whether the dashboard's STOP button lies wholly inside the window."""
+    box = button(page, STOP_LABEL).bounding_box()
+    view = page.viewport_size
+    return (
+        box is not None
+        and box["y"] >= 0
+        and box["x"] >= 0
+        and box["y"] + box["height"] <= view["height"]
+        and box["x"] + box["width"] <= view["width"]
+    )
+
+
+def release(page, stack) -> None:
+    """Release the hold from the dashboard's Live panel; the controller idles again."""
+    rel = button(page, "Release safety hold")
+    wait_until(lambda: rel.is_enabled(), 10)
+    rel.click()
+    wait_until(lambda: stack.status().trial_state == "idle", 10)
+
+
+def test_dashboard_stop_on_every_tab_holds_out_of_a_trial(stack, watch) -> None:
+    latencies: list[float] = []
+    with browser(1280, 720) as ctx:
+        page = open_page(ctx, stack.dashboard_url, "controller connected")
+        other = open_page(ctx, stack.subject_url, "Please wait")  # another tab open
+        page.bring_to_front()
+        for size in ((1280, 720), (1920, 1080)):
+            page.set_viewport_size({"width": size[0], "height": size[1]})
+            for tab in ("Study", "PNF path", "Review", "Export"):
+                page.get_by_role("tab", name=tab).click()
+                wait_until(lambda: stop_on_screen(page), 10)
+        page.set_viewport_size({"width": 1280, "height": 720})
+        page.get_by_role("tab", name="Review").click()
+        screenshot(page, "stop_dashboard_1280x720_review_tab")
+        assert stack.status().trial_state == "idle"
+
+        clicked = time.time_ns()
+        button(page, STOP_LABEL).click()
+        latencies.append(watch.held_after(clicked))
+        wait_for_text(page, "STOP from the dashboard", 15)
+        status = stack.status()
+        assert status.holding and "STOP pressed on the dashboard" in status.hold_reason
+        release(page, stack)
+
+        # The key S does the same (the page focused, not a text field).
+        page.get_by_role("tab", name="Export").click()
+        page.locator("body").click(position={"x": 700, "y": 400})  # the 3D view
+        pressed = time.time_ns()
+        page.keyboard.press("s")
+        latencies.append(watch.held_after(pressed))
+        wait_until(lambda: stack.status().holding, 10)
+        # Typing an "s" into a text field is typing, not a STOP.
+        release(page, stack)
+        page.get_by_role("tab", name="Study").click()
+        fill_text(page, "New subject ID", "sub-ss")
+        time.sleep(0.5)
+        assert stack.status().trial_state == "idle"
+        other.close()
+    log = stack.console_log.read_text()
+    assert log.count("STOP pressed on the dashboard page") == 2, log[-2000:]
+    print(f"dashboard STOP latencies [s]: {latencies}")
+    assert all(0 <= x < LIMIT for x in latencies), latencies
+
+
+def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch) -> None:
+    with browser(1280, 800) as ctx:
+        page = open_page(ctx, stack.dashboard_url, "controller connected")
+        fill_text(page, "New subject ID", "sub-01")
+        button(page, "Create subject").click()
+        wait_for_text(page, "subject sub-01 created")
+        for name in ("FHA", "FVA", "MPVA"):  # one strategy: one trial, then the TLX
+            row_of(page, name).locator("input").first.click()
+        select_option(page, "Subject", "sub-01")
+        select_option(page, "Protocol", "tablet_line")
+        button(page, "Plan session").click()
+        wait_for_text(page, "sub-01 ses-01 planned on tablet_line")
+
+        wide = open_page(ctx, stack.subject_url, "Get ready")
+        wide.set_viewport_size({"width": 1024, "height": 768})
+        tall = open_page(ctx, stack.subject_url, "Get ready")
+        tall.set_viewport_size({"width": 768, "height": 1024})
+        for tablet in (wide, tall):
+            # No 3D canvas, no viser controls; the prompt fills the width.
+            assert tablet.locator("canvas").first.is_hidden()
+            assert tablet.get_by_label(re.compile("Collapse panel")).count() == 0 or (
+                tablet.get_by_label(re.compile("Collapse panel")).first.is_hidden()
+            )
+            assert tablet.get_by_test_id("floating-panel-handle").first.is_hidden()
+            prompt = tablet.get_by_test_id("subject-prompt").bounding_box()
+            assert prompt is not None and prompt["width"] > 0.9 * tablet.viewport_size["width"]
+            stop = button(tablet, "STOP the robot")
+            stop.wait_for(timeout=15000)  # the protocol offers the subject a STOP
+
+        button(page, START).click()
+        wait_for_text(page, "state: running", 60)
+        for tablet, name in ((wide, "subject_tablet_1024x768"), (tall, "subject_tablet_768x1024")):
+            wait_for_text(tablet, re.compile("Move with the robot|Hold the handle"), 20)
+            tablet.get_by_test_id("subject-feedback").wait_for(timeout=10000)
+            screenshot(tablet, name)
+        head = tall.get_by_text(re.compile("Move with the robot|Hold the handle")).first
+        assert float(head.evaluate("e => parseFloat(getComputedStyle(e).fontSize)")) >= 40
+
+        clicked = time.time_ns()
+        button(wide, "STOP the robot").click()
+        latency = watch.held_after(clicked)
+        wait_for_text(page, re.compile(r"trial aborted \(safety hold: operator_stop"), 20)
+        wait_for_text(wide, "Robot stopped", 15)
+        screenshot(wide, "subject_tablet_stopped")
+        # The subject cannot release it; the dashboard does.
+        assert button(wide, "Release safety hold").count() == 0
+        release(page, stack)
+
+        with Ledger(stack.data) as led:
+            (aborted,) = [t for t in led.trials("sub-01") if t.status == "aborted"]
+            path = led.mcap_file(aborted)
+        td = read_trial(path)
+        assert td.trial["subject_screen"] == {"feedback": "path", "stop": True}
+        ev = td.events
+        stops = ev[ev["value"] == "operator_stop"]
+        # The controller's safety event and the console's note, both in the trial's file.
+        assert {"safety", "console_note"} <= set(stops["trial_type"]), ev.to_string()
+        assert "STOP pressed on the subject page" in stack.console_log.read_text()
+
+        # The trial again, to its end: the TLX fills the tablet.
+        button(page, START).click()
+        wait_for_text(page, "waiting for the subject's questionnaire", 60)
+        for tablet, name in ((wide, "subject_tlx_1024x768"), (tall, "subject_tlx_768x1024")):
+            wait_for_text(tablet, "Part 1 of 1 done", 20)
+            thumb = tablet.get_by_role("slider").first
+            box = thumb.bounding_box()
+            assert box is not None and box["width"] >= 30 and box["height"] >= 30  # a finger's
+            screenshot(tablet, name)
+    print(f"subject STOP latency [s]: {latency}")
+    assert 0 <= latency < LIMIT, latency
