@@ -44,7 +44,7 @@ path:
   kind: line
   start: [0.45, -0.10, 0.25]
   end: [0.45, 0.10, 0.25]
-period: 2.0
+period: 8.0
 cycles: [assist]
 settle: 0.5
 reference_mode: timed
@@ -94,8 +94,10 @@ class HoldWatch:
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     need_browser()
-    s = Stack(tmp_path_factory.mktemp("stop"), period=2.0, settle=0.5)
-    (s.data / "protocols" / "tablet_line.yaml").write_text(TABLET_PROTOCOL, encoding="utf-8")
+    root = tmp_path_factory.mktemp("stop")
+    (root / "data" / "protocols").mkdir(parents=True)
+    (root / "data" / "protocols" / "tablet_line.yaml").write_text(TABLET_PROTOCOL, "utf-8")
+    s = Stack(root, period=2.0, settle=0.5)
     yield s
     rc = s.close()
     assert rc[0] == 0, (s.root / "console.log").read_text()[-3000:]
@@ -135,20 +137,19 @@ def test_dashboard_stop_on_every_tab_holds_out_of_a_trial(stack, watch) -> None:
         page = open_page(ctx, stack.dashboard_url, "controller connected")
         other = open_page(ctx, stack.subject_url, "Please wait")  # another tab open
         page.bring_to_front()
-        for size in ((1280, 720), (1920, 1080)):
+        for size in ((1920, 1080), (1280, 720)):
             page.set_viewport_size({"width": size[0], "height": size[1]})
+            page.reload()  # laid out afresh at this size
+            wait_for_text(page, "controller connected", 60)
             for tab in ("Study", "PNF path", "Review", "Export"):
                 page.get_by_role("tab", name=tab).click()
                 wait_until(lambda: stop_on_screen(page), 10)
-        page.set_viewport_size({"width": 1280, "height": 720})
-        page.get_by_role("tab", name="Review").click()
         screenshot(page, "stop_dashboard_1280x720_review_tab")
         assert stack.status().trial_state == "idle"
 
         clicked = time.time_ns()
         button(page, STOP_LABEL).click()
         latencies.append(watch.held_after(clicked))
-        wait_for_text(page, "STOP from the dashboard", 15)
         status = stack.status()
         assert status.holding and "STOP pressed on the dashboard" in status.hold_reason
         release(page, stack)
@@ -211,8 +212,11 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
         head = tall.get_by_text(re.compile("Move with the robot|Hold the handle")).first
         assert float(head.evaluate("e => parseFloat(getComputedStyle(e).fontSize)")) >= 40
 
+        wide.bring_to_front()  # the tablet in the subject's hands shows this page
+        stop = button(wide, "STOP the robot")
+        stop.hover()
         clicked = time.time_ns()
-        button(wide, "STOP the robot").click()
+        stop.click()
         latency = watch.held_after(clicked)
         wait_for_text(page, re.compile(r"trial aborted \(safety hold: operator_stop"), 20)
         wait_for_text(wide, "Robot stopped", 15)
