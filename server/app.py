@@ -57,10 +57,12 @@ from ui.actions import (
     ReleaseHold,
     ResumeTrial,
     ReviewClose,
-    ReviewList,
+    ReviewJump,
     ReviewOpen,
     ReviewPlay,
     ReviewSeek,
+    ReviewSpeed,
+    ReviewStep,
     SelectSubject,
     SkipQuestionnaire,
     StartPractice,
@@ -197,6 +199,7 @@ class ConsoleApp:
         self.token_generated = given is None and self.token is not None
         self.gate: AccessGate | None = None
         self._status_lock = threading.Lock()
+        self._listed_version = -1  # the manager snapshot the Review list was made at
 
     @staticmethod
     def _load_tls(options: ConsoleOptions) -> ssl.SSLContext | None:
@@ -502,10 +505,12 @@ class ConsoleApp:
             Tare: manager,
             PnfPreview: lambda client, a: self.pnf.preview(a.settings),
             PnfUse: self._pnf_use,
-            ReviewList: lambda client, a: self.reviews.refresh_list(),
             ReviewOpen: lambda client, a: self.reviews.open(a.label),
             ReviewSeek: lambda client, a: self.reviews.seek(a.t),
             ReviewPlay: lambda client, a: self.reviews.play(a.on),
+            ReviewStep: lambda client, a: self.reviews.step(a.frames, a.seconds),
+            ReviewJump: lambda client, a: self.reviews.jump(a.direction),
+            ReviewSpeed: lambda client, a: self.reviews.set_speed(a.speed),
             ReviewClose: self._review_close,
             ExportSubject: lambda client, a: self.exports.subject(client, a.subject_id),
             ExportStudy: lambda client, a: self.exports.study(client),
@@ -604,7 +609,7 @@ class ConsoleApp:
                 if now >= next_plot:
                     next_plot = now + plot_dt
                     if reviewing:
-                        self.reviews.advance(plot_dt)
+                        self.reviews.tick(now)
                     elif self.live.version != seen_plot:
                         seen_plot = self.live.version
                         self.dashboard.plots.update(self.live.window())
@@ -636,6 +641,9 @@ class ConsoleApp:
         m = self.manager
         assert m is not None
         snap = m.snapshot()
+        if snap.version != self._listed_version:  # a trial may have ended: list it in Review
+            self._listed_version = snap.version
+            self.reviews.refresh_list()
         view = study_view(
             snap,
             self.ledger,

@@ -1,8 +1,11 @@
 """Trial review: a recorded trial read back from its MCAP file for the dashboard's time slider.
 
 The trial is read with :func:`data.trialfiles.reader.read_trial` (the file, not the console's
-memory); the charts show the ``window`` seconds up to the slider's time and the 3D scene the
-instant at it. Time is trial time [s] (the ``t`` column), from the first recorded frame.
+memory); the charts show the whole trial (:meth:`TrialReview.overview`, decimated once) with a
+cursor at the slider's time, and the 3D scene the arm and the poses at that instant. Time is
+trial time [s] (the ``t`` column), the same on the slider and the charts' x axis. The phase
+boundaries (settle, assist, resist, a pause, a hold, a new cycle) are what the jump buttons
+move between.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ class TrialReview:
     assist: np.ndarray
     path: np.ndarray | None
     links: list[tuple[tuple[float, float, float], ...] | None]
+    boundaries: tuple[tuple[float, str], ...] = ()  #: (trial time [s], what starts there)
+    _overview: dict[str, np.ndarray] | None = None
 
     @classmethod
     def open(cls, path: str | Path, label: str = "") -> TrialReview:
@@ -85,7 +90,20 @@ class TrialReview:
                 if len(pts) >= 2:
                     by_seq[m.sequence] = tuple(tuple(map(float, q)) for q in pts)
         links = [by_seq.get(int(s)) for s in ts["seq"]] if "seq" in ts else [None] * len(ts)
-        return cls(label or Path(path).name, td, t, series, p, p_r, p_d, f, assist, path_pts, links)
+        return cls(
+            label or Path(path).name,
+            td,
+            t,
+            series,
+            p,
+            p_r,
+            p_d,
+            f,
+            assist,
+            path_pts,
+            links,
+            phase_boundaries(ts),
+        )
 
     @property
     def duration(self) -> float:
@@ -97,13 +115,50 @@ class TrialReview:
         """Trial time of the first recorded frame [s]."""
         return float(self.t[0])
 
+    @property
+    def end(self) -> float:
+        """Trial time of the last recorded frame [s]."""
+        return float(self.t[-1])
+
+    @property
+    def frame_period(self) -> float:
+        """The median time between recorded frames [s]."""
+        return float(np.median(np.diff(self.t)))
+
+    def clamp(self, t: float) -> float:
+        """Trial time t kept within the recording."""
+        return min(max(float(t), self.start), self.end)
+
     def index(self, t: float) -> int:
-        """Row at slider time t (seconds from the first frame)."""
-        i = int(np.searchsorted(self.t, self.start + t, side="right")) - 1
+        """Row at trial time t [s] (the last frame at or before it)."""
+        i = int(np.searchsorted(self.t, t + 1e-9, side="right")) - 1
         return min(max(i, 0), len(self.t) - 1)
 
+    def step(self, t: float, frames: int) -> float:
+        """The trial time `frames` recorded frames after (or before) the frame at t."""
+        i = min(max(self.index(t) + frames, 0), len(self.t) - 1)
+        return float(self.t[i])
+
+    def jump(self, t: float, direction: int) -> float:
+        """The next (direction +1) or previous (-1) phase boundary from t; the recording's
+        end or start when there is none."""
+        times = [b for b, _ in self.boundaries]
+        if direction > 0:
+            later = [b for b in times if b > t + 1e-6]
+            return later[0] if later else self.end
+        earlier = [b for b in times if b < t - 1e-6]
+        return earlier[-1] if earlier else self.start
+
+    def phase_at(self, t: float) -> str:
+        """What the trial was doing at t (the last boundary's label)."""
+        label = ""
+        for b, what in self.boundaries:
+            if b <= t + 1e-9:
+                label = what
+        return label
+
     def pose(self, t: float) -> ScenePose:
-        """The scene at slider time t."""
+        """The scene at trial time t: the arm as recorded (its link polyline), the poses."""
         i = self.index(t)
 
         def tup(a: np.ndarray) -> tuple[float, float, float]:
@@ -115,16 +170,23 @@ class TrialReview:
             p_d=tup(self.p_d),
             f=tup(self.f),
             assist=bool(self.assist[i]),
+            links=self.links[i],
         )
 
-    def window(self, t: float, seconds: float = 10.0, points: int = 400) -> dict[str, np.ndarray]:
-        """Chart data of the `seconds` up to slider time t (trial time on the x axis)."""
-        i = self.index(t) + 1
-        j = int(np.searchsorted(self.t, self.t[i - 1] - seconds, side="left"))
-        j = min(j, max(0, i - 2))
-        step = max(1, (i - j) // points)
-        sl = slice(j, i, step)
-        return {"t": self.t[sl], **{k: v[sl] for k, v in self.series.items()}}
+    def overview(self, points: int = 500) -> dict[str, np.ndarray]:
+        """Chart data of the whole trial, every n-th row to about `points` rows and the last
+        one; computed once."""
+        if self._overview is None:
+            n = len(self.t)
+            step = max(1, n // points)
+            keep = np.arange(0, n, step)
+            if keep[-1] != n - 1:
+                keep = np.append(keep, n - 1)
+            out = {"t": self.t[keep]}
+            for k, v in self.series.items():
+                out[k] = v[keep]
+            self._overview = out
+        return self._overview
 
     def summary(self) -> str:
         """One line about the file."""
@@ -134,3 +196,31 @@ class TrialReview:
             f"{str(tr.get('strategy', '')).upper()} on {tr.get('protocol')}, "
             f"{len(self.t)} frames, {self.duration:.1f} s, {self.data.gaps} gaps"
         )
+
+
+def phase_boundaries(ts: pd.DataFrame) -> tuple[tuple[float, str], ...]:
+    """Where the protocol phase, the cycle or the trial state (a pause, a hold) changes:
+    (trial time [s], what starts there), the first frame included."""
+    t = ts["t"].to_numpy(dtype=float)
+    phase = ts["phase"].astype(str).to_numpy() if "phase" in ts else np.full(len(t), "")
+    cycle = ts["cycle"].to_numpy() if "cycle" in ts else np.zeros(len(t))
+    state = (
+        ts["trial_state"].astype(str).to_numpy()
+        if "trial_state" in ts
+        else np.full(len(t), "running")
+    )
+    out: list[tuple[float, str]] = []
+    prev: tuple[str, int, str] | None = None
+    for i in range(len(t)):
+        key = (phase[i], int(cycle[i]), state[i])
+        if key != prev:
+            if state[i] in ("paused", "holding"):
+                label = state[i]
+            elif int(cycle[i]) >= 0:
+                label = f"{phase[i]}, cycle {int(cycle[i]) + 1}"
+            else:
+                label = phase[i]
+            if not out or out[-1][1] != label:
+                out.append((float(t[i]), label))
+            prev = key
+    return tuple(out)

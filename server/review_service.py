@@ -1,36 +1,50 @@
 """The Review tab's service: which recorded trials can be opened, the one open, its time cursor
 and playback, and what the dashboard's charts and 3D scene show of it.
 
-The console's app routes the tab's actions here and asks, on each chart refresh, whether a
-review is open (then the live views stay still) and to advance a playing review.
+The console's app routes the tab's actions here, keeps the list of trials current (from the
+ledger, whenever the study's state changed), and calls :meth:`ReviewService.tick` from its UI
+timer: it moves a playing cursor by the wall time elapsed times the speed, and redraws what the
+cursor's move changed: the 3D scene at most every SCENE_PERIOD, the charts (whole trial plus
+cursor) at most every PLOT_PERIOD, never when the cursor stood still. While a review is open
+the live views stay still.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 from data.study.ledger import Ledger
 from data.trialfiles.layout import TrialFileError
+from ui.review_panel import showing_html
 
 from .review import TrialReview
 
 #: Scene-path name the review's path is drawn under (the live path uses the protocol's name).
 REVIEW_PATH_PREFIX = "review:"
+SCENE_PERIOD = 0.05  # s between redraws of the arm at the cursor
+PLOT_PERIOD = 0.25  # s between redraws of the charts' cursor
 
 
 class ReviewService:
     """Opens recorded trials from the ledger and shows them on the dashboard `dashboard`
-    (its review panel, charts and scene); `show_path(name, points, closed)` draws a path in
-    the scene under a name (the app's, so that it knows which path is drawn)."""
+    (its review panel, charts, banner and scene); `show_path(name, points, closed)` draws a
+    path in the scene under a name (the app's, so that it knows which path is drawn)."""
 
     def __init__(self, ledger: Ledger, dashboard: Any, show_path: Any) -> None:
         self.ledger = ledger
         self.dashboard = dashboard
         self._show_path = show_path
         self.review: TrialReview | None = None
-        self.t = 0.0
+        self.t = 0.0  #: the cursor [s, trial time]
         self.playing = False
+        self.speed = 1.0
         self._labels: dict[str, int] = {}
+        self._clock: float | None = None  # monotonic time of the last playback step
+        self._drawn_scene: float | None = None
+        self._drawn_plot: float | None = None
+        self._scene_at = 0.0
+        self._plot_at = 0.0
 
     @property
     def active(self) -> bool:
@@ -38,7 +52,7 @@ class ReviewService:
         return self.review is not None
 
     def refresh_list(self) -> None:
-        """List every recorded trial (newest first) in the review panel."""
+        """List every recorded trial (newest first) in the review panel (sent when changed)."""
         labels: dict[str, int] = {}
         for t in self.ledger.trials():
             if t.mcap_path and t.status in ("complete", "aborted", "interrupted"):
@@ -55,7 +69,10 @@ class ReviewService:
         """Open the trial listed as `label` at its start (an error shown in the panel if not)."""
         tid = self._labels.get(label)
         if tid is None:
-            self.dashboard.review.error("pick a recorded trial (Refresh list) first")
+            self.refresh_list()
+            tid = self._labels.get(label)
+        if tid is None:
+            self.dashboard.review.error("pick a recorded trial first")
             return
         rec = self.ledger.trial(tid)
         try:
@@ -64,44 +81,88 @@ class ReviewService:
             self.dashboard.review.error(str(exc))
             return
         self.review = review
-        self.t = 0.0
+        self.t = review.start
         self.playing = False
-        self.dashboard.review.opened(label, review.duration, review.summary())
-        self.show()
+        self._clock = None
+        self._drawn_scene = self._drawn_plot = None
+        self.dashboard.review.opened(label, review.start, review.end, review.summary())
+        if review.path is not None:
+            self._show_path(REVIEW_PATH_PREFIX + review.label, review.path, len(review.path) > 2)
+        # drawn by the UI timer's next tick (all chart rebuilds happen on that one thread)
 
     def seek(self, t: float) -> None:
-        """Move the cursor to trial time t [s]."""
-        self.t = float(t)
-        self.show()
+        """Move the cursor to trial time t [s] (drawn at the next tick)."""
+        if self.review is not None:
+            self.t = self.review.clamp(t)
+
+    def step(self, frames: int = 0, seconds: float = 0.0) -> None:
+        """Move the cursor by recorded frames and seconds; the slider follows."""
+        r = self.review
+        if r is None:
+            return
+        t = r.step(self.t, frames) if frames else self.t
+        self._move(t + seconds)
+
+    def jump(self, direction: int) -> None:
+        """Move the cursor to the next (+1) or previous (-1) phase boundary."""
+        if self.review is not None:
+            self._move(self.review.jump(self.t, direction))
+
+    def set_speed(self, speed: float) -> None:
+        """Playback speed (x real time, > 0)."""
+        if not speed > 0:
+            raise ValueError(f"playback speed must be > 0, not {speed}")
+        self.speed = float(speed)
 
     def play(self, on: bool) -> None:
-        """Start or stop playback (only with a trial open)."""
-        self.playing = bool(on) and self.review is not None
+        """Start or stop playback (only with a trial open); from the end it starts over."""
+        r = self.review
+        self.playing = bool(on) and r is not None
+        self._clock = None
+        if self.playing and r is not None and self.t >= r.end:
+            self.t = r.start
 
     def close(self) -> None:
         """Back to the live views."""
         self.review = None
         self.playing = False
         self.dashboard.review.closed()
+        self.dashboard.showing.content = showing_html(None)
 
-    def advance(self, dt: float) -> None:
-        """Playback: move the cursor by dt [s], stopping at the end."""
-        review = self.review
-        if review is None or not self.playing:
-            return
-        self.t = min(review.duration, self.t + dt)
-        if self.t >= review.duration:
-            self.playing = False
+    def _move(self, t: float) -> None:
+        r = self.review
+        assert r is not None
+        self.t = r.clamp(t)
         self.dashboard.review.at(self.t)
-        self.show()
 
-    def show(self) -> None:
-        """Draw the open trial at the cursor: pose, path, charts."""
+    def tick(self, now: float | None = None) -> None:
+        """From the UI timer: advance a playing cursor, redraw what its move changed."""
+        r = self.review
+        if r is None:
+            return
+        now = time.monotonic() if now is None else now
+        if self.playing:
+            if self._clock is not None:
+                self._move(self.t + (now - self._clock) * self.speed)
+                if self.t >= r.end:
+                    self.playing = False
+                    self.dashboard.review.playing(False)
+            self._clock = now
+        self._redraw(now)
+
+    def _redraw(self, now: float) -> None:
+        """Draw the open trial at the cursor: the arm and poses, the charts' cursor, the
+        banner; each only when the cursor moved and its period has passed."""
         r = self.review
         if r is None:
             return
         d = self.dashboard
-        d.scene.show_pose(r.pose(self.t))
-        if r.path is not None:
-            self._show_path(REVIEW_PATH_PREFIX + r.label, r.path, len(r.path) > 2)
-        d.plots.update(r.window(self.t))
+        if self.t != self._drawn_scene and now >= self._scene_at:
+            self._drawn_scene, self._scene_at = self.t, now + SCENE_PERIOD
+            d.scene.show_pose(r.pose(self.t))
+        if self.t != self._drawn_plot and now >= self._plot_at:
+            self._drawn_plot, self._plot_at = self.t, now + PLOT_PERIOD
+            d.plots.show_recorded(r.overview(), self.t, (r.start, r.end))
+            text = showing_html(r.label, self.t, r.phase_at(self.t))
+            d.showing.content = text
+            d.review.showing.content = text

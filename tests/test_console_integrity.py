@@ -108,7 +108,6 @@ def test_one_subject_per_trial_practice_apart_and_the_buttons_through_a_session(
         (practice,) = [t for t in led.trials("sub-02") if t.practice]
         assert led.mcap_file(practice).parent.name == "practice"
     page.get_by_role("tab", name="Review").click()
-    button(page, "Refresh list").click()
     row_of(page, "Recorded trial").locator("input").first.click()
     page.get_by_role("option", name=re.compile(r"^PRACTICE sub-02 ses-01 run-01 FLA")).wait_for()
     page.keyboard.press("Escape")

@@ -134,7 +134,6 @@ def test_full_session_with_tlx(stack, ctx, dash) -> None:
 def test_review_and_export(stack, dash) -> None:
     page = dash
     page.get_by_role("tab", name="Review").click()
-    button(page, "Refresh list").click()
     select_option(page, "Recorded trial", re.compile(r"sub-01 ses-01 run-01 FLA short_line"))
     button(page, "Open trial").click()
     wait_for_text(page, "Reviewing")
@@ -142,11 +141,12 @@ def test_review_and_export(stack, dash) -> None:
     from tests.console_support import slider_thumb
 
     thumb = slider_thumb(page, "Time [s]")
+    start = float(thumb.get_attribute("aria-valuenow"))
     thumb.focus()
-    for _ in range(200):
+    for _ in range(20):  # 0.1 s a step
         thumb.press("ArrowRight")
     time.sleep(1.0)
-    assert float(thumb.get_attribute("aria-valuenow")) == pytest.approx(2.0, abs=0.05)
+    assert float(thumb.get_attribute("aria-valuenow")) == pytest.approx(start + 2.0, abs=0.05)
     second = chart_png(page, "Interaction force [N]")
     assert first != second  # the charts follow the slider
     screenshot(page, "dashboard_review")

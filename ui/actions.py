@@ -151,11 +151,6 @@ class PnfUse:
 
 
 @dataclass(frozen=True)
-class ReviewList:
-    """List the recorded trials."""
-
-
-@dataclass(frozen=True)
 class ReviewOpen:
     """Open the recorded trial listed as `label`."""
 
@@ -174,6 +169,28 @@ class ReviewPlay:
     """Play (on) or pause the review."""
 
     on: bool
+
+
+@dataclass(frozen=True)
+class ReviewStep:
+    """Move the review cursor by `frames` recorded frames and `seconds` [s]."""
+
+    frames: int = 0
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class ReviewJump:
+    """Move the review cursor to the next (+1) or previous (-1) phase boundary."""
+
+    direction: Literal[-1, 1]
+
+
+@dataclass(frozen=True)
+class ReviewSpeed:
+    """Playback speed (x real time)."""
+
+    speed: float
 
 
 @dataclass(frozen=True)
@@ -212,10 +229,12 @@ ConsoleAction = (
     | ReleaseHold
     | PnfPreview
     | PnfUse
-    | ReviewList
     | ReviewOpen
     | ReviewSeek
     | ReviewPlay
+    | ReviewStep
+    | ReviewJump
+    | ReviewSpeed
     | ReviewClose
     | ExportSubject
     | ExportStudy
@@ -244,10 +263,12 @@ TITLES: dict[type, str] = {
     ReleaseHold: "Release hold",
     PnfPreview: "PNF preview",
     PnfUse: "Use PNF path",
-    ReviewList: "Review list",
     ReviewOpen: "Open recorded trial",
     ReviewSeek: "Review cursor",
     ReviewPlay: "Review playback",
+    ReviewStep: "Review step",
+    ReviewJump: "Review jump",
+    ReviewSpeed: "Review speed",
     ReviewClose: "Back to live",
     ExportSubject: "Export",
     ExportStudy: "Export the study",

@@ -16,7 +16,7 @@ import viser
 from .actions import HoldNow, OnAction
 from .plots import TrialPlots
 from .pnf_panel import PnfPanel
-from .review_panel import ExportPanel, ReviewPanel
+from .review_panel import ExportPanel, ReviewPanel, showing_html
 from .scene import ArmScene
 from .status_panel import StatusPanel
 from .stop_control import StopControl
@@ -55,9 +55,12 @@ class Dashboard:
         self.scene = ArmScene(server)
 
         live = gui.add_panel()
-        with live.add_tab("Live", viser.Icon.ACTIVITY):
+        live_tab = live.add_tab("Live", viser.Icon.ACTIVITY)
+        with live_tab:
             self.status = StatusPanel(gui, on_action)
-            self.plots = TrialPlots(gui)
+            #: Says whether the charts and the 3D view show the live rig or a recorded trial.
+            self.showing = gui.add_html(showing_html(None))
+            self.plots = TrialPlots(gui, live_tab)
         live.dock_left()
         live.set_width(420)
         self.live_panel = live
