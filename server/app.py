@@ -281,7 +281,9 @@ class ConsoleApp:
             protocols=self.protocols.names(),
         )
         self.scene = ScenePaths(self.dashboard, self.protocols, self.client.put_mouse)
-        self.reviews = ReviewService(self.ledger, self.dashboard, self.scene.show_path)
+        self.reviews = ReviewService(
+            self.ledger, self.dashboard, self.scene.show_path, self.manager.recording_trial
+        )
         self.exports = ExportService(self.data_dir, self.dashboard.export)
         self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
         if self.lsl is not None and self.lsl.recorder is not None:

@@ -12,6 +12,7 @@ the live views stay still.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import Any
 
 from data.study.ledger import Ledger
@@ -29,10 +30,18 @@ PLOT_PERIOD = 0.25  # s between redraws of the charts' cursor
 class ReviewService:
     """Opens recorded trials from the ledger and shows them on the dashboard `dashboard`
     (its review panel, charts, banner and scene); `show_path(name, points, closed)` draws a
-    path in the scene under a name (the app's, so that it knows which path is drawn)."""
+    path in the scene under a name (the app's, so that it knows which path is drawn);
+    `recording()` names the trial whose file is still being written (not listed yet)."""
 
-    def __init__(self, ledger: Ledger, dashboard: Any, show_path: Any) -> None:
+    def __init__(
+        self,
+        ledger: Ledger,
+        dashboard: Any,
+        show_path: Any,
+        recording: Callable[[], int | None] = lambda: None,
+    ) -> None:
         self.ledger = ledger
+        self._recording = recording
         self.dashboard = dashboard
         self._show_path = show_path
         self.review: TrialReview | None = None
@@ -52,9 +61,13 @@ class ReviewService:
         return self.review is not None
 
     def refresh_list(self) -> None:
-        """List every recorded trial (newest first) in the review panel (sent when changed)."""
+        """List every recorded trial whose file is finished (newest first) in the review panel
+        (sent when the list changed)."""
         labels: dict[str, int] = {}
+        writing = self._recording()
         for t in self.ledger.trials():
+            if t.trial_id == writing:
+                continue
             if t.mcap_path and t.status in ("complete", "aborted", "interrupted"):
                 kind = "PRACTICE " if t.practice else ""
                 label = (

@@ -540,6 +540,14 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
             name = "connected" if connected else "disconnected"
             rec.console_event("subject_screen", name, t=self._progress.t, pages=pages)
 
+    def recording_trial(self) -> int | None:
+        """The id of the trial whose file is still being written (during the trial, and
+        after it while its NASA TLX is owed), or None."""
+        active = self._active
+        if self._recorder is None or active is None:
+            return None
+        return active.record.trial_id
+
     def note_stop(self, source: str, message: str, ok: bool) -> None:
         """Record a person's STOP (from `source`: dashboard or subject): a console event in the
         open trial's file, and the dashboard's message (any thread; never blocks)."""

@@ -13,7 +13,6 @@ import time
 import pytest
 
 from tests.console_support import (
-    START,
     Stack,
     browser,
     button,
@@ -48,8 +47,7 @@ def click_option(page, group: str, option: str) -> None:
 
 def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None:
     need_browser()
-    stack = Stack(tmp_path, period=2.0, settle=0.5)
-    (stack.data / "protocols").mkdir(exist_ok=True)
+    stack = Stack(tmp_path, period=4.0, settle=0.5)
     try:
         with browser(1500, 950) as ctx:
             page = open_page(ctx, stack.dashboard_url, "controller connected")
@@ -57,8 +55,9 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
             page.get_by_role("tab", name="Review").click()
             wait_for_text(page, "LIVE")
             page.get_by_role("tab", name="Study").click()
-            button(page, START).click()
+            button(page, "Run practice trial").click()  # no TLX: its file closes at its end
             wait_for_text(page, "state: running", 60)
+            wait_for_text(page, "cycle 1 of 1: assist", 30)
             button(page, "Pause").click()
             wait_for_text(page, "state: paused", 30)
             time.sleep(0.5)
@@ -67,7 +66,9 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
 
             # Listed without a refresh; opened at its start.
             page.get_by_role("tab", name="Review").click()
-            select_option(page, "Recorded trial", "sub-01 ses-01 run-01 FLA short_line (complete)")
+            select_option(
+                page, "Recorded trial", "PRACTICE sub-01 ses-01 run-01 FLA short_line (complete)"
+            )
             button(page, "Open trial").click()
             wait_for_text(page, "Reviewing")
             wait_for_text(page, "RECORDED")
@@ -83,7 +84,7 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
             for _ in range(15):
                 thumb.press("ArrowRight")
             wait_until(lambda: abs(slider_value(page) - (start + 1.5)) < 0.02, 10)
-            wait_for_text(page, re.compile(rf"at t = {start + 1.5:.2f} s"), 10)
+            wait_for_text(page, f"at t = {slider_value(page):.2f} s", 10)
             time.sleep(0.6)
             later = chart_png(page, "Interaction force [N]")
             screenshot(page, "review_cursor_later")
@@ -106,14 +107,24 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
                 if "paused" in seen[-1]:
                     break
             assert any("assist" in s for s in seen) and "paused" in seen[-1], seen
-            # Playback at 4x: about 4 s of trial time in one second of wall time.
-            click_option(page, "Speed", "4x")
-            begin = slider_value(page)
-            page.get_by_text("Play", exact=True).click()
-            time.sleep(1.0)
-            moved = slider_value(page) - begin
-            page.get_by_text("Play", exact=True).click()
-            assert moved > 1.5, moved  # 4x on a loaded machine; 1x would give about 1 s
+            # Playback on the wall clock: 1x, then 4x, from the start.
+            play = page.get_by_text("Play", exact=True)
+            rates = {}
+            for speed in ("1x", "4x"):
+                thumb.focus()
+                thumb.press("Home")
+                wait_until(lambda: slider_value(page) < 0.05, 10)
+                click_option(page, "Speed", speed)
+                begin = slider_value(page)
+                play.click()
+                t0 = time.monotonic()
+                time.sleep(0.6)
+                moved = slider_value(page) - begin
+                rates[speed] = moved / (time.monotonic() - t0)
+                play.click()
+            # 1x: about one second a second; 4x: clearly faster (a loaded machine lags a bit)
+            assert 0.5 < rates["1x"] < 1.6 and rates["4x"] > 2.0, rates
+            print(f"playback rates: {rates}")
 
             button(page, "Back to live view").click()
             wait_for_text(page, "LIVE")

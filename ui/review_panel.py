@@ -11,6 +11,7 @@ subject's BIDS-like archive. As elsewhere, the panel only calls ``on_action(acti
 from __future__ import annotations
 
 import html
+import math
 from collections.abc import Sequence
 from typing import Literal
 
@@ -106,9 +107,10 @@ class ReviewPanel:
 
     def opened(self, label: str, start: float, end: float, summary: str) -> None:
         """A trial is open: the slider over its trial time [start, end] s."""
-        self.time.min = round(start, 2)
-        self.time.max = max(round(start, 2) + 0.01, round(end, 2))
-        self.time.value = round(start, 2)
+        low = math.floor(start / SLIDER_STEP) * SLIDER_STEP  # key steps land on 0.1 s marks
+        self.time.min = round(low, 2)
+        self.time.max = max(round(low, 2) + SLIDER_STEP, round(end, 2))
+        self.time.value = round(low, 2)
         for c in self._controls:
             c.disabled = False
         for g in self._groups:
