@@ -468,6 +468,14 @@ class ProtocolConfig(Strict):
         description="base: path points in the robot base frame; home: relative to the robot's "
         "home point (its description's protocol_origin), placed there for the chosen arm",
     )
+    subject_feedback: Literal["none", "path"] = Field(
+        "none",
+        description="what the subject screen draws besides the prompts: none, or path (the "
+        "path, the point the robot follows and the handle, as a simple display)",
+    )
+    subject_stop: bool = Field(
+        False, description="a STOP button on the subject screen (holds the arm, as the dashboard's)"
+    )
 
     @model_validator(mode="after")
     def _inside(self) -> ProtocolConfig:

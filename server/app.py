@@ -34,6 +34,7 @@ import viser
 from data.config import ConfigError, SubjectSet, load_model
 from data.study.ledger import Ledger, LedgerError
 from data.trialfiles.writer import TrialRecorder
+from data.wire.commands import HoldRequest
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.session import open_session
 from protocols.loader import PROTOCOL_DIR
@@ -46,6 +47,7 @@ from ui.actions import (
     ExportStudy,
     ExportSubject,
     ForceSourceOption,
+    HoldNow,
     MoveOn,
     OpenSession,
     PauseTrial,
@@ -55,10 +57,12 @@ from ui.actions import (
     ReleaseHold,
     ResumeTrial,
     ReviewClose,
-    ReviewList,
+    ReviewJump,
     ReviewOpen,
     ReviewPlay,
     ReviewSeek,
+    ReviewSpeed,
+    ReviewStep,
     SelectSubject,
     SkipQuestionnaire,
     StartPractice,
@@ -195,6 +199,7 @@ class ConsoleApp:
         self.token_generated = given is None and self.token is not None
         self.gate: AccessGate | None = None
         self._status_lock = threading.Lock()
+        self._listed_version = -1  # the manager snapshot the Review list was made at
 
     @staticmethod
     def _load_tls(options: ConsoleOptions) -> ssl.SSLContext | None:
@@ -278,7 +283,9 @@ class ConsoleApp:
         self.scene = ScenePaths(
             self.dashboard, self.protocols, self.client.put_mouse, self._home_point
         )
-        self.reviews = ReviewService(self.ledger, self.dashboard, self.scene.show_path)
+        self.reviews = ReviewService(
+            self.ledger, self.dashboard, self.scene.show_path, self.manager.recording_trial
+        )
         self.exports = ExportService(self.data_dir, self.dashboard.export)
         self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
         if self.lsl is not None and self.lsl.recorder is not None:
@@ -286,7 +293,8 @@ class ConsoleApp:
                 self.lsl_panel = LslPanel(self.dashboard_server.gui, self._lsl_switch)
             threading.Thread(target=self._lsl_loop, name="phri-console-lsl", daemon=True).start()
         self.subject_screen = SubjectScreen(
-            SubjectView(self.subject_server, self.manager.submit_tlx), self.manager
+            SubjectView(self.subject_server, self.manager.submit_tlx, on_stop=self._subject_stop),
+            self.manager,
         )
         self.manager.start()
         self.client.start()
@@ -498,6 +506,7 @@ class ConsoleApp:
             AbortTrial: manager,
             MoveOn: manager,
             AskQuestionnaireAgain: manager,
+            HoldNow: self._hold_now,
             ReleaseHold: manager,
             SkipQuestionnaire: manager,
             StartPractice: self._start_practice,
@@ -505,14 +514,44 @@ class ConsoleApp:
             Tare: manager,
             PnfPreview: lambda client, a: self.pnf.preview(a.settings),
             PnfUse: self._pnf_use,
-            ReviewList: lambda client, a: self.reviews.refresh_list(),
             ReviewOpen: lambda client, a: self.reviews.open(a.label),
             ReviewSeek: lambda client, a: self.reviews.seek(a.t),
             ReviewPlay: lambda client, a: self.reviews.play(a.on),
+            ReviewStep: lambda client, a: self.reviews.step(a.frames, a.seconds),
+            ReviewJump: lambda client, a: self.reviews.jump(a.direction),
+            ReviewSpeed: lambda client, a: self.reviews.set_speed(a.speed),
             ReviewClose: self._review_close,
             ExportSubject: lambda client, a: self.exports.subject(client, a.subject_id),
             ExportStudy: lambda client, a: self.exports.study(client),
         }
+
+    def _hold_now(self, client: Any, a: HoldNow) -> None:
+        """STOP: the controller's hold at once, from this callback's thread (not behind the
+        trial manager's queue, which may be busy configuring a solver); recorded as a safety
+        event in the open trial's file, and in the console's log always."""
+        clicked = time.time_ns()
+        assert self.client is not None and self.manager is not None
+        try:
+            reply = self.client.call(
+                "hold", HoldRequest(source=a.source, clicked_ns=clicked), timeout=2.0
+            )
+        except ControllerError as exc:
+            log.error("STOP from the %s page NOT carried out: %s", a.source, exc)
+            self.manager.note_stop(a.source, f"STOP NOT carried out: {exc}", ok=False)
+            raise
+        log.warning("STOP pressed on the %s page: %s", a.source, reply.message)
+        self.manager.note_stop(a.source, reply.message, ok=True)
+
+    def _subject_stop(self, client: viser.ClientHandle | None) -> None:
+        """STOP on the subject screen (offered when the trial's protocol has subject_stop)."""
+        stop = self.subject_screen.view.stop
+        if stop is None or not stop.visible:
+            log.warning("a STOP from a subject screen without the button was ignored")
+            return
+        try:
+            self._hold_now(client, HoldNow("subject"))
+        except Exception:  # logged and on the dashboard already; the subject sees the prompt
+            log.exception("STOP from the subject screen failed")
 
     def _create_subject(self, client: Any, a: CreateSubject) -> None:
         self._selected_subject = a.subject_id.strip()
@@ -579,13 +618,14 @@ class ConsoleApp:
                 if now >= next_plot:
                     next_plot = now + plot_dt
                     if reviewing:
-                        self.reviews.advance(plot_dt)
+                        self.reviews.tick(now)
                     elif self.live.version != seen_plot:
                         seen_plot = self.live.version
                         self.dashboard.plots.update(self.live.window())
                 if now >= next_scene:
                     next_scene = now + scene_dt
                     frame = self.live.latest
+                    self.subject_screen.feedback(frame)
                     if not reviewing and frame is not None and self.live.version != seen_scene:
                         seen_scene = self.live.version
                         self.dashboard.scene.show_pose(frame_pose(frame))
@@ -610,6 +650,9 @@ class ConsoleApp:
         m = self.manager
         assert m is not None
         snap = m.snapshot()
+        if snap.version != self._listed_version:  # a trial may have ended: list it in Review
+            self._listed_version = snap.version
+            self.reviews.refresh_list()
         view = study_view(
             snap,
             self.ledger,
@@ -621,8 +664,9 @@ class ConsoleApp:
         )
         self.dashboard.study.show(view)
         self.dashboard.export.set_subjects(view.subjects)
-        self.subject_screen.update(snap)
-        self.scene.update(snap, self.live.latest, self.reviews.active)
+        latest = self.live.latest
+        self.subject_screen.update(snap, latest is not None and latest.trial_state == "holding")
+        self.scene.update(snap, latest, self.reviews.active)
 
 
 def _preferred_timing(names: list[str]) -> str | None:

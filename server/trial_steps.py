@@ -170,6 +170,10 @@ class TrialSteps:
             force_source=source.label,
             rig=self.rig,
             **self._robot_metadata(),
+            subject_screen={
+                "feedback": entry.config.subject_feedback,
+                "stop": entry.config.subject_stop,
+            },
             **self.extra_metadata,
         )
         attachments = [

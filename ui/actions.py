@@ -124,6 +124,14 @@ class Tare:
 
 
 @dataclass(frozen=True)
+class HoldNow:
+    """STOP: the arm into the safety hold now, whether or not a trial runs (from the dashboard
+    or, when the protocol allows it, the subject screen). Only the experimenter releases it."""
+
+    source: Literal["dashboard", "subject"] = "dashboard"
+
+
+@dataclass(frozen=True)
 class ReleaseHold:
     """Leave a safety hold."""
 
@@ -140,11 +148,6 @@ class PnfUse:
     """Save the PNF path as a protocol and send it to the controller."""
 
     settings: PnfSettings
-
-
-@dataclass(frozen=True)
-class ReviewList:
-    """List the recorded trials."""
 
 
 @dataclass(frozen=True)
@@ -166,6 +169,28 @@ class ReviewPlay:
     """Play (on) or pause the review."""
 
     on: bool
+
+
+@dataclass(frozen=True)
+class ReviewStep:
+    """Move the review cursor by `frames` recorded frames and `seconds` [s]."""
+
+    frames: int = 0
+    seconds: float = 0.0
+
+
+@dataclass(frozen=True)
+class ReviewJump:
+    """Move the review cursor to the next (+1) or previous (-1) phase boundary."""
+
+    direction: Literal[-1, 1]
+
+
+@dataclass(frozen=True)
+class ReviewSpeed:
+    """Playback speed (x real time)."""
+
+    speed: float
 
 
 @dataclass(frozen=True)
@@ -200,13 +225,16 @@ ConsoleAction = (
     | StartPractice
     | ChooseForceSource
     | Tare
+    | HoldNow
     | ReleaseHold
     | PnfPreview
     | PnfUse
-    | ReviewList
     | ReviewOpen
     | ReviewSeek
     | ReviewPlay
+    | ReviewStep
+    | ReviewJump
+    | ReviewSpeed
     | ReviewClose
     | ExportSubject
     | ExportStudy
@@ -231,13 +259,16 @@ TITLES: dict[type, str] = {
     StartPractice: "Practice trial",
     ChooseForceSource: "Force source",
     Tare: "Tare",
+    HoldNow: "STOP",
     ReleaseHold: "Release hold",
     PnfPreview: "PNF preview",
     PnfUse: "Use PNF path",
-    ReviewList: "Review list",
     ReviewOpen: "Open recorded trial",
     ReviewSeek: "Review cursor",
     ReviewPlay: "Review playback",
+    ReviewStep: "Review step",
+    ReviewJump: "Review jump",
+    ReviewSpeed: "Review speed",
     ReviewClose: "Back to live",
     ExportSubject: "Export",
     ExportStudy: "Export the study",
