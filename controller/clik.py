@@ -10,6 +10,7 @@ the direction of motion is kept.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Protocol
 
 import numpy as np
@@ -33,6 +34,8 @@ class KinematicModel(Protocol):
     def fk_jacobian(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
 
     def chain_points(self, q: np.ndarray) -> np.ndarray: ...
+
+    def frame_poses(self, q: np.ndarray, names: Sequence[str]) -> np.ndarray: ...
 
 
 def damped_pinv(

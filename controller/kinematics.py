@@ -11,6 +11,7 @@ import math
 import os
 import tempfile
 import xml.etree.ElementTree as ET
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TypedDict, Unpack
 
@@ -138,6 +139,7 @@ class Kinematics:
         self.q_home: np.ndarray = self._check_q(q_home, "q_home").copy()
 
         self._q_cached: bytes | None = None  # q of the last kinematics pass, as raw bytes
+        self._ids_cache: dict[tuple[str, ...], list[int]] = {}
 
     # ------------------------------------------------------------------ constructors
     @classmethod
@@ -242,6 +244,25 @@ class Kinematics:
         pts = [np.zeros(3)] + [self.data.oMi[i].translation for i in range(1, self.model.njoints)]
         pts.append(self.data.oMf[self._ee_id].translation)
         return np.array(pts)
+
+    def frame_poses(self, q: np.ndarray, names: Sequence[str]) -> np.ndarray:
+        """Poses of the frames ``names`` in the base frame, shape (len(names), 7): position [m]
+        then the unit quaternion (w, x, y, z), w ≥ 0. KinematicsError for an unknown name."""
+        ids = self._frame_ids(tuple(names))
+        self._update(q)
+        out = np.empty((len(ids), 7))
+        for row, fid in zip(out, ids, strict=True):
+            oMf = self.data.oMf[fid]
+            row[:3] = oMf.translation
+            x, y, z, w = pin.Quaternion(oMf.rotation).coeffs()
+            row[3:] = (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
+        return out
+
+    def _frame_ids(self, names: tuple[str, ...]) -> list[int]:
+        cached = self._ids_cache.get(names)
+        if cached is None:
+            cached = self._ids_cache[names] = [self._frame_id(n) for n in names]
+        return cached
 
     def within_limits(self, q: np.ndarray, tol: float = 0.0) -> bool:
         """True if every joint of q [rad] lies within its limits (widened by tol [rad])."""

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+from collections.abc import Sequence
 from typing import Literal
 
 import numpy as np
@@ -62,6 +63,7 @@ class ControlLoop:
         force_source: ForceSource | None = None,
         q_home: np.ndarray | None = None,
         draw_links: bool = True,
+        link_frames: Sequence[str] = (),
     ) -> None:
         self.plant = plant
         self.kinematics = kinematics
@@ -72,6 +74,9 @@ class ControlLoop:
         #: Whether tick records carry the arm's joint positions (``links``, for drawing it); a
         #: simulated trial draws nothing and saves their cost.
         self.draw_links = draw_links
+        #: Frames whose poses tick records carry (``link_poses``, with ``draw_links``): the
+        #: links of the robot geometry the console draws (data/wire/geometry.py).
+        self.link_frames: tuple[str, ...] = tuple(link_frames)
         self.q_home = np.asarray(q_home if q_home is not None else kinematics.q_home, dtype=float)
         self.dt = self.config.dt
         self.mass = self.config.admittance.mass
@@ -285,6 +290,11 @@ class ControlLoop:
             storage=power.storage,
             t_comp=t_comp,
             links=self.kinematics.chain_points(q) if self.draw_links else None,
+            link_poses=(
+                self.kinematics.frame_poses(q, self.link_frames)
+                if self.draw_links and self.link_frames
+                else None
+            ),
         )
 
     # ----------------------------------------------------------------------------------------

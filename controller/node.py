@@ -39,6 +39,7 @@ from data.timeseries import TickRecord
 from data.wire.commands import CommandReply, MouseTarget, decode_request
 from data.wire.events import PhaseEvent, SafetyEvent, Status, TrialEvent
 from data.wire.frames import StateFrame, TickTiming, frame_from_tick
+from data.wire.geometry import RobotGeometry
 from data.wire.keys import Keys, command_name
 from data.wire.records import MessageError, decode, now_ns
 
@@ -93,9 +94,12 @@ class ControllerNode(CommandHandlers, PeriodicService):
         status_period: float = 0.5,
         realtime_priority: int = 0,
         robot_model: str = "",
+        robot_geometry: RobotGeometry | None = None,
     ) -> None:
         super().__init__(session, keys, loop.dt, realtime_priority)
         self.robot_model = robot_model  # MJCF text of the arm, served by robot_model
+        # The arm's links and meshes, served by robot_geometry (JSON, encoded once).
+        self._geometry_json = "" if robot_geometry is None else robot_geometry.model_dump_json()
         self.loop = loop
         self.plant = loop.plant
         self.plant_kind = plant_kind
@@ -226,6 +230,13 @@ class ControllerNode(CommandHandlers, PeriodicService):
                 self._reply(query, name, message=self.robot_model)
             else:
                 self._reply(query, name, error="robot_model: this controller has no model text")
+            query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
+            return
+        if name == "robot_geometry":  # read-only, like robot_model
+            if self._geometry_json:
+                self._reply(query, name, message=self._geometry_json)
+            else:
+                self._reply(query, name, error="robot_geometry: this controller has no geometry")
             query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
             return
         pending = Pending(name, request, query)

@@ -82,7 +82,9 @@ class TickRecord:
     Vectors are numpy arrays in the base frame, SI units (the columns above say which). Beyond
     the columns: the orientations of the end effector, the reference and the desired pose as
     quaternions (w, x, y, z), the raw F/T torque, and the arm's joint positions in space
-    (``links``, for drawing it; None when the kinematic model has no chain).
+    (``links``, for drawing it; None when the kinematic model has no chain) and the poses of the
+    links the console draws (``link_poses``, (n, 7): position [m], quaternion (w, x, y, z), in
+    the order of the robot geometry's links; None when none are asked for).
     """
 
     t: float
@@ -118,6 +120,7 @@ class TickRecord:
     storage: float
     t_comp: float
     links: np.ndarray | None = None
+    link_poses: np.ndarray | None = None
 
     def row(self) -> dict[str, float | str]:
         """The time-series row: every column of COLUMN_NAMES, in order."""

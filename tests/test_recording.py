@@ -150,9 +150,9 @@ def test_tf_uses_foxglove_frame_transforms(tmp_path):
     assert tf.schema_name == "foxglove.FrameTransforms"
     msg = tf.messages[3].data["transforms"]
     assert [(t["parent_frame_id"], t["child_frame_id"]) for t in msg] == [
-        ("base", "ee"),
-        ("base", "reference"),
-        ("base", "desired"),
+        ("world", "ee"),
+        ("world", "reference"),
+        ("world", "desired"),
     ]
     tr = msg[0]["translation"]
     assert (tr["x"], tr["y"], tr["z"]) == frames[3].ee.p

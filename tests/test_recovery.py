@@ -307,7 +307,8 @@ def test_a_trial_that_ended_before_the_crash_stays_complete(tmp_path):
         finally:
             proc.kill()
             proc.wait(10)
-        assert proc.returncode == -signal.SIGKILL and written == 9 * n + 1
+        # 10 messages a frame: the header, the parts of a synthetic frame, /tf and /scene
+        assert proc.returncode == -signal.SIGKILL and written == 10 * n + 1
         assert check_file(path) == "unfinished"
 
         (outcome,) = recover_data_dir(data, led)

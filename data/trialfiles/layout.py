@@ -11,7 +11,10 @@ File layout (JSON messages, each channel with a JSON schema, zstd chunks)::
     /interpretation            InterpretationRecord
     /power                     PowerRecord        passivity terms
     /controller/timing         TickTiming         (when the controller sends it)
-    /tf                        foxglove.FrameTransforms  base->ee, base->reference, base->desired
+    /tf                        foxglove.FrameTransforms  world -> each link -> ee, world ->
+                               reference, world -> desired (data/trialfiles/foxglove.py)
+    /scene                     foxglove.SceneUpdate  the arm locked to its links, the path, the
+                               reference point, the force arrow (green assist, red resist)
     /controller/events/phase   PhaseEvent
     /controller/events/trial   TrialEvent
     /safety                    SafetyEvent
@@ -30,7 +33,8 @@ version, epoch, flush interval); at close, ``phri.outcome`` (how the trial ended
 ``aborted`` or ``interrupted``, with a note), which ``phri analyze`` selects trials by; a
 recovered file gets ``phri.recovery`` and, from the ledger, the ``phri.outcome`` its trial had
 (:mod:`data.trialfiles.recovery`). Attachments: whatever the caller passes (protocol file, PNF
-path file, robot model).
+path file, robot model, robot geometry ``robot/geometry.json``: the recorder draws the arm of
+``/tf`` and ``/scene`` from it).
 
 Durability: the writer thread closes the chunk, flushes and fsyncs at least every
 ``flush_interval`` (default 0.5 s) and at every :meth:`TrialRecorder.mark_phase`, so a crash loses
@@ -57,13 +61,14 @@ from data.study.ids import validate_session_id, validate_subject_id
 from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
 from data.wire.records import Finite, Record, TrialState, schema_name
 
+from .foxglove import TOPIC_SCENE, TOPIC_TF, foxglove_schema_bytes
+
 FORMAT_VERSION = 1
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 FOOTER_TAIL = 1 + 8 + 20 + len(MCAP_MAGIC)  # footer opcode, length, body; closing magic
 MIN_UNIX_NS = 10**18  # 2001-09-09: smaller log times are not Unix-epoch nanoseconds
 
 TOPIC_FRAME = "/frame"
-TOPIC_TF = "/tf"
 TOPIC_CONSOLE = "/console/events"
 #: StateFrame part -> channel topic.
 PART_TOPICS: dict[str, str] = {
@@ -82,7 +87,7 @@ EVENT_TOPICS: dict[type[Record], str] = {
     TrialEvent: "/controller/events/trial",
     SafetyEvent: "/safety",
 }
-FRAME_TOPICS: tuple[str, ...] = (TOPIC_FRAME, *PART_TOPICS.values(), TOPIC_TF)
+FRAME_TOPICS: tuple[str, ...] = (TOPIC_FRAME, *PART_TOPICS.values(), TOPIC_TF, TOPIC_SCENE)
 
 #: Packages whose versions every file records.
 SOFTWARE_PACKAGES: tuple[str, ...] = (
@@ -159,49 +164,6 @@ class ConsoleEvent(Record):
     data: dict[str, Any] = Field(default_factory=dict, description="free JSON details")
 
 
-def _foxglove_time() -> dict[str, Any]:
-    return {
-        "type": "object",
-        "title": "time",
-        "properties": {
-            "sec": {"type": "integer", "minimum": 0},
-            "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999},
-        },
-    }
-
-
-def _foxglove_xyz(title: str, keys: str) -> dict[str, Any]:
-    return {
-        "type": "object",
-        "title": title,
-        "properties": {k: {"type": "number"} for k in keys},
-    }
-
-
-#: JSON schema of Foxglove's well-known ``foxglove.FrameTransform`` (fields as the Foxglove
-#: schema defines them; written out here because the data package takes no Foxglove dependency).
-FRAME_TRANSFORM_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.FrameTransform",
-    "description": "A transform between two reference frames in 3D space",
-    "type": "object",
-    "properties": {
-        "timestamp": _foxglove_time(),
-        "parent_frame_id": {"type": "string"},
-        "child_frame_id": {"type": "string"},
-        "translation": _foxglove_xyz("foxglove.Vector3", "xyz"),
-        "rotation": _foxglove_xyz("foxglove.Quaternion", "xyzw"),
-    },
-}
-#: ``foxglove.FrameTransforms``: several transforms in one message (one per tick on /tf).
-FRAME_TRANSFORMS_SCHEMA: dict[str, Any] = {
-    "title": "foxglove.FrameTransforms",
-    "description": "An array of FrameTransform messages",
-    "type": "object",
-    "properties": {"transforms": {"type": "array", "items": FRAME_TRANSFORM_SCHEMA}},
-}
-TF_FRAMES = {"base": "base", "ee": "ee", "reference": "reference", "desired": "desired"}
-
-
 @dataclass(frozen=True)
 class ChannelSpec:
     """A channel's schema: name, encoding (``jsonschema``) and the schema bytes."""
@@ -219,9 +181,9 @@ def spec_for_model(model: type[BaseModel]) -> ChannelSpec:
     return ChannelSpec(name, json.dumps(model.model_json_schema(), separators=(",", ":")).encode())
 
 
-TF_SPEC = ChannelSpec(
-    "foxglove.FrameTransforms", json.dumps(FRAME_TRANSFORMS_SCHEMA, separators=(",", ":")).encode()
-)
+#: /tf and /scene carry Foxglove's own schemas (data/trialfiles/foxglove_schemas/).
+TF_SPEC = ChannelSpec("foxglove.FrameTransforms", foxglove_schema_bytes("FrameTransforms"))
+SCENE_SPEC = ChannelSpec("foxglove.SceneUpdate", foxglove_schema_bytes("SceneUpdate"))
 
 
 def software_versions() -> dict[str, str]:

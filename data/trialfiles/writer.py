@@ -24,17 +24,17 @@ from data.study.ids import validate_session_id, validate_subject_id
 from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
 from data.wire.frames import FRAME_PARTS, StateFrame
 
+from .foxglove import TOPIC_SCENE, TOPIC_TF, FoxgloveScene
 from .layout import (
     EVENT_TOPICS,
     FORMAT_VERSION,
     MIN_UNIX_NS,
     OUTCOME_RECORD,
     PART_TOPICS,
-    TF_FRAMES,
+    SCENE_SPEC,
     TF_SPEC,
     TOPIC_CONSOLE,
     TOPIC_FRAME,
-    TOPIC_TF,
     ChannelSpec,
     ConsoleEvent,
     ConsoleEventKind,
@@ -128,6 +128,10 @@ class TrialRecorder:
             if not isinstance(data, bytes | bytearray | memoryview):
                 raise RecorderError(f"attachment {name!r}: data must be bytes")
             self._attachments.append((name, media_type, bytes(data)))
+        try:
+            self._fox = FoxgloveScene.from_recording(metadata, self._attachments)
+        except ValueError as exc:
+            raise RecorderError(f"robot geometry attachment: {exc}") from None
         self._flush_interval = flush_interval
         self._chunk_size = chunk_size
         self._on_error = on_error
@@ -425,7 +429,7 @@ class TrialRecorder:
         if item[0] == "frame":
             _, frame, t = item
             try:
-                encoded = _split_frame(frame)
+                encoded = _split_frame(frame, self._fox)
             except (TypeError, ValueError) as exc:
                 self._reject(f"frame seq {getattr(frame, 'seq', '?')}: {exc}")
                 return
@@ -511,21 +515,13 @@ def _version() -> str:
         return "0"
 
 
-def _tf(
-    parent: str, child: str, t_ns: int, p: Sequence[float], quat: Sequence[float] | None
-) -> dict[str, object]:
-    w, x, y, z = quat if quat is not None else (1.0, 0.0, 0.0, 0.0)
-    return {
-        "timestamp": {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000},
-        "parent_frame_id": parent,
-        "child_frame_id": child,
-        "translation": {"x": p[0], "y": p[1], "z": p[2]},
-        "rotation": {"x": x, "y": y, "z": z, "w": w},
-    }
+def _json(message: dict[str, Any]) -> bytes:
+    return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
 
 
-def _split_frame(frame: StateFrame) -> list[tuple[str, ChannelSpec, bytes]]:
-    """The messages of one frame: header, one per part, and the /tf transforms."""
+def _split_frame(frame: StateFrame, fox: FoxgloveScene) -> list[tuple[str, ChannelSpec, bytes]]:
+    """The messages of one frame: header, one per part, the /tf transforms and the /scene
+    update."""
     header = FrameHeader(
         t_ns=frame.t_ns,
         seq=frame.seq,
@@ -540,15 +536,8 @@ def _split_frame(frame: StateFrame) -> list[tuple[str, ChannelSpec, bytes]]:
         part = getattr(frame, name)
         if part is not None:
             out.append((PART_TOPICS[name], spec_for_model(model), part.model_dump_json().encode()))
-    base = TF_FRAMES["base"]
-    tf = {
-        "transforms": [
-            _tf(base, TF_FRAMES["ee"], frame.t_ns, frame.ee.p, frame.ee.quat),
-            _tf(base, TF_FRAMES["reference"], frame.t_ns, frame.poses.p_r, frame.poses.quat_r),
-            _tf(base, TF_FRAMES["desired"], frame.t_ns, frame.poses.p_d, frame.poses.quat_d),
-        ]
-    }
-    out.append((TOPIC_TF, TF_SPEC, json.dumps(tf, separators=(",", ":"), allow_nan=False).encode()))
+    out.append((TOPIC_TF, TF_SPEC, _json(fox.tf(frame))))
+    out.append((TOPIC_SCENE, SCENE_SPEC, _json(fox.scene(frame))))
     return out
 
 

@@ -51,6 +51,7 @@ from .frames import (
     TickTiming,
     Wrench,
 )
+from .geometry import RobotGeometry
 
 MESSAGE_TYPES: dict[str, type[BaseModel]] = {
     m.__name__: m
@@ -80,5 +81,6 @@ MESSAGE_TYPES: dict[str, type[BaseModel]] = {
         DriverHumanForce,
         DriverResetRequest,
         DriverInfo,
+        RobotGeometry,
     )
 }

@@ -98,6 +98,7 @@ COMMAND_REQUESTS: dict[str, type[Request]] = {
     "release": EmptyRequest,
     "status": EmptyRequest,
     "robot_model": EmptyRequest,
+    "robot_geometry": EmptyRequest,
 }
 
 

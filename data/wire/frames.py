@@ -20,6 +20,7 @@ from .records import (
     MessageError,
     Mode,
     NonNegative,
+    Pose7,
     Quat,
     Record,
     TrialState,
@@ -40,6 +41,11 @@ class RobotState(Record):
     links: list[Vec3] = Field(
         default_factory=list,
         description="base, joint origins and end effector [m], base frame: the arm as a polyline",
+    )
+    link_poses: list[Pose7] = Field(
+        default_factory=list,
+        description="pose of each link of the robot geometry (data/wire/geometry.py), in its "
+        "order: x, y, z [m], qw, qx, qy, qz, base frame",
     )
 
 
@@ -172,6 +178,7 @@ def frame_from_tick(
     naming the invalid field (e.g. a non-finite power)."""
     head = {"t_ns": t_ns, "seq": seq}
     links = [] if record.links is None else [_vec(p) for p in record.links]
+    link_poses = [] if record.link_poses is None else record.link_poses.tolist()
     raw = {
         **head,
         "t": record.t,
@@ -185,6 +192,7 @@ def frame_from_tick(
             "dq": [float(x) for x in record.dq],
             "dq_cmd": [float(x) for x in record.dq_cmd],
             "links": links,
+            "link_poses": link_poses,
         },
         "wrench": {
             **head,

@@ -66,6 +66,7 @@ COMMANDS = (
     "release",
     "status",
     "robot_model",
+    "robot_geometry",
 )
 
 

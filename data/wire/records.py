@@ -19,6 +19,8 @@ NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Vec3 = tuple[Finite, Finite, Finite]
 Vec6 = tuple[Finite, Finite, Finite, Finite, Finite, Finite]
 Quat = tuple[Finite, Finite, Finite, Finite]
+#: A pose: position x, y, z [m] then a unit quaternion qw, qx, qy, qz.
+Pose7 = tuple[Finite, Finite, Finite, Finite, Finite, Finite, Finite]
 #: Joint vector of the arm [rad or rad/s], N_JOINTS long in a StateFrame.
 Joints = Annotated[list[Finite], Field(min_length=N_JOINTS, max_length=N_JOINTS)]
 #: Joint vector of any arm a driver serves (1 to 16 joints).

@@ -84,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.node import ControllerNode
     from controller.periodic import REALTIME_PRIORITY
     from controller.robot import jaco2_mjcf
+    from controller.robot_geometry import geometry_from_mjcf
     from controller.safety import SafetyLimits, SafetyMonitor
     from controller.strategies import make_strategy
     from controller.subject import VirtualSubject, load_subjects
@@ -138,8 +139,15 @@ def run(args: argparse.Namespace) -> int:
             plant = MujocoPlant(ft_noise_std=args.ft_noise)
         source = VirtualSubject(subject, protocol) if subject is not None else None
         config = LoopConfig()
+        geometry = geometry_from_mjcf(jaco2_mjcf(), kin.ee_frame)
         loop = ControlLoop(
-            plant, kin, make_strategy(strategy_cfg), protocol, config, force_source=source
+            plant,
+            kin,
+            make_strategy(strategy_cfg),
+            protocol,
+            config,
+            force_source=source,
+            link_frames=geometry.link_names,
         )
         loop.reset()
         safety = SafetyMonitor(limits, kin.q_lower, kin.q_upper, protocol.workspace, config.dt)
@@ -156,6 +164,7 @@ def run(args: argparse.Namespace) -> int:
             subject_params=subject,
             realtime_priority=0 if args.no_realtime else REALTIME_PRIORITY,
             robot_model=jaco2_mjcf(),
+            robot_geometry=geometry,
         )
         node.start()
         log.info(

@@ -1,0 +1,169 @@
+"""The arm's visual geometry from its MuJoCo model, for the console and the trial files.
+
+Generic over the model: every body but the world is a link (named as in the model, parent
+before child); every visual geom of a body (box, sphere, ellipsoid, capsule, cylinder, mesh) is
+turned into a triangle mesh in the body's frame, and the meshes of one body and one colour are
+merged into one. Visual means: the geoms of ``group`` when it is given, else the geoms that
+collide with nothing (``contype`` = ``conaffinity`` = 0: robosuite's visual geoms; the
+project's Jaco-2 has only such geoms), else all of them. Meshes bigger than ``max_faces`` are
+decimated (quadric decimation, trimesh with fast-simplification).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import trimesh
+
+from data.wire.geometry import ROOT_FRAME, LinkGeometry, LinkMesh, RobotGeometry
+from data.wire.records import now_ns
+
+#: Faces a decimated mesh keeps at most (per link and colour).
+MAX_FACES = 1500
+#: Decimals kept of vertex coordinates [m] (0.1 mm): enough to draw, small on the wire.
+DECIMALS = 4
+_SECTIONS = 14  # around a cylinder or capsule
+
+
+class GeometryError(ValueError):
+    """A model whose geometry cannot be extracted (no bodies, unknown end-effector frame)."""
+
+
+@dataclass(frozen=True)
+class _Part:
+    body: int
+    rgba: tuple[float, float, float, float]
+    mesh: trimesh.Trimesh
+
+
+def _name(model: mujoco.MjModel, kind: mujoco.mjtObj, i: int, fallback: str) -> str:
+    name = mujoco.mj_id2name(model, kind, i)
+    return name if name else fallback
+
+
+def _model_name(model: mujoco.MjModel) -> str:
+    # MuJoCo's names buffer starts with the model's own name.
+    raw = bytes(model.names)
+    return raw[: raw.find(b"\0")].decode(errors="replace") or "robot"
+
+
+def _primitive(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
+    """The geom as a mesh in its own frame (None for planes, height fields and unknown types)."""
+    kind = int(model.geom_type[g])
+    size = np.asarray(model.geom_size[g], dtype=float)
+    G = mujoco.mjtGeom
+    if kind == G.mjGEOM_BOX:
+        return trimesh.creation.box(extents=2.0 * size)
+    if kind == G.mjGEOM_SPHERE:
+        return trimesh.creation.icosphere(subdivisions=1, radius=size[0])
+    if kind == G.mjGEOM_ELLIPSOID:
+        mesh = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
+        mesh.apply_scale(size)
+        return mesh
+    if kind == G.mjGEOM_CAPSULE:
+        return trimesh.creation.capsule(
+            height=2.0 * size[1], radius=size[0], count=[_SECTIONS, _SECTIONS // 2]
+        )
+    if kind == G.mjGEOM_CYLINDER:
+        return trimesh.creation.cylinder(radius=size[0], height=2.0 * size[1], sections=_SECTIONS)
+    if kind == G.mjGEOM_MESH:
+        m = int(model.geom_dataid[g])
+        v0, nv = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
+        f0, nf = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
+        vertices = np.array(model.mesh_vert[v0 : v0 + nv], dtype=float)
+        faces = np.array(model.mesh_face[f0 : f0 + nf], dtype=np.int64)
+        return trimesh.Trimesh(vertices, faces, process=False)
+    return None
+
+
+def _rgba(model: mujoco.MjModel, g: int) -> tuple[float, float, float, float]:
+    mat = int(model.geom_matid[g])
+    rgba = model.mat_rgba[mat] if mat >= 0 else model.geom_rgba[g]
+    return tuple(round(float(np.clip(c, 0.0, 1.0)), 3) for c in rgba)  # type: ignore[return-value]
+
+
+def _visual_geoms(model: mujoco.MjModel, group: int | None) -> list[int]:
+    on_links = [g for g in range(model.ngeom) if int(model.geom_bodyid[g]) > 0]
+    if group is not None:
+        return [g for g in on_links if int(model.geom_group[g]) == group]
+    visual = [g for g in on_links if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0]
+    return visual or on_links
+
+
+def _decimated(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
+    if len(mesh.faces) <= max_faces:
+        return mesh
+    return mesh.simplify_quadric_decimation(face_count=max_faces)
+
+
+def _link_mesh(
+    part_meshes: list[trimesh.Trimesh], rgba: tuple[float, ...], max_faces: int
+) -> LinkMesh:
+    mesh = _decimated(trimesh.util.concatenate(part_meshes), max_faces)
+    vertices = np.round(np.asarray(mesh.vertices, dtype=float), DECIMALS)
+    return LinkMesh(
+        rgba=rgba,  # type: ignore[arg-type]
+        vertices=vertices.ravel().tolist(),
+        faces=np.asarray(mesh.faces, dtype=np.int64).ravel().tolist(),
+    )
+
+
+def robot_geometry(
+    model: mujoco.MjModel,
+    ee_frame: str,
+    *,
+    group: int | None = None,
+    max_faces: int = MAX_FACES,
+    name: str = "",
+) -> RobotGeometry:
+    """The geometry record of `model`: its bodies as links with their visual meshes, and the
+    body `ee_frame` (a site or a body) hangs on. Raises GeometryError naming what is missing."""
+    if model.nbody < 2:
+        raise GeometryError("the model has no bodies besides the world")
+    names = [ROOT_FRAME] + [
+        _name(model, mujoco.mjtObj.mjOBJ_BODY, b, f"body_{b}") for b in range(1, model.nbody)
+    ]
+    parts: dict[tuple[int, tuple[float, ...]], list[trimesh.Trimesh]] = {}
+    for g in _visual_geoms(model, group):
+        mesh = _primitive(model, g)
+        if mesh is None:
+            continue
+        pose = np.eye(4)
+        pose[:3, :3] = trimesh.transformations.quaternion_matrix(model.geom_quat[g])[:3, :3]
+        pose[:3, 3] = model.geom_pos[g]
+        mesh = mesh.copy()
+        mesh.apply_transform(pose)
+        parts.setdefault((int(model.geom_bodyid[g]), _rgba(model, g)), []).append(mesh)
+    links = []
+    for b in range(1, model.nbody):
+        meshes = [
+            _link_mesh(ms, rgba, max_faces) for (body, rgba), ms in parts.items() if body == b
+        ]
+        parent = int(model.body_parentid[b])
+        links.append(LinkGeometry(name=names[b], parent=names[parent], meshes=meshes))
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, ee_frame)
+    body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, ee_frame)
+    if site >= 0:
+        ee_parent = names[int(model.site_bodyid[site])]
+    elif body > 0:
+        ee_parent = names[body]
+    else:
+        raise GeometryError(f"end-effector frame {ee_frame!r} is neither a site nor a body")
+    return RobotGeometry(
+        t_ns=now_ns(),
+        model=name or _model_name(model),
+        links=links,
+        ee_frame=ee_frame,
+        ee_parent=ee_parent,
+    )
+
+
+def geometry_from_mjcf(text: str, ee_frame: str, **kwargs: object) -> RobotGeometry:
+    """:func:`robot_geometry` of MJCF text (GeometryError when MuJoCo cannot load it)."""
+    try:
+        model = mujoco.MjModel.from_xml_string(text)
+    except ValueError as exc:
+        raise GeometryError(f"cannot load the MJCF: {exc}") from exc
+    return robot_geometry(model, ee_frame, **kwargs)  # type: ignore[arg-type]
