@@ -11,7 +11,7 @@ decimated (quadric decimation, trimesh with fast-simplification).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import Any, cast
 
 import mujoco
 import numpy as np
@@ -31,13 +31,6 @@ class GeometryError(ValueError):
     """A model whose geometry cannot be extracted (no bodies, unknown end-effector frame)."""
 
 
-@dataclass(frozen=True)
-class _Part:
-    body: int
-    rgba: tuple[float, float, float, float]
-    mesh: trimesh.Trimesh
-
-
 def _name(model: mujoco.MjModel, kind: mujoco.mjtObj, i: int, fallback: str) -> str:
     name = mujoco.mj_id2name(model, kind, i)
     return name if name else fallback
@@ -54,28 +47,30 @@ def _primitive(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
     kind = int(model.geom_type[g])
     size = np.asarray(model.geom_size[g], dtype=float)
     G = mujoco.mjtGeom
+    mesh: Any
     if kind == G.mjGEOM_BOX:
-        return trimesh.creation.box(extents=2.0 * size)
-    if kind == G.mjGEOM_SPHERE:
-        return trimesh.creation.icosphere(subdivisions=1, radius=size[0])
-    if kind == G.mjGEOM_ELLIPSOID:
+        mesh = trimesh.creation.box(extents=2.0 * size)
+    elif kind == G.mjGEOM_SPHERE:
+        mesh = trimesh.creation.icosphere(subdivisions=1, radius=size[0])
+    elif kind == G.mjGEOM_ELLIPSOID:
         mesh = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
         mesh.apply_scale(size)
-        return mesh
-    if kind == G.mjGEOM_CAPSULE:
-        return trimesh.creation.capsule(
+    elif kind == G.mjGEOM_CAPSULE:
+        mesh = trimesh.creation.capsule(
             height=2.0 * size[1], radius=size[0], count=[_SECTIONS, _SECTIONS // 2]
         )
-    if kind == G.mjGEOM_CYLINDER:
-        return trimesh.creation.cylinder(radius=size[0], height=2.0 * size[1], sections=_SECTIONS)
-    if kind == G.mjGEOM_MESH:
+    elif kind == G.mjGEOM_CYLINDER:
+        mesh = trimesh.creation.cylinder(radius=size[0], height=2.0 * size[1], sections=_SECTIONS)
+    elif kind == G.mjGEOM_MESH:
         m = int(model.geom_dataid[g])
         v0, nv = int(model.mesh_vertadr[m]), int(model.mesh_vertnum[m])
         f0, nf = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
         vertices = np.array(model.mesh_vert[v0 : v0 + nv], dtype=float)
         faces = np.array(model.mesh_face[f0 : f0 + nf], dtype=np.int64)
-        return trimesh.Trimesh(vertices, faces, process=False)
-    return None
+        mesh = trimesh.Trimesh(vertices, faces, process=False)
+    else:
+        return None
+    return cast(trimesh.Trimesh, mesh)
 
 
 def _rgba(model: mujoco.MjModel, g: int) -> tuple[float, float, float, float]:
@@ -101,10 +96,10 @@ def _decimated(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
 def _link_mesh(
     part_meshes: list[trimesh.Trimesh], rgba: tuple[float, ...], max_faces: int
 ) -> LinkMesh:
-    mesh = _decimated(trimesh.util.concatenate(part_meshes), max_faces)
+    mesh = _decimated(cast(trimesh.Trimesh, trimesh.util.concatenate(part_meshes)), max_faces)
     vertices = np.round(np.asarray(mesh.vertices, dtype=float), DECIMALS)
     return LinkMesh(
-        rgba=rgba,  # type: ignore[arg-type]
+        rgba=rgba,
         vertices=vertices.ravel().tolist(),
         faces=np.asarray(mesh.faces, dtype=np.int64).ravel().tolist(),
     )
@@ -130,8 +125,10 @@ def robot_geometry(
         mesh = _primitive(model, g)
         if mesh is None:
             continue
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, model.geom_quat[g])
         pose = np.eye(4)
-        pose[:3, :3] = trimesh.transformations.quaternion_matrix(model.geom_quat[g])[:3, :3]
+        pose[:3, :3] = rot.reshape(3, 3)
         pose[:3, 3] = model.geom_pos[g]
         mesh = mesh.copy()
         mesh.apply_transform(pose)

@@ -30,10 +30,12 @@ from pathlib import Path
 from typing import Any
 
 import viser
+from pydantic import ValidationError
 
 from data.config import ConfigError, SubjectSet, load_model
 from data.study.ledger import Ledger, LedgerError
 from data.trialfiles.writer import TrialRecorder
+from data.wire.geometry import RobotGeometry
 from data.wire.keys import Keys, ZenohSettings
 from data.wire.session import open_session
 from protocols.loader import PROTOCOL_DIR
@@ -73,6 +75,8 @@ from ui.subject_view import SubjectView
 from .access import AccessGate, check_token, harden, is_loopback, new_token
 from .controller_client import ControllerClient, ControllerError, ControllerListener
 from .export_service import ExportService
+from .foxglove_live import HOST as FOXGLOVE_HOST
+from .foxglove_live import FoxgloveError, FoxgloveLive
 from .link_watch import LinkWatch
 from .live import LiveBuffer, frame_pose
 from .lsl_bridge import LslHub, LslTrialRecorder
@@ -124,6 +128,8 @@ class ConsoleOptions:
     lsl_out: bool = False
     lsl_record: tuple[str, ...] = ()
     lsl_max_values: float = 20_000.0
+    #: Port of the live Foxglove WebSocket server on 127.0.0.1 (None: off).
+    foxglove_port: int | None = None
 
 
 def check_port(host: str, port: int, what: str) -> None:
@@ -195,6 +201,7 @@ class ConsoleApp:
         self.token_generated = given is None and self.token is not None
         self.gate: AccessGate | None = None
         self._status_lock = threading.Lock()
+        self.foxglove: FoxgloveLive | None = None
 
     @staticmethod
     def _load_tls(options: ConsoleOptions) -> ssl.SSLContext | None:
@@ -229,6 +236,13 @@ class ConsoleApp:
         except ValueError as exc:
             raise ConsoleError(str(exc)) from None
         self.client = ControllerClient(self.session, self.keys, heartbeat_settings=self.opt.zenoh)
+        if self.opt.foxglove_port is not None:
+            try:
+                self.foxglove = FoxgloveLive(self.opt.foxglove_port)
+            except FoxgloveError as exc:
+                self.close()
+                raise ConsoleError(str(exc)) from None
+            log.info("Foxglove: ws://%s:%d", FOXGLOVE_HOST, self.foxglove.port)
         self.lsl = self._open_lsl()
         self.manager = TrialManager(
             self.ledger,
@@ -275,7 +289,12 @@ class ConsoleApp:
             pnf_presets=presets,
             protocols=self.protocols.names(),
         )
-        self.scene = ScenePaths(self.dashboard, self.protocols, self.client.put_mouse)
+        self.scene = ScenePaths(
+            self.dashboard,
+            self.protocols,
+            self.client.put_mouse,
+            on_path=None if self.foxglove is None else self.foxglove.set_path,
+        )
         self.reviews = ReviewService(self.ledger, self.dashboard, self.scene.show_path)
         self.exports = ExportService(self.data_dir, self.dashboard.export)
         self.pnf = PnfService(self.protocols, self.ledger, self.dashboard)
@@ -329,6 +348,8 @@ class ConsoleApp:
                     pass
         if self.lsl is not None:
             self.lsl.close()
+        if self.foxglove is not None:
+            self.foxglove.close()
         if self.session is not None:
             try:
                 self.session.close()
@@ -383,6 +404,8 @@ class ConsoleApp:
 
     def _on_frame(self, frame: Any) -> None:
         self.live.append(frame)
+        if self.foxglove is not None:
+            self.foxglove.on_frame(frame)
         if self.lsl is not None:
             self.lsl.on_frame(frame)
         assert self.manager is not None
@@ -397,9 +420,33 @@ class ConsoleApp:
 
     def _on_presence(self, present: bool) -> None:
         self.link.on_presence(present)
+        if present:  # the arm of this controller, asked off the link's thread
+            threading.Thread(
+                target=self._load_geometry, name="phri-console-geometry", daemon=True
+            ).start()
         assert self.manager is not None
         self.manager.on_presence(present)
         self._refresh_status()  # show it now, not at the next status tick
+
+    def _load_geometry(self) -> None:
+        """Ask the controller for its robot geometry and draw the arm with it (the polyline
+        stays when the controller has none)."""
+        assert self.client is not None
+        try:
+            reply = self.client.call("robot_geometry", None, timeout=5.0)
+            geometry = RobotGeometry.model_validate_json(reply.message)
+        except (ControllerError, ValidationError) as exc:
+            log.info("no robot geometry from the controller: %s", str(exc)[:200])
+            return
+        self.dashboard.scene.set_geometry(geometry)
+        if self.foxglove is not None:
+            self.foxglove.set_geometry(geometry)
+        log.info(
+            "robot geometry: %s, %d links, %d triangles",
+            geometry.model,
+            len(geometry.links),
+            geometry.triangles,
+        )
 
     def _recovery_summary(self, outcomes: list[Any]) -> tuple[str, tuple[str, str] | None]:
         """The start-up note about recovered files, and the session to resume (the last

@@ -62,6 +62,7 @@ def frame_pose(frame: StateFrame) -> ScenePose:
         quat=frame.ee.quat,
         quat_d=frame.poses.quat_d,
         links=frame_links(frame),
+        link_poses=tuple(frame.robot.link_poses) or None,
     )
 
 

@@ -38,6 +38,7 @@ class TrialReview:
     assist: np.ndarray
     path: np.ndarray | None
     links: list[tuple[tuple[float, float, float], ...] | None]
+    link_poses: list[tuple[tuple[float, ...], ...] | None]
 
     @classmethod
     def open(cls, path: str | Path, label: str = "") -> TrialReview:
@@ -78,14 +79,33 @@ class TrialReview:
                 path_pts = np.asarray(pth["points"], dtype=float)
         assist = ts["assist"].to_numpy(dtype=float) >= 0.5
         by_seq: dict[int, tuple] = {}
+        poses_by_seq: dict[int, tuple] = {}
         robot = td.channels.get("/robot/state")
         if robot is not None:
             for m in robot.messages:
                 pts = m.data.get("links") or []
                 if len(pts) >= 2:
                     by_seq[m.sequence] = tuple(tuple(map(float, q)) for q in pts)
-        links = [by_seq.get(int(s)) for s in ts["seq"]] if "seq" in ts else [None] * len(ts)
-        return cls(label or Path(path).name, td, t, series, p, p_r, p_d, f, assist, path_pts, links)
+                poses = m.data.get("link_poses") or []
+                if poses:
+                    poses_by_seq[m.sequence] = tuple(tuple(map(float, q)) for q in poses)
+        seqs = [int(s) for s in ts["seq"]] if "seq" in ts else []
+        links = [by_seq.get(s) for s in seqs] if seqs else [None] * len(ts)
+        link_poses = [poses_by_seq.get(s) for s in seqs] if seqs else [None] * len(ts)
+        return cls(
+            label or Path(path).name,
+            td,
+            t,
+            series,
+            p,
+            p_r,
+            p_d,
+            f,
+            assist,
+            path_pts,
+            links,
+            link_poses,
+        )
 
     @property
     def duration(self) -> float:
@@ -115,6 +135,8 @@ class TrialReview:
             p_d=tup(self.p_d),
             f=tup(self.f),
             assist=bool(self.assist[i]),
+            links=self.links[i],
+            link_poses=self.link_poses[i],
         )
 
     def window(self, t: float, seconds: float = 10.0, points: int = 400) -> dict[str, np.ndarray]:

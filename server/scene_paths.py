@@ -2,6 +2,9 @@
 
 The app calls :meth:`ScenePaths.update` with each manager snapshot; the review service draws
 its trial's path through :meth:`ScenePaths.show_path`, so one place knows which path is drawn.
+Only what belongs to the current trial stays drawn: the PNF preview goes when a trial starts,
+and the mouse handle shows (and pulls) only while a trial runs with the mouse as its force
+source.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from ui.dashboard import Dashboard
 from ui.study_panel import NO_CHOICE
 
 from .protocol_library import ProtocolLibrary
-from .trial_state import ManagerSnapshot
+from .trial_state import ACTIVE_STATES, ManagerSnapshot
 
 #: Where the mouse handle appears when no frame has come yet [m].
 HANDLE_HOME = (0.45, 0.0, 0.25)
@@ -30,12 +33,16 @@ class ScenePaths:
         dashboard: Dashboard,
         protocols: ProtocolLibrary,
         put_mouse: Callable[[Sequence[float] | None], None],
+        on_path: Callable[[np.ndarray | None, bool], None] | None = None,
     ) -> None:
         self.dashboard = dashboard
         self.protocols = protocols
         self.put_mouse = put_mouse
+        #: Told the live path whenever it changes (the live Foxglove server draws it too).
+        self.on_path = on_path
         self._shown_path: str | None = None
         self._mouse_on = False
+        self._trial_active = False
 
     def show_path(self, name: str, points: np.ndarray, closed: bool) -> None:
         """Draw `points` as the scene's path under `name`, unless that path is drawn already."""
@@ -48,14 +55,19 @@ class ScenePaths:
         self._shown_path = None
 
     def update(self, snap: ManagerSnapshot, latest: StateFrame | None, reviewing: bool) -> None:
-        """Show the mouse handle when the mouse is the force source; draw the path of the
-        current trial's protocol (or of the one chosen), unless a review is open."""
+        """Show the mouse handle while a trial runs with the mouse as the force source; draw
+        the path of the current trial's protocol (or of the one chosen), unless a review is
+        open; clear the PNF preview when a trial starts."""
         self._update_mouse(snap, latest)
+        active = snap.state in ACTIVE_STATES
+        if active and not self._trial_active:
+            self.dashboard.scene.show_pnf_preview(None, None)
+        self._trial_active = active
         if not reviewing:
             self._update_path(snap)
 
     def _update_mouse(self, snap: ManagerSnapshot, frame: StateFrame | None) -> None:
-        want = snap.force_source.kind == "mouse"
+        want = snap.force_source.kind == "mouse" and snap.state == "running"
         if want == self._mouse_on:
             return
         self._mouse_on = want
@@ -74,14 +86,17 @@ class ScenePaths:
         if name == self._shown_path:
             return
         self._shown_path = name
-        if name is None:
-            self.dashboard.scene.show_path(None, False)
-            return
-        try:
-            cfg = self.protocols.get(name).config
-        except ConfigError:
-            return
-        if isinstance(cfg.path, LinePath):
-            self.dashboard.scene.show_path(np.array([cfg.path.start, cfg.path.end]), False)
-        else:
-            self.dashboard.scene.show_path(np.array(cfg.path.points), True)
+        points: np.ndarray | None = None
+        closed = False
+        if name is not None:
+            try:
+                cfg = self.protocols.get(name).config
+            except ConfigError:
+                return
+            if isinstance(cfg.path, LinePath):
+                points = np.array([cfg.path.start, cfg.path.end])
+            else:
+                points, closed = np.array(cfg.path.points), True
+        self.dashboard.scene.show_path(points, closed)
+        if self.on_path is not None:
+            self.on_path(points, closed)

@@ -158,7 +158,8 @@ class TrialManager(TrialSteps, QuestionnaireSteps):
         self._recorder: TrialRecorder | None = None  # read by the ingest thread
         self._progress = TrialProgress()
         self._controller_was_lost = False
-        self._robot_model: str | None = None  # the controller's MJCF ("" when it has none)
+        # The controller's MJCF and geometry by command ("" when it has none), per connection.
+        self._robot_texts: dict[str, str] = {}
         self._thread: threading.Thread | None = None
         self._quit = threading.Event()
 

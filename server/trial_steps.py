@@ -13,6 +13,7 @@ from typing import Any, cast
 
 from data.config import SubjectParams, SubjectSet, strategy_config
 from data.study.ledger import Ledger, TrialRecord
+from data.trialfiles.foxglove import GEOMETRY_ATTACHMENT
 from data.trialfiles.layout import RecorderError, trial_metadata
 from data.trialfiles.writer import TrialRecorder
 from data.wire.commands import (
@@ -54,7 +55,7 @@ class TrialSteps:
     _recorder: TrialRecorder | None
     _progress: TrialProgress
     _controller_was_lost: bool
-    _robot_model: str | None
+    _robot_texts: dict[str, str]
     _update: Callable[..., None]
     _refresh_plan: Callable[..., None]
     _state: Callable[[], State]
@@ -182,9 +183,12 @@ class TrialSteps:
                     entry.path_text.encode(),
                 )
             )
-        model = self._robot_model_text()
+        model = self._robot_text("robot_model")
         if model:
             attachments.append(("robot/model.mjcf.xml", "application/xml", model.encode()))
+        geometry = self._robot_text("robot_geometry")
+        if geometry:  # the recorder draws the arm in /tf and /scene from it
+            attachments.append((GEOMETRY_ATTACHMENT, "application/json", geometry.encode()))
         try:
             recorder = self.recorder_factory(path, metadata, attachments)
         except RecorderError as exc:
@@ -224,15 +228,18 @@ class TrialSteps:
             f"{strategy.name.upper()} on {entry.config.name}, run {started.run}"
         )
 
-    def _robot_model_text(self) -> str:
-        """The controller's robot model (MJCF), asked once per connection; "" if it has none."""
-        if self._robot_model is None:
+    def _robot_text(self, command: str) -> str:
+        """What the controller's read-only `command` answers (robot_model: its MJCF,
+        robot_geometry: its geometry's JSON), asked once per connection; "" if it has none."""
+        text = self._robot_texts.get(command)
+        if text is None:
             try:
-                self._robot_model = self.controller.call("robot_model", None, timeout=5.0).message
-            except Exception as exc:  # an older controller, or one without a model text
-                log.info("no robot model from the controller: %s", exc)
-                self._robot_model = ""
-        return self._robot_model
+                text = self.controller.call(command, None, timeout=5.0).message
+            except Exception as exc:  # an older controller, or one without a model
+                log.info("nothing from the controller's %s: %s", command, exc)
+                text = ""
+            self._robot_texts[command] = text
+        return text
 
     def _force_request(self, source: ForceSourceChoice) -> ForceSourceRequest:
         if source.kind == "subject":
@@ -314,7 +321,7 @@ class TrialSteps:
         return ""
 
     def _do_presence(self, present: bool) -> str:
-        self._robot_model = None  # ask the (maybe another) controller again
+        self._robot_texts.clear()  # ask the (maybe another) controller again
         if present:
             if self._controller_was_lost:  # the first connection needs no message
                 self._controller_was_lost = False

@@ -57,6 +57,7 @@ class Dashboard:
         with live.add_tab("Live", viser.Icon.ACTIVITY):
             self.status = StatusPanel(gui, on_action)
             self.plots = TrialPlots(gui)
+            self.legend = self.scene.add_legend(gui)
         live.dock_left()
         live.set_width(420)
         self.live_panel = live

@@ -2,17 +2,24 @@
 effector, the interaction force, the PNF preview and the "be the subject" handle.
 
 Everything is in the robot base frame (z up) in metres. The console pushes a
-:class:`ScenePose` at 15-20 Hz (live or from a recorded trial); the scene only draws.
+:class:`ScenePose` at 15-20 Hz (live or from a recorded trial); the scene only draws. The arm is
+drawn from the controller's robot geometry (data/wire/geometry.py: one node per link holding its
+meshes) at the link poses the frames carry; its links move at most :data:`LINK_HZ` times a
+second, only those that moved, in one batched message. Without a geometry it is a polyline
+through the joints.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import viser
+
+from data.wire.geometry import RobotGeometry
 
 ASSIST_RGB = (47, 158, 68)
 RESIST_RGB = (224, 49, 49)
@@ -20,8 +27,14 @@ PATH_RGB = (25, 113, 194)
 ARM_RGB = (73, 80, 87)
 RAW_RGB = (134, 142, 150)
 SMOOTH_RGB = (156, 54, 181)
+DESIRED_RGB = (240, 140, 0)
+EE_RGB = (33, 37, 41)
+HANDLE_RGB = (250, 176, 5)
+HANDLE_LABEL = "mouse handle: drag to push"
 FORCE_SCALE = 0.02  # m of arrow per N
 FORCE_MIN = 0.5  # N: smaller forces draw no arrow
+LINK_HZ = 10.0  # link poses sent to the browsers at most this often
+LINK_MOVED = 2e-4  # a link whose position [m] or quaternion moved less is not sent again
 
 
 @dataclass(frozen=True)
@@ -36,6 +49,41 @@ class ScenePose:
     quat: tuple[float, float, float, float] | None = None  #: ee orientation (w, x, y, z)
     quat_d: tuple[float, float, float, float] | None = None  #: desired orientation
     links: tuple[tuple[float, float, float], ...] | None = None  #: joint origins .. ee
+    #: Pose of each link of the robot geometry (x, y, z, qw, qx, qy, qz), in its order.
+    link_poses: tuple[tuple[float, ...], ...] | None = None
+
+
+def _swatch(rgb: tuple[int, int, int], shape: str) -> str:
+    css = {
+        "line": "width:22px;height:4px",
+        "dot": "width:12px;height:12px;border-radius:50%",
+        "arrow": "width:22px;height:6px;border-radius:0 3px 3px 0",
+    }[shape]
+    return (
+        f'<span style="display:inline-block;{css};background:rgb{rgb};'
+        'vertical-align:middle;margin-right:6px"></span>'
+    )
+
+
+#: The scene's legend (HTML): what each drawn thing is.
+LEGEND: tuple[tuple[tuple[int, int, int], str, str], ...] = (
+    (PATH_RGB, "line", "path the reference follows"),
+    (PATH_RGB, "dot", "reference point (where the path is now)"),
+    (DESIRED_RGB, "dot", "desired pose (admittance output, with axes)"),
+    (EE_RGB, "dot", "end effector, at the handle (with axes)"),
+    (ASSIST_RGB, "arrow", "force on the handle, assisting"),
+    (RESIST_RGB, "arrow", "force on the handle, resisting"),
+    (HANDLE_RGB, "dot", "mouse handle: drag it to push (mouse trials only)"),
+)
+
+
+def legend_html() -> str:
+    """The legend of the scene's colours, one line per thing drawn."""
+    rows = "".join(
+        f'<div style="margin:2px 0">{_swatch(rgb, shape)}{text}</div>'
+        for rgb, shape, text in LEGEND
+    )
+    return f'<div style="font-size:0.8em;line-height:1.35">{rows}</div>'
 
 
 def path_segments(points: np.ndarray, closed: bool) -> np.ndarray:
@@ -69,6 +117,10 @@ class ArmScene:
         )
         self._arm.visible = False
         self._joints.visible = False
+        self._geometry: RobotGeometry | None = None
+        self._link_nodes: list[viser.FrameHandle] = []
+        self._link_sent: np.ndarray | None = None
+        self._link_at = 0.0
         self._path = scene.add_line_segments(
             "/reference/path", np.zeros((1, 2, 3), np.float32), PATH_RGB, thickness=0.006
         )
@@ -79,14 +131,14 @@ class ArmScene:
             axes_length=0.07,
             axes_radius=0.004,
             origin_radius=0.014,
-            origin_color=(240, 140, 0),
+            origin_color=DESIRED_RGB,
         )
         self._ee = scene.add_frame(
             "/ee",
             axes_length=0.09,
             axes_radius=0.005,
             origin_radius=0.02,
-            origin_color=(33, 37, 41),
+            origin_color=EE_RGB,
         )
         self._force = scene.add_arrows(
             "/force",
@@ -117,7 +169,10 @@ class ArmScene:
             depth_test=False,
             visible=False,
         )
-        self._handle_dot = scene.add_icosphere("/mouse/handle/dot", 0.02, (250, 176, 5))
+        self._handle_dot = scene.add_icosphere("/mouse/handle/dot", 0.02, HANDLE_RGB)
+        self._handle_label = scene.add_label(
+            "/mouse/handle/label", HANDLE_LABEL, position=(0.0, 0.0, 0.05), anchor="bottom-center"
+        )
         self._handle_cb: Callable[[tuple[float, float, float]], None] | None = None
 
         @self._handle.on_update
@@ -127,6 +182,11 @@ class ArmScene:
                 cb(tuple(float(v) for v in self._handle.position))  # type: ignore[arg-type]
 
         self.updates = 0
+
+    def add_legend(self, gui: viser.GuiApi) -> viser.GuiHtmlHandle:
+        """Put the scene's legend into `gui` (where the caller's context places it)."""
+        with gui.add_folder("3D scene legend", expand_by_default=True):
+            return gui.add_html(legend_html())
 
     # ---------------------------------------------------------------- live pose
 
@@ -150,13 +210,61 @@ class ArmScene:
                 self._force.visible = True
             else:
                 self._force.visible = False
-            if pose.links:
+            drawn = pose.link_poses is not None and self._show_links(pose.link_poses)
+            if not drawn and pose.links:
                 pts = np.asarray(pose.links, dtype=np.float32)
                 self._arm.points = np.stack([pts[:-1], pts[1:]], axis=1)
                 self._joints.points = pts
                 self._arm.visible = True
                 self._joints.visible = True
             self.updates += 1
+
+    def set_geometry(self, geometry: RobotGeometry | None) -> None:
+        """Draw the arm from its own geometry (one node per link, its meshes inside; poses come
+        with :meth:`show_pose`); None removes it and falls back to the polyline."""
+        with self._lock, self.server.atomic():
+            for node in self._link_nodes:
+                node.remove()
+            self._link_nodes = []
+            self._link_sent = None
+            self._geometry = geometry
+            if geometry is None:
+                return
+            for link in geometry.links:
+                node = self.scene.add_frame(f"/arm/model/{link.name}", show_axes=False)
+                node.visible = False  # until its first pose
+                for k, mesh in enumerate(link.meshes):
+                    self.scene.add_mesh_simple(
+                        f"/arm/model/{link.name}/mesh{k}",
+                        np.asarray(mesh.vertices, dtype=np.float32).reshape(-1, 3),
+                        np.asarray(mesh.faces, dtype=np.uint32).reshape(-1, 3),
+                        color=tuple(int(round(255 * c)) for c in mesh.rgba[:3]),
+                        opacity=mesh.rgba[3] if mesh.rgba[3] < 1.0 else None,
+                        cast_shadow=False,
+                        receive_shadow=False,
+                    )
+                self._link_nodes.append(node)
+            self._arm.visible = False
+            self._joints.visible = False
+
+    def _show_links(self, poses: tuple[tuple[float, ...], ...]) -> bool:
+        """Move the links that moved, at most LINK_HZ; True when the model is drawn."""
+        if self._geometry is None or len(poses) != len(self._link_nodes):
+            return False
+        now = time.monotonic()
+        if now - self._link_at < 1.0 / LINK_HZ:
+            return True
+        self._link_at = now
+        new = np.asarray(poses, dtype=float)
+        old = self._link_sent
+        for i, node in enumerate(self._link_nodes):
+            if old is not None and np.abs(new[i] - old[i]).max() < LINK_MOVED:
+                continue
+            node.position = tuple(new[i, :3])
+            node.wxyz = tuple(new[i, 3:])
+            node.visible = True
+        self._link_sent = new
+        return True
 
     def show_path(self, points: np.ndarray | None, closed: bool) -> None:
         """Draw the protocol's reference path (None hides it)."""

@@ -101,7 +101,7 @@ def _q(w: float, x: float, y: float, z: float) -> dict[str, float]:
     return {"x": float(x), "y": float(y), "z": float(z), "w": float(w)}
 
 
-def _v(p: Sequence[float]) -> dict[str, float]:
+def _v(p: Sequence[float] | np.ndarray) -> dict[str, float]:
     return {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])}
 
 
@@ -124,7 +124,9 @@ def _pose(
 # --------------------------------------------------------------------------------------------
 
 
-def _transform(t_ns: int, parent: str, child: str, pose: Sequence[float]) -> dict[str, Any]:
+def _transform(
+    t_ns: int, parent: str, child: str, pose: Sequence[float] | np.ndarray
+) -> dict[str, Any]:
     return {
         "timestamp": _stamp(t_ns),
         "parent_frame_id": parent,
@@ -231,7 +233,7 @@ def reference_entity(t_ns: int) -> dict[str, Any]:
     return _entity(t_ns, TF_FRAMES["reference"], "reference", spheres=[sphere])
 
 
-def arrow_orientation(direction: Sequence[float]) -> tuple[float, float, float, float]:
+def arrow_orientation(direction: Sequence[float] | np.ndarray) -> tuple[float, float, float, float]:
     """(w, x, y, z) turning +x (a Foxglove arrow's direction) onto `direction`."""
     u = np.asarray(direction, dtype=float)
     u = u / np.linalg.norm(u)

@@ -429,7 +429,7 @@ class TrialRecorder:
         if item[0] == "frame":
             _, frame, t = item
             try:
-                encoded = _split_frame(frame, self._fox)
+                encoded = split_frame(frame, self._fox)
             except (TypeError, ValueError) as exc:
                 self._reject(f"frame seq {getattr(frame, 'seq', '?')}: {exc}")
                 return
@@ -519,7 +519,7 @@ def _json(message: dict[str, Any]) -> bytes:
     return json.dumps(message, separators=(",", ":"), allow_nan=False).encode()
 
 
-def _split_frame(frame: StateFrame, fox: FoxgloveScene) -> list[tuple[str, ChannelSpec, bytes]]:
+def split_frame(frame: StateFrame, fox: FoxgloveScene) -> list[tuple[str, ChannelSpec, bytes]]:
     """The messages of one frame: header, one per part, the /tf transforms and the /scene
     update."""
     header = FrameHeader(

@@ -91,6 +91,14 @@ def add_console_arguments(p: argparse.ArgumentParser, *, zenoh: bool = True) -> 
         help="bound on one recorded LSL stream [values/s = channels x Hz]; a faster stream is "
         "refused (default 20000)",
     )
+    p.add_argument(
+        "--foxglove",
+        type=int,
+        default=None,
+        metavar="PORT",
+        help="serve the live channels (arm, path, force, every frame part) to the Foxglove app "
+        "over its WebSocket protocol on ws://127.0.0.1:PORT; loopback only (off by default)",
+    )
     p.add_argument("--log-level", default="INFO", help="logging level (default INFO)")
     if zenoh:
         from data.wire.session import add_zenoh_arguments
@@ -108,6 +116,11 @@ def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> 
             raise ValueError(f"{flag} {port} must be in 1..65535")
     if args.port == args.subject_port:
         raise ValueError(f"--port and --subject-port must differ (both {args.port})")
+    foxglove = getattr(args, "foxglove", None)
+    if foxglove is not None and not 1 <= foxglove <= 65535:
+        raise ValueError(f"--foxglove {foxglove} must be in 1..65535")
+    if foxglove in (args.port, args.subject_port):
+        raise ValueError(f"--foxglove {foxglove} is taken by the dashboard or the subject page")
     token = getattr(args, "token", None)
     if token is not None:
         from server.access import check_token
@@ -131,6 +144,7 @@ def console_options(args: argparse.Namespace, zenoh_settings: object = None) -> 
         lsl_out=bool(getattr(args, "lsl_out", False)),
         lsl_record=tuple(getattr(args, "lsl_record", ())),
         lsl_max_values=_positive(getattr(args, "lsl_max_rate", 20_000.0), "--lsl-max-rate"),
+        foxglove_port=foxglove,
     )
 
 
