@@ -11,9 +11,11 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 
+from controller.kinematics import Kinematics
 from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent
 from data.wire.frames import StateFrame
 from data.wire.keys import Keys
@@ -323,6 +325,26 @@ def test_robot_model_is_served_for_the_trial_files(rig: ControllerRig) -> None:
     rep = call(rig.session, rig.keys, "robot_model")
     assert rep.ok
     assert rep.message.startswith("<mujoco") and 'name="ee"' in rep.message
+
+
+def test_robot_geometry_is_served_and_every_frame_carries_its_link_poses(
+    rig: ControllerRig, kin: Kinematics
+) -> None:
+    from data.wire.geometry import RobotGeometry
+
+    rep = call(rig.session, rig.keys, "robot_geometry")
+    assert rep.ok, rep.error
+    geometry = RobotGeometry.model_validate_json(rep.message)
+    assert geometry.link_names[0] == "base" and geometry.ee_parent == "handle"
+    assert geometry.triangles > 0
+    t0 = time.time_ns()
+    time.sleep(0.3)
+    frames = frames_between(rig, t0, time.time_ns())
+    assert frames
+    for frame in frames[::10]:
+        poses = np.array(frame.robot.link_poses)
+        assert poses.shape == (len(geometry.links), 7)
+        assert np.allclose(poses, kin.frame_poses(np.array(frame.robot.q), geometry.link_names))
 
 
 def test_sigterm_while_starting_up_exits_cleanly(tmp_path: Path) -> None:

@@ -73,6 +73,8 @@ class RobotGeometry(Record):
     def _tree(self) -> Self:
         seen = {self.root}
         for link in self.links:
+            if link.name in RESERVED_FRAMES:
+                raise ValueError(f"link name {link.name!r} is reserved for the trial's frames")
             if link.name in seen:
                 raise ValueError(f"link {link.name!r} appears twice (or is the root's name)")
             if link.parent not in seen:
@@ -82,9 +84,6 @@ class RobotGeometry(Record):
             seen.add(link.name)
         if self.ee_parent not in seen:
             raise ValueError(f"ee_parent {self.ee_parent!r} is not a link of the model")
-        taken = seen & set(RESERVED_FRAMES)
-        if taken:
-            raise ValueError(f"link names {sorted(taken)} are reserved for the trial's frames")
         return self
 
     @property
