@@ -137,6 +137,33 @@ def test_zip_layout(study):
     assert any("[4/4]" in line for line in lines)  # progress per trial
 
 
+def test_the_archive_opens_in_foxglove_with_its_layout(study):
+    """The zip holds a Foxglove layout whose 3D panel shows /scene and whose plots read fields
+    the trial files hold; the README says how to open a trial with it."""
+    from data.trialfiles.foxglove import LAYOUT_3D, LAYOUT_PLOTS
+
+    data, live, result, lines = study
+    zf = zipfile.ZipFile(result.path)
+    layout = json.loads(zf.read("foxglove_layout.json"))
+    assert layout["configById"][LAYOUT_3D]["topics"]["/scene"]["visible"]
+    panels = set(layout["configById"])
+    assert panels == {LAYOUT_3D, *LAYOUT_PLOTS}
+    assert layout["layout"]["first"] == LAYOUT_3D
+    mcap = next(n for n in zf.namelist() if n.endswith(".mcap"))
+    with zf.open(mcap) as fh:
+        td = read_trial(fh)
+    for panel in LAYOUT_PLOTS:
+        for p in layout["configById"][panel]["paths"]:
+            topic, _, field = p["value"].rpartition(".")
+            name, _, index = field.partition("[")
+            value = td.channels[topic].messages[-1].data[name]
+            if index:
+                value = value[int(index.rstrip("]"))]
+            assert isinstance(value, float | int), p["value"]
+    readme = zf.read("README.md").decode()
+    assert "foxglove_layout.json" in readme and "Import from file" in readme
+
+
 def test_sourcedata_is_the_recorded_file_byte_for_byte(study):
     data, live, result, _ = study
     zf = zipfile.ZipFile(result.path)

@@ -14,6 +14,7 @@ Layout of ``sub-01.zip`` (``<stem>`` = ``sub-01_ses-01_task-<protocol>_acq-<stra
                                      ratings, the 15 pairwise choices, the six weights, raw and
                                      weighted TLX, instrument version (all n/a when skipped)
     sourcedata/sub-01/ses-01/<stem>.mcap        the recorded trial, byte for byte
+    foxglove_layout.json             a Foxglove layout for the trial files (see below)
     sub-01/sub-01_trials.tsv         every trial of the ledger: session, run, order, strategy,
                                      protocol, status, data kept, file
     sub-01/ses-01/beh/<stem>_beh.tsv / .json    the time series (data/timeseries.py columns +
@@ -39,6 +40,13 @@ the console was restarted while the subject was answering and the session reopen
 A skipped TLX is a row with ``response`` = ``skipped``, its ``skip_reason``, and ``n/a`` in every
 rating, choice, weight and score column: select ``response == "answered"`` for the scores.
 Nothing but pseudonyms enters the archive: ids are checked by :mod:`data.study.ids`.
+
+Watching a trial in Foxglove (https://foxglove.dev, desktop app or browser): open the trial's
+``.mcap`` file (Open local file; nothing else is needed: the file holds the arm's geometry, its
+``/tf`` tree and a ``/scene`` of the arm, the path, the reference point and the force arrow,
+green while the subject assists, red while resisting), then Layouts > Import from file >
+``foxglove_layout.json``: the 3D panel beside plots of the tracking error, the force,
+the stiffness K, the damping D and the power. Press play or drag the time bar.
 """
 
 from __future__ import annotations
@@ -71,10 +79,13 @@ from data.study.tlx_table import (
 )
 from data.timeseries import NUMERIC_COLUMNS, TEXT_COLUMNS
 from data.trialfiles.file_state import check_file, describe_state
+from data.trialfiles.foxglove import foxglove_layout
 from data.trialfiles.layout import TrialFileError, software_versions
 from data.trialfiles.reader import EVENT_COLUMNS, TrialData, read_trial
 
 BIDS_VERSION = "1.9.0"
+#: Where the archive keeps the Foxglove layout of its trial files.
+LAYOUT_FILE = "foxglove_layout.json"
 
 #: Extra columns of ``*_beh.tsv`` after those of data/timeseries.py.
 BEH_EXTRA_COLUMNS: list[tuple[str, str, str]] = [
@@ -331,6 +342,7 @@ def _write_common(zf: zipfile.ZipFile, parts: list[_SubjectData], result: Export
         result,
     )
     _add(zf, "README.md", (__doc__ or "").encode(), result)
+    _add(zf, LAYOUT_FILE, _json(foxglove_layout()), result)
     _add(zf, "participants.tsv", write_tsv(pd.DataFrame({"participant_id": sids})), result)
     _add(
         zf,

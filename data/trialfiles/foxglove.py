@@ -333,3 +333,84 @@ def protocol_path(protocol: Any) -> tuple[np.ndarray | None, bool]:
     if pth.get("kind") == "points":
         return np.asarray(pth["points"], dtype=float), True
     return None, False
+
+
+# --------------------------------------------------------------------------------------------
+# The Foxglove layout of a trial
+# --------------------------------------------------------------------------------------------
+
+#: Plots of the layout: panel id -> (title, message paths). Paths use Foxglove's message-path
+#: syntax on the trial file's channels (data/trialfiles/layout.py).
+LAYOUT_PLOTS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "Plot!error": ("Tracking error |p_r - p| [m]", ("/robot/ee.error",)),
+    "Plot!force": (
+        "Human force [N]",
+        ("/robot/wrench.f[0]", "/robot/wrench.f[1]", "/robot/wrench.f[2]"),
+    ),
+    "Plot!stiffness": ("Stiffness K [N/m]", ("/gains.K[0]", "/gains.K[1]", "/gains.K[2]")),
+    "Plot!damping": ("Damping D [N s/m]", ("/gains.D[0]", "/gains.D[1]", "/gains.D[2]")),
+    "Plot!power": ("Power [W]: input, output", ("/power.p_in", "/power.p_out")),
+}
+LAYOUT_3D = "3D!arm"
+
+
+def foxglove_layout() -> dict[str, Any]:
+    """A Foxglove layout (import it in the app: Layouts > Import from file) for a trial file or
+    the live server: the 3D panel (the arm, path, reference point, desired pose, force arrow,
+    seen from the root frame) beside plots of the error, the force, K, D and the power."""
+    config: dict[str, Any] = {
+        LAYOUT_3D: {
+            "followTf": ROOT_FRAME,
+            "followMode": "follow-none",
+            "cameraState": {
+                "distance": 2.0,
+                "perspective": True,
+                "phi": 60.0,
+                "thetaOffset": 40.0,
+                "target": [0.3, 0.0, 0.3],
+                "targetOffset": [0.0, 0.0, 0.0],
+                "targetOrientation": [0.0, 0.0, 0.0, 1.0],
+                "fovy": 45.0,
+                "near": 0.01,
+                "far": 100.0,
+            },
+            "scene": {"transforms": {"showLabel": False, "axisScale": 0.5}},
+            "transforms": {},
+            "topics": {TOPIC_SCENE: {"visible": True}},
+            "layers": {
+                "grid": {
+                    "layerId": "foxglove.Grid",
+                    "visible": True,
+                    "frameId": ROOT_FRAME,
+                    "size": 2,
+                    "divisions": 20,
+                    "position": [0.0, 0.0, 0.0],
+                    "rotation": [0.0, 0.0, 0.0],
+                }
+            },
+            "foxglovePanelTitle": "Arm, path and force",
+        }
+    }
+    for panel, (title, paths) in LAYOUT_PLOTS.items():
+        config[panel] = {
+            "paths": [
+                {"value": p, "enabled": True, "timestampMethod": "receiveTime"} for p in paths
+            ],
+            "showXAxisLabels": True,
+            "showYAxisLabels": True,
+            "showLegend": True,
+            "legendDisplay": "floating",
+            "isSynced": True,
+            "xAxisVal": "timestamp",
+            "foxglovePanelTitle": title,
+        }
+    plots: Any = None
+    for panel in reversed(LAYOUT_PLOTS):
+        plots = panel if plots is None else {"first": panel, "second": plots, "direction": "column"}
+    return {
+        "configById": config,
+        "globalVariables": {},
+        "userNodes": {},
+        "playbackConfig": {"speed": 1.0},
+        "layout": {"first": LAYOUT_3D, "second": plots, "direction": "row", "splitPercentage": 55},
+    }
