@@ -213,6 +213,9 @@ def jaco2_mjcf(params: Jaco2Params | None = None) -> str:
         f'{ind}{indent}<site name="{EE_FRAME}" pos="0 0 {p.d7!r}" size="0.012" rgba="1 0 0 1"/>',
         f'{ind}{indent}<geom type="cylinder" fromto="0 0 0 0 0 0.02" size="0.04" '
         f'rgba="0.8 0.5 0.1 1"/>',
+        # The grip's stem from the sensor's face to the grip (display only, like every geom).
+        f'{ind}{indent}<geom type="cylinder" fromto="0 0 0.02 0 0 {p.d7 - 0.06!r}" '
+        f'size="0.012" rgba="0.6 0.6 0.6 1"/>',
         f'{ind}{indent}<geom type="capsule" fromto="0 0 {p.d7 - 0.06!r} 0 0 {p.d7 + 0.06!r}" '
         f'size="0.02" rgba="0.9 0.9 0.9 1"/>',
         f"{ind}</body>",

@@ -51,8 +51,12 @@ def test_the_jaco_geometry_has_every_body_with_its_meshes():
     assert g.ee_parent == "handle" and g.root == "world"
     assert all(lk.meshes for lk in g.links)
     handle = g.links[-1]
-    # The handle carries the F/T sensor (orange) and the grip (light grey): two colours.
-    assert sorted(m.rgba for m in handle.meshes) == [(0.8, 0.5, 0.1, 1.0), (0.9, 0.9, 0.9, 1.0)]
+    # The handle carries the F/T sensor (orange), the stem (grey) and the grip (light grey).
+    assert sorted(m.rgba for m in handle.meshes) == [
+        (0.6, 0.6, 0.6, 1.0),
+        (0.8, 0.5, 0.1, 1.0),
+        (0.9, 0.9, 0.9, 1.0),
+    ]
     assert 500 < g.triangles < 5000  # small enough for a software-rendered browser
     assert RobotGeometry.model_validate_json(g.model_dump_json()) == g
 

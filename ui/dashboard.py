@@ -56,8 +56,8 @@ class Dashboard:
         live = gui.add_panel()
         with live.add_tab("Live", viser.Icon.ACTIVITY):
             self.status = StatusPanel(gui, on_action)
-            self.plots = TrialPlots(gui)
             self.legend = self.scene.add_legend(gui)
+            self.plots = TrialPlots(gui)
         live.dock_left()
         live.set_width(420)
         self.live_panel = live

@@ -67,23 +67,27 @@ def _swatch(rgb: tuple[int, int, int], shape: str) -> str:
 
 #: The scene's legend (HTML): what each drawn thing is.
 LEGEND: tuple[tuple[tuple[int, int, int], str, str], ...] = (
-    (PATH_RGB, "line", "path the reference follows"),
-    (PATH_RGB, "dot", "reference point (where the path is now)"),
-    (DESIRED_RGB, "dot", "desired pose (admittance output, with axes)"),
-    (EE_RGB, "dot", "end effector, at the handle (with axes)"),
-    (ASSIST_RGB, "arrow", "force on the handle, assisting"),
-    (RESIST_RGB, "arrow", "force on the handle, resisting"),
-    (HANDLE_RGB, "dot", "mouse handle: drag it to push (mouse trials only)"),
+    (PATH_RGB, "line", "path"),
+    (PATH_RGB, "dot", "reference point"),
+    (DESIRED_RGB, "dot", "desired pose"),
+    (EE_RGB, "dot", "end effector"),
+    (ASSIST_RGB, "arrow", "force: assisting"),
+    (RESIST_RGB, "arrow", "force: resisting"),
+    (HANDLE_RGB, "dot", "mouse handle (mouse trials)"),
 )
 
 
 def legend_html() -> str:
-    """The legend of the scene's colours, one line per thing drawn."""
-    rows = "".join(
-        f'<div style="margin:2px 0">{_swatch(rgb, shape)}{text}</div>'
+    """The legend of the scene's colours: a title, then the things drawn, wrapping as the
+    panel's width allows."""
+    items = "".join(
+        f'<span style="white-space:nowrap;margin-right:12px">{_swatch(rgb, shape)}{text}</span> '
         for rgb, shape, text in LEGEND
     )
-    return f'<div style="font-size:0.8em;line-height:1.35">{rows}</div>'
+    return (
+        '<div style="font-size:0.78em;line-height:1.6;padding:2px 4px">'
+        f"<b>3D scene legend</b><br>{items}</div>"
+    )
 
 
 def path_segments(points: np.ndarray, closed: bool) -> np.ndarray:
@@ -185,8 +189,7 @@ class ArmScene:
 
     def add_legend(self, gui: viser.GuiApi) -> viser.GuiHtmlHandle:
         """Put the scene's legend into `gui` (where the caller's context places it)."""
-        with gui.add_folder("3D scene legend", expand_by_default=True):
-            return gui.add_html(legend_html())
+        return gui.add_html(legend_html())
 
     # ---------------------------------------------------------------- live pose
 

@@ -62,39 +62,66 @@ def foxglove_schema_bytes(name: str) -> bytes:
 # --------------------------------------------------------------------------------------------
 
 
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product a ⊗ b of (w, x, y, z) quaternions."""
+# Plain floats: numpy's per-call overhead (np.cross) would cost ~0.2 ms a link at 100 Hz.
+
+
+def _mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ]
+    return (
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
     )
 
 
-def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _rotate(q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
+    w, x, y, z = q
+    vx, vy, vz = v
+    # t = 2 u x v; v + w t + u x t
+    tx, ty, tz = 2.0 * (y * vz - z * vy), 2.0 * (z * vx - x * vz), 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + (y * tz - z * ty),
+        vy + w * ty + (z * tx - x * tz),
+        vz + w * tz + (x * ty - y * tx),
+    )
+
+
+def quat_mul(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.ndarray) -> np.ndarray:
+    """Hamilton product a ⊗ b of (w, x, y, z) quaternions."""
+    return np.array(_mul([float(c) for c in a], [float(c) for c in b]))
+
+
+def quat_rotate(q: Sequence[float] | np.ndarray, v: Sequence[float] | np.ndarray) -> np.ndarray:
     """v rotated by the unit quaternion q."""
-    u = q[1:]
-    t = 2.0 * np.cross(u, v)
-    return np.asarray(v + q[0] * t + np.cross(u, t))
+    return np.array(_rotate([float(c) for c in q], [float(c) for c in v]))
 
 
-def relative_pose(parent: np.ndarray, child: np.ndarray) -> np.ndarray:
-    """The pose of `child` in the frame of `parent` (both 7-vectors in a common frame)."""
-    conj = parent[3:] * np.array([1.0, -1.0, -1.0, -1.0])
-    return np.concatenate([quat_rotate(conj, child[:3] - parent[:3]), quat_mul(conj, child[3:])])
+def _relative(parent: Sequence[float], child: Sequence[float]) -> tuple[float, ...]:
+    w, x, y, z = parent[3:7]
+    conj = (w, -x, -y, -z)
+    d = (child[0] - parent[0], child[1] - parent[1], child[2] - parent[2])
+    return (*_rotate(conj, d), *_mul(conj, child[3:7]))
 
 
-def compose_pose(parent: np.ndarray, local: np.ndarray) -> np.ndarray:
+def relative_pose(
+    parent: Sequence[float] | np.ndarray, child: Sequence[float] | np.ndarray
+) -> np.ndarray:
+    """The pose of `child` in the frame of `parent` (both 7-vectors (x, y, z, qw, qx, qy, qz)
+    in a common frame)."""
+    return np.array(_relative([float(c) for c in parent], [float(c) for c in child]))
+
+
+def compose_pose(
+    parent: Sequence[float] | np.ndarray, local: Sequence[float] | np.ndarray
+) -> np.ndarray:
     """The pose of a frame given in `parent` (`local`) in `parent`'s own frame: the inverse of
     :func:`relative_pose`."""
-    return np.concatenate(
-        [parent[:3] + quat_rotate(parent[3:], local[:3]), quat_mul(parent[3:], local[3:])]
-    )
+    p = [float(c) for c in parent]
+    lo = [float(c) for c in local]
+    t = _rotate(p[3:7], lo[:3])
+    return np.array([p[0] + t[0], p[1] + t[1], p[2] + t[2], *_mul(p[3:7], lo[3:7])])
 
 
 def _q(w: float, x: float, y: float, z: float) -> dict[str, float]:
@@ -136,9 +163,9 @@ def _transform(
     }
 
 
-def _ee_pose(frame: StateFrame) -> np.ndarray:
+def _ee_pose(frame: StateFrame) -> tuple[float, ...]:
     quat = frame.ee.quat if frame.ee.quat is not None else (1.0, 0.0, 0.0, 0.0)
-    return np.array([*frame.ee.p, *quat], dtype=float)
+    return (*frame.ee.p, *quat)
 
 
 def tf_message(frame: StateFrame, geometry: RobotGeometry | None) -> dict[str, Any]:
@@ -275,6 +302,7 @@ class FoxgloveScene:
     path: np.ndarray | None = None
     closed: bool = False
     _static_at: int | None = field(default=None, init=False, repr=False)
+    _arm: list[dict[str, Any]] | None = field(default=None, init=False, repr=False)
 
     @property
     def root(self) -> str:
@@ -293,7 +321,9 @@ class FoxgloveScene:
         if self._static_at is None or t - self._static_at >= STATIC_PERIOD * 1e9:
             self._static_at = t
             if self.geometry is not None:
-                entities += arm_entities(self.geometry, t)
+                if self._arm is None:  # built once; the copies differ in their time stamp
+                    self._arm = arm_entities(self.geometry, t)
+                entities += [{**e, "timestamp": _stamp(t)} for e in self._arm]
             if self.path is not None and len(self.path) >= 2:
                 entities.append(path_entity(self.path, self.closed, t, self.root))
             entities.append(reference_entity(t))
