@@ -24,7 +24,7 @@ from data.wire.records import now_ns
 MAX_FACES = 1500
 #: Decimals kept of vertex coordinates [m] (0.1 mm): enough to draw, small on the wire.
 DECIMALS = 4
-_SECTIONS = 14  # around a cylinder or capsule
+_SECTIONS = 10  # around a cylinder or capsule (few triangles: software-rendered browsers)
 
 
 class GeometryError(ValueError):
@@ -57,7 +57,7 @@ def _primitive(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
         mesh.apply_scale(size)
     elif kind == G.mjGEOM_CAPSULE:
         mesh = trimesh.creation.capsule(
-            height=2.0 * size[1], radius=size[0], count=[_SECTIONS, _SECTIONS // 2]
+            height=2.0 * size[1], radius=size[0], count=[_SECTIONS, 4]
         )
     elif kind == G.mjGEOM_CYLINDER:
         mesh = trimesh.creation.cylinder(radius=size[0], height=2.0 * size[1], sections=_SECTIONS)
