@@ -26,11 +26,13 @@ import pinocchio as pin
 from data.config import ConfigError, Workspace, load_model
 from data.robot_description import RobotDescription, ServoGains
 from data.timeseries import N_JOINTS
+from data.wire.geometry import RobotGeometry
 
 from .kinematics import CONTINUOUS_LIMIT, Kinematics
 from .mujoco_plant import MujocoPlant
 from .reach import Placement
 from .robot import EE_FRAME, FT_SITE, HANDLE_BODY, Jaco2Params, jaco2_mjcf
+from .robot_geometry import robot_geometry
 
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 DEFAULT_ROBOT = "jaco2"
@@ -254,6 +256,7 @@ def _attach_sensor_and_handle(desc: RobotDescription, flange: mujoco.MjsBody) ->
     disc.fromto = [0.0, 0.0, -length, 0.0, 0.0, 0.0]
     disc.size = [r, 0.0, 0.0]
     disc.rgba = [0.6, 0.6, 0.6, 1.0]
+    _visual_only(disc)
 
     handle = sensor.add_body()
     handle.name = HANDLE_BODY
@@ -287,6 +290,14 @@ def _attach_sensor_and_handle(desc: RobotDescription, flange: mujoco.MjsBody) ->
     grip.fromto = [*a.tolist(), *b.tolist()]
     grip.size = [0.02, 0.0, 0.0]
     grip.rgba = [0.9, 0.9, 0.9, 1.0]
+    _visual_only(grip)
+
+
+def _visual_only(geom: mujoco.MjsGeom) -> None:
+    """A geom drawn with the arm's visual geoms and colliding with nothing (as the project's
+    Jaco-2 and robosuite's visual geoms): the sensor and the handle show in the 3D view."""
+    geom.contype = 0
+    geom.conaffinity = 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -381,6 +392,14 @@ class Arm:
             p, _ = kin.fk(kin.q_home)
             home = (float(p[0]), float(p[1]), float(p[2]))
         return Placement(self.name, home, self.workspace, kin)
+
+    def geometry(self, kinematics: Kinematics) -> RobotGeometry:
+        """The arm's visual geometry (links, meshes, the end effector's body) for the console's
+        3D view and the trial files; GeometryError names what is missing."""
+        model = self.model
+        if model is None:
+            model = mujoco.MjModel.from_xml_string(self.mjcf)
+        return robot_geometry(model, kinematics.ee_frame, name=self.name)
 
     @property
     def workspace(self) -> Workspace:

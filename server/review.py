@@ -41,6 +41,7 @@ class TrialReview:
     assist: np.ndarray
     path: np.ndarray | None
     links: list[tuple[tuple[float, float, float], ...] | None]
+    link_poses: list[tuple[tuple[float, ...], ...] | None]
     boundaries: tuple[tuple[float, str], ...] = ()  #: (trial time [s], what starts there)
     _overview: dict[str, np.ndarray] | None = None
 
@@ -83,13 +84,19 @@ class TrialReview:
                 path_pts = np.asarray(pth["points"], dtype=float)
         assist = ts["assist"].to_numpy(dtype=float) >= 0.5
         by_seq: dict[int, tuple] = {}
+        poses_by_seq: dict[int, tuple] = {}
         robot = td.channels.get("/robot/state")
         if robot is not None:
             for m in robot.messages:
                 pts = m.data.get("links") or []
                 if len(pts) >= 2:
                     by_seq[m.sequence] = tuple(tuple(map(float, q)) for q in pts)
-        links = [by_seq.get(int(s)) for s in ts["seq"]] if "seq" in ts else [None] * len(ts)
+                poses = m.data.get("link_poses") or []
+                if poses:
+                    poses_by_seq[m.sequence] = tuple(tuple(map(float, q)) for q in poses)
+        seqs = [int(s) for s in ts["seq"]] if "seq" in ts else []
+        links = [by_seq.get(s) for s in seqs] if seqs else [None] * len(ts)
+        link_poses = [poses_by_seq.get(s) for s in seqs] if seqs else [None] * len(ts)
         return cls(
             label or Path(path).name,
             td,
@@ -102,6 +109,7 @@ class TrialReview:
             assist,
             path_pts,
             links,
+            link_poses,
             phase_boundaries(ts),
         )
 
@@ -171,6 +179,7 @@ class TrialReview:
             f=tup(self.f),
             assist=bool(self.assist[i]),
             links=self.links[i],
+            link_poses=self.link_poses[i],
         )
 
     def overview(self, points: int = 500) -> dict[str, np.ndarray]:

@@ -13,6 +13,7 @@ from typing import Any, cast
 
 from data.config import SubjectParams, SubjectSet, strategy_config
 from data.study.ledger import Ledger, TrialRecord
+from data.trialfiles.foxglove import GEOMETRY_ATTACHMENT
 from data.trialfiles.layout import RecorderError, trial_metadata
 from data.trialfiles.writer import TrialRecorder
 from data.wire.commands import (
@@ -193,6 +194,9 @@ class TrialSteps:
         description = self._robot_text("robot_description")
         if description:
             attachments.append(("robot/description.json", "application/json", description.encode()))
+        geometry = self._robot_text("robot_geometry")
+        if geometry:  # the recorder draws the arm in /tf and /scene from it
+            attachments.append((GEOMETRY_ATTACHMENT, "application/json", geometry.encode()))
         try:
             recorder = self.recorder_factory(path, metadata, attachments)
         except RecorderError as exc:
@@ -241,17 +245,17 @@ class TrialSteps:
         return {"robot": status.robot, "home_point": status.home_point}
 
     def _robot_text(self, command: str) -> str:
-        """The controller's robot_model (MJCF) or robot_description (JSON), asked once per
-        connection; "" if it has none."""
-        if command not in self._robot_texts:
+        """What the controller's read-only `command` answers (robot_model: its MJCF,
+        robot_geometry: its geometry's JSON), asked once per connection; "" if it has none."""
+        text = self._robot_texts.get(command)
+        if text is None:
             try:
-                self._robot_texts[command] = self.controller.call(
-                    command, None, timeout=5.0
-                ).message
-            except Exception as exc:  # an older controller, or one without that text
-                log.info("no %s from the controller: %s", command, exc)
-                self._robot_texts[command] = ""
-        return self._robot_texts[command]
+                text = self.controller.call(command, None, timeout=5.0).message
+            except Exception as exc:  # an older controller, or one without a model
+                log.info("nothing from the controller's %s: %s", command, exc)
+                text = ""
+            self._robot_texts[command] = text
+        return text
 
     def _force_request(self, source: ForceSourceChoice) -> ForceSourceRequest:
         if source.kind == "subject":

@@ -60,6 +60,7 @@ class Dashboard:
             self.status = StatusPanel(gui, on_action)
             #: Says whether the charts and the 3D view show the live rig or a recorded trial.
             self.showing = gui.add_html(showing_html(None))
+            self.legend = self.scene.add_legend(gui)
             self.plots = TrialPlots(gui, live_tab)
         live.dock_left()
         live.set_width(420)

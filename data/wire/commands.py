@@ -112,6 +112,7 @@ COMMAND_REQUESTS: dict[str, type[Request]] = {
     "status": EmptyRequest,
     "robot_model": EmptyRequest,
     "robot_description": EmptyRequest,
+    "robot_geometry": EmptyRequest,
 }
 
 

@@ -67,6 +67,7 @@ COMMANDS = (
     "status",
     "robot_model",
     "robot_description",
+    "robot_geometry",
 )
 
 

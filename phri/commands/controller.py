@@ -145,8 +145,15 @@ def run(args: argparse.Namespace) -> int:
             plant = arm.plant(ft_noise_std=args.ft_noise)
         source = VirtualSubject(subject, protocol) if subject is not None else None
         config = LoopConfig()
+        geometry = arm.geometry(kin)
         loop = ControlLoop(
-            plant, kin, make_strategy(strategy_cfg), protocol, config, force_source=source
+            plant,
+            kin,
+            make_strategy(strategy_cfg),
+            protocol,
+            config,
+            force_source=source,
+            link_frames=geometry.link_names,
         )
         loop.reset()
         safety = SafetyMonitor(limits, kin.q_lower, kin.q_upper, protocol.workspace, config.dt)
@@ -165,6 +172,7 @@ def run(args: argparse.Namespace) -> int:
             robot_model=arm.mjcf,
             placement=arm.placement(),
             robot_description=arm.description.model_dump_json(),
+            robot_geometry=geometry,
         )
         node.start()
         log.info(
