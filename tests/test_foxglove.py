@@ -32,7 +32,7 @@ from data.trialfiles.layout import trial_metadata
 from data.trialfiles.reader import read_trial
 from data.trialfiles.writer import TrialRecorder
 from data.wire.frames import frame_from_tick
-from protocols.loader import load_protocol
+from tests.protocol_support import jaco2_protocol
 
 TICKS = 250
 
@@ -41,7 +41,7 @@ TICKS = 250
 def recorded(tmp_path_factory, kin, shipped_subjects):
     """A 2.5 s trial of the loop recorded with the robot geometry attached: (path, frames,
     geometry)."""
-    data = load_protocol("straight_line").model_dump()
+    data = jaco2_protocol("straight_line").model_dump()
     data.update(cycles=["assist"], period=4.0, settle=0.5)
     protocol = ProtocolConfig.model_validate(data)
     geometry = geometry_from_mjcf(jaco2_mjcf(), kin.ee_frame)
@@ -171,7 +171,7 @@ def test_scene_draws_the_arm_on_its_links_the_path_and_a_coloured_force(recorded
     triangles = sum(len(t["indices"]) // 3 for e in arm for t in e["triangles"])
     assert triangles == geometry.triangles
     line = first["path"]["lines"][0]
-    path_cfg = load_protocol("straight_line").path
+    path_cfg = jaco2_protocol("straight_line").path
     ends = [[p[k] for k in "xyz"] for p in line["points"]]
     assert line["type"] == 0 and np.allclose(ends, [path_cfg.start, path_cfg.end])
     assert first["reference"]["frame_id"] == "reference"

@@ -22,14 +22,14 @@ from data.config import strategy_config
 from data.trialfiles.foxglove import FoxgloveScene, foxglove_schema
 from data.trialfiles.layout import FRAME_TOPICS
 from data.wire.frames import frame_from_tick
-from protocols.loader import load_protocol
 from server.foxglove_live import FoxgloveError, FoxgloveLive
+from tests.protocol_support import jaco2_protocol
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 
 
 def _frames(kin, geometry, n: int):
-    protocol = load_protocol("straight_line")
+    protocol = jaco2_protocol("straight_line")
     plant = MujocoPlant(seed=3)
     loop = ControlLoop(
         plant,
