@@ -156,6 +156,14 @@ class Placement:
         try:
             placed = protocol.placed_at(self.home_point, self.workspace)
         except ValidationError as exc:  # a placed point outside the arm's workspace
+            # Name the first sampled point outside, as for the other checks.
+            anywhere = Workspace(min_radius=0.0, max_radius=1e3, min_z=-1e3)
+            check_path(
+                self.kinematics,
+                protocol.placed_at(self.home_point, anywhere),
+                self.robot,
+                workspace=self.workspace,
+            )
             where = f"protocol {protocol.name} on {self.robot}"
             raise ReachError(format_validation_error(exc, where)) from None
         check_path(self.kinematics, placed, self.robot)

@@ -151,11 +151,19 @@ def test_an_unreachable_path_is_refused() -> None:
     """A path out of the arm's reach is refused before the trial, naming the first point that
     misses and by how much; one out of the workspace names the distance outside it."""
     panda = arm("panda")
+    subject = load_subjects(SUBJECTS_FILE).get("V02")
+    # Down to z = 0.01 m: the 41 points are 8.5 mm apart, the first below the workspace's
+    # floor (z >= 0.05 m) is point 36.
+    low = short_line().model_dump(exclude_unset=True)
+    low["path"] = {"kind": "line", "start": [0.0, 0.0, 0.0], "end": [0.0, 0.0, -0.34]}
+    with pytest.raises(
+        ConfigError, match=r"point 36 \(0\.5, 0\.0, 0\.044\) m lies 0\.006 m outside the workspace"
+    ):
+        run_trial(ProtocolConfig.model_validate(low), strategy_config("fla"), subject, robot=panda)
     far = short_line().model_dump(exclude_unset=True)
     far["path"] = {"kind": "line", "start": [0.0, 0.0, 0.0], "end": [0.3, 0.0, 0.3]}
     protocol = ProtocolConfig.model_validate(far)
-    subject = load_subjects(SUBJECTS_FILE).get("V02")
-    with pytest.raises(ConfigError, match=r"outside the workspace"):
+    with pytest.raises(ReachError, match="out of reach by"):
         run_trial(protocol, strategy_config("fla"), subject, robot=panda)
     # With a wider workspace the same path reaches the workspace test and fails on reach.
     placement = panda.placement()
