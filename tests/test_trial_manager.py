@@ -152,6 +152,10 @@ def test_session_trials_tlx_abort_resume(rig) -> None:
         assert len(td.timeseries) > 150  # 2.5 s at 100 Hz
         assert set(td.timeseries["trial_state"]) <= {"running", "paused", "holding"}
         assert td.attachments["robot/model.mjcf.xml"][1].lstrip().startswith(b"<mujoco")
+        # The arm the trial ran on: its name, where protocols were placed, its description.
+        assert td.trial["robot"] == "jaco2" and td.trial["home_point"] == [0.45, 0.0, 0.25]
+        description = json.loads(td.attachments["robot/description.json"][1])
+        assert description["name"] == "jaco2" and description["model"]["source"] == "project"
         types = set(td.events["trial_type"])
         assert {"console_questionnaire", "console_command", "phase", "trial"} <= types, types
 
