@@ -369,6 +369,46 @@ def test_analyze_groups_trials_by_robot(tmp_path: Path, capsys: pytest.CaptureFi
     assert "===== panda =====" in text and "Table II by robot" in text
 
 
+def test_the_console_draws_a_home_relative_path_at_the_controllers_home_point(
+    tmp_path: Path,
+) -> None:
+    """The dashboard's scene (a real viser server) draws the shipped line nowhere until the
+    controller's status gives a home point, then along y through that point; a base-frame
+    protocol is drawn where it is."""
+    import viser
+
+    from server.protocol_library import ProtocolLibrary
+    from server.scene_paths import ScenePaths
+    from server.trial_state import ManagerSnapshot
+    from ui.dashboard import Dashboard
+
+    (port,) = free_ports(1)
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        library = ProtocolLibrary(tmp_path)
+        dashboard = Dashboard(
+            server, lambda action, client: None, pnf_presets={}, protocols=library.names()
+        )
+        home: list[tuple[float, float, float] | None] = [None]
+        scene = ScenePaths(dashboard, library, lambda p: None, lambda: home[0])
+        dashboard.study.protocol.options = ("straight_line", "pnf_d2")
+        dashboard.study.protocol.value = "straight_line"
+        scene.update(ManagerSnapshot(), None, reviewing=False)
+        assert not dashboard.scene._path.visible  # no home point yet: nothing drawn
+        home[0] = (0.5, 0.0, 0.35)  # the Panda's, as its controller reports it
+        scene.update(ManagerSnapshot(), None, reviewing=False)
+        drawn = np.asarray(dashboard.scene._path.points).reshape(-1, 3)
+        assert np.allclose(drawn[:, 0], 0.5) and np.allclose(drawn[:, 2], 0.35)
+        assert drawn[:, 1].min() == pytest.approx(-0.2) and drawn[:, 1].max() == pytest.approx(0.2)
+        dashboard.study.protocol.value = "pnf_d2"  # a path in the base frame: drawn as given
+        scene.update(ManagerSnapshot(), None, reviewing=False)
+        points = np.asarray(library.get("pnf_d2").config.path.points)
+        drawn = np.asarray(dashboard.scene._path.points).reshape(-1, 3)
+        assert np.allclose(drawn.min(axis=0), points.min(axis=0), atol=1e-6)
+    finally:
+        server.stop()
+
+
 # --------------------------------------------------------------------------------------------
 # Over Zenoh: `sim-robot --robot panda` and `controller --plant zenoh --robot ...`
 # --------------------------------------------------------------------------------------------
