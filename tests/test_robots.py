@@ -300,6 +300,25 @@ def test_a_labs_urdf_works_the_same_way(lab_arm: Path) -> None:
     assert np.ptp(result.frame["p_y"]) > 0.3
 
 
+def test_without_robosuite_the_error_says_how_to_install_it(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The robosuite arms need its installed model files; without the package the error says
+    how to install it or how to give a model file, and `phri robots` still lists every arm."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "robosuite" else real(name)
+    )
+    with pytest.raises(RobotError, match=r"pip install --no-deps robosuite.*model: \{source: file"):
+        load_robot("panda")
+    assert load_robot("jaco2").name == "jaco2"  # the project's own model needs nothing
+    assert main(["robots"]) == 0
+    listing = capsys.readouterr().out
+    assert "robosuite:panda (NOT installed)" in listing and "jaco2" in listing
+
+
 def test_bad_descriptions_get_clear_errors(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\nmodel: {source: file, file: nothere.urdf}\nflange: t\nhome: [0]\n")
