@@ -319,14 +319,17 @@ class Arm:
         return self.description.model.source == "project"
 
     def kinematics(self) -> Kinematics:
-        """A Pinocchio model of the arm, end effector at the handle's grasp point."""
-        if self.is_default:
-            return Kinematics.jaco2()
+        """A Pinocchio model of the arm, end effector at the handle's grasp point, with the
+        description's home pose and speed limits."""
         d = self.description
-        kin = Kinematics.from_mjcf(self.mjcf, EE_FRAME)
-        assert self.model is not None
-        _place_sites(kin, self.model)
-        v_max = d.joints.velocity or self._urdf_velocities(kin.joint_names)
+        if self.is_default:
+            kin = Kinematics.jaco2()
+            v_max = d.joints.velocity or None
+        else:
+            kin = Kinematics.from_mjcf(self.mjcf, EE_FRAME)
+            assert self.model is not None
+            _place_sites(kin, self.model)
+            v_max = d.joints.velocity or self._urdf_velocities(kin.joint_names)
         if v_max is not None and len(v_max) != kin.nq:
             raise RobotError(f"robot {d.name}: joints.velocity: {len(v_max)} values for {kin.nq}")
         if len(d.home) != kin.nq:
@@ -360,11 +363,18 @@ class Arm:
 
     def plant(self, *, ft_noise_std: float = 0.0, seed: int = 0) -> MujocoPlant:
         """A MuJoCo plant of the arm at its home pose."""
-        if self.is_default:
-            return MujocoPlant(ft_noise_std=ft_noise_std, seed=seed)
         kin = self.kinematics()
-        assert self.model is not None
-        plant = MujocoPlant(model=self.model, ft_noise_std=ft_noise_std, seed=seed, v_max=kin.v_max)
+        if self.is_default:
+            # The Jaco-2's plant keeps its own speed limits unless the description gives some.
+            v_max = kin.v_max if self.description.joints.velocity else None
+            plant = MujocoPlant(ft_noise_std=ft_noise_std, seed=seed, v_max=v_max)
+            if np.array_equal(kin.q_home, plant.read().q):
+                return plant  # built at home: another reset would draw the F/T noise again
+        else:
+            assert self.model is not None
+            plant = MujocoPlant(
+                model=self.model, ft_noise_std=ft_noise_std, seed=seed, v_max=kin.v_max
+            )
         plant.reset(kin.q_home)
         return plant
 

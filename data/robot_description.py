@@ -126,4 +126,13 @@ class RobotDescription(Strict):
     def _flange(self) -> RobotDescription:
         if self.model.source != "project" and not self.flange:
             raise ValueError("flange is required: the body of the model the sensor mounts on")
+        if self.model.source == "project":
+            built_in = {"flange", "sensor", "handle", "servo"} & self.model_fields_set
+            if self.joints.lower or self.joints.upper:
+                built_in.add("joints.lower/upper")
+            if built_in:
+                raise ValueError(
+                    f"{', '.join(sorted(built_in))}: the project's own model has these built "
+                    "in (controller/robot.py Jaco2Params)"
+                )
         return self

@@ -68,8 +68,15 @@ def trial(robot: str, strategy: str) -> TrialResult:
     return run_trial(short_line(), config, subject, ft_noise_std=0.1, robot=arm(robot))
 
 
-def test_every_arm_ships_with_a_description() -> None:
+def test_every_arm_ships_with_a_description(capsys: pytest.CaptureFixture[str]) -> None:
+    """`phri robots --check` builds every shipped arm and prints its home point."""
     assert set(ARMS) <= set(shipped_robots())
+    assert main(["robots", "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "panda  7 joints  robosuite:panda (installed)  home point (0.5, 0.0, 0.35)" in out
+    assert "jaco2  7 joints  the project's own model" in out and "cannot load" not in out
+    assert main(["robots", "gen3"]) == 0
+    assert "joints: 7 (Actuator1, Actuator2" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("name", ARMS)
@@ -332,6 +339,9 @@ def test_bad_descriptions_get_clear_errors(tmp_path: Path) -> None:
         "0, 0]\n"
     )
     with pytest.raises(RobotError, match=r"no flange body 'hand'; bodies: .*right_hand"):
+        load_robot(str(bad))
+    bad.write_text("name: j\nmodel: {source: project, name: jaco2}\nsensor: {mass: 1}\nhome: [0]\n")
+    with pytest.raises(ConfigError, match=r"sensor: the project's own model has these built in"):
         load_robot(str(bad))
     with pytest.raises(RobotError, match=r"not a file, nor a shipped robot \(gen3, iiwa, jaco2"):
         load_robot("ur5")
