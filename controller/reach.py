@@ -2,9 +2,9 @@
 
 Before a trial starts, :func:`check_path` samples the path, solves the inverse kinematics of each
 point in turn (each from the previous solution, the first from the home pose) with the handle's
-orientation at home, and refuses a path that leaves the workspace, that the arm cannot reach, or
-that takes a joint within ``joint_margin`` of its limit. The error names the first such point and
-by how much it misses.
+orientation at home and every joint ``joint_margin`` inside its limits,
+and refuses a path that leaves the workspace or that the arm cannot reach so. The error names the
+first such point and by how much it misses.
 """
 
 from __future__ import annotations
@@ -23,10 +23,17 @@ from data.config import (
 )
 
 from .clik import KinematicModel, damped_pinv, orientation_error
+from .safety import SafetyLimits
 
-POSITION_TOLERANCE = 1e-3  # m: a point is reached when the grasp point is this close
-ORIENTATION_TOLERANCE = 0.02  # rad
-JOINT_MARGIN = 0.1  # rad kept from every joint limit along the path
+#: m: a point counts as reached when the grasp point comes this close; 1 cm is below what the
+#: admittance itself lets the arm deviate in a trial (RMSE 1.7-6 cm in the study), and lets the
+#: Jaco-2 follow the shipped PNF path, whose top needs its wrist (joint 6) at its bound (3 mm).
+POSITION_TOLERANCE = 0.01
+ORIENTATION_TOLERANCE = 0.05  # rad (3°: the rotational admittance yields that to 1 N m)
+#: rad kept from every joint limit along the path: twice the distance at which the safety
+#: monitor holds the arm (SafetyLimits' joint_margin). Between it and the CLIK's own margin
+#: (0.05 rad) the CLIK clamps the joint and the others make up for it.
+JOINT_MARGIN = 2 * SafetyLimits().joint_margin
 SAMPLES = 41  # points along the path
 
 
@@ -51,10 +58,13 @@ def solve_ik(
     *,
     iterations: int = 200,
     posture: np.ndarray | None = None,
+    margin: float = 0.0,
 ) -> IkResult:
-    """Damped least squares from q0 to the pose (p [m], R), joints kept within their limits;
-    the null space pulls toward ``posture`` (default q0)."""
-    q = np.asarray(q0, dtype=float).copy()
+    """Damped least squares from q0 to the pose (p [m], R), joints kept `margin` [rad] inside
+    their limits (the other joints make up for one held at its bound where the arm is
+    redundant); the null space pulls toward ``posture`` (default q0)."""
+    lo, hi = kin.q_lower + margin, kin.q_upper - margin
+    q = np.clip(np.asarray(q0, dtype=float), lo, hi)
     rest = q.copy() if posture is None else np.asarray(posture, dtype=float)
     eye6, eyen = np.eye(6), np.eye(q.size)
     for _ in range(iterations):
@@ -67,7 +77,7 @@ def solve_ik(
         step = float(np.max(np.abs(dq)))
         if step > 0.2:
             dq *= 0.2 / step
-        q = np.clip(q + dq, kin.q_lower, kin.q_upper)
+        q = np.clip(q + dq, lo, hi)
     p_q, R_q = kin.fk(q)
     return IkResult(
         q, float(np.linalg.norm(p - p_q)), float(np.linalg.norm(orientation_error(R, R_q)))
@@ -107,8 +117,8 @@ def check_path(
     samples: int = SAMPLES,
 ) -> list[np.ndarray]:
     """The joint configurations along the path; ReachError at the first point outside the
-    workspace (default the protocol's), unreachable with the handle's home orientation, or
-    within joint_margin [rad] of a joint limit."""
+    workspace (default the protocol's) or out of reach with the handle's home orientation and
+    every joint joint_margin [rad] inside its limits."""
     ws = workspace or protocol.workspace
     _, R_home = kin.fk(kin.q_home)
     q = kin.q_home.copy()
@@ -120,20 +130,20 @@ def check_path(
         out = _outside(ws, p)
         if out > 0:
             raise ReachError(f"{where} lies {out:.3f} m outside the workspace")
-        result = solve_ik(kin, p, R_home, q, posture=kin.q_home)
+        result = solve_ik(kin, p, R_home, q, posture=kin.q_home, margin=joint_margin)
+        gap = np.minimum(result.q - lo, hi - result.q)
+        j = int(np.argmin(gap))
+        held = f" (joint {j + 1} held at its bound)" if gap[j] < 1e-6 else ""
         if result.position_error > POSITION_TOLERANCE:
-            raise ReachError(f"{where} is out of reach by {result.position_error:.3f} m")
+            raise ReachError(
+                f"{where} is out of reach by {result.position_error:.3f} m with every joint "
+                f"{joint_margin:g} rad inside its limits{held}"
+            )
         if result.orientation_error > ORIENTATION_TOLERANCE:
             raise ReachError(
                 f"{where} is reachable only {result.orientation_error:.3f} rad off the "
-                "handle's orientation"
-            )
-        gap = np.minimum(result.q - lo, hi - result.q)
-        j = int(np.argmin(gap))
-        if gap[j] < 0:
-            raise ReachError(
-                f"{where} takes joint {j + 1} to {result.q[j]:.3f} rad, "
-                f"{joint_margin + gap[j]:.3f} rad from its limit (margin {joint_margin} rad)"
+                f"handle's orientation with every joint {joint_margin:g} rad inside its "
+                f"limits{held}"
             )
         q = result.q
         solutions.append(q.copy())

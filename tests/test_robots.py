@@ -194,12 +194,17 @@ def test_an_unreachable_path_is_refused() -> None:
 
 
 def test_a_path_near_a_joint_limit_is_refused() -> None:
-    """The Gen3's home pose keeps every joint 0.6 rad from its limits, and the line keeps
-    them at least that far: a 0.7 rad margin refuses it naming the joint, 0.5 rad passes it."""
+    """The Gen3's home pose keeps every joint 0.6 rad from its limits: with every joint held
+    0.7 rad inside them the line is out of reach from its first point, naming the joint held at
+    its bound; 0.5 rad inside them it is followed to its end."""
     gen3 = arm("gen3")
     kin = gen3.kinematics()
     placed = gen3.placement().place(short_line())
-    with pytest.raises(ReachError, match=r"takes joint \d to -?[\d.]+ rad, 0\.[56]\d\d rad from"):
+    with pytest.raises(
+        ReachError,
+        match=r"path point 0 \(0\.5, -0\.2, 0\.3\) m is out of reach by 0\.\d+ m with every "
+        r"joint 0\.7 rad inside its limits \(joint \d held at its bound\)",
+    ):
         check_path(kin, placed, "gen3", joint_margin=0.7)
     assert len(check_path(kin, placed, "gen3", joint_margin=0.5)) == 41
 
