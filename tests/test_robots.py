@@ -68,8 +68,15 @@ def trial(robot: str, strategy: str) -> TrialResult:
     return run_trial(short_line(), config, subject, ft_noise_std=0.1, robot=arm(robot))
 
 
-def test_every_arm_ships_with_a_description() -> None:
+def test_every_arm_ships_with_a_description(capsys: pytest.CaptureFixture[str]) -> None:
+    """`phri robots --check` builds every shipped arm and prints its home point."""
     assert set(ARMS) <= set(shipped_robots())
+    assert main(["robots", "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "panda  7 joints  robosuite:panda (installed)  home point (0.5, 0.0, 0.35)" in out
+    assert "jaco2  7 joints  the project's own model" in out and "cannot load" not in out
+    assert main(["robots", "gen3"]) == 0
+    assert "joints: 7 (Actuator1, Actuator2" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("name", ARMS)
@@ -151,11 +158,19 @@ def test_an_unreachable_path_is_refused() -> None:
     """A path out of the arm's reach is refused before the trial, naming the first point that
     misses and by how much; one out of the workspace names the distance outside it."""
     panda = arm("panda")
+    subject = load_subjects(SUBJECTS_FILE).get("V02")
+    # Down to z = 0.01 m: the 41 points are 8.5 mm apart, the first below the workspace's
+    # floor (z >= 0.05 m) is point 36.
+    low = short_line().model_dump(exclude_unset=True)
+    low["path"] = {"kind": "line", "start": [0.0, 0.0, 0.0], "end": [0.0, 0.0, -0.34]}
+    with pytest.raises(
+        ConfigError, match=r"point 36 \(0\.5, 0\.0, 0\.044\) m lies 0\.006 m outside the workspace"
+    ):
+        run_trial(ProtocolConfig.model_validate(low), strategy_config("fla"), subject, robot=panda)
     far = short_line().model_dump(exclude_unset=True)
     far["path"] = {"kind": "line", "start": [0.0, 0.0, 0.0], "end": [0.3, 0.0, 0.3]}
     protocol = ProtocolConfig.model_validate(far)
-    subject = load_subjects(SUBJECTS_FILE).get("V02")
-    with pytest.raises(ConfigError, match=r"outside the workspace"):
+    with pytest.raises(ReachError, match="out of reach by"):
         run_trial(protocol, strategy_config("fla"), subject, robot=panda)
     # With a wider workspace the same path reaches the workspace test and fails on reach.
     placement = panda.placement()
@@ -179,12 +194,17 @@ def test_an_unreachable_path_is_refused() -> None:
 
 
 def test_a_path_near_a_joint_limit_is_refused() -> None:
-    """The Gen3's home pose keeps every joint 0.6 rad from its limits, and the line keeps
-    them at least that far: a 0.7 rad margin refuses it naming the joint, 0.5 rad passes it."""
+    """The Gen3's home pose keeps every joint 0.6 rad from its limits: with every joint held
+    0.7 rad inside them the line is out of reach from its first point, naming the joint held at
+    its bound; 0.5 rad inside them it is followed to its end."""
     gen3 = arm("gen3")
     kin = gen3.kinematics()
     placed = gen3.placement().place(short_line())
-    with pytest.raises(ReachError, match=r"takes joint \d to -?[\d.]+ rad, 0\.[56]\d\d rad from"):
+    with pytest.raises(
+        ReachError,
+        match=r"path point 0 \(0\.5, -0\.2, 0\.3\) m is out of reach by 0\.\d+ m with every "
+        r"joint 0\.7 rad inside its limits \(joint \d held at its bound\)",
+    ):
         check_path(kin, placed, "gen3", joint_margin=0.7)
     assert len(check_path(kin, placed, "gen3", joint_margin=0.5)) == 41
 
@@ -292,6 +312,25 @@ def test_a_labs_urdf_works_the_same_way(lab_arm: Path) -> None:
     assert np.ptp(result.frame["p_y"]) > 0.3
 
 
+def test_without_robosuite_the_error_says_how_to_install_it(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The robosuite arms need its installed model files; without the package the error says
+    how to install it or how to give a model file, and `phri robots` still lists every arm."""
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "robosuite" else real(name)
+    )
+    with pytest.raises(RobotError, match=r"pip install --no-deps robosuite.*model: \{source: file"):
+        load_robot("panda")
+    assert load_robot("jaco2").name == "jaco2"  # the project's own model needs nothing
+    assert main(["robots"]) == 0
+    listing = capsys.readouterr().out
+    assert "robosuite:panda (NOT installed)" in listing and "jaco2" in listing
+
+
 def test_bad_descriptions_get_clear_errors(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: x\nmodel: {source: file, file: nothere.urdf}\nflange: t\nhome: [0]\n")
@@ -305,6 +344,9 @@ def test_bad_descriptions_get_clear_errors(tmp_path: Path) -> None:
         "0, 0]\n"
     )
     with pytest.raises(RobotError, match=r"no flange body 'hand'; bodies: .*right_hand"):
+        load_robot(str(bad))
+    bad.write_text("name: j\nmodel: {source: project, name: jaco2}\nsensor: {mass: 1}\nhome: [0]\n")
+    with pytest.raises(ConfigError, match=r"sensor: the project's own model has these built in"):
         load_robot(str(bad))
     with pytest.raises(RobotError, match=r"not a file, nor a shipped robot \(gen3, iiwa, jaco2"):
         load_robot("ur5")
@@ -359,6 +401,46 @@ def test_analyze_groups_trials_by_robot(tmp_path: Path, capsys: pytest.CaptureFi
     assert main(["analyze", str(data), "--out", str(tmp_path / "cli")]) == 0
     text = capsys.readouterr().out
     assert "===== panda =====" in text and "Table II by robot" in text
+
+
+def test_the_console_draws_a_home_relative_path_at_the_controllers_home_point(
+    tmp_path: Path,
+) -> None:
+    """The dashboard's scene (a real viser server) draws the shipped line nowhere until the
+    controller's status gives a home point, then along y through that point; a base-frame
+    protocol is drawn where it is."""
+    import viser
+
+    from server.protocol_library import ProtocolLibrary
+    from server.scene_paths import ScenePaths
+    from server.trial_state import ManagerSnapshot
+    from ui.dashboard import Dashboard
+
+    (port,) = free_ports(1)
+    server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
+    try:
+        library = ProtocolLibrary(tmp_path)
+        dashboard = Dashboard(
+            server, lambda action, client: None, pnf_presets={}, protocols=library.names()
+        )
+        home: list[tuple[float, float, float] | None] = [None]
+        scene = ScenePaths(dashboard, library, lambda p: None, lambda: home[0])
+        dashboard.study.protocol.options = ("straight_line", "pnf_d2")
+        dashboard.study.protocol.value = "straight_line"
+        scene.update(ManagerSnapshot(), None, reviewing=False)
+        assert not dashboard.scene._path.visible  # no home point yet: nothing drawn
+        home[0] = (0.5, 0.0, 0.35)  # the Panda's, as its controller reports it
+        scene.update(ManagerSnapshot(), None, reviewing=False)
+        drawn = np.asarray(dashboard.scene._path.points).reshape(-1, 3)
+        assert np.allclose(drawn[:, 0], 0.5) and np.allclose(drawn[:, 2], 0.35)
+        assert drawn[:, 1].min() == pytest.approx(-0.2) and drawn[:, 1].max() == pytest.approx(0.2)
+        dashboard.study.protocol.value = "pnf_d2"  # a path in the base frame: drawn as given
+        scene.update(ManagerSnapshot(), None, reviewing=False)
+        points = np.asarray(library.get("pnf_d2").config.path.points)
+        drawn = np.asarray(dashboard.scene._path.points).reshape(-1, 3)
+        assert np.allclose(drawn.min(axis=0), points.min(axis=0), atol=1e-6)
+    finally:
+        server.stop()
 
 
 # --------------------------------------------------------------------------------------------
