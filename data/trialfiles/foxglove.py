@@ -174,18 +174,16 @@ def tf_message(frame: StateFrame, geometry: RobotGeometry | None) -> dict[str, A
     t = frame.t_ns
     root = ROOT_FRAME if geometry is None else geometry.root
     out = []
-    ee_parent, ee_parent_pose = root, np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    ee_parent: str = root
+    ee_parent_pose: Sequence[float] = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
     poses = frame.robot.link_poses
     if geometry is not None and len(poses) == len(geometry.links):
-        world = {root: ee_parent_pose}
+        world: dict[str, Sequence[float]] = {root: ee_parent_pose}
         for link, pose in zip(geometry.links, poses, strict=True):
-            here = np.asarray(pose, dtype=float)
-            world[link.name] = here
-            out.append(
-                _transform(t, link.parent, link.name, relative_pose(world[link.parent], here))
-            )
+            world[link.name] = pose
+            out.append(_transform(t, link.parent, link.name, _relative(world[link.parent], pose)))
         ee_parent, ee_parent_pose = geometry.ee_parent, world[geometry.ee_parent]
-    ee = relative_pose(ee_parent_pose, _ee_pose(frame))
+    ee = _relative(ee_parent_pose, _ee_pose(frame))
     out.append(_transform(t, ee_parent, TF_FRAMES["ee"], ee))
     for name, p, quat in (
         ("reference", frame.poses.p_r, frame.poses.quat_r),
