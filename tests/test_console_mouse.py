@@ -83,8 +83,8 @@ def project(p: np.ndarray, box: dict) -> tuple[float, float]:
 
 def test_drag_the_handle_pulls_the_arm(tmp_path) -> None:
     need_browser()
-    # A long settle: the reference creeps (< 4 mm/s) to the path's start while the handle pulls.
-    stack = Stack(tmp_path, settle=60.0)
+    # A slow cycle: the reference creeps along the path (< 7 mm/s) while the handle pulls.
+    stack = Stack(tmp_path, period=60.0, settle=2.0)
     ee = EePosition(stack)
     try:
         with browser() as ctx:
@@ -92,9 +92,12 @@ def test_drag_the_handle_pulls_the_arm(tmp_path) -> None:
             create_subject_and_plan(page)
             select_option(page, "Force source", "mouse (be the subject)")
             wait_until(lambda: stack.status().force_source == "mouse", 15)
+            # The handle appears where the end effector is when the trial starts: at home, where
+            # the arm idles until then.
+            handle = ee.get()
             button(page, START).click()
             wait_for_text(page, "state: running", 60)
-            time.sleep(2.0)  # the handle appears on the end effector
+            time.sleep(3.5)  # past the settle: the arm has gone to the path's start
             start = ee.get()
             canvases = page.locator("canvas")
             box = max(
@@ -106,8 +109,9 @@ def test_drag_the_handle_pulls_the_arm(tmp_path) -> None:
             assert box is not None
             # Grab the handle's x arrow near its tip and pull it 12 cm further along +x (the
             # path runs along y).
-            grab = start + np.array([0.8 * HANDLE_SCALE, 0.0, 0.0])
+            grab = handle + np.array([0.8 * HANDLE_SCALE, 0.0, 0.0])
             drop = grab + np.array([0.12, 0.0, 0.0])
+            target = handle + np.array([0.12, 0.0, 0.0])
             (gx, gy), (dx, dy) = project(grab, box), project(drop, box)
             screenshot(page, "mouse_handle_before")
             page.mouse.move(gx, gy)
@@ -119,9 +123,10 @@ def test_drag_the_handle_pulls_the_arm(tmp_path) -> None:
             page.mouse.up()
             wait_until(lambda: ee.get()[0] - start[0] > 0.02, 10)
             screenshot(page, "mouse_handle_after")
-            moved = ee.get() - start
-            assert moved[0] > 0.02, moved  # pulled along +x, after the handle
-            assert abs(moved[1]) < moved[0] and abs(moved[2]) < moved[0], moved
+            now = ee.get()
+            assert now[0] - start[0] > 0.02, (start, now)  # pulled along +x, after the handle
+            # Towards the dragged handle.
+            assert np.linalg.norm(now - target) < np.linalg.norm(start - target) - 0.02
     finally:
         ee.close()
         stack.close()

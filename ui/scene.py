@@ -174,9 +174,7 @@ class ArmScene:
             visible=False,
         )
         self._handle_dot = scene.add_icosphere("/mouse/handle/dot", 0.02, HANDLE_RGB)
-        self._handle_label = scene.add_label(
-            "/mouse/handle/label", HANDLE_LABEL, position=(0.0, 0.0, 0.05), anchor="bottom-center"
-        )
+        self._handle_label: viser.LabelHandle | None = None  # only while the handle shows
         self._handle_cb: Callable[[tuple[float, float, float]], None] | None = None
 
         @self._handle.on_update
@@ -315,10 +313,20 @@ class ArmScene:
             if at is None or on_move is None:
                 self._handle_cb = None
                 self._handle.visible = False
+                if self._handle_label is not None:
+                    self._handle_label.remove()
+                    self._handle_label = None
                 return
             self._handle.position = tuple(float(v) for v in at)
             self._handle_cb = on_move
             self._handle.visible = True
+            if self._handle_label is None:
+                self._handle_label = self.scene.add_label(
+                    "/mouse/handle/label",
+                    HANDLE_LABEL,
+                    position=(0.0, 0.0, 0.05),
+                    anchor="bottom-center",
+                )
 
     @property
     def handle_position(self) -> tuple[float, float, float]:
