@@ -135,3 +135,18 @@ def test_the_server_binds_loopback_only_and_reports_a_taken_port():
         live.close()
     with pytest.raises(FoxgloveError, match="0..65535"):
         FoxgloveLive(70000)
+
+
+def test_the_foxglove_flag_is_off_by_default_and_checked():
+    import argparse
+
+    from phri.commands.server import add_console_arguments, console_options
+
+    p = argparse.ArgumentParser()
+    add_console_arguments(p)
+    assert console_options(p.parse_args([])).foxglove_port is None
+    assert console_options(p.parse_args(["--foxglove", "8765"])).foxglove_port == 8765
+    with pytest.raises(ValueError, match="--foxglove 70000 must be in 1..65535"):
+        console_options(p.parse_args(["--foxglove", "70000"]))
+    with pytest.raises(ValueError, match="taken by the dashboard"):
+        console_options(p.parse_args(["--foxglove", "8080"]))
