@@ -56,9 +56,7 @@ def _primitive(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
         mesh = trimesh.creation.icosphere(subdivisions=1, radius=1.0)
         mesh.apply_scale(size)
     elif kind == G.mjGEOM_CAPSULE:
-        mesh = trimesh.creation.capsule(
-            height=2.0 * size[1], radius=size[0], count=[_SECTIONS, 4]
-        )
+        mesh = trimesh.creation.capsule(height=2.0 * size[1], radius=size[0], count=[_SECTIONS, 4])
     elif kind == G.mjGEOM_CYLINDER:
         mesh = trimesh.creation.cylinder(radius=size[0], height=2.0 * size[1], sections=_SECTIONS)
     elif kind == G.mjGEOM_MESH:
