@@ -202,3 +202,18 @@ def test_arrow_orientation_points_x_along_any_direction():
         q = np.array(arrow_orientation(d))
         assert abs(np.linalg.norm(q) - 1) < 1e-12
         assert np.allclose(quat_rotate(q, np.array([1.0, 0, 0])), d / np.linalg.norm(d))
+
+
+def test_review_replays_the_arm_at_the_scrubbed_time(recorded):
+    """The review's scene pose at a slider time carries that frame's link poses (the arm is
+    drawn as it was then, not in its live pose)."""
+    from server.review import TrialReview
+
+    path, frames, geometry = recorded
+    review = TrialReview.open(path)
+    for t in (0.3, 1.7):
+        i = review.index(t)
+        pose = review.pose(t)
+        assert pose.link_poses is not None and len(pose.link_poses) == len(geometry.links)
+        assert np.allclose(pose.link_poses, frames[i].robot.link_poses)
+    assert not np.allclose(review.pose(0.3).link_poses, review.pose(1.7).link_poses)
