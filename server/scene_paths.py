@@ -2,9 +2,9 @@
 
 The app calls :meth:`ScenePaths.update` with each manager snapshot; the review service draws
 its trial's path through :meth:`ScenePaths.show_path`, so one place knows which path is drawn.
-Only what belongs to the current trial stays drawn: the PNF preview goes when a trial starts,
-and the mouse handle shows (and pulls) only while a trial runs with the mouse as its force
-source.
+Only what belongs to the current trial stays drawn: the PNF preview goes when a trial starts.
+The mouse handle shows while the mouse is the force source; when a trial ends it lets go (no
+pull is left between trials) and goes back onto the end effector.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ class ScenePaths:
         self._shown_path: str | None = None
         self._mouse_on = False
         self._trial_active = False
+        self._running = False
 
     def show_path(self, name: str, points: np.ndarray, closed: bool) -> None:
         """Draw `points` as the scene's path under `name`, unless that path is drawn already."""
@@ -55,9 +56,9 @@ class ScenePaths:
         self._shown_path = None
 
     def update(self, snap: ManagerSnapshot, latest: StateFrame | None, reviewing: bool) -> None:
-        """Show the mouse handle while a trial runs with the mouse as the force source; draw
-        the path of the current trial's protocol (or of the one chosen), unless a review is
-        open; clear the PNF preview when a trial starts."""
+        """Show the mouse handle when the mouse is the force source (letting go when a trial
+        ends); draw the path of the current trial's protocol (or of the one chosen), unless a
+        review is open; clear the PNF preview when a trial starts."""
         self._update_mouse(snap, latest)
         active = snap.state in ACTIVE_STATES
         if active and not self._trial_active:
@@ -67,7 +68,12 @@ class ScenePaths:
             self._update_path(snap)
 
     def _update_mouse(self, snap: ManagerSnapshot, frame: StateFrame | None) -> None:
-        want = snap.force_source.kind == "mouse" and snap.state == "running"
+        running = snap.state == "running"
+        if self._mouse_on and self._running and not running:  # a trial ended: let go
+            self.put_mouse(None)
+            self.dashboard.scene.release_handle()
+        self._running = running
+        want = snap.force_source.kind == "mouse"
         if want == self._mouse_on:
             return
         self._mouse_on = want

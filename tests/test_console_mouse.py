@@ -1,6 +1,5 @@
-""" "Be the subject": pick the mouse as the force source, start a trial, drag the handle in the
-3D scene with the mouse (headless Chromium), and the simulated arm is pulled after it by the
-virtual spring. Between trials the handle is gone and nothing pulls."""
+""" "Be the subject": pick the mouse as the force source, drag the handle in the 3D scene with
+the mouse (headless Chromium), and the simulated arm is pulled after it by the virtual spring."""
 
 from __future__ import annotations
 
@@ -12,16 +11,12 @@ import numpy as np
 import pytest
 
 from tests.console_support import (
-    START,
     Stack,
     browser,
-    button,
-    create_subject_and_plan,
     need_browser,
     open_page,
     screenshot,
     select_option,
-    wait_for_text,
     wait_until,
 )
 
@@ -83,21 +78,14 @@ def project(p: np.ndarray, box: dict) -> tuple[float, float]:
 
 def test_drag_the_handle_pulls_the_arm(tmp_path) -> None:
     need_browser()
-    # A slow cycle: the reference creeps along the path (< 7 mm/s) while the handle pulls.
-    stack = Stack(tmp_path, period=60.0, settle=2.0)
+    stack = Stack(tmp_path)
     ee = EePosition(stack)
     try:
         with browser() as ctx:
             page = open_page(ctx, stack.dashboard_url, "controller connected")
-            create_subject_and_plan(page)
             select_option(page, "Force source", "mouse (be the subject)")
             wait_until(lambda: stack.status().force_source == "mouse", 15)
-            # The handle appears where the end effector is when the trial starts: at home, where
-            # the arm idles until then.
-            handle = ee.get()
-            button(page, START).click()
-            wait_for_text(page, "state: running", 60)
-            time.sleep(3.5)  # past the settle: the arm has gone to the path's start
+            time.sleep(1.5)  # the handle appears on the end effector
             start = ee.get()
             canvases = page.locator("canvas")
             box = max(
@@ -107,11 +95,9 @@ def test_drag_the_handle_pulls_the_arm(tmp_path) -> None:
                 ),
             )
             assert box is not None
-            # Grab the handle's x arrow near its tip and pull it 12 cm further along +x (the
-            # path runs along y).
-            grab = handle + np.array([0.8 * HANDLE_SCALE, 0.0, 0.0])
-            drop = grab + np.array([0.12, 0.0, 0.0])
-            target = handle + np.array([0.12, 0.0, 0.0])
+            # Grab the handle's y arrow near its tip and pull it 12 cm further along +y.
+            grab = start + np.array([0.0, 0.8 * HANDLE_SCALE, 0.0])
+            drop = grab + np.array([0.0, 0.12, 0.0])
             (gx, gy), (dx, dy) = project(grab, box), project(drop, box)
             screenshot(page, "mouse_handle_before")
             page.mouse.move(gx, gy)
@@ -121,12 +107,11 @@ def test_drag_the_handle_pulls_the_arm(tmp_path) -> None:
                 time.sleep(0.03)
             time.sleep(1.0)
             page.mouse.up()
-            wait_until(lambda: ee.get()[0] - start[0] > 0.02, 10)
+            wait_until(lambda: ee.get()[1] - start[1] > 0.02, 10)
             screenshot(page, "mouse_handle_after")
-            now = ee.get()
-            assert now[0] - start[0] > 0.02, (start, now)  # pulled along +x, after the handle
-            # Towards the dragged handle.
-            assert np.linalg.norm(now - target) < np.linalg.norm(start - target) - 0.02
+            moved = ee.get() - start
+            assert moved[1] > 0.02, moved  # pulled along +y, after the handle
+            assert abs(moved[0]) < moved[1] and abs(moved[2]) < moved[1], moved
     finally:
         ee.close()
         stack.close()

@@ -177,10 +177,13 @@ class ArmScene:
         self._handle_label: viser.LabelHandle | None = None  # only while the handle shows
         self._handle_cb: Callable[[tuple[float, float, float]], None] | None = None
 
+        self._handle_held = False  # dragged since it appeared: it stops following the arm
+
         @self._handle.on_update
         def _(_event: object) -> None:
             cb = self._handle_cb
             if cb is not None and self._handle.visible:
+                self._handle_held = True
                 cb(tuple(float(v) for v in self._handle.position))  # type: ignore[arg-type]
 
         self.updates = 0
@@ -199,6 +202,8 @@ class ArmScene:
             if pose.quat_d is not None:
                 self._desired.wxyz = pose.quat_d
             self._ee.position = pose.p
+            if self._handle_cb is not None and not self._handle_held:
+                self._handle.position = pose.p  # on the end effector until someone grabs it
             if pose.quat is not None:
                 self._ee.wxyz = pose.quat
             f = np.asarray(pose.f, dtype=np.float32)
@@ -307,8 +312,9 @@ class ArmScene:
         at: Sequence[float] | None,
         on_move: Callable[[tuple[float, float, float]], None] | None,
     ) -> None:
-        """Show the draggable handle at `at` (the end effector) and call on_move(position)
-        whenever it is dragged; None hides it."""
+        """Show the draggable handle at `at` (the end effector; it follows the end effector
+        until it is first dragged) and call on_move(position) whenever it is dragged; None
+        hides it."""
         with self._lock:
             if at is None or on_move is None:
                 self._handle_cb = None
@@ -318,6 +324,7 @@ class ArmScene:
                     self._handle_label = None
                 return
             self._handle.position = tuple(float(v) for v in at)
+            self._handle_held = False
             self._handle_cb = on_move
             self._handle.visible = True
             if self._handle_label is None:
@@ -327,6 +334,10 @@ class ArmScene:
                     position=(0.0, 0.0, 0.05),
                     anchor="bottom-center",
                 )
+
+    def release_handle(self) -> None:
+        """Let the handle follow the end effector again until it is next dragged."""
+        self._handle_held = False
 
     @property
     def handle_position(self) -> tuple[float, float, float]:
