@@ -67,8 +67,8 @@ def subject_page():
 
 def test_tlx_refuses_untouched_scales_then_stores_answers(subject_page) -> None:
     view, page, received = subject_page
-    view.open_questionnaire("After block 1 of 4")
-    wait_for_text(page, "After block 1 of 4")
+    view.open_questionnaire("Block 1 of 4 finished")
+    wait_for_text(page, "Part 1 of 4 done: how was it?")
     screenshot(page, "tlx_scales")
 
     # Nothing touched: the form refuses and names every scale.
@@ -151,7 +151,7 @@ def test_tampered_or_untouched_submissions_are_refused() -> None:
     server = viser.ViserServer(host="127.0.0.1", port=port, verbose=False)
     received: list[TlxResponse] = []
     view = SubjectView(server, lambda r: received.append(r), rng=random.Random(5))
-    view.open_questionnaire("After block 1 of 4")
+    view.open_questionnaire("Block 1 of 4 finished")
     raw = RawViserClient(f"ws://127.0.0.1:{port}")
     try:
         submit = raw.find("Submit questionnaire")

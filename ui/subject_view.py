@@ -80,9 +80,8 @@ def subject_title(title: str) -> str:
     m = _BLOCK_TITLE.match(title)
     if m:
         return f"Part {m.group(1)} of {m.group(2)} done: how was it?" + title[m.end() :]
-    if title.startswith("After "):  # "After FLA: how was it?" names a controller
-        rest = title.split(":", 1)[1] if ":" in title else " how was it?"
-        return "That part is done:" + rest
+    if title.startswith("After ") and ":" in title:  # "After FLA: how was it?" names a controller
+        return "That part is done:" + title.split(":", 1)[1]
     return title
 
 

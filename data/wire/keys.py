@@ -61,6 +61,7 @@ COMMANDS = (
     "pause",
     "resume",
     "stop",
+    "hold",
     "tare",
     "reset",
     "release",
