@@ -42,18 +42,15 @@ PROMPTS: dict[str, tuple[str, str, str]] = {
     "complete": ("Session complete", "Thank you for taking part.", "#2b8a3e"),
 }
 
-#: The page's own style: the panel fills the screen; viser's canvas, panel controls and
-#: notifications are hidden; text, buttons and sliders are sized for a tablet at arm's length.
+#: The page's own style: viser's canvas, panel controls and notifications are hidden; text,
+#: buttons and sliders are sized for a tablet at arm's length. (Forcing the panel's own size
+#: with CSS fights viser's dock layout and kept the browser busy: the panel's width is set
+#: through viser instead, see PANEL_WIDTH.)
 PAGE_CSS = """
 <style>
 canvas, [data-testid="floating-panel-handle"], [aria-label^="Collapse panel"],
 [aria-label^="Expand panel"], .mantine-Notifications-root { display: none !important; }
-[data-testid="floating-panel"] {
-  position: fixed !important; inset: 0 !important; width: 100vw !important;
-  height: 100vh !important; max-width: none !important; max-height: none !important;
-  border-radius: 0 !important; transform: none !important; z-index: 1000 !important;
-  overflow-y: auto !important; font-size: 1.3rem; padding: 0.6rem 1.2rem !important;
-}
+[data-testid="floating-panel"] { font-size: 1.3rem; }
 [data-testid="floating-panel"] * { max-width: none; }
 [data-testid="floating-panel"] .mantine-Button-root { min-height: 3.6rem; }
 [data-testid="floating-panel"] .mantine-Button-label { font-size: 1.35rem !important; }
@@ -70,6 +67,9 @@ canvas, [data-testid="floating-panel-handle"], [aria-label^="Collapse panel"],
 [data-testid="floating-panel"] p, [data-testid="floating-panel"] td { font-size: 1.25rem; }
 </style>
 """
+
+#: [px] the panel's width: wider than any tablet, so the dock gives it the screen.
+PANEL_WIDTH = 4000
 
 #: What the subject reads for the console's TLX titles ("Block 1 of 4 finished").
 _BLOCK_TITLE = re.compile(r"^Block (\d+) of (\d+) finished")
@@ -218,6 +218,7 @@ class SubjectView:
         )
         gui.set_panel_label(None)
         gui.main_panel.dock_left()
+        gui.main_panel.set_width(PANEL_WIDTH)
         self._lock = threading.Lock()
         self._last: SubjectPrompt | None = None
         self._shown_html = ""
