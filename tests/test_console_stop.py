@@ -216,7 +216,13 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
         clicked = time.time_ns()
         stop.click()
         latency = watch.held_after(clicked)
-        wait_for_text(page, re.compile(r"trial aborted \(safety hold: operator_stop"), 20)
+
+        def aborted() -> list:
+            with Ledger(stack.data) as led:
+                return [t for t in led.trials("sub-01") if t.status == "aborted"]
+
+        wait_until(lambda: len(aborted()) == 1, 20)
+        assert "safety hold: operator_stop" in (aborted()[0].note or "")
         wait_for_text(wide, "Robot stopped", 15)
         screenshot(wide, "subject_tablet_stopped")
         # The subject cannot release it; the dashboard does.
