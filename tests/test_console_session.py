@@ -137,6 +137,8 @@ def test_review_and_export(stack, dash) -> None:
     select_option(page, "Recorded trial", re.compile(r"sub-01 ses-01 run-01 FLA short_line"))
     button(page, "Open trial").click()
     wait_for_text(page, "Reviewing")
+    wait_for_text(page, "RECORDED")  # the charts rebuilt for the whole trial
+    time.sleep(1.0)
     first = chart_png(page, "Interaction force [N]")
     from tests.console_support import slider_thumb
 
