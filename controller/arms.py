@@ -291,6 +291,13 @@ def _attach_sensor_and_handle(desc: RobotDescription, flange: mujoco.MjsBody) ->
     grip.size = [0.02, 0.0, 0.0]
     grip.rgba = [0.9, 0.9, 0.9, 1.0]
     _visual_only(grip)
+    if float(np.linalg.norm(a)) > 0.0:  # a stem from the sensor to the grip (drawn only)
+        stem = handle.add_geom()
+        stem.type = mujoco.mjtGeom.mjGEOM_CAPSULE
+        stem.fromto = [0.0, 0.0, 0.0, *a.tolist()]
+        stem.size = [0.008, 0.0, 0.0]
+        stem.rgba = [0.5, 0.5, 0.5, 1.0]
+        _visual_only(stem)
 
 
 def _visual_only(geom: mujoco.MjsGeom) -> None:

@@ -66,7 +66,9 @@ def _primitive(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
         f0, nf = int(model.mesh_faceadr[m]), int(model.mesh_facenum[m])
         vertices = np.array(model.mesh_vert[v0 : v0 + nv], dtype=float)
         faces = np.array(model.mesh_face[f0 : f0 + nf], dtype=np.int64)
-        mesh = trimesh.Trimesh(vertices, faces, process=False)
+        # Welded (process=True): MuJoCo keeps a vertex per face corner where normals differ,
+        # and quadric decimation of an unwelded triangle soup leaves scattered triangles.
+        mesh = trimesh.Trimesh(vertices, faces, process=True)
     else:
         return None
     return cast(trimesh.Trimesh, mesh)

@@ -119,3 +119,38 @@ def test_the_geometry_record_checks_its_tree():
     raw["links"][0]["name"] = "ee"
     with pytest.raises(ValueError, match="reserved"):
         RobotGeometry.model_validate(raw)
+
+
+def test_decimated_vendor_meshes_keep_their_surface():
+    """robosuite's Panda: its visual meshes (a vertex per face corner in MuJoCo) decimated to
+    at most MAX_FACES per link keep ≥ 90 % of each link's surface (an unwelded decimation left
+    scattered triangles, a few % of it), and the handle hangs on a stem at the flange."""
+    from controller.arms import RobotError, load_robot
+    from controller.robot_geometry import MAX_FACES, _primitive, _visual_geoms
+
+    try:
+        arm = load_robot("panda")
+    except RobotError as exc:
+        pytest.skip(f"robosuite's Panda is not available: {exc}")
+    model = arm.model
+    assert model is not None
+    geometry = arm.geometry(arm.kinematics())
+    visual = _visual_geoms(model, None)
+    for link in geometry.links:
+        body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, link.name)
+        parts = [_primitive(model, g) for g in visual if model.geom_bodyid[g] == body]
+        original = sum(p.area for p in parts if p is not None)
+        if original == 0:
+            continue
+        drawn = 0.0
+        for mesh in link.meshes:
+            assert len(mesh.faces) // 3 <= MAX_FACES
+            tri = trimesh.Trimesh(
+                np.reshape(mesh.vertices, (-1, 3)), np.reshape(mesh.faces, (-1, 3)), process=False
+            )
+            drawn += tri.area
+        assert drawn / original >= 0.9, (link.name, drawn / original)
+    # The stem starts at the handle's frame, where the sensor's measuring face is.
+    handle = next(lk for lk in geometry.links if lk.name == "handle")
+    points = np.concatenate([np.reshape(m.vertices, (-1, 3)) for m in handle.meshes])
+    assert np.linalg.norm(points, axis=1).min() < 0.01
