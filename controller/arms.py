@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 import pinocchio as pin
 
-from data.config import ConfigError, Workspace, load_model
+from data.config import ConfigError, Workspace, load_model, resolve_shipped, shipped_files
 from data.robot_description import RobotDescription, ServoGains
 from data.timeseries import N_JOINTS
 from data.wire.geometry import RobotGeometry
@@ -50,21 +50,12 @@ class RobotError(ConfigError):
 
 def shipped_robots() -> dict[str, Path]:
     """The robot descriptions that ship with the controller, by name (file stem)."""
-    return {p.stem: p for p in sorted(ROBOTS_DIR.glob("*.yaml"))}
+    return shipped_files(ROBOTS_DIR)
 
 
 def resolve_robot(name_or_path: str | Path) -> Path:
     """A shipped description by name, or a path to a description file."""
-    shipped = shipped_robots()
-    if str(name_or_path) in shipped:
-        return shipped[str(name_or_path)]
-    path = Path(name_or_path)
-    if not path.is_file():
-        raise RobotError(
-            f"no robot {str(name_or_path)!r}: not a file, nor a shipped robot "
-            f"({', '.join(shipped)})"
-        )
-    return path
+    return resolve_shipped(name_or_path, ROBOTS_DIR, "robot", RobotError)
 
 
 def load_description(name_or_path: str | Path) -> tuple[RobotDescription, Path]:
@@ -206,19 +197,12 @@ def build_spec(desc: RobotDescription, path: Path) -> mujoco.MjSpec:
     _attach_sensor_and_handle(desc, flange)
 
     for i, joint in enumerate(joints):
-        act = spec.add_actuator()
-        act.name = f"servo_pos_{i + 1}"
-        act.target = joint.name
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act = _joint_actuator(spec, f"servo_pos_{i + 1}", joint)
         act.set_to_intvelocity(kp=kp[i])
         act.actlimited = mujoco.mjtLimited.mjLIMITED_TRUE
         act.actrange = list(joint.range)
     for i, joint in enumerate(joints):
-        act = spec.add_actuator()
-        act.name = f"servo_vel_{i + 1}"
-        act.target = joint.name
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.set_to_velocity(kv=kv[i])
+        _joint_actuator(spec, f"servo_vel_{i + 1}", joint).set_to_velocity(kv=kv[i])
     force = spec.add_sensor()
     force.name = "ft_force"
     force.type = mujoco.mjtSensor.mjSENS_FORCE
@@ -230,6 +214,15 @@ def build_spec(desc: RobotDescription, path: Path) -> mujoco.MjSpec:
     torque.objtype = mujoco.mjtObj.mjOBJ_SITE
     torque.objname = FT_SITE
     return spec
+
+
+def _joint_actuator(spec: mujoco.MjSpec, name: str, joint: mujoco.MjsJoint) -> mujoco.MjsActuator:
+    """A new actuator of `spec` named `name`, transmitting to `joint`."""
+    act = spec.add_actuator()
+    act.name = name
+    act.target = joint.name
+    act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+    return act
 
 
 def _attach_sensor_and_handle(desc: RobotDescription, flange: mujoco.MjsBody) -> None:

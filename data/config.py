@@ -536,6 +536,31 @@ class ProtocolConfig(Strict):
 M = TypeVar("M", bound=BaseModel)
 
 
+def shipped_files(directory: Path) -> dict[str, Path]:
+    """The YAML files shipped in `directory`, by name (file stem), sorted."""
+    return {p.stem: p for p in sorted(directory.glob("*.yaml"))}
+
+
+def resolve_shipped(
+    name_or_path: str | Path,
+    directory: Path,
+    what: str,
+    error: type[ConfigError] = ConfigError,
+) -> Path:
+    """A file shipped in `directory` by name, or a path to a file; `error` names `what` was
+    asked for and lists the shipped names when it is neither."""
+    shipped = shipped_files(directory)
+    if str(name_or_path) in shipped:
+        return shipped[str(name_or_path)]
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise error(
+            f"no {what} {str(name_or_path)!r}: not a file, nor a shipped {what} "
+            f"({', '.join(shipped)})"
+        )
+    return path
+
+
 def format_validation_error(exc: ValidationError, source: str) -> str:
     """One line per problem: `source: field 'a.b[2]': message`."""
     lines = []

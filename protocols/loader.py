@@ -9,7 +9,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from data.config import ConfigError, ProtocolConfig, parse_text, validate_model
+from data.config import (
+    ConfigError,
+    ProtocolConfig,
+    parse_text,
+    resolve_shipped,
+    shipped_files,
+    validate_model,
+)
 
 from .pnf.path_file import load_path_file
 from .pnf.settings import PnfError
@@ -19,21 +26,12 @@ PROTOCOL_DIR = Path(__file__).resolve().parent
 
 def shipped_protocols() -> dict[str, Path]:
     """The protocols that ship with the console, by name (file stem)."""
-    return {p.stem: p for p in sorted(PROTOCOL_DIR.glob("*.yaml"))}
+    return shipped_files(PROTOCOL_DIR)
 
 
 def resolve_protocol(name_or_path: str | Path) -> Path:
     """A shipped protocol by name, or a path to a protocol file."""
-    shipped = shipped_protocols()
-    if str(name_or_path) in shipped:
-        return shipped[str(name_or_path)]
-    path = Path(name_or_path)
-    if not path.is_file():
-        raise ConfigError(
-            f"no protocol {str(name_or_path)!r}: not a file, nor a shipped protocol "
-            f"({', '.join(shipped)})"
-        )
-    return path
+    return resolve_shipped(name_or_path, PROTOCOL_DIR, "protocol")
 
 
 def load_protocol(path: str | Path) -> ProtocolConfig:
