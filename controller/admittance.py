@@ -39,11 +39,21 @@ def power_terms(
     stiffness_rate: np.ndarray,
 ) -> PowerTerms:
     """Input (v~'f), storage (1/2 x~' dK x~), dissipated (v~' D v~), output power and V (eq. 12)."""
-    p_in = float(rate.dot(force))
-    dev2 = deviation**2
-    p_store = float(0.5 * (stiffness_rate * dev2).sum())
-    p_diss = float((damping * rate**2).sum())
-    storage = float(0.5 * mass * rate.dot(rate) + 0.5 * (stiffness * dev2).sum())
+    # On floats: these are output-only figures (no gain depends on them), and numpy's calls on
+    # 3-vectors cost ten times the arithmetic.
+    dx, dy, dz = deviation.tolist()
+    wx, wy, wz = rate.tolist()
+    fx, fy, fz = force.tolist()
+    kx, ky, kz = stiffness.tolist()
+    bx, by, bz = damping.tolist()
+    sx, sy, sz = stiffness_rate.tolist()
+    p_in = wx * fx + wy * fy + wz * fz
+    dev2 = (dx * dx, dy * dy, dz * dz)
+    p_store = 0.5 * (sx * dev2[0] + sy * dev2[1] + sz * dev2[2])
+    p_diss = bx * wx * wx + by * wy * wy + bz * wz * wz
+    storage = 0.5 * mass * (wx * wx + wy * wy + wz * wz) + 0.5 * (
+        kx * dev2[0] + ky * dev2[1] + kz * dev2[2]
+    )
     return PowerTerms(p_in, p_store, p_diss, p_store - p_diss, storage)
 
 
@@ -91,6 +101,8 @@ class Admittance:
             u = self.deviation / n
             self.deviation = u * c.max_deviation
             self.rate = self.rate - u * max(0.0, float(np.dot(self.rate, u)))
+        if not c.use_torques and not (self.rot_deviation.any() or self.rot_rate.any()):
+            return acc  # a rotation at rest with no torque on it stays at rest, exactly
         mu = torque if c.use_torques else 0.0
         self.rot_rate = (
             self.rot_rate + dt * (mu - c.rot_stiffness * self.rot_deviation) / c.rot_inertia
@@ -100,5 +112,7 @@ class Admittance:
 
     def desired_orientation(self, reference: np.ndarray) -> np.ndarray:
         """o_d = o_r * exp(rotation deviation), rotation matrices (Pinocchio's SO(3) exp)."""
+        if not self.rot_deviation.any():
+            return reference.copy()  # exp(0) = I: the reference itself, exactly
         o_d: np.ndarray = reference @ pin.exp3(self.rot_deviation)
         return o_d

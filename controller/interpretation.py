@@ -68,5 +68,6 @@ class Interpreter:
                 self._pending += self.dt
                 if self._pending >= c.mode_dwell - 1e-9:
                     self.mode, self._pending = candidate, 0.0
-        f_n = np.clip((np.abs(force) - c.f_min) / (c.f_max - c.f_min), 0.0, 1.0)
+        # np.minimum(np.maximum(·)) is np.clip's arithmetic without its Python wrappers.
+        f_n = np.minimum(np.maximum((np.abs(force) - c.f_min) / (c.f_max - c.f_min), 0.0), 1.0)
         return Interpretation(cos_theta, abs(cos_theta), f_n, self.mode, True)

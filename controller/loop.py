@@ -13,6 +13,7 @@ frozen at their last values, so no stiffness change stores energy.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -381,13 +382,12 @@ class ControlLoop:
     def _sanitize(self, gains: Gains) -> Gains:
         """Refuse non-finite or non-positive gains from a strategy: keep the last ones."""
         K, D = gains.stiffness, gains.damping
-        if (
-            K.shape != (3,)
-            or D.shape != (3,)
-            or not (np.isfinite(K).all() and np.isfinite(D).all())
-        ):
+        if K.shape != (3,) or D.shape != (3,):
             return self._gains
-        if (K <= 0).any() or (D <= 0).any():
+        # The smallest gain is NaN if any is, and a sum is infinite or NaN if any gain is
+        # not finite: four reductions instead of eight tests with numpy's wrappers.
+        smallest = min(np.minimum.reduce(K), np.minimum.reduce(D))
+        if not (smallest > 0 and math.isfinite(np.add.reduce(K) + np.add.reduce(D))):
             return self._gains
         return gains
 

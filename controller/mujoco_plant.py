@@ -26,6 +26,7 @@ in the sensor frame.
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 
@@ -109,6 +110,13 @@ class MujocoPlant(Plant):
         self._act_adr = np.array([m.actuator_actadr[a] for a in self._pos_act])
         if np.any(self._act_adr < 0):
             raise MujocoPlantError("servo_pos_<i> actuators must be intvelocity (with activation)")
+        # The per-period reads and writes go through these: a slice where the addresses run on
+        # (every model this project builds), a view that costs no copy, else the index array.
+        self._qpos_at = _contiguous(self._qadr)
+        self._qvel_at = _contiguous(self._dadr)
+        self._act_at = _contiguous(self._act_adr)
+        self._pos_ctrl_at = _contiguous(self._pos_act)
+        self._vel_ctrl_at = _contiguous(self._vel_act)
         self._handle = need(mujoco.mjtObj.mjOBJ_BODY, HANDLE_BODY)
         self._ee_site = need(mujoco.mjtObj.mjOBJ_SITE, EE_FRAME)
         self._ft_site = need(mujoco.mjtObj.mjOBJ_SITE, FT_SITE)
@@ -116,6 +124,10 @@ class MujocoPlant(Plant):
         t_id = need(mujoco.mjtObj.mjOBJ_SENSOR, "ft_torque")
         self._f_adr = int(m.sensor_adr[f_id])
         self._t_adr = int(m.sensor_adr[t_id])
+        # Force then torque in one slice of the sensor data when they are adjacent.
+        self._wrench_at: slice | None = (
+            slice(self._f_adr, self._f_adr + 6) if self._t_adr == self._f_adr + 3 else None
+        )
 
         self.q_lower = np.array([m.jnt_range[j, 0] for j in hinge])
         self.q_upper = np.array([m.jnt_range[j, 1] for j in hinge])
@@ -179,7 +191,8 @@ class MujocoPlant(Plant):
 
     def command(self, dq: np.ndarray) -> None:
         """Joint velocity command [rad/s], clipped to ±v_max, held until the next command."""
-        self._cmd = np.clip(self._vector(dq, "dq"), -self.v_max, self.v_max)
+        # np.minimum(np.maximum(·)) is what np.clip computes, without its Python wrappers.
+        self._cmd = np.minimum(np.maximum(self._vector(dq, "dq"), -self.v_max), self.v_max)
 
     def step(self, dt: float) -> None:
         """Integrate dt [s] (a whole number of physics steps) and take a new sample."""
@@ -189,11 +202,11 @@ class MujocoPlant(Plant):
                 f"dt={dt} s is not a whole number of physics steps of {self.physics_dt} s"
             )
         d = self.data
-        ref = d.act[self._act_adr]
+        ref = d.act[self._act_at]
         # Keep the integrated reference inside the joint range over this period.
-        u = np.clip(self._cmd, (self.q_lower - ref) / dt, (self.q_upper - ref) / dt)
-        d.ctrl[self._pos_act] = u
-        d.ctrl[self._vel_act] = u
+        u = np.minimum(np.maximum(self._cmd, (self.q_lower - ref) / dt), (self.q_upper - ref) / dt)
+        d.ctrl[self._pos_ctrl_at] = u
+        d.ctrl[self._vel_ctrl_at] = u
         self._apply_force()
         # The state has not moved since the last mj_forward (end of the previous step, or the
         # reset): its position and velocity stages stand, and a new command or force changes
@@ -205,7 +218,9 @@ class MujocoPlant(Plant):
         # mj_step leaves derived quantities (poses, sensors) at the start of its last substep:
         # recompute them so that q, the pose and the wrench of a sample are of one instant.
         mujoco.mj_forward(self.model, d)
-        if not (np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all()):
+        # A NaN or an infinity anywhere makes the sum so (and a finite sum of this size is a
+        # divergence too): one reduction per array instead of a test per element.
+        if not math.isfinite(np.add.reduce(d.qpos) + np.add.reduce(d.qvel)):
             raise FloatingPointError("MuJoCo state is not finite (simulation diverged)")
         self._seq += 1
         self._sample()
@@ -232,6 +247,8 @@ class MujocoPlant(Plant):
     def true_wrench(self) -> np.ndarray:
         """Noise- and bias-free sensor wrench (6,) [N, N m] in the sensor frame, current state."""
         s = self.data.sensordata
+        if self._wrench_at is not None:
+            return -s[self._wrench_at]
         return -np.concatenate([s[self._f_adr : self._f_adr + 3], s[self._t_adr : self._t_adr + 3]])
 
     @property
@@ -264,15 +281,23 @@ class MujocoPlant(Plant):
         self._reading = PlantReading(
             t=float(d.time),
             seq=self._seq,
-            q=d.qpos[self._qadr].copy(),
-            dq=d.qvel[self._dadr].copy(),
+            q=d.qpos[self._qpos_at].copy(),
+            dq=d.qvel[self._qvel_at].copy(),
             wrench=wrench,
         )
 
     def _vector(self, x: np.ndarray, what: str) -> np.ndarray:
-        arr = np.asarray(x, dtype=float)
+        arr = np.array(x, dtype=float)  # a copy
         if arr.shape != (self.dof,):
             raise MujocoPlantError(f"{what}: expected shape ({self.dof},), got {arr.shape}")
-        if not np.all(np.isfinite(arr)):
+        if not math.isfinite(np.add.reduce(arr)):
             raise MujocoPlantError(f"{what}: contains NaN or inf: {arr}")
-        return arr.copy()
+        return arr
+
+
+def _contiguous(indices: np.ndarray) -> slice | np.ndarray:
+    """``indices`` as a slice when they run on by one, else as they are."""
+    first = int(indices[0]) if len(indices) else 0
+    if np.array_equal(indices, np.arange(first, first + len(indices))):
+        return slice(first, first + len(indices))
+    return indices

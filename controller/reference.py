@@ -64,9 +64,15 @@ class ReferencePath:
         else:
             self.table_p = self._spline(s)
             self.table_dp = self._spline(s, 1)
-        # The tables by coordinate, contiguous, for the nearest-point search.
-        self._columns_p = tuple(np.ascontiguousarray(c) for c in self.table_p.T)
-        self._columns_dp = tuple(np.ascontiguousarray(c) for c in self.table_dp.T)
+        # The tables three cycles long (the cycle before, this one, the one after), coordinates
+        # as rows, so that the search window around any phase is one contiguous slice of all
+        # three coordinates: a view, where gathering the window's indices cost a copy per
+        # coordinate and tick.
+        self._tiled_s = np.tile(s, 3)
+        #: The tiled phases unwrapped (the cycle before runs from -1, the one after to 2).
+        self._unwrapped_s = self._tiled_s + np.repeat([-1.0, 0.0, 1.0], TABLE_SIZE)
+        self._tiled_p = np.ascontiguousarray(np.tile(self.table_p.T, 3))
+        self._tiled_v: dict[float, np.ndarray] = {}
 
     def position(self, s: float) -> np.ndarray:
         """p(s) [m]."""
@@ -105,37 +111,46 @@ class ReferencePath:
         already, while a lagging hand that still pulls the arm along the previous stroke after
         the reference turned acts against the reference's new stroke.
         """
-        idx = self._window(s_guess, window)
-        ds = (self.table_s[idx] - s_guess + 0.5) % 1.0 - 0.5  # signed phase distance
+        n = len(self.table_s)
+        half = int(window * n) + 2
+        s_guess = s_guess % 1.0
+        if 2 * half + 1 >= n:
+            lo, hi = n, 2 * n  # the window covers the whole cycle: one cycle of the tables
+            table_s = self._tiled_s[lo:hi]
+            ds = (table_s - s_guess + 0.5) % 1.0 - 0.5  # signed phase distance
+        else:
+            centre = int(round(s_guess * n))
+            lo, hi = n + centre - half, n + centre + half + 1
+            table_s = self._tiled_s[lo:hi]
+            # Signed phase distance: within half a cycle of s_guess the unwrapped phases need
+            # no modulo (numpy's float remainder costs 15 times a subtraction here).
+            ds = self._unwrapped_s[lo:hi] - s_guess
         # Squared distances summed coordinate by coordinate, ((x² + y²) + z²): numpy's sum over a
         # row of three adds in that order, and a reduction over rows of three costs ≈ 0.1 µs a
-        # row. Phases outside the window count as infinitely far.
-        px, py, pz = self._columns_p
-        d2 = (px[idx] - p[0]) ** 2 + (py[idx] - p[1]) ** 2 + (pz[idx] - p[2]) ** 2
+        # row. The slice holds a few phases beyond the window on either side: they count as
+        # infinitely far.
+        # Each coordinate's difference and square in one operation on the (3, window) block.
+        sq = self._tiled_p[:, lo:hi] - np.reshape(p, (3, 1))
+        sq *= sq
+        d2 = (sq[0] + sq[1]) + sq[2]
         d2[np.abs(ds) > window] = np.inf
         i = int(np.argmin(d2 + PHASE_TIE * ds * ds))
         if velocity is not None:
-            vx, vy, vz = self._columns_dp
-            dx = vx[idx] / period - velocity[0]
-            dy = vy[idx] / period - velocity[1]
-            dz = vz[idx] / period - velocity[2]
-            j = int(np.argmin(d2 + STROKE_TIME**2 * (dx * dx + dy * dy + dz * dz)))
+            sq = self._path_velocity(period)[:, lo:hi] - np.reshape(velocity, (3, 1))
+            sq *= sq
+            j = int(np.argmin(d2 + STROKE_TIME**2 * ((sq[0] + sq[1]) + sq[2])))
             i = max(i, j, key=lambda k: ds[k])
-        return float(self.table_s[idx[i]])
+        return float(table_s[i])
 
-    def _window(self, s_guess: float, window: float) -> np.ndarray:
-        """Table indices, ascending, of every phase within `window` of s_guess and a few more
-        (the caller masks them exactly): a search over these alone costs a third of one over the
-        whole table and finds the same point, ties included (same order, same arithmetic)."""
-        n = len(self.table_s)
-        half = int(window * n) + 2
-        if 2 * half + 1 >= n:
-            return np.arange(n)
-        centre = int(round((s_guess % 1.0) * n))
-        idx = np.arange(centre - half, centre + half + 1)
-        if idx[0] < 0 or idx[-1] >= n:
-            idx = np.sort(idx % n)
-        return idx
+    def _path_velocity(self, period: float) -> np.ndarray:
+        """The tiled dp/ds table divided by the cycle's period [m/s], (3, 3 × TABLE_SIZE),
+        computed once a period (the same division the search made on every tick, so the same
+        numbers)."""
+        table = self._tiled_v.get(period)
+        if table is None:
+            tiled = np.tile(self.table_dp.T, 3) / period
+            table = self._tiled_v[period] = np.ascontiguousarray(tiled)
+        return table
 
     def nearest_ahead(self, p: np.ndarray, s_now: float, ahead: float) -> float:
         """The phase in [s_now, s_now + ahead] nearest to p, as an unwrapped phase >= s_now."""

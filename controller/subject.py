@@ -12,6 +12,7 @@ on, so a tare done before the grasp does not remove it.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +36,8 @@ class VirtualSubject(ForceSource):
     def __init__(self, params: SubjectParams, protocol: ProtocolConfig) -> None:
         self.params = params
         self.protocol = protocol
+        self._bias = np.asarray(params.bias, dtype=float)
+        self._lateral_offset = np.asarray(params.lateral_offset, dtype=float)
         self.reference = ReferenceGenerator(protocol)
         self.begin_trial(self.reference.path.position(0.0))
 
@@ -76,12 +79,12 @@ class VirtualSubject(ForceSource):
         ref = self.reference
         ts = min(max(t + tau, ref.settle), ref.duration - 1e-6)
         p, v, _ = ref.timed(ts)
-        return p + np.asarray(self.params.lateral_offset), v
+        return p + self._lateral_offset, v
 
     def force(self, t: float, p: np.ndarray, v: np.ndarray) -> np.ndarray:
         """The hand's force on the handle [N, base frame] at trial time t."""
         sp = self.params
-        f = np.asarray(sp.bias, dtype=float) + self._rng.normal(0.0, sp.noise_std, 3)
+        f = self._bias + self._rng.normal(0.0, sp.noise_std, 3)
         intent = self.intention(t)
         if intent is not None:
             x_int, v_int = intent
@@ -89,5 +92,5 @@ class VirtualSubject(ForceSource):
             if sp.tremor_amplitude > 0:
                 w = 2 * np.pi * sp.tremor_frequency
                 f = f + sp.tremor_amplitude * np.sin(w * t + self._tremor_phase) * self._tremor_dir
-        n = float(np.linalg.norm(f))
+        n = math.sqrt(f.dot(f))  # np.linalg.norm's formula for a vector, without its wrapper
         return f * (sp.force_limit / n) if n > sp.force_limit else f
