@@ -101,7 +101,7 @@ class Admittance:
             u = self.deviation / n
             self.deviation = u * c.max_deviation
             self.rate = self.rate - u * max(0.0, float(np.dot(self.rate, u)))
-        if not c.use_torques and not (self.rot_deviation.any() or self.rot_rate.any()):
+        if not c.use_torques and self.rotation_at_rest:
             return acc  # a rotation at rest with no torque on it stays at rest, exactly
         mu = torque if c.use_torques else 0.0
         self.rot_rate = (
@@ -109,6 +109,12 @@ class Admittance:
         ) / (1.0 + dt * c.rot_damping / c.rot_inertia)
         self.rot_deviation = self.rot_deviation + dt * self.rot_rate
         return acc
+
+    @property
+    def rotation_at_rest(self) -> bool:
+        """Whether the rotational deviation and its rate are both zero (the desired
+        orientation is the reference's)."""
+        return not (self.rot_deviation.any() or self.rot_rate.any())
 
     def desired_orientation(self, reference: np.ndarray) -> np.ndarray:
         """o_d = o_r * exp(rotation deviation), rotation matrices (Pinocchio's SO(3) exp)."""

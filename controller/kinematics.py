@@ -193,7 +193,8 @@ class Kinematics:
         arr = np.asarray(q, dtype=float)
         if arr.shape != (self.nq,):
             raise ValueError(f"{what}: expected shape ({self.nq},), got {arr.shape}")
-        if not np.isfinite(arr).all():
+        # A sum is NaN or infinite when any element is: one reduction, not a test per element.
+        if not math.isfinite(np.add.reduce(arr)):
             raise ValueError(f"{what}: contains NaN or inf: {arr}")
         return arr
 

@@ -257,6 +257,7 @@ class ControlLoop:
         self.ticks += 1
 
         k_t = self.strategy.last_target
+        error = ref.p - p
         return TickRecord(
             t=self.t,
             cycle=ref.cycle,
@@ -272,7 +273,7 @@ class ControlLoop:
             quat_r=self._quat_ref,
             p_d=p_d,
             v_d=v_d,
-            quat_d=_matrix_wxyz(R_d),
+            quat_d=self._quat_ref if adm.rotation_at_rest else _matrix_wxyz(R_d),
             f=force,
             f_raw=raw[:3].copy(),
             tau_raw=raw[3:].copy(),
@@ -283,7 +284,7 @@ class ControlLoop:
             f_n=np.asarray(interp.force_norm, dtype=float).copy(),
             cos_theta=interp.cos_theta,
             assist=interp.mode == "assist",
-            error=float(np.linalg.norm(ref.p - p)),
+            error=math.sqrt(error.dot(error)),  # np.linalg.norm's formula, without its wrapper
             p_in=power.p_in,
             p_store=power.p_store,
             p_diss=power.p_diss,

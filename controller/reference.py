@@ -42,6 +42,7 @@ class ReferencePath:
         if isinstance(path, LinePath):
             self._a = np.asarray(path.start, dtype=float)
             self._b = np.asarray(path.end, dtype=float)
+            self._d = self._b - self._a
             self._spline: CubicSpline | None = None
         else:
             # Imported here: only point paths need scipy, and a line trial's worker process does
@@ -83,13 +84,23 @@ class ReferencePath:
         s = s % 1.0
         if self._spline is None:
             w = 2.0 * math.pi
-            d = self._b - self._a
+            d = self._d
             return (
                 self._a + d * (1.0 - math.cos(w * s)) / 2.0,
                 d * (w * math.sin(w * s) / 2.0),
                 d * (w * w * math.cos(w * s) / 2.0),
             )
         return self._spline(s), self._spline(s, 1), self._spline(s, 2)
+
+    def derivative(self, s: float) -> np.ndarray:
+        """dp/ds at s alone (what :meth:`evaluate` gives second, the same numbers)."""
+        s = s % 1.0
+        if self._spline is None:
+            w = 2.0 * math.pi
+            dp: np.ndarray = self._d * (w * math.sin(w * s) / 2.0)
+            return dp
+        tangent: np.ndarray = self._spline(s, 1)
+        return tangent
 
     def nearest(
         self,
@@ -257,5 +268,5 @@ class ReferenceGenerator:
             return ReferenceSample(p, v, a, v.copy(), cycle, phase)
         p, dp, ddp = self.path.evaluate(s_timed)
         s_near = self.path.nearest(p_ee, s_timed % 1.0, velocity=v_ee, period=self.period)
-        v_near = self.path.evaluate(s_near)[1] / self.period
+        v_near = self.path.derivative(s_near) / self.period
         return ReferenceSample(p, dp / self.period, ddp / self.period**2, v_near, cycle, phase)

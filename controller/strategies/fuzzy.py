@@ -66,6 +66,7 @@ scikit-fuzzy's control API would cost ≈ 1.6 ms per call; this vectorized form 
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -91,16 +92,22 @@ RULES = np.clip(np.arange(3)[:, None, None] + INTENT[None, :, :] - 1, 0, 2)
 def triangles(x: np.ndarray, peak: float) -> np.ndarray:
     """Memberships of x ≥ 0 in Low/Medium/High triangles peaking at 0, peak/2 and peak
     (High saturates beyond peak); shape x.shape + (3,), rows sum to 1."""
-    u = np.clip(np.asarray(x, dtype=float) / (0.5 * peak), 0.0, 2.0)  # 0 .. 2
-    low = np.clip(1.0 - u, 0.0, 1.0)
-    high = np.clip(u - 1.0, 0.0, 1.0)
-    return np.stack([low, 1.0 - low - high, high], axis=-1)
+    # np.minimum(np.maximum(·)) is np.clip's arithmetic without its Python wrappers (this runs
+    # twice a tick); with u in [0, 2] each of 1 - u and u - 1 needs one bound only.
+    u = np.minimum(np.maximum(np.asarray(x, dtype=float) / (0.5 * peak), 0.0), 2.0)  # 0 .. 2
+    low = np.maximum(1.0 - u, 0.0)
+    high = np.maximum(u - 1.0, 0.0)
+    out = np.empty(u.shape + (3,))
+    out[..., 0] = low
+    out[..., 1] = 1.0 - low - high
+    out[..., 2] = high
+    return out
 
 
 def direction_sets(cos_theta: float) -> np.ndarray:
     """Memberships of cos θ ∈ [−1, 1] in Low (opposing, −1), Medium (across, 0), High
     (aligned, +1); shape (3,), sums to 1."""
-    c = float(np.clip(cos_theta, -1.0, 1.0))
+    c = min(max(float(cos_theta), -1.0), 1.0)
     return np.array([max(-c, 0.0), 1.0 - abs(c), max(c, 0.0)])
 
 
@@ -121,8 +128,10 @@ class FuzzyStrategy(Strategy):
             1.0 - np.abs(self.universe[None, :] - peaks[:, None]) / half, 0.0, 1.0
         )
         flat = RULES.reshape(-1)
-        # For each output set, a (27,) mask of the rules concluding it.
-        self._rule_masks = np.stack([flat == j for j in range(3)])  # (3, 27)
+        # The rules ordered by their conclusion, and where each conclusion's run starts: the OR
+        # of the rules with the same conclusion is then one np.maximum.reduceat.
+        self._rule_order = np.argsort(flat, kind="stable")
+        self._conclusion_starts = np.searchsorted(flat[self._rule_order], np.arange(3))
         mid = np.full(3, k_min + half)
         self._last = Gains(mid, critical_damping(mid, DEFAULT_VIRTUAL_MASS))
 
@@ -136,16 +145,16 @@ class FuzzyStrategy(Strategy):
             np.minimum(mu_e[:, :, None, None], mu_f[:, None, :, None]), mu_c[None, None, None, :]
         ).reshape(3, -1)
         # OR of the rules with the same conclusion (max): (axes, 3 output sets).
-        level = np.where(self._rule_masks[None, :, :], fire[:, None, :], 0.0).max(axis=2)
+        level = np.maximum.reduceat(fire[:, self._rule_order], self._conclusion_starts, axis=1)
         # Implication (min, clipping) and aggregation (max) over the output universe.
-        agg = np.minimum(level[:, :, None], self.output_sets[None, :, :]).max(axis=1)  # (3, R)
-        area = agg.sum(axis=1)
+        agg = np.maximum.reduce(np.minimum(level[:, :, None], self.output_sets[None, :, :]), axis=1)
+        area = np.add.reduce(agg, axis=1)
         centroid = (agg @ self.universe) / np.where(area > 0, area, 1.0)
         # The input sets are partitions of unity, so some rule always fires (area > 0); the
         # midpoint is a guard for the impossible case.
         mid = 0.5 * (self.params.k_min + self.params.k_max)
         k = np.where(area > 0, centroid, mid)
-        return np.clip(k, self.params.k_min, self.params.k_max)
+        return np.minimum(np.maximum(k, self.params.k_min), self.params.k_max)
 
     def _gains(self, observation: Observation) -> Gains | None:
         """Gains from the rules, or None when the observation is not finite."""
@@ -153,12 +162,9 @@ class FuzzyStrategy(Strategy):
         force = np.asarray(observation.force, dtype=float)
         cos_theta = float(observation.interpretation.cos_theta)
         mass = float(observation.mass)
+        # A sum is NaN or infinite when any element is: one reduction per vector.
         if not (
-            np.all(np.isfinite(dev))
-            and np.all(np.isfinite(force))
-            and np.isfinite(cos_theta)
-            and np.isfinite(mass)
-            and mass > 0
+            math.isfinite(np.add.reduce(dev) + np.add.reduce(force) + cos_theta + mass) and mass > 0
         ):
             return None
         k = self.stiffness(dev, force, cos_theta)
