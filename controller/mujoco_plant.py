@@ -228,10 +228,10 @@ class MujocoPlant(Plant):
     def apply_human_force(self, force: np.ndarray) -> None:
         """The human's force [N] on the handle at the ee point, base frame; held until changed
         (it acts from the next step on)."""
-        f = np.asarray(force, dtype=float)
-        if f.shape != (3,) or not np.all(np.isfinite(f)):
+        f = np.array(force, dtype=float)  # a copy
+        if f.shape != (3,) or not math.isfinite(np.add.reduce(f)):
             raise MujocoPlantError(f"force must be 3 finite numbers [N], got {force}")
-        self._f_human = f.copy()
+        self._f_human = f
 
     # ------------------------------------------------------------------ helpers
     def ee_pose(self) -> tuple[np.ndarray, np.ndarray]:

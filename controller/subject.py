@@ -51,10 +51,14 @@ class VirtualSubject(ForceSource):
 
     def time_shift(self, t: float) -> float:
         """How far ahead (+) or behind (-) of the reference the intention is at trial time t [s]."""
-        ref = self.reference
-        cycle, phase = ref.cycle_at(t)
+        cycle, phase = self.reference.cycle_at(t)
         if phase not in ("assist", "resist"):
             return 0.0
+        return self._shift(t, cycle, phase)
+
+    def _shift(self, t: float, cycle: int, phase: str) -> float:
+        """time_shift within cycle `cycle` of mode `phase` (assist or resist)."""
+        ref = self.reference
         sp = self.params
         target = sp.assist_lead if phase == "assist" else -sp.resist_lag
         start = ref.settle + cycle * ref.period
@@ -71,10 +75,10 @@ class VirtualSubject(ForceSource):
 
     def intention(self, t: float) -> tuple[np.ndarray, np.ndarray] | None:
         """Intended hand position and velocity, or None while the hand only rests."""
-        _, phase = self.reference.cycle_at(t)
+        cycle, phase = self.reference.cycle_at(t)
         if phase not in ("assist", "resist"):
             return None
-        tau = self.time_shift(t)
+        tau = self._shift(t, cycle, phase)
         # Keep the shifted time within the cycles so the intention never leaves the path.
         ref = self.reference
         ts = min(max(t + tau, ref.settle), ref.duration - 1e-6)
