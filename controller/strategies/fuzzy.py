@@ -89,9 +89,10 @@ INTENT = np.array(
 RULES = np.clip(np.arange(3)[:, None, None] + INTENT[None, :, :] - 1, 0, 2)
 
 
-def triangles(x: np.ndarray, peak: float) -> np.ndarray:
+def triangles(x: np.ndarray, peak: float | np.ndarray) -> np.ndarray:
     """Memberships of x ≥ 0 in Low/Medium/High triangles peaking at 0, peak/2 and peak
-    (High saturates beyond peak); shape x.shape + (3,), rows sum to 1."""
+    (High saturates beyond peak; ``peak`` a number, or one per element of x); shape
+    x.shape + (3,), rows sum to 1."""
     # np.minimum(np.maximum(·)) is np.clip's arithmetic without its Python wrappers (this runs
     # twice a tick); with u in [0, 2] each of 1 - u and u - 1 needs one bound only.
     u = np.minimum(np.maximum(np.asarray(x, dtype=float) / (0.5 * peak), 0.0), 2.0)  # 0 .. 2
@@ -134,11 +135,13 @@ class FuzzyStrategy(Strategy):
         self._conclusion_starts = np.searchsorted(flat[self._rule_order], np.arange(3))
         mid = np.full(3, k_min + half)
         self._last = Gains(mid, critical_damping(mid, DEFAULT_VIRTUAL_MASS))
+        #: The error's then the force's peak per axis: both inputs' sets in one call.
+        self._peaks = np.repeat([params.error_range, params.force_range], 3)
 
     def stiffness(self, deviation: np.ndarray, force: np.ndarray, cos_theta: float) -> np.ndarray:
         """Defuzzified stiffness per axis [N/m] for deviation δ [m], force f [N] and cos θ."""
-        mu_e = triangles(np.abs(deviation), self.params.error_range)  # (3, 3)
-        mu_f = triangles(np.abs(force), self.params.force_range)  # (3, 3)
+        mu = triangles(np.abs(np.concatenate((deviation, force))), self._peaks)
+        mu_e, mu_f = mu[:3], mu[3:]  # (3 axes, 3 sets) each
         mu_c = direction_sets(cos_theta)  # (3,)
         # Firing strength of every rule (AND = min): (axes, E, F, C) -> (axes, 27).
         fire = np.minimum(
