@@ -246,7 +246,7 @@ class MujocoPlant(Plant):
 
     def true_wrench(self) -> np.ndarray:
         """Noise- and bias-free sensor wrench (6,) [N, N m] in the sensor frame, current state."""
-        s = self.data.sensordata
+        s: np.ndarray = self.data.sensordata
         if self._wrench_at is not None:
             return -s[self._wrench_at]
         return -np.concatenate([s[self._f_adr : self._f_adr + 3], s[self._t_adr : self._t_adr + 3]])
