@@ -1,5 +1,7 @@
 """Simulation speed: simulated seconds per wall second for a full 3-cycle straight-line trial,
-and MuJoCo's own stepping for the same trial (the limit the loop's Python work adds to).
+and MuJoCo's own stepping for the same trial (the limit the loop's Python work adds to). The
+"per CPU s" column divides by the process's CPU time instead: on a machine shared with other
+work it moves less than the wall clock.
 
 python bench/sim_speed.py [--strategies fla,fha,fva,mpva] [--subject V01] [--repeat 3]
 """
@@ -54,15 +56,19 @@ def main() -> None:
     subject = load_subjects(SUBJECTS_FILE).get(args.subject)
     dt = LoopConfig().dt
     print(f"protocol {protocol.name}: {len(protocol.cycles)} cycles of {protocol.period} s")
-    print(f"{'':>8} {'sim s':>7} {'wall s':>7} {'sim s / wall s':>15} {'best':>6} {'/ MuJoCo':>9}")
+    print(
+        f"{'':>8} {'sim s':>7} {'wall s':>7} {'sim s / wall s':>15} {'best':>6} "
+        f"{'per CPU s':>10} {'/ MuJoCo':>9}"
+    )
     frame = None
     physics: list[float] = []
     for name in args.strategies.split(","):
-        walls = []
+        walls, cpus = [], []
         for _ in range(args.repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             result = run_trial(protocol, strategy_config(name), subject)
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
             frame = result.frame
             physics.append(mujoco_alone(frame, dt))
         simulated = float(result.frame["t"].iloc[-1])
@@ -70,14 +76,15 @@ def main() -> None:
         ratio = wall / statistics.median(physics)
         print(
             f"{name:>8} {simulated:7.1f} {wall:7.2f} {simulated / wall:15.1f} "
-            f"{simulated / min(walls):6.1f} {ratio:8.1f}x"
+            f"{simulated / min(walls):6.1f} {simulated / statistics.median(cpus):10.1f} "
+            f"{ratio:8.1f}x"
         )
     if frame is not None:
         simulated = float(frame["t"].iloc[-1])
         wall = statistics.median(physics)
         print(
             f"{'MuJoCo':>8} {simulated:7.1f} {wall:7.2f} {simulated / wall:15.1f} "
-            f"{simulated / min(physics):6.1f}     (stepping alone, {len(physics)} runs)"
+            f"{simulated / min(physics):6.1f} {'':>10}     (stepping alone, {len(physics)} runs)"
         )
 
 
