@@ -251,12 +251,16 @@ class Kinematics:
         then the unit quaternion (w, x, y, z), w ≥ 0. KinematicsError for an unknown name."""
         ids = self._frame_ids(tuple(names))
         self._update(q)
+        oMf = self.data.oMf
+        # Pinocchio's own conversion per frame, (x, y, z, qx, qy, qz, qw); the reordering and the
+        # sign are done on the whole table (a quaternion per frame in Python cost 6 µs a frame,
+        # on the controller's 100 Hz path).
+        xyzquat = np.array([pin.SE3ToXYZQUAT(oMf[fid]) for fid in ids]).reshape(len(ids), 7)
         out = np.empty((len(ids), 7))
-        for row, fid in zip(out, ids, strict=True):
-            oMf = self.data.oMf[fid]
-            row[:3] = oMf.translation
-            x, y, z, w = pin.Quaternion(oMf.rotation).coeffs()
-            row[3:] = (w, x, y, z) if w >= 0 else (-w, -x, -y, -z)
+        out[:, :3] = xyzquat[:, :3]
+        out[:, 3] = xyzquat[:, 6]
+        out[:, 4:] = xyzquat[:, 3:6]
+        out[out[:, 3] < 0, 3:] *= -1.0
         return out
 
     def _frame_ids(self, names: tuple[str, ...]) -> list[int]:
