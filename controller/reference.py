@@ -145,11 +145,11 @@ class ReferencePath:
         sq *= sq
         d2 = (sq[0] + sq[1]) + sq[2]
         d2[np.abs(ds) > window] = np.inf
-        i = int(np.argmin(d2 + PHASE_TIE * ds * ds))
+        i = int((d2 + PHASE_TIE * ds * ds).argmin())  # the method skips np.argmin's wrapper
         if velocity is not None:
             sq = self._path_velocity(period)[:, lo:hi] - np.reshape(velocity, (3, 1))
             sq *= sq
-            j = int(np.argmin(d2 + STROKE_TIME**2 * ((sq[0] + sq[1]) + sq[2])))
+            j = int((d2 + STROKE_TIME**2 * ((sq[0] + sq[1]) + sq[2])).argmin())
             i = max(i, j, key=lambda k: ds[k])
         return float(table_s[i])
 
