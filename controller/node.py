@@ -38,7 +38,7 @@ from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet
 from data.timeseries import TickRecord
 from data.wire.commands import CommandReply, MouseTarget, decode_request
 from data.wire.events import PhaseEvent, SafetyEvent, Status, TrialEvent
-from data.wire.frames import StateFrame, TickTiming, frame_from_tick
+from data.wire.frames import encode_tick
 from data.wire.geometry import RobotGeometry
 from data.wire.keys import Keys, command_name
 from data.wire.records import MessageError, decode, now_ns
@@ -147,6 +147,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._seq = {"state": 0, "phase": 0, "trial": 0, "safety": 0, "status": 0}
         self._reply_seq = itertools.count(1)
         self._last_phase: tuple[str, int] | None = None
+        #: Phase and cycle of the last frame published (the phase events follow them).
+        self._frame_phase: tuple[str, int] | None = None
         self._last_state = loop.trial_state
         self._last_reason = ""
         self._cause = ""
@@ -401,27 +403,24 @@ class ControllerNode(CommandHandlers, PeriodicService):
         t = self.ticker
         self._seq["state"] += 1
         seq = self._seq["state"]
-        stamp = now_ns()
-        timing = TickTiming(
-            t_ns=stamp,
-            seq=seq,
-            period=t.period,
-            jitter=t.jitter,
-            duration=work,
-            overruns=t.overruns,
-            missed=t.missed,
-        )
+        timing = {
+            "period": t.period,
+            "jitter": t.jitter,
+            "duration": work,
+            "overruns": t.overruns,
+            "missed": t.missed,
+        }
         try:
-            frame = frame_from_tick(
-                record, t_ns=stamp, seq=seq, trial_state=self.loop.trial_state, timing=timing
+            payload = encode_tick(
+                record, t_ns=now_ns(), seq=seq, trial_state=self.loop.trial_state, timing=timing
             )
         except MessageError as exc:
             if "invalid_state" not in self._last_reason:
                 self._last_reason = "invalid_state"
                 self._act(SafetyTrip("invalid_state", f"state frame invalid: {exc}"))
             return
-        self.last_frame: StateFrame = frame
-        self._state_pub.put(frame.to_json())
+        self._frame_phase = (record.phase, int(record.cycle))
+        self._state_pub.put(payload)
         self.frames_published += 1
 
     def _events(self) -> None:
@@ -453,20 +452,20 @@ class ControllerNode(CommandHandlers, PeriodicService):
     def _phase_event(self) -> None:
         """Publish a PhaseEvent if the last frame's phase or cycle changed."""
         loop = self.loop
-        frame = getattr(self, "last_frame", None)
-        if frame is None:
+        key = self._frame_phase
+        if key is None:
             return
-        key = (frame.phase, frame.cycle)
         if key != self._last_phase:
             self._last_phase = key
             self._seq["phase"] += 1
-            mode = frame.phase if frame.phase in ("assist", "resist") else None
+            phase, cycle = key
+            mode = phase if phase in ("assist", "resist") else None
             ev2 = PhaseEvent(
                 t_ns=now_ns(),
                 seq=self._seq["phase"],
                 t=loop.t,
-                phase=frame.phase,
-                cycle=frame.cycle,
+                phase=phase,
+                cycle=cycle,
                 mode=mode,
                 time_left=max(0.0, loop.protocol.duration - loop.t),
             )

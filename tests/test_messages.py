@@ -31,6 +31,8 @@ from data.wire.events import PhaseEvent, SafetyEvent, TrialEvent, decode_event
 from data.wire.frames import (
     FRAME_PARTS,
     StateFrame,
+    TickTiming,
+    encode_tick,
     frame_from_tick,
     frame_parts,
     frames_to_dataframe,
@@ -122,6 +124,62 @@ def test_frame_from_tick_names_a_bad_field(loop_rows: list[TickRecord]) -> None:
     record = dataclasses.replace(loop_rows[0], p_out=math.nan)
     with pytest.raises(MessageError, match="power.p_out"):
         frame_from_tick(record, t_ns=1, seq=0)
+
+
+TIMING = {"period": 0.0101, "jitter": 2.5e-05, "duration": 0.00213, "overruns": 2, "missed": 0}
+
+
+def _model_json(record: TickRecord, **kw: object) -> bytes:
+    timing = kw.pop("timing", None)
+    stamped = None if timing is None else TickTiming(t_ns=7, seq=3, **timing)
+    return frame_from_tick(record, t_ns=7, seq=3, timing=stamped, **kw).to_json()
+
+
+def test_encode_tick_is_the_frames_json_byte_for_byte(loop_rows: list[TickRecord]) -> None:
+    poses = np.tile([0.1, -0.2, 0.3, 1.0, 0.0, 0.0, 0.0], (4, 1))
+    for record in loop_rows:
+        for rec in (record, dataclasses.replace(record, links=None, link_poses=poses)):
+            for state in ("running", "holding"):
+                fast = encode_tick(rec, t_ns=7, seq=3, trial_state=state, timing=TIMING)
+                assert fast == _model_json(rec, trial_state=state, timing=TIMING)
+        assert encode_tick(record, t_ns=7, seq=3) == _model_json(record)
+
+
+def test_encode_tick_takes_odd_values_as_the_model_does(loop_rows: list[TickRecord]) -> None:
+    record = loop_rows[-1]
+    odd = [
+        dataclasses.replace(record, K=np.array([100, 200, 300])),  # integers: floats in the frame
+        dataclasses.replace(record, f=np.array([1.0, 2.0, 3.0, 4.0])),  # cut to 3, as always
+        dataclasses.replace(record, q=list(record.q), quat=(1, 0, 0, 0)),
+        dataclasses.replace(record, p_in=1e308, p_store=1e308),  # finite, though their sum is not
+        dataclasses.replace(record, cos_theta=1.5, t_comp=np.float64(1e-4)),
+    ]
+    for rec in odd:
+        assert encode_tick(rec, t_ns=7, seq=3, timing=TIMING) == _model_json(rec, timing=TIMING)
+
+
+@pytest.mark.parametrize(
+    ("change", "field"),
+    [
+        ({"p_out": math.nan}, "power.p_out"),
+        ({"f": np.array([0.0, math.inf, 0.0])}, "wrench.f"),
+        ({"link_poses": np.array([[0.0, 0.0, math.nan, 1.0, 0.0, 0.0, 0.0]])}, "link_poses"),
+        ({"q": np.zeros(6)}, "robot.q"),
+        ({"error": -1.0}, "ee.error"),
+        ({"cycle": -2}, "cycle"),
+    ],
+)
+def test_encode_tick_refuses_what_the_frame_refuses(
+    loop_rows: list[TickRecord], change: dict[str, object], field: str
+) -> None:
+    record = dataclasses.replace(loop_rows[-1], **change)
+    with pytest.raises(MessageError, match=field) as fast:
+        encode_tick(record, t_ns=1, seq=0, timing=TIMING)
+    with pytest.raises(MessageError) as model:
+        frame_from_tick(record, t_ns=1, seq=0, timing=TIMING)
+    assert str(fast.value) == str(model.value)
+    with pytest.raises(MessageError, match="timing.duration"):
+        encode_tick(loop_rows[-1], t_ns=1, seq=0, timing={**TIMING, "duration": -1.0})
 
 
 def test_decode_rejects_bad_payloads_naming_the_field() -> None:

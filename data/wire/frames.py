@@ -3,15 +3,17 @@ tick record, and its flat time-series row."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from typing import Annotated, Any
+import math
+from collections.abc import Iterable, Mapping
+from typing import Annotated, Any, get_args
 
 import numpy as np
 import pandas as pd
 from pydantic import Field, ValidationError
+from pydantic_core import to_json
 
 from data.config import format_validation_error
-from data.timeseries import COLUMN_NAMES, TickRecord, joints, vector
+from data.timeseries import COLUMN_NAMES, N_JOINTS, TickRecord, joints, vector
 
 from .records import (
     ZERO3,
@@ -162,37 +164,42 @@ def frame_parts(frame: StateFrame) -> dict[str, Record]:
 # --------------------------------------------------------------------------------------------
 
 
-def _vec(v: np.ndarray) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
+#: Trial states a StateFrame accepts (records.TrialState).
+_TRIAL_STATES = frozenset(get_args(TrialState))
+
+#: A tick's deadline accounting as `encode_tick` takes it: TickTiming's fields but the stamp.
+TimingValues = Mapping[str, float | int]
+_TIMING_FIELDS = list(TickTiming.model_fields)
+_POWER_FIELDS = ("p_in", "p_store", "p_diss", "p_out", "storage")
 
 
-def frame_from_tick(
+def _tick_raw(
     record: TickRecord,
-    *,
     t_ns: int,
     seq: int,
-    trial_state: TrialState = "running",
-    timing: TickTiming | None = None,
-) -> StateFrame:
-    """The validated StateFrame of one tick record (data/timeseries.py). Raises MessageError
-    naming the invalid field (e.g. a non-finite power)."""
+    trial_state: str,
+    timing: TickTiming | TimingValues | None,
+) -> dict[str, Any]:
+    """The StateFrame of a tick record as plain JSON-ready values (lists of Python floats), in
+    the frame's field order, so that validating it gives the frame and serializing it as it
+    stands gives the frame's JSON."""
     head = {"t_ns": t_ns, "seq": seq}
-    links = [] if record.links is None else [_vec(p) for p in record.links]
-    link_poses = [] if record.link_poses is None else record.link_poses.tolist()
-    raw = {
+    if timing is not None and not isinstance(timing, TickTiming):
+        timing = {**head, **timing}
+    return {
         **head,
-        "t": record.t,
+        "t": float(record.t),
         "cycle": int(record.cycle),
         "phase": record.phase,
         "trial_state": trial_state,
         "holding": bool(record.holding),
         "robot": {
             **head,
-            "q": [float(x) for x in record.q],
-            "dq": [float(x) for x in record.dq],
-            "dq_cmd": [float(x) for x in record.dq_cmd],
-            "links": links,
-            "link_poses": link_poses,
+            "q": _floats(record.q),
+            "dq": _floats(record.dq),
+            "dq_cmd": _floats(record.dq_cmd),
+            "links": [] if record.links is None else _points(record.links),
+            "link_poses": [] if record.link_poses is None else _poses(record.link_poses),
         },
         "wrench": {
             **head,
@@ -206,38 +213,161 @@ def frame_from_tick(
             "v_r": _vec(record.v_r),
             "p_d": _vec(record.p_d),
             "v_d": _vec(record.v_d),
-            "quat_r": record.quat_r,
-            "quat_d": record.quat_d,
+            "quat_r": _quat(record.quat_r),
+            "quat_d": _quat(record.quat_d),
         },
-        "ee": {**head, "p": _vec(record.p), "quat": record.quat, "error": record.error},
+        "ee": {
+            **head,
+            "p": _vec(record.p),
+            "quat": _quat(record.quat),
+            "error": float(record.error),
+        },
         "gains": {
             **head,
             "K": _vec(record.K),
             "D": _vec(record.D),
             "Kdot": _vec(record.Kdot),
             "K_t": _vec(record.K_t),
-            "t_comp": record.t_comp,
+            "t_comp": float(record.t_comp),
         },
         "interpretation": {
             **head,
+            # min/max keep a NaN out as -1 (the comparisons are false), as they always have
             "cos_theta": min(1.0, max(-1.0, float(record.cos_theta))),
             "f_n": _vec(record.f_n),
             "mode": "assist" if record.assist else "resist",
         },
         "power": {
             **head,
-            "p_in": record.p_in,
-            "p_store": record.p_store,
-            "p_diss": record.p_diss,
-            "p_out": record.p_out,
-            "storage": record.storage,
+            "p_in": float(record.p_in),
+            "p_store": float(record.p_store),
+            "p_diss": float(record.p_diss),
+            "p_out": float(record.p_out),
+            "storage": float(record.storage),
         },
         "timing": timing,
     }
+
+
+_F64 = np.dtype(np.float64)  # numpy's own instance; another float64 dtype takes the slow path
+
+
+# The vectors as lists of Python floats, so that the model's JSON and the plain values' JSON
+# agree to the byte; a float64 array's tolist is numpy's fast path for it.
+def _floats(v: Any) -> list[float]:
+    if type(v) is np.ndarray and v.dtype is _F64 and v.ndim == 1:
+        return v.tolist()  # type: ignore[no-any-return]
+    return [float(x) for x in v]
+
+
+def _vec(v: Any) -> list[float]:
+    """The first three components (a longer vector is cut, as the frame always did)."""
+    if type(v) is np.ndarray and v.shape == (3,) and v.dtype is _F64:
+        return v.tolist()  # type: ignore[no-any-return]
+    return [float(v[0]), float(v[1]), float(v[2])]
+
+
+def _quat(v: Any) -> list[float] | None:
+    return None if v is None else [float(x) for x in v]
+
+
+def _points(a: Any) -> list[list[float]]:
+    if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 2 and a.shape[1] == 3:
+        return a.tolist()  # type: ignore[no-any-return]
+    return [_vec(p) for p in a]
+
+
+def _poses(a: Any) -> list[list[float]]:
+    if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 2:
+        return a.tolist()  # type: ignore[no-any-return]
+    return [_floats(p) for p in a]
+
+
+def _validate(raw: dict[str, Any]) -> StateFrame:
     try:
         return StateFrame.model_validate(raw)
     except ValidationError as exc:
         raise MessageError(format_validation_error(exc, "tick")) from None
+
+
+def frame_from_tick(
+    record: TickRecord,
+    *,
+    t_ns: int,
+    seq: int,
+    trial_state: TrialState = "running",
+    timing: TickTiming | TimingValues | None = None,
+) -> StateFrame:
+    """The validated StateFrame of one tick record (data/timeseries.py). Raises MessageError
+    naming the invalid field (e.g. a non-finite power)."""
+    return _validate(_tick_raw(record, t_ns, seq, trial_state, timing))
+
+
+def encode_tick(
+    record: TickRecord,
+    *,
+    t_ns: int,
+    seq: int,
+    trial_state: TrialState = "running",
+    timing: TimingValues | None = None,
+) -> bytes:
+    """``frame_from_tick(...).to_json()``, byte for byte, at a fraction of its cost (the
+    controller sends one every tick): the plain values are checked against the frame's
+    constraints directly and serialized by pydantic's own encoder without building the model.
+    Whatever that check does not pass goes through the validated model, so the same tick
+    raises the same MessageError. timing: TickTiming's fields but t_ns and seq, which are the
+    frame's."""
+    raw = _tick_raw(record, t_ns, seq, trial_state, timing)
+    if _plainly_valid(raw):
+        return to_json(raw)
+    return _validate(raw).to_json()
+
+
+def _plainly_valid(raw: dict[str, Any]) -> bool:
+    """Whether `raw` (from _tick_raw) certainly validates as a StateFrame to itself: every
+    number finite, the bounded ones within bounds, every vector of its length (_vec and
+    _points make the 3-vectors so). False sends it through the model, which names what is
+    wrong (or accepts what this is too strict for)."""
+    robot, wrench, poses, ee = raw["robot"], raw["wrench"], raw["poses"], raw["ee"]
+    gains, interp, power, timing = raw["gains"], raw["interpretation"], raw["power"], raw["timing"]
+    quats = [x for x in (poses["quat_r"], poses["quat_d"], ee["quat"]) if x is not None]
+    joints = (robot["q"], robot["dq"], robot["dq_cmd"])
+    poses7 = robot["link_poses"]
+    if (
+        any(len(v) != N_JOINTS for v in joints)
+        or any(len(v) != 4 for v in quats)
+        or any(len(v) != 7 for v in poses7)
+        or type(raw["t_ns"]) is not int
+        or type(raw["seq"]) is not int
+        or type(raw["phase"]) is not str
+        or raw["trial_state"] not in _TRIAL_STATES
+        or raw["cycle"] < -1
+        or min(raw["t_ns"], raw["seq"], ee["error"], gains["t_comp"]) < 0
+    ):
+        return False
+    scalars = [raw["t"], ee["error"], gains["t_comp"], interp["cos_theta"]]
+    scalars += [power[k] for k in _POWER_FIELDS]
+    if timing is not None:
+        if not isinstance(timing, dict):
+            return False  # a TickTiming: the model path takes it as it is
+        if (
+            list(timing) != _TIMING_FIELDS
+            or not all(type(timing[k]) is int and timing[k] >= 0 for k in ("overruns", "missed"))
+            or not all(type(timing[k]) is float for k in ("period", "jitter", "duration"))
+            or min(timing["period"], timing["duration"]) < 0
+        ):
+            return False
+        scalars += [timing["period"], timing["jitter"], timing["duration"]]
+    vec3 = (
+        wrench["f_raw"], wrench["tau_raw"], wrench["f"], poses["p_r"], poses["v_r"],
+        poses["p_d"], poses["v_d"], ee["p"], gains["K"], gains["D"], gains["Kdot"],
+        gains["K_t"], interp["f_n"],
+    )  # fmt: skip
+    # A sum of floats is finite only if every term is (an inf or a NaN carries through); one
+    # that overflows with finite terms only takes the model path, which accepts it.
+    total = sum(scalars) + sum(map(sum, vec3)) + sum(map(sum, joints)) + sum(map(sum, quats))
+    total += sum(map(sum, robot["links"])) + sum(map(sum, poses7))
+    return math.isfinite(total)
 
 
 def to_row(frame: StateFrame, *, with_meta: bool = False) -> dict[str, Any]:
