@@ -82,6 +82,48 @@ def make_threads_realtime(priority: int = IO_PRIORITY) -> int:
     return raised
 
 
+class _Window:
+    """The last `size` values of a per-tick quantity, in a preallocated array: appending costs
+    no allocation, and the statistics read the array as it is (order does not matter to them)."""
+
+    def __init__(self, size: int) -> None:
+        self._buf = np.zeros(size)
+        self._n = 0
+
+    def append(self, x: float) -> None:
+        self._buf[self._n % self._buf.size] = x
+        self._n += 1
+
+    def __len__(self) -> int:
+        return min(self._n, self._buf.size)
+
+    def unordered(self) -> np.ndarray:
+        """The values held, in no particular order (a view)."""
+        return self._buf[: len(self)]
+
+    def ordered(self) -> np.ndarray:
+        """The values held, oldest first (a copy)."""
+        if self._n <= self._buf.size:
+            return self._buf[: self._n].copy()
+        i = self._n % self._buf.size
+        return np.concatenate((self._buf[i:], self._buf[:i]))
+
+
+def _percentiles(x: np.ndarray, qs: tuple[float, ...]) -> tuple[list[float], float]:
+    """np.percentile(x, q) for each q (linear interpolation, numpy's default), and max(x), by
+    one partial sort: np.percentile's own overhead is tens of µs a call, in the loop thread."""
+    n = x.size
+    pos = [q / 100.0 * (n - 1) for q in qs]
+    lows = [int(p) for p in pos]
+    idx = sorted({*lows, *(min(lo + 1, n - 1) for lo in lows), n - 1})
+    part = np.partition(x, idx)
+    out = []
+    for p, lo in zip(pos, lows, strict=True):
+        a, b = float(part[lo]), float(part[min(lo + 1, n - 1)])
+        out.append(a + (b - a) * (p - lo))
+    return out, float(part[n - 1])
+
+
 class Ticker:
     """Absolute-deadline scheduler with accounting, for a periodic loop of period dt [s]."""
 
@@ -94,9 +136,19 @@ class Ticker:
         self.last_start: float | None = None
         self.period = 0.0
         self.jitter = 0.0
-        self.jitters: deque[float] = deque(maxlen=window)
-        self.durations: deque[float] = deque(maxlen=window)
+        self._jitters = _Window(window)
+        self._durations = _Window(window)
         self.starts: deque[float] = deque(maxlen=int(round(1.0 / dt)) + 1)
+
+    @property
+    def jitters(self) -> np.ndarray:
+        """Start jitters of the last `window` ticks [s], oldest first."""
+        return self._jitters.ordered()
+
+    @property
+    def durations(self) -> np.ndarray:
+        """Work times of the last `window` ticks [s], oldest first."""
+        return self._durations.ordered()
 
     def wait(self) -> float:
         """Sleep, then spin, until the next deadline; returns the tick's start time [s]."""
@@ -110,7 +162,7 @@ class Ticker:
         self.jitter = start - target
         self.period = 0.0 if self.last_start is None else start - self.last_start
         self.last_start = start
-        self.jitters.append(self.jitter)
+        self._jitters.append(self.jitter)
         self.starts.append(start)
         return start
 
@@ -118,7 +170,7 @@ class Ticker:
         """Account the tick that started at `start`; schedule the next. Returns its duration."""
         end = time.perf_counter()
         duration = end - start
-        self.durations.append(duration)
+        self._durations.append(duration)
         self.ticks += 1
         deadline = self.next + self.dt
         if end > deadline:
@@ -140,19 +192,21 @@ class Ticker:
 
     def stats(self) -> LoopStats:
         """Statistics over the recent window."""
-        j = np.asarray(self.jitters) if self.jitters else np.zeros(1)
-        d = np.asarray(self.durations) if self.durations else np.zeros(1)
+        j = self._jitters.unordered() if len(self._jitters) else np.zeros(1)
+        d = self._durations.unordered() if len(self._durations) else np.zeros(1)
+        (j50, j99), j_max = _percentiles(j, (50, 99))
+        (d50, d99), _ = _percentiles(d, (50, 99))
         return LoopStats(
             rate_hz=self.rate(),
             ticks=self.ticks,
             overruns=self.overruns,
             missed=self.missed,
-            jitter_p50=float(np.percentile(j, 50)),
-            jitter_p99=float(np.percentile(j, 99)),
-            jitter_max=float(np.max(j)),
-            duration_p50=float(np.percentile(d, 50)),
-            duration_p99=float(np.percentile(d, 99)),
-            window=len(self.durations),
+            jitter_p50=j50,
+            jitter_p99=j99,
+            jitter_max=j_max,
+            duration_p50=d50,
+            duration_p99=d99,
+            window=len(self._durations),
         )
 
 
