@@ -84,6 +84,12 @@ class SafetyTrip:
 TRIAL_STATES = ("running", "paused")
 
 
+def _norm(v: np.ndarray) -> float:
+    """np.linalg.norm of a 1-D float vector, as it computes it (sqrt of the dot product),
+    without its few µs of argument handling."""
+    return math.sqrt(v.dot(v))
+
+
 class SafetyMonitor:
     """Decides, tick by tick, when to hold the motion or force passive gains."""
 
@@ -101,6 +107,8 @@ class SafetyMonitor:
         if self.q_lower.shape != self.q_upper.shape:
             raise ValueError("q_lower and q_upper must have the same shape")
         self.workspace = workspace
+        self._center_of: Workspace | None = None
+        self._center = np.zeros(3)
         self.dt = float(dt)
         self._active: set[str] = set()
         self._positions: deque[np.ndarray] = deque(maxlen=limits.speed_window + 1)
@@ -196,13 +204,17 @@ class SafetyMonitor:
         f = np.asarray(f, dtype=float)
         q = np.asarray(q, dtype=float)[: self.q_lower.size]
         p_out = float(p_out)
-        finite = bool(np.all(np.isfinite(p)) and np.all(np.isfinite(f)) and np.all(np.isfinite(q)))
+        # A sum is finite when every term is, which is nearly always so: one cheap test a tick;
+        # the element-wise one only when the sum is not (a NaN, an inf, or an overflow).
+        finite = math.isfinite(sum(p.tolist()) + sum(f.tolist()) + sum(q.tolist())) or bool(
+            np.isfinite(p).all() and np.isfinite(f).all() and np.isfinite(q).all()
+        )
         if self._edge("invalid_state", not finite or not math.isfinite(p_out)):
             trips.append(SafetyTrip("invalid_state", "non-finite position, force or joint state"))
         if not finite:
             return trips
 
-        fmag = float(np.linalg.norm(f))
+        fmag = _norm(f)
         if self._edge("force_limit", fmag > lim.max_force):
             trips.append(
                 SafetyTrip(
@@ -217,7 +229,7 @@ class SafetyMonitor:
         speed = 0.0
         if len(self._positions) > 1:
             n = len(self._positions) - 1
-            speed = float(np.linalg.norm(self._positions[-1] - self._positions[0])) / (n * self.dt)
+            speed = _norm(self._positions[-1] - self._positions[0]) / (n * self.dt)
         if self._edge("speed_limit", speed > lim.max_speed):
             trips.append(
                 SafetyTrip(
@@ -261,7 +273,9 @@ class SafetyMonitor:
     def _workspace_violation(self, p: np.ndarray) -> tuple[bool, float]:
         """(outside by more than the margin, distance outside [m])."""
         ws = self.workspace
-        r = float(np.linalg.norm(p - np.asarray(ws.center)))
+        if ws is not self._center_of:  # the centre as an array, once per workspace
+            self._center, self._center_of = np.asarray(ws.center, dtype=float), ws
+        r = _norm(p - self._center)
         dist = max(ws.min_radius - r, r - ws.max_radius, ws.min_z - float(p[2]), 0.0)
         return dist > self.limits.workspace_margin, dist
 
