@@ -52,7 +52,7 @@ from .node_commands import (
     Pending,
     RetryLaterError,
 )
-from .periodic import PeriodicService, normal_priority
+from .periodic import PeriodicService, Sender, normal_priority
 from .reach import Placement
 from .safety import SafetyMonitor, SafetyTrip
 
@@ -155,6 +155,9 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._last_status_at = 0.0
         self._status: Status | None = None
         self.frames_published = 0
+        #: The state and status puts go out from this thread; events and replies stay on the
+        #: loop thread, so a safety event is never queued behind a frame.
+        self._sender = Sender("phri-send")
         self.error: BaseException | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -170,6 +173,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
 
     def _declare(self) -> list[Any]:
         s, k = self.session, self.keys
+        self._sender.start()  # here, so that it runs at the priority of Zenoh's threads
         self._state_pub = s.declare_publisher(
             k.state, congestion_control=zenoh.CongestionControl.DROP, express=True
         )
@@ -212,6 +216,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
         """close, once the loop thread has ended: drop what waits to be prepared, command a
         stand-still (the keys are undeclared next)."""
         self._worker.shutdown(wait=False, cancel_futures=True)
+        self._sender.close()
         sys.setswitchinterval(self._switch_interval)
         try:
             self.plant.command(np.zeros(self.plant.dof))
@@ -335,7 +340,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
         if start - self._last_status_at >= self.status_period:
             self._last_status_at = start
             self._status = self._make_status()
-            self._status_pub.put(self._status.to_json())
+            self._sender.put(self._status_pub, self._status.to_json())
 
     def _tick_failed(self, exc: Exception) -> None:
         # keep the process up; report (once per cause) and hold
@@ -420,8 +425,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
                 self._act(SafetyTrip("invalid_state", f"state frame invalid: {exc}"))
             return
         self._frame_phase = (record.phase, int(record.cycle))
-        self._state_pub.put(payload)
-        self.frames_published += 1
+        if self._sender.put(self._state_pub, payload):
+            self.frames_published += 1
 
     def _events(self) -> None:
         self._trial_event()
@@ -447,7 +452,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
             self._last_state = state
             self._cause = ""
             self._status = self._make_status()
-            self._status_pub.put(self._status.to_json())
+            self._sender.put(self._status_pub, self._status.to_json())
 
     def _phase_event(self) -> None:
         """Publish a PhaseEvent if the last frame's phase or cycle changed."""

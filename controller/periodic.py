@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -298,6 +299,57 @@ class PeriodicService(ABC):
             except Exception as exc:
                 self._tick_failed(exc)
             ticker.done(start)
+
+
+class Sender:
+    """Puts payloads on Zenoh publishers from a thread of its own, in the order handed over.
+
+    A put costs its caller 0.05-0.09 ms once a tick (Zenoh's path is cold by then); handing the
+    payload over is a queue put. The thread that hands over never waits: beyond `limit`
+    payloads waiting, new ones are dropped and counted, as a publisher dropping on congestion
+    would. A put that raised is raised again by the next `put`, in the caller's thread.
+    Started before PeriodicService.start raises the process's threads, it runs at their
+    priority.
+    """
+
+    def __init__(self, name: str, limit: int = 100) -> None:
+        self.name = name
+        self.limit = limit
+        self.dropped = 0
+        self._queue: queue.SimpleQueue[tuple[Any, bytes] | None] = queue.SimpleQueue()
+        self._error: Exception | None = None
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> None:
+        """Start the thread."""
+        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+        self._thread.start()
+
+    def put(self, publisher: Any, payload: bytes) -> bool:
+        """Hand `payload` over for `publisher`; False when dropped (too many waiting)."""
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+        if self._queue.qsize() >= self.limit:
+            self.dropped += 1
+            return False
+        self._queue.put((publisher, payload))
+        return True
+
+    def close(self, timeout: float = 1.0) -> None:
+        """Put what waits, then end the thread (before its publishers are undeclared)."""
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join(timeout)
+            self._thread = None
+
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            publisher, payload = item
+            try:
+                publisher.put(payload)
+            except Exception as exc:
+                self._error = exc
 
 
 def normal_priority() -> None:

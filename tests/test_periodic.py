@@ -1,11 +1,14 @@
-"""The Ticker's deadline accounting: its window of jitters and durations and their statistics."""
+"""The Ticker's deadline accounting (its window of jitters and durations, their statistics)
+and the Sender's hand-over of payloads to a thread of its own."""
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 import pytest
 
-from controller.periodic import Ticker
+from controller.periodic import Sender, Ticker
 
 
 def _run(ticker: Ticker, jitters: list[float], durations: list[float]) -> None:
@@ -49,3 +52,49 @@ def test_ticks_are_timed_at_their_deadlines() -> None:
     assert ticker.ticks == 15 and len(ticker.durations) == 10
     assert np.all(ticker.durations >= 0) and np.all(ticker.jitters >= 0)
     assert ticker.stats().window == 10
+
+
+class _Publisher:
+    """Records the payloads put on it; raises on the payload b'fail'."""
+
+    def __init__(self) -> None:
+        self.payloads: list[bytes] = []
+
+    def put(self, payload: bytes) -> None:
+        if payload == b"fail":
+            raise RuntimeError("session closed")
+        self.payloads.append(payload)
+
+
+def test_sender_puts_everything_in_order_and_flushes_on_close() -> None:
+    a, b = _Publisher(), _Publisher()
+    sender = Sender("test-send")
+    sender.start()
+    for i in range(50):
+        assert sender.put(a if i % 3 else b, str(i).encode())
+    sender.close()
+    assert a.payloads == [str(i).encode() for i in range(50) if i % 3]
+    assert b.payloads == [str(i).encode() for i in range(0, 50, 3)]
+    Sender("never-started").close()  # nothing to end
+
+
+def test_sender_drops_beyond_its_limit_and_reraises_a_failed_put() -> None:
+    pub = _Publisher()
+    sender = Sender("test-send", limit=5)  # not started: nothing drains the queue
+    results = [sender.put(pub, b"x") for _ in range(8)]
+    assert results == [True] * 5 + [False] * 3 and sender.dropped == 3
+    sender.start()
+    sender.close()
+    assert pub.payloads == [b"x"] * 5
+
+    failing = Sender("test-send")
+    failing.start()
+    failing.put(pub, b"fail")
+    deadline = time.monotonic() + 5
+    while failing._error is None and time.monotonic() < deadline:
+        time.sleep(0.001)
+    with pytest.raises(RuntimeError, match="session closed"):
+        failing.put(pub, b"next")
+    assert failing.put(pub, b"after")  # raised once, then the puts go on
+    failing.close()
+    assert pub.payloads[-1] == b"after"
