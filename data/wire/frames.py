@@ -4,6 +4,7 @@ tick record, and its flat time-series row."""
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Iterable, Mapping
 from typing import Annotated, Any, get_args
 
@@ -186,6 +187,7 @@ def _tick_raw(
     head = {"t_ns": t_ns, "seq": seq}
     if timing is not None and not isinstance(timing, TickTiming):
         timing = {**head, **timing}
+    v = _vectors(record)
     return {
         **head,
         "t": float(record.t),
@@ -195,46 +197,46 @@ def _tick_raw(
         "holding": bool(record.holding),
         "robot": {
             **head,
-            "q": _floats(record.q),
-            "dq": _floats(record.dq),
-            "dq_cmd": _floats(record.dq_cmd),
+            "q": v["q"],
+            "dq": v["dq"],
+            "dq_cmd": v["dq_cmd"],
             "links": [] if record.links is None else _points(record.links),
             "link_poses": [] if record.link_poses is None else _poses(record.link_poses),
         },
         "wrench": {
             **head,
-            "f_raw": _vec(record.f_raw),
-            "tau_raw": _vec(record.tau_raw),
-            "f": _vec(record.f),
+            "f_raw": v["f_raw"],
+            "tau_raw": v["tau_raw"],
+            "f": v["f"],
         },
         "poses": {
             **head,
-            "p_r": _vec(record.p_r),
-            "v_r": _vec(record.v_r),
-            "p_d": _vec(record.p_d),
-            "v_d": _vec(record.v_d),
+            "p_r": v["p_r"],
+            "v_r": v["v_r"],
+            "p_d": v["p_d"],
+            "v_d": v["v_d"],
             "quat_r": _quat(record.quat_r),
             "quat_d": _quat(record.quat_d),
         },
         "ee": {
             **head,
-            "p": _vec(record.p),
+            "p": v["p"],
             "quat": _quat(record.quat),
             "error": float(record.error),
         },
         "gains": {
             **head,
-            "K": _vec(record.K),
-            "D": _vec(record.D),
-            "Kdot": _vec(record.Kdot),
-            "K_t": _vec(record.K_t),
+            "K": v["K"],
+            "D": v["D"],
+            "Kdot": v["Kdot"],
+            "K_t": v["K_t"],
             "t_comp": float(record.t_comp),
         },
         "interpretation": {
             **head,
             # min/max keep a NaN out as -1 (the comparisons are false), as they always have
             "cos_theta": min(1.0, max(-1.0, float(record.cos_theta))),
-            "f_n": _vec(record.f_n),
+            "f_n": v["f_n"],
             "mode": "assist" if record.assist else "resist",
         },
         "power": {
@@ -249,20 +251,41 @@ def _tick_raw(
     }
 
 
-_F64 = np.dtype(np.float64)  # numpy's own instance; another float64 dtype takes the slow path
+#: The record's vectors and their shapes (joint vectors, then 3-vectors), and where each lies
+#: in them laid end to end.
+_VECTOR_SHAPES = [(N_JOINTS,)] * 3 + [(3,)] * 13
+_VECTOR_FIELDS = ("q", "dq", "dq_cmd", "f_raw", "tau_raw", "f", "p_r", "v_r", "p_d", "v_d", "p",
+                  "K", "D", "Kdot", "K_t", "f_n")  # fmt: skip
+_vectors_of = operator.attrgetter(*_VECTOR_FIELDS)
+_ENDS = np.cumsum([n for (n,) in _VECTOR_SHAPES]).tolist()
+_SLICES = list(zip(_VECTOR_FIELDS, [0, *_ENDS[:-1]], _ENDS, strict=True))
+
+
+def _vectors(record: TickRecord) -> dict[str, list[float]]:
+    """The record's vectors as lists of Python floats, by field name. The loop's (float arrays
+    of the frame's lengths) go through one concatenation and one tolist: per-vector
+    conversions cost several times as much."""
+    vecs = _vectors_of(record)
+    if all(type(x) is np.ndarray for x in vecs) and [x.shape for x in vecs] == _VECTOR_SHAPES:
+        flat = np.concatenate(vecs)
+        if flat.dtype.type is np.float64:
+            values = flat.tolist()
+            return {name: values[a:b] for name, a, b in _SLICES}
+    joints = {name: _floats(x) for name, x in zip(_VECTOR_FIELDS[:3], vecs, strict=False)}
+    return joints | {name: _vec(x) for name, x in zip(_VECTOR_FIELDS[3:], vecs[3:], strict=True)}
 
 
 # The vectors as lists of Python floats, so that the model's JSON and the plain values' JSON
 # agree to the byte; a float64 array's tolist is numpy's fast path for it.
 def _floats(v: Any) -> list[float]:
-    if type(v) is np.ndarray and v.dtype is _F64 and v.ndim == 1:
+    if type(v) is np.ndarray and v.dtype.type is np.float64 and v.ndim == 1:
         return v.tolist()  # type: ignore[no-any-return]
     return [float(x) for x in v]
 
 
 def _vec(v: Any) -> list[float]:
     """The first three components (a longer vector is cut, as the frame always did)."""
-    if type(v) is np.ndarray and v.shape == (3,) and v.dtype is _F64:
+    if type(v) is np.ndarray and v.shape == (3,) and v.dtype.type is np.float64:
         return v.tolist()  # type: ignore[no-any-return]
     return [float(v[0]), float(v[1]), float(v[2])]
 
@@ -272,13 +295,13 @@ def _quat(v: Any) -> list[float] | None:
 
 
 def _points(a: Any) -> list[list[float]]:
-    if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 2 and a.shape[1] == 3:
+    if type(a) is np.ndarray and a.dtype.type is np.float64 and a.ndim == 2 and a.shape[1] == 3:
         return a.tolist()  # type: ignore[no-any-return]
     return [_vec(p) for p in a]
 
 
 def _poses(a: Any) -> list[list[float]]:
-    if type(a) is np.ndarray and a.dtype is _F64 and a.ndim == 2:
+    if type(a) is np.ndarray and a.dtype.type is np.float64 and a.ndim == 2:
         return a.tolist()  # type: ignore[no-any-return]
     return [_floats(p) for p in a]
 
@@ -330,13 +353,12 @@ def _plainly_valid(raw: dict[str, Any]) -> bool:
     wrong (or accepts what this is too strict for)."""
     robot, wrench, poses, ee = raw["robot"], raw["wrench"], raw["poses"], raw["ee"]
     gains, interp, power, timing = raw["gains"], raw["interpretation"], raw["power"], raw["timing"]
+    q, dq, dq_cmd, poses7 = robot["q"], robot["dq"], robot["dq_cmd"], robot["link_poses"]
     quats = [x for x in (poses["quat_r"], poses["quat_d"], ee["quat"]) if x is not None]
-    joints = (robot["q"], robot["dq"], robot["dq_cmd"])
-    poses7 = robot["link_poses"]
     if (
-        any(len(v) != N_JOINTS for v in joints)
-        or any(len(v) != 4 for v in quats)
-        or any(len(v) != 7 for v in poses7)
+        not len(q) == len(dq) == len(dq_cmd) == N_JOINTS
+        or not set(map(len, quats)) <= {4}
+        or not set(map(len, poses7)) <= {7}
         or type(raw["t_ns"]) is not int
         or type(raw["seq"]) is not int
         or type(raw["phase"]) is not str
@@ -358,16 +380,14 @@ def _plainly_valid(raw: dict[str, Any]) -> bool:
         ):
             return False
         scalars += [timing["period"], timing["jitter"], timing["duration"]]
-    vec3 = (
-        wrench["f_raw"], wrench["tau_raw"], wrench["f"], poses["p_r"], poses["v_r"],
-        poses["p_d"], poses["v_d"], ee["p"], gains["K"], gains["D"], gains["Kdot"],
-        gains["K_t"], interp["f_n"],
+    vectors = (
+        q, dq, dq_cmd, wrench["f_raw"], wrench["tau_raw"], wrench["f"], poses["p_r"],
+        poses["v_r"], poses["p_d"], poses["v_d"], ee["p"], gains["K"], gains["D"],
+        gains["Kdot"], gains["K_t"], interp["f_n"], *quats, *robot["links"], *poses7,
     )  # fmt: skip
     # A sum of floats is finite only if every term is (an inf or a NaN carries through); one
     # that overflows with finite terms only takes the model path, which accepts it.
-    total = sum(scalars) + sum(map(sum, vec3)) + sum(map(sum, joints)) + sum(map(sum, quats))
-    total += sum(map(sum, robot["links"])) + sum(map(sum, poses7))
-    return math.isfinite(total)
+    return math.isfinite(sum(scalars) + sum(map(sum, vectors)))
 
 
 def to_row(frame: StateFrame, *, with_meta: bool = False) -> dict[str, Any]:
