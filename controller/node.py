@@ -505,6 +505,10 @@ class ControllerNode(CommandHandlers, PeriodicService):
 
     # ------------------------------------------------------------------ commands
     def _drain_commands(self) -> None:
+        # Nearly every tick has nothing to do here: say so without raising queue.Empty. A stop
+        # sets its flag before it is queued, so one that comes meanwhile is seen next tick.
+        if self._queue.empty() and not self._retry and not self._stop_requested.is_set():
+            return
         batch: list[Pending] = []
         while True:
             try:

@@ -111,18 +111,17 @@ class _Window:
 
 
 def _percentiles(x: np.ndarray, qs: tuple[float, ...]) -> tuple[list[float], float]:
-    """np.percentile(x, q) for each q (linear interpolation, numpy's default), and max(x), by
-    one partial sort: np.percentile's own overhead is tens of µs a call, in the loop thread."""
-    n = x.size
-    pos = [q / 100.0 * (n - 1) for q in qs]
-    lows = [int(p) for p in pos]
-    idx = sorted({*lows, *(min(lo + 1, n - 1) for lo in lows), n - 1})
-    part = np.partition(x, idx)
+    """np.percentile(x, q) for each q (linear interpolation, numpy's default), and max(x), from
+    one sort: np.percentile's own overhead is tens of µs a call, in the loop thread."""
+    s = np.sort(x)
+    n = s.size
     out = []
-    for p, lo in zip(pos, lows, strict=True):
-        a, b = float(part[lo]), float(part[min(lo + 1, n - 1)])
-        out.append(a + (b - a) * (p - lo))
-    return out, float(part[n - 1])
+    for q in qs:
+        pos = q / 100.0 * (n - 1)
+        lo = int(pos)
+        a, b = float(s[lo]), float(s[min(lo + 1, n - 1)])
+        out.append(a + (b - a) * (pos - lo))
+    return out, float(s[-1])
 
 
 class Ticker:
