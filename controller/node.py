@@ -153,7 +153,6 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._last_reason = ""
         self._cause = ""
         self._last_status_at = 0.0
-        self._status: Status | None = None
         self.frames_published = 0
         #: The state and status puts go out from this thread; events and replies stay on the
         #: loop thread, so a safety event is never queued behind a frame.
@@ -198,7 +197,6 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._heartbeat_sub = s.declare_subscriber(k.console_heartbeat, self._on_heartbeat)
         self._queryable = s.declare_queryable(k.cmd_wildcard, self._on_query)
         self._token = s.liveliness().declare_token(k.controller_alive)
-        self._status = self._make_status()
         return [
             self._state_pub,
             self._status_pub,
@@ -339,8 +337,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._events()
         if start - self._last_status_at >= self.status_period:
             self._last_status_at = start
-            self._status = self._make_status()
-            self._sender.put(self._status_pub, self._status.to_json())
+            self._sender.put(self._status_pub, self._status_payload())
 
     def _tick_failed(self, exc: Exception) -> None:
         # keep the process up; report (once per cause) and hold
@@ -451,8 +448,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
             self._trial_pub.put(ev.to_json())
             self._last_state = state
             self._cause = ""
-            self._status = self._make_status()
-            self._sender.put(self._status_pub, self._status.to_json())
+            self._sender.put(self._status_pub, self._status_payload())
 
     def _phase_event(self) -> None:
         """Publish a PhaseEvent if the last frame's phase or cycle changed."""
@@ -477,31 +473,43 @@ class ControllerNode(CommandHandlers, PeriodicService):
             self._phase_pub.put(ev2.to_json())
 
     def _make_status(self) -> Status:
+        return self._status_job()()
+
+    def _status_job(self) -> Callable[[], Status]:
+        """The Status of now as a function that makes it: what it reports is read here, the
+        loop statistics (a sort of each window) and the validated record are made by the
+        call, on the sender's thread for the status key (a reply's is made at once)."""
         loop = self.loop
         age = self.plant.age()
         plant_ok = True if age is None else age <= self.safety.limits.plant_timeout
         self._seq["status"] += 1
-        return Status(
-            t_ns=now_ns(),
-            seq=self._seq["status"],
-            rig=self.keys.rig,
-            trial_state=loop.trial_state,
-            t=loop.t,
-            holding=loop.trial_state == "holding",
-            hold_reason=loop.hold_reason,
-            passive=loop.passive_only,
-            strategy=self.strategy_name,
-            protocol=loop.protocol.name,
-            force_source=self.force_source_name,
-            plant=self.plant_kind,
-            plant_ok=plant_ok,
-            console_present=self._console_alive(time.perf_counter()),
-            console_watchdog=self.safety.limits.console_watchdog,
-            realtime=self.realtime,
-            loop=self.ticker.stats(),
-            robot=self.placement.robot if self.placement is not None else "",
-            home_point=self.placement.home_point if self.placement is not None else None,
-        )
+        fields = {
+            "t_ns": now_ns(),
+            "seq": self._seq["status"],
+            "rig": self.keys.rig,
+            "trial_state": loop.trial_state,
+            "t": loop.t,
+            "holding": loop.trial_state == "holding",
+            "hold_reason": loop.hold_reason,
+            "passive": loop.passive_only,
+            "strategy": self.strategy_name,
+            "protocol": loop.protocol.name,
+            "force_source": self.force_source_name,
+            "plant": self.plant_kind,
+            "plant_ok": plant_ok,
+            "console_present": self._console_alive(time.perf_counter()),
+            "console_watchdog": self.safety.limits.console_watchdog,
+            "realtime": self.realtime,
+            "robot": self.placement.robot if self.placement is not None else "",
+            "home_point": self.placement.home_point if self.placement is not None else None,
+        }
+        stats = self.ticker.snapshot()
+        return lambda: Status.model_validate({**fields, "loop": stats()})
+
+    def _status_payload(self) -> Callable[[], bytes]:
+        """The Status of now for the sender, which makes it and its JSON on its thread."""
+        job = self._status_job()
+        return lambda: job().to_json()
 
     # ------------------------------------------------------------------ commands
     def _drain_commands(self) -> None:
@@ -547,7 +555,6 @@ class ControllerNode(CommandHandlers, PeriodicService):
             self._cause = f"command {p.name}"
             self._trial_event()  # the event goes out before the reply
         status = self._make_status()
-        self._status = status
         self._reply(p.query, p.name, message=message, error=error, status=status)
         p.query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
         p.query = None

@@ -16,6 +16,7 @@ import threading
 import time
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -192,22 +193,34 @@ class Ticker:
 
     def stats(self) -> LoopStats:
         """Statistics over the recent window."""
-        j = self._jitters.unordered() if len(self._jitters) else np.zeros(1)
-        d = self._durations.unordered() if len(self._durations) else np.zeros(1)
-        (j50, j99), j_max = _percentiles(j, (50, 99))
-        (d50, d99), _ = _percentiles(d, (50, 99))
-        return LoopStats(
-            rate_hz=self.rate(),
-            ticks=self.ticks,
-            overruns=self.overruns,
-            missed=self.missed,
-            jitter_p50=j50,
-            jitter_p99=j99,
-            jitter_max=j_max,
-            duration_p50=d50,
-            duration_p99=d99,
-            window=len(self._durations),
-        )
+        return self.snapshot()()
+
+    def snapshot(self) -> Callable[[], LoopStats]:
+        """The statistics of now, to be computed later (e.g. on another thread): the counters
+        and the windows are copied now, the percentiles computed by the call."""
+        j = self._jitters.unordered().copy() if len(self._jitters) else np.zeros(1)
+        d = self._durations.unordered().copy() if len(self._durations) else np.zeros(1)
+        counts = {
+            "rate_hz": self.rate(),
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "missed": self.missed,
+            "window": len(self._durations),
+        }
+
+        def compute() -> LoopStats:
+            (j50, j99), j_max = _percentiles(j, (50, 99))
+            (d50, d99), _ = _percentiles(d, (50, 99))
+            return LoopStats(
+                jitter_p50=j50,
+                jitter_p99=j99,
+                jitter_max=j_max,
+                duration_p50=d50,
+                duration_p99=d99,
+                **counts,
+            )
+
+        return compute
 
 
 # --------------------------------------------------------------------------------------------
@@ -300,6 +313,10 @@ class PeriodicService(ABC):
             ticker.done(start)
 
 
+#: What a Sender puts: the bytes, or a function that makes them.
+Payload = bytes | Callable[[], bytes]
+
+
 class Sender:
     """Puts payloads on Zenoh publishers from a thread of its own, in the order handed over.
 
@@ -315,7 +332,7 @@ class Sender:
         self.name = name
         self.limit = limit
         self.dropped = 0
-        self._queue: queue.SimpleQueue[tuple[Any, bytes] | None] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[Any, Payload] | None] = queue.SimpleQueue()
         self._error: Exception | None = None
         self._thread: threading.Thread | None = None
 
@@ -324,8 +341,10 @@ class Sender:
         self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
         self._thread.start()
 
-    def put(self, publisher: Any, payload: bytes) -> bool:
-        """Hand `payload` over for `publisher`; False when dropped (too many waiting)."""
+    def put(self, publisher: Any, payload: Payload) -> bool:
+        """Hand `payload` over for `publisher`; False when dropped (too many waiting). A
+        callable is called on the sender's thread for the payload: work the caller need not
+        wait for."""
         if self._error is not None:
             error, self._error = self._error, None
             raise error
@@ -346,7 +365,7 @@ class Sender:
         while (item := self._queue.get()) is not None:
             publisher, payload = item
             try:
-                publisher.put(payload)
+                publisher.put(payload() if callable(payload) else payload)
             except Exception as exc:
                 self._error = exc
 

@@ -3,6 +3,7 @@ and the Sender's hand-over of payloads to a thread of its own."""
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
@@ -98,3 +99,27 @@ def test_sender_drops_beyond_its_limit_and_reraises_a_failed_put() -> None:
     assert failing.put(pub, b"after")  # raised once, then the puts go on
     failing.close()
     assert pub.payloads[-1] == b"after"
+
+
+def test_a_snapshot_reports_the_window_when_it_was_taken() -> None:
+    ticker = Ticker(0.01, window=20)
+    _run(ticker, [1e-5] * 20, [1e-3] * 20)
+    later = ticker.snapshot()
+    _run(ticker, [9e-5] * 20, [9e-3] * 20)  # the window is overwritten before the call
+    s = later()
+    assert (s.ticks, s.duration_p50, s.jitter_max) == (20, 1e-3, 1e-5)
+    assert ticker.stats().duration_p50 == 9e-3
+
+
+def test_sender_calls_a_callable_payload_on_its_thread() -> None:
+    pub, threads = _Publisher(), []
+
+    def make() -> bytes:
+        threads.append(threading.current_thread().name)
+        return b"made"
+
+    sender = Sender("test-send")
+    sender.start()
+    sender.put(pub, make)
+    sender.close()
+    assert pub.payloads == [b"made"] and threads == ["test-send"]
