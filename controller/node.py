@@ -38,7 +38,7 @@ from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet
 from data.timeseries import TickRecord
 from data.wire.commands import CommandReply, MouseTarget, decode_request
 from data.wire.events import PhaseEvent, SafetyEvent, Status, TrialEvent
-from data.wire.frames import encode_tick
+from data.wire.frames import frame_payload
 from data.wire.geometry import RobotGeometry
 from data.wire.keys import Keys, command_name
 from data.wire.records import MessageError, decode, now_ns
@@ -413,7 +413,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
             "missed": t.missed,
         }
         try:
-            payload = encode_tick(
+            # Checked here, serialized by the sender (its thread's time, not the tick's).
+            payload = frame_payload(
                 record, t_ns=now_ns(), seq=seq, trial_state=self.loop.trial_state, timing=timing
             )
         except MessageError as exc:

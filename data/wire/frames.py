@@ -3,9 +3,10 @@ tick record, and its flat time-series row."""
 
 from __future__ import annotations
 
+import functools
 import math
 import operator
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Annotated, Any, get_args
 
 import numpy as np
@@ -340,10 +341,23 @@ def encode_tick(
     Whatever that check does not pass goes through the validated model, so the same tick
     raises the same MessageError. timing: TickTiming's fields but t_ns and seq, which are the
     frame's."""
+    return frame_payload(record, t_ns=t_ns, seq=seq, trial_state=trial_state, timing=timing)()
+
+
+def frame_payload(
+    record: TickRecord,
+    *,
+    t_ns: int,
+    seq: int,
+    trial_state: TrialState = "running",
+    timing: TimingValues | None = None,
+) -> Callable[[], bytes]:
+    """encode_tick in two steps: the check now (MessageError as encode_tick), the JSON by the
+    call, which may run on another thread (the values are the function's own)."""
     raw = _tick_raw(record, t_ns, seq, trial_state, timing)
     if _plainly_valid(raw):
-        return to_json(raw)
-    return _validate(raw).to_json()
+        return functools.partial(to_json, raw)
+    return _validate(raw).to_json
 
 
 def _plainly_valid(raw: dict[str, Any]) -> bool:
