@@ -172,7 +172,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
 
     def _declare(self) -> list[Any]:
         s, k = self.session, self.keys
-        self._sender.start()  # here, so that it runs at the priority of Zenoh's threads
+        # Here, so that it runs at the priority of Zenoh's threads, on the loop's ticker.
+        self._sender.start(self.ticker)
         self._state_pub = s.declare_publisher(
             k.state, congestion_control=zenoh.CongestionControl.DROP, express=True
         )

@@ -10,8 +10,8 @@ one thread ticking at a Ticker's deadlines plus the Zenoh entities it serves.
 from __future__ import annotations
 
 import logging
+import math
 import os
-import queue
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -318,26 +318,34 @@ Payload = bytes | Callable[[], bytes]
 
 
 class Sender:
-    """Puts payloads on Zenoh publishers from a thread of its own, in the order handed over.
+    """Puts payloads on Zenoh publishers from a thread of its own, in the order handed over,
+    half a period after each of a Ticker's deadlines: when the periodic thread is done with
+    its tick and asleep.
 
-    A put costs its caller 0.05-0.09 ms once a tick (Zenoh's path is cold by then); handing the
-    payload over is a queue put. The thread that hands over never waits: beyond `limit`
-    payloads waiting, new ones are dropped and counted, as a publisher dropping on congestion
-    would. A put that raised is raised again by the next `put`, in the caller's thread.
-    Started before PeriodicService.start raises the process's threads, it runs at their
-    priority.
+    A put costs its caller 0.05-0.09 ms a tick, and so would waking a thread to put for it
+    (waking a real-time thread on another core costs ~0.04 ms here): handing a payload over
+    is a deque append, and the sender wakes on its own schedule, at the same period. A payload
+    waits half a period at most before its put. The thread that hands over never waits: beyond
+    `limit` payloads waiting, new ones are dropped and counted, as a publisher dropping on
+    congestion would. A put that raised is raised again by the next `put`, in the caller's
+    thread. Started before PeriodicService.start raises the process's threads, it runs at
+    their priority.
     """
 
     def __init__(self, name: str, limit: int = 100) -> None:
         self.name = name
+        self.ticker: Ticker | None = None
         self.limit = limit
         self.dropped = 0
-        self._queue: queue.SimpleQueue[tuple[Any, Payload] | None] = queue.SimpleQueue()
+        self._waiting: deque[tuple[Any, Payload]] = deque()
         self._error: Exception | None = None
+        self._quit = threading.Event()
         self._thread: threading.Thread | None = None
 
-    def start(self) -> None:
-        """Start the thread."""
+    def start(self, ticker: Ticker) -> None:
+        """Start the thread, waking half a period after each of `ticker`'s deadlines."""
+        self.ticker = ticker
+        self._quit.clear()
         self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
         self._thread.start()
 
@@ -348,22 +356,39 @@ class Sender:
         if self._error is not None:
             error, self._error = self._error, None
             raise error
-        if self._queue.qsize() >= self.limit:
+        if len(self._waiting) >= self.limit:
             self.dropped += 1
             return False
-        self._queue.put((publisher, payload))
+        self._waiting.append((publisher, payload))  # deque appends are atomic
         return True
 
     def close(self, timeout: float = 1.0) -> None:
         """Put what waits, then end the thread (before its publishers are undeclared)."""
         if self._thread is not None:
-            self._queue.put(None)
+            self._quit.set()
             self._thread.join(timeout)
             self._thread = None
 
+    def _next_wake(self, now: float) -> float:
+        """The first time from `now` half a period after one of the ticker's deadlines (they
+        all lie a whole number of periods from its next one, even while it is behind)."""
+        assert self.ticker is not None
+        dt = self.ticker.dt
+        phase = self.ticker.next + dt / 2
+        return phase + dt * math.ceil((now - phase) / dt)
+
     def _run(self) -> None:
-        while (item := self._queue.get()) is not None:
-            publisher, payload = item
+        while True:
+            now = time.perf_counter()
+            if self._quit.wait(max(0.0, self._next_wake(now) - now)):
+                break
+            self._send()
+        self._send()
+
+    def _send(self) -> None:
+        waiting = self._waiting
+        while waiting:
+            publisher, payload = waiting.popleft()
             try:
                 publisher.put(payload() if callable(payload) else payload)
             except Exception as exc:

@@ -70,7 +70,7 @@ class _Publisher:
 def test_sender_puts_everything_in_order_and_flushes_on_close() -> None:
     a, b = _Publisher(), _Publisher()
     sender = Sender("test-send")
-    sender.start()
+    sender.start(Ticker(0.002))
     for i in range(50):
         assert sender.put(a if i % 3 else b, str(i).encode())
     sender.close()
@@ -84,12 +84,12 @@ def test_sender_drops_beyond_its_limit_and_reraises_a_failed_put() -> None:
     sender = Sender("test-send", limit=5)  # not started: nothing drains the queue
     results = [sender.put(pub, b"x") for _ in range(8)]
     assert results == [True] * 5 + [False] * 3 and sender.dropped == 3
-    sender.start()
+    sender.start(Ticker(0.002))
     sender.close()
     assert pub.payloads == [b"x"] * 5
 
     failing = Sender("test-send")
-    failing.start()
+    failing.start(Ticker(0.002))
     failing.put(pub, b"fail")
     deadline = time.monotonic() + 5
     while failing._error is None and time.monotonic() < deadline:
@@ -119,7 +119,27 @@ def test_sender_calls_a_callable_payload_on_its_thread() -> None:
         return b"made"
 
     sender = Sender("test-send")
-    sender.start()
+    sender.start(Ticker(0.002))
     sender.put(pub, make)
     sender.close()
     assert pub.payloads == [b"made"] and threads == ["test-send"]
+
+
+def test_sender_puts_half_a_period_after_the_tickers_deadlines() -> None:
+    ticker = Ticker(0.02)
+    times: list[float] = []
+
+    class Clock:
+        def put(self, payload: bytes) -> None:
+            times.append(time.perf_counter())
+
+    sender = Sender("test-send")
+    sender.start(ticker)
+    for _ in range(5):
+        sender.put(Clock(), b"t")
+        time.sleep(0.02)
+    sender.close()
+    assert len(times) == 5
+    # Each put lies half a period (10 ms) after a deadline: ticker.next plus whole periods.
+    phases = [((t - ticker.next) / 0.02) % 1.0 for t in times]
+    assert all(0.5 <= p < 0.95 for p in phases), phases  # a late wake-up is not early
