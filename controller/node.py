@@ -3,12 +3,13 @@
 Threads. The loop thread owns the ControlLoop and the plant: it waits for each absolute deadline
 (``time.perf_counter``: sleep, then a short spin that releases the GIL), drains the command queue,
 polls the latest-value keys (RingChannel(1)), runs the safety watchdogs, ticks the loop, steps the
-plant, checks the tick against the limits and publishes the StateFrame. Zenoh's threads only
-validate requests and hand them on (queryables), or set a flag (liveliness). Commands other than
-stop and status pass, in order, through one preparation thread that builds what they need (a
-strategy and its solver, a path table, a virtual subject), so they reach the loop thread as
-prepared objects it only swaps in. Nothing in the loop thread waits on the network except a
-plant reset (an explicit command outside trials).
+plant, checks the tick against the limits and checks the StateFrame. A sender thread makes the
+frame's JSON and puts it, and the periodic Status, half a period after the tick's deadline
+(periodic.Sender). Zenoh's threads only validate requests and hand them on (queryables), or set
+a flag (liveliness). Commands other than stop and status pass, in order, through one preparation
+thread that builds what they need (a strategy and its solver, a path table, a virtual subject),
+so they reach the loop thread as prepared objects it only swaps in. Nothing in the loop thread
+waits on the network except a plant reset (an explicit command outside trials).
 
 Deadline accounting (controller/periodic.py's Ticker) goes into each frame (TickTiming) and into
 the 2 Hz Status. The commands' prepare and apply steps are in controller/node_commands.py.

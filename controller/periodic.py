@@ -4,7 +4,8 @@ Deadline accounting (:class:`Ticker`): each tick's start lateness (jitter) again
 deadline, its work time, overruns (work ending after the next deadline) and missed ticks (when
 more than two periods behind, the schedule skips ahead instead of bursting).
 :class:`PeriodicService` is the frame the controller node and the simulated robot driver share:
-one thread ticking at a Ticker's deadlines plus the Zenoh entities it serves.
+one thread ticking at a Ticker's deadlines plus the Zenoh entities it serves. :class:`Sender`
+puts what such a thread publishes from a thread of its own, between the ticks.
 """
 
 from __future__ import annotations
