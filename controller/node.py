@@ -3,12 +3,13 @@
 Threads. The loop thread owns the ControlLoop and the plant: it waits for each absolute deadline
 (``time.perf_counter``: sleep, then a short spin that releases the GIL), drains the command queue,
 polls the latest-value keys (RingChannel(1)), runs the safety watchdogs, ticks the loop, steps the
-plant, checks the tick against the limits and publishes the StateFrame. Zenoh's threads only
-validate requests and hand them on (queryables), or set a flag (liveliness). Commands other than
-stop and status pass, in order, through one preparation thread that builds what they need (a
-strategy and its solver, a path table, a virtual subject), so they reach the loop thread as
-prepared objects it only swaps in. Nothing in the loop thread waits on the network except a
-plant reset (an explicit command outside trials).
+plant, checks the tick against the limits and checks the StateFrame. A sender thread makes the
+frame's JSON and puts it, and the periodic Status, half a period after the tick's deadline
+(periodic.Sender). Zenoh's threads only validate requests and hand them on (queryables), or set
+a flag (liveliness). Commands other than stop and status pass, in order, through one preparation
+thread that builds what they need (a strategy and its solver, a path table, a virtual subject),
+so they reach the loop thread as prepared objects it only swaps in. Nothing in the loop thread
+waits on the network except a plant reset (an explicit command outside trials).
 
 Deadline accounting (controller/periodic.py's Ticker) goes into each frame (TickTiming) and into
 the 2 Hz Status. The commands' prepare and apply steps are in controller/node_commands.py.
@@ -38,7 +39,7 @@ from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet
 from data.timeseries import TickRecord
 from data.wire.commands import CommandReply, MouseTarget, decode_request
 from data.wire.events import PhaseEvent, SafetyEvent, Status, TrialEvent
-from data.wire.frames import StateFrame, TickTiming, frame_from_tick
+from data.wire.frames import frame_payload
 from data.wire.geometry import RobotGeometry
 from data.wire.keys import Keys, command_name
 from data.wire.records import MessageError, decode, now_ns
@@ -52,7 +53,7 @@ from .node_commands import (
     Pending,
     RetryLaterError,
 )
-from .periodic import PeriodicService, normal_priority
+from .periodic import PeriodicService, Sender, normal_priority
 from .reach import Placement
 from .safety import SafetyMonitor, SafetyTrip
 
@@ -147,12 +148,16 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._seq = {"state": 0, "phase": 0, "trial": 0, "safety": 0, "status": 0}
         self._reply_seq = itertools.count(1)
         self._last_phase: tuple[str, int] | None = None
+        #: Phase and cycle of the last frame published (the phase events follow them).
+        self._frame_phase: tuple[str, int] | None = None
         self._last_state = loop.trial_state
         self._last_reason = ""
         self._cause = ""
         self._last_status_at = 0.0
-        self._status: Status | None = None
         self.frames_published = 0
+        #: The state and status puts go out from this thread; events and replies stay on the
+        #: loop thread, so a safety event is never queued behind a frame.
+        self._sender = Sender("phri-send")
         self.error: BaseException | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -168,6 +173,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
 
     def _declare(self) -> list[Any]:
         s, k = self.session, self.keys
+        # Here, so that it runs at the priority of Zenoh's threads, on the loop's ticker.
+        self._sender.start(self.ticker)
         self._state_pub = s.declare_publisher(
             k.state, congestion_control=zenoh.CongestionControl.DROP, express=True
         )
@@ -192,7 +199,6 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._heartbeat_sub = s.declare_subscriber(k.console_heartbeat, self._on_heartbeat)
         self._queryable = s.declare_queryable(k.cmd_wildcard, self._on_query)
         self._token = s.liveliness().declare_token(k.controller_alive)
-        self._status = self._make_status()
         return [
             self._state_pub,
             self._status_pub,
@@ -210,6 +216,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
         """close, once the loop thread has ended: drop what waits to be prepared, command a
         stand-still (the keys are undeclared next)."""
         self._worker.shutdown(wait=False, cancel_futures=True)
+        self._sender.close()
         sys.setswitchinterval(self._switch_interval)
         try:
             self.plant.command(np.zeros(self.plant.dof))
@@ -332,8 +339,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._events()
         if start - self._last_status_at >= self.status_period:
             self._last_status_at = start
-            self._status = self._make_status()
-            self._status_pub.put(self._status.to_json())
+            self._sender.put(self._status_pub, self._status_payload())
 
     def _tick_failed(self, exc: Exception) -> None:
         # keep the process up; report (once per cause) and hold
@@ -401,28 +407,26 @@ class ControllerNode(CommandHandlers, PeriodicService):
         t = self.ticker
         self._seq["state"] += 1
         seq = self._seq["state"]
-        stamp = now_ns()
-        timing = TickTiming(
-            t_ns=stamp,
-            seq=seq,
-            period=t.period,
-            jitter=t.jitter,
-            duration=work,
-            overruns=t.overruns,
-            missed=t.missed,
-        )
+        timing = {
+            "period": t.period,
+            "jitter": t.jitter,
+            "duration": work,
+            "overruns": t.overruns,
+            "missed": t.missed,
+        }
         try:
-            frame = frame_from_tick(
-                record, t_ns=stamp, seq=seq, trial_state=self.loop.trial_state, timing=timing
+            # Checked here, serialized by the sender (its thread's time, not the tick's).
+            payload = frame_payload(
+                record, t_ns=now_ns(), seq=seq, trial_state=self.loop.trial_state, timing=timing
             )
         except MessageError as exc:
             if "invalid_state" not in self._last_reason:
                 self._last_reason = "invalid_state"
                 self._act(SafetyTrip("invalid_state", f"state frame invalid: {exc}"))
             return
-        self.last_frame: StateFrame = frame
-        self._state_pub.put(frame.to_json())
-        self.frames_published += 1
+        self._frame_phase = (record.phase, int(record.cycle))
+        if self._sender.put(self._state_pub, payload):
+            self.frames_published += 1
 
     def _events(self) -> None:
         self._trial_event()
@@ -447,60 +451,75 @@ class ControllerNode(CommandHandlers, PeriodicService):
             self._trial_pub.put(ev.to_json())
             self._last_state = state
             self._cause = ""
-            self._status = self._make_status()
-            self._status_pub.put(self._status.to_json())
+            self._sender.put(self._status_pub, self._status_payload())
 
     def _phase_event(self) -> None:
         """Publish a PhaseEvent if the last frame's phase or cycle changed."""
         loop = self.loop
-        frame = getattr(self, "last_frame", None)
-        if frame is None:
+        key = self._frame_phase
+        if key is None:
             return
-        key = (frame.phase, frame.cycle)
         if key != self._last_phase:
             self._last_phase = key
             self._seq["phase"] += 1
-            mode = frame.phase if frame.phase in ("assist", "resist") else None
+            phase, cycle = key
+            mode = phase if phase in ("assist", "resist") else None
             ev2 = PhaseEvent(
                 t_ns=now_ns(),
                 seq=self._seq["phase"],
                 t=loop.t,
-                phase=frame.phase,
-                cycle=frame.cycle,
+                phase=phase,
+                cycle=cycle,
                 mode=mode,
                 time_left=max(0.0, loop.protocol.duration - loop.t),
             )
             self._phase_pub.put(ev2.to_json())
 
     def _make_status(self) -> Status:
+        return self._status_job()()
+
+    def _status_job(self) -> Callable[[], Status]:
+        """The Status of now as a function that makes it: what it reports is read here, the
+        loop statistics (a sort of each window) and the validated record are made by the
+        call, on the sender's thread for the status key (a reply's is made at once)."""
         loop = self.loop
         age = self.plant.age()
         plant_ok = True if age is None else age <= self.safety.limits.plant_timeout
         self._seq["status"] += 1
-        return Status(
-            t_ns=now_ns(),
-            seq=self._seq["status"],
-            rig=self.keys.rig,
-            trial_state=loop.trial_state,
-            t=loop.t,
-            holding=loop.trial_state == "holding",
-            hold_reason=loop.hold_reason,
-            passive=loop.passive_only,
-            strategy=self.strategy_name,
-            protocol=loop.protocol.name,
-            force_source=self.force_source_name,
-            plant=self.plant_kind,
-            plant_ok=plant_ok,
-            console_present=self._console_alive(time.perf_counter()),
-            console_watchdog=self.safety.limits.console_watchdog,
-            realtime=self.realtime,
-            loop=self.ticker.stats(),
-            robot=self.placement.robot if self.placement is not None else "",
-            home_point=self.placement.home_point if self.placement is not None else None,
-        )
+        fields = {
+            "t_ns": now_ns(),
+            "seq": self._seq["status"],
+            "rig": self.keys.rig,
+            "trial_state": loop.trial_state,
+            "t": loop.t,
+            "holding": loop.trial_state == "holding",
+            "hold_reason": loop.hold_reason,
+            "passive": loop.passive_only,
+            "strategy": self.strategy_name,
+            "protocol": loop.protocol.name,
+            "force_source": self.force_source_name,
+            "plant": self.plant_kind,
+            "plant_ok": plant_ok,
+            "console_present": self._console_alive(time.perf_counter()),
+            "console_watchdog": self.safety.limits.console_watchdog,
+            "realtime": self.realtime,
+            "robot": self.placement.robot if self.placement is not None else "",
+            "home_point": self.placement.home_point if self.placement is not None else None,
+        }
+        stats = self.ticker.snapshot()
+        return lambda: Status.model_validate({**fields, "loop": stats()})
+
+    def _status_payload(self) -> Callable[[], bytes]:
+        """The Status of now for the sender, which makes it and its JSON on its thread."""
+        job = self._status_job()
+        return lambda: job().to_json()
 
     # ------------------------------------------------------------------ commands
     def _drain_commands(self) -> None:
+        # Nearly every tick has nothing to do here: say so without raising queue.Empty. A stop
+        # sets its flag before it is queued, so one that comes meanwhile is seen next tick.
+        if self._queue.empty() and not self._retry and not self._stop_requested.is_set():
+            return
         batch: list[Pending] = []
         while True:
             try:
@@ -539,7 +558,6 @@ class ControllerNode(CommandHandlers, PeriodicService):
             self._cause = f"command {p.name}"
             self._trial_event()  # the event goes out before the reply
         status = self._make_status()
-        self._status = status
         self._reply(p.query, p.name, message=message, error=error, status=status)
         p.query.drop()  # type: ignore[no-untyped-call]  # zenoh leaves Query.drop unannotated
         p.query = None

@@ -4,17 +4,20 @@ Deadline accounting (:class:`Ticker`): each tick's start lateness (jitter) again
 deadline, its work time, overruns (work ending after the next deadline) and missed ticks (when
 more than two periods behind, the schedule skips ahead instead of bursting).
 :class:`PeriodicService` is the frame the controller node and the simulated robot driver share:
-one thread ticking at a Ticker's deadlines plus the Zenoh entities it serves.
+one thread ticking at a Ticker's deadlines plus the Zenoh entities it serves. :class:`Sender`
+puts what such a thread publishes from a thread of its own, between the ticks.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import os
 import threading
 import time
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -82,6 +85,47 @@ def make_threads_realtime(priority: int = IO_PRIORITY) -> int:
     return raised
 
 
+class _Window:
+    """The last `size` values of a per-tick quantity, in a preallocated array: appending costs
+    no allocation, and the statistics read the array as it is (order does not matter to them)."""
+
+    def __init__(self, size: int) -> None:
+        self._buf = np.zeros(size)
+        self._n = 0
+
+    def append(self, x: float) -> None:
+        self._buf[self._n % self._buf.size] = x
+        self._n += 1
+
+    def __len__(self) -> int:
+        return min(self._n, self._buf.size)
+
+    def unordered(self) -> np.ndarray:
+        """The values held, in no particular order (a view)."""
+        return self._buf[: len(self)]
+
+    def ordered(self) -> np.ndarray:
+        """The values held, oldest first (a copy)."""
+        if self._n <= self._buf.size:
+            return self._buf[: self._n].copy()
+        i = self._n % self._buf.size
+        return np.concatenate((self._buf[i:], self._buf[:i]))
+
+
+def _percentiles(x: np.ndarray, qs: tuple[float, ...]) -> tuple[list[float], float]:
+    """np.percentile(x, q) for each q (linear interpolation, numpy's default), and max(x), from
+    one sort: np.percentile's own overhead is tens of µs a call, in the loop thread."""
+    s = np.sort(x)
+    n = s.size
+    out = []
+    for q in qs:
+        pos = q / 100.0 * (n - 1)
+        lo = int(pos)
+        a, b = float(s[lo]), float(s[min(lo + 1, n - 1)])
+        out.append(a + (b - a) * (pos - lo))
+    return out, float(s[-1])
+
+
 class Ticker:
     """Absolute-deadline scheduler with accounting, for a periodic loop of period dt [s]."""
 
@@ -94,9 +138,19 @@ class Ticker:
         self.last_start: float | None = None
         self.period = 0.0
         self.jitter = 0.0
-        self.jitters: deque[float] = deque(maxlen=window)
-        self.durations: deque[float] = deque(maxlen=window)
+        self._jitters = _Window(window)
+        self._durations = _Window(window)
         self.starts: deque[float] = deque(maxlen=int(round(1.0 / dt)) + 1)
+
+    @property
+    def jitters(self) -> np.ndarray:
+        """Start jitters of the last `window` ticks [s], oldest first."""
+        return self._jitters.ordered()
+
+    @property
+    def durations(self) -> np.ndarray:
+        """Work times of the last `window` ticks [s], oldest first."""
+        return self._durations.ordered()
 
     def wait(self) -> float:
         """Sleep, then spin, until the next deadline; returns the tick's start time [s]."""
@@ -110,7 +164,7 @@ class Ticker:
         self.jitter = start - target
         self.period = 0.0 if self.last_start is None else start - self.last_start
         self.last_start = start
-        self.jitters.append(self.jitter)
+        self._jitters.append(self.jitter)
         self.starts.append(start)
         return start
 
@@ -118,7 +172,7 @@ class Ticker:
         """Account the tick that started at `start`; schedule the next. Returns its duration."""
         end = time.perf_counter()
         duration = end - start
-        self.durations.append(duration)
+        self._durations.append(duration)
         self.ticks += 1
         deadline = self.next + self.dt
         if end > deadline:
@@ -140,20 +194,34 @@ class Ticker:
 
     def stats(self) -> LoopStats:
         """Statistics over the recent window."""
-        j = np.asarray(self.jitters) if self.jitters else np.zeros(1)
-        d = np.asarray(self.durations) if self.durations else np.zeros(1)
-        return LoopStats(
-            rate_hz=self.rate(),
-            ticks=self.ticks,
-            overruns=self.overruns,
-            missed=self.missed,
-            jitter_p50=float(np.percentile(j, 50)),
-            jitter_p99=float(np.percentile(j, 99)),
-            jitter_max=float(np.max(j)),
-            duration_p50=float(np.percentile(d, 50)),
-            duration_p99=float(np.percentile(d, 99)),
-            window=len(self.durations),
-        )
+        return self.snapshot()()
+
+    def snapshot(self) -> Callable[[], LoopStats]:
+        """The statistics of now, to be computed later (e.g. on another thread): the counters
+        and the windows are copied now, the percentiles computed by the call."""
+        j = self._jitters.unordered().copy() if len(self._jitters) else np.zeros(1)
+        d = self._durations.unordered().copy() if len(self._durations) else np.zeros(1)
+        counts = {
+            "rate_hz": self.rate(),
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "missed": self.missed,
+            "window": len(self._durations),
+        }
+
+        def compute() -> LoopStats:
+            (j50, j99), j_max = _percentiles(j, (50, 99))
+            (d50, d99), _ = _percentiles(d, (50, 99))
+            return LoopStats(
+                jitter_p50=j50,
+                jitter_p99=j99,
+                jitter_max=j_max,
+                duration_p50=d50,
+                duration_p99=d99,
+                **counts,
+            )
+
+        return compute
 
 
 # --------------------------------------------------------------------------------------------
@@ -244,6 +312,88 @@ class PeriodicService(ABC):
             except Exception as exc:
                 self._tick_failed(exc)
             ticker.done(start)
+
+
+#: What a Sender puts: the bytes, or a function that makes them.
+Payload = bytes | Callable[[], bytes]
+
+
+class Sender:
+    """Puts payloads on Zenoh publishers from a thread of its own, in the order handed over,
+    half a period after each of a Ticker's deadlines: when the periodic thread is done with
+    its tick and asleep.
+
+    A put costs its caller 0.05-0.09 ms a tick, and so would waking a thread to put for it
+    (waking a real-time thread on another core costs ~0.04 ms here): handing a payload over
+    is a deque append, and the sender wakes on its own schedule, at the same period. A payload
+    waits half a period at most before its put. The thread that hands over never waits: beyond
+    `limit` payloads waiting, new ones are dropped and counted, as a publisher dropping on
+    congestion would. A put that raised is raised again by the next `put`, in the caller's
+    thread. Started before PeriodicService.start raises the process's threads, it runs at
+    their priority.
+    """
+
+    def __init__(self, name: str, limit: int = 100) -> None:
+        self.name = name
+        self.ticker: Ticker | None = None
+        self.limit = limit
+        self.dropped = 0
+        self._waiting: deque[tuple[Any, Payload]] = deque()
+        self._error: Exception | None = None
+        self._quit = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self, ticker: Ticker) -> None:
+        """Start the thread, waking half a period after each of `ticker`'s deadlines."""
+        self.ticker = ticker
+        self._quit.clear()
+        self._thread = threading.Thread(target=self._run, name=self.name, daemon=True)
+        self._thread.start()
+
+    def put(self, publisher: Any, payload: Payload) -> bool:
+        """Hand `payload` over for `publisher`; False when dropped (too many waiting). A
+        callable is called on the sender's thread for the payload: work the caller need not
+        wait for."""
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise error
+        if len(self._waiting) >= self.limit:
+            self.dropped += 1
+            return False
+        self._waiting.append((publisher, payload))  # deque appends are atomic
+        return True
+
+    def close(self, timeout: float = 1.0) -> None:
+        """Put what waits, then end the thread (before its publishers are undeclared)."""
+        if self._thread is not None:
+            self._quit.set()
+            self._thread.join(timeout)
+            self._thread = None
+
+    def _next_wake(self, now: float) -> float:
+        """The first time from `now` half a period after one of the ticker's deadlines (they
+        all lie a whole number of periods from its next one, even while it is behind)."""
+        assert self.ticker is not None
+        dt = self.ticker.dt
+        phase = self.ticker.next + dt / 2
+        return phase + dt * math.ceil((now - phase) / dt)
+
+    def _run(self) -> None:
+        while True:
+            now = time.perf_counter()
+            if self._quit.wait(max(0.0, self._next_wake(now) - now)):
+                break
+            self._send()
+        self._send()
+
+    def _send(self) -> None:
+        waiting = self._waiting
+        while waiting:
+            publisher, payload = waiting.popleft()
+            try:
+                publisher.put(payload() if callable(payload) else payload)
+            except Exception as exc:
+                self._error = exc
 
 
 def normal_priority() -> None:

@@ -3,15 +3,19 @@ tick record, and its flat time-series row."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
-from typing import Annotated, Any
+import functools
+import math
+import operator
+from collections.abc import Callable, Iterable, Mapping
+from typing import Annotated, Any, get_args
 
 import numpy as np
 import pandas as pd
 from pydantic import Field, ValidationError
+from pydantic_core import to_json
 
 from data.config import format_validation_error
-from data.timeseries import COLUMN_NAMES, TickRecord, joints, vector
+from data.timeseries import COLUMN_NAMES, N_JOINTS, TickRecord, joints, vector
 
 from .records import (
     ZERO3,
@@ -162,8 +166,152 @@ def frame_parts(frame: StateFrame) -> dict[str, Record]:
 # --------------------------------------------------------------------------------------------
 
 
-def _vec(v: np.ndarray) -> tuple[float, float, float]:
-    return (float(v[0]), float(v[1]), float(v[2]))
+#: Trial states a StateFrame accepts (records.TrialState).
+_TRIAL_STATES = frozenset(get_args(TrialState))
+
+#: A tick's deadline accounting as `encode_tick` takes it: TickTiming's fields but the stamp.
+TimingValues = Mapping[str, float | int]
+_TIMING_FIELDS = list(TickTiming.model_fields)
+_POWER_FIELDS = ("p_in", "p_store", "p_diss", "p_out", "storage")
+
+
+def _tick_raw(
+    record: TickRecord,
+    t_ns: int,
+    seq: int,
+    trial_state: str,
+    timing: TickTiming | TimingValues | None,
+) -> dict[str, Any]:
+    """The StateFrame of a tick record as plain JSON-ready values (lists of Python floats), in
+    the frame's field order, so that validating it gives the frame and serializing it as it
+    stands gives the frame's JSON."""
+    head = {"t_ns": t_ns, "seq": seq}
+    if timing is not None and not isinstance(timing, TickTiming):
+        timing = {**head, **timing}
+    v = _vectors(record)
+    return {
+        **head,
+        "t": float(record.t),
+        "cycle": int(record.cycle),
+        "phase": record.phase,
+        "trial_state": trial_state,
+        "holding": bool(record.holding),
+        "robot": {
+            **head,
+            "q": v["q"],
+            "dq": v["dq"],
+            "dq_cmd": v["dq_cmd"],
+            "links": [] if record.links is None else _points(record.links),
+            "link_poses": [] if record.link_poses is None else _poses(record.link_poses),
+        },
+        "wrench": {
+            **head,
+            "f_raw": v["f_raw"],
+            "tau_raw": v["tau_raw"],
+            "f": v["f"],
+        },
+        "poses": {
+            **head,
+            "p_r": v["p_r"],
+            "v_r": v["v_r"],
+            "p_d": v["p_d"],
+            "v_d": v["v_d"],
+            "quat_r": _quat(record.quat_r),
+            "quat_d": _quat(record.quat_d),
+        },
+        "ee": {
+            **head,
+            "p": v["p"],
+            "quat": _quat(record.quat),
+            "error": float(record.error),
+        },
+        "gains": {
+            **head,
+            "K": v["K"],
+            "D": v["D"],
+            "Kdot": v["Kdot"],
+            "K_t": v["K_t"],
+            "t_comp": float(record.t_comp),
+        },
+        "interpretation": {
+            **head,
+            # min/max keep a NaN out as -1 (the comparisons are false), as they always have
+            "cos_theta": min(1.0, max(-1.0, float(record.cos_theta))),
+            "f_n": v["f_n"],
+            "mode": "assist" if record.assist else "resist",
+        },
+        "power": {
+            **head,
+            "p_in": float(record.p_in),
+            "p_store": float(record.p_store),
+            "p_diss": float(record.p_diss),
+            "p_out": float(record.p_out),
+            "storage": float(record.storage),
+        },
+        "timing": timing,
+    }
+
+
+#: The record's vectors and their shapes (joint vectors, then 3-vectors), and where each lies
+#: in them laid end to end.
+_VECTOR_SHAPES = [(N_JOINTS,)] * 3 + [(3,)] * 13
+_VECTOR_FIELDS = ("q", "dq", "dq_cmd", "f_raw", "tau_raw", "f", "p_r", "v_r", "p_d", "v_d", "p",
+                  "K", "D", "Kdot", "K_t", "f_n")  # fmt: skip
+_vectors_of = operator.attrgetter(*_VECTOR_FIELDS)
+_ENDS = np.cumsum([n for (n,) in _VECTOR_SHAPES]).tolist()
+_SLICES = list(zip(_VECTOR_FIELDS, [0, *_ENDS[:-1]], _ENDS, strict=True))
+
+
+def _vectors(record: TickRecord) -> dict[str, list[float]]:
+    """The record's vectors as lists of Python floats, by field name. The loop's (float arrays
+    of the frame's lengths) go through one concatenation and one tolist: per-vector
+    conversions cost several times as much."""
+    vecs = _vectors_of(record)
+    if all(type(x) is np.ndarray for x in vecs) and [x.shape for x in vecs] == _VECTOR_SHAPES:
+        flat = np.concatenate(vecs)
+        if flat.dtype.type is np.float64:
+            values = flat.tolist()
+            return {name: values[a:b] for name, a, b in _SLICES}
+    joints = {name: _floats(x) for name, x in zip(_VECTOR_FIELDS[:3], vecs, strict=False)}
+    return joints | {name: _vec(x) for name, x in zip(_VECTOR_FIELDS[3:], vecs[3:], strict=True)}
+
+
+# The vectors as lists of Python floats, so that the model's JSON and the plain values' JSON
+# agree to the byte; a float64 array's tolist is numpy's fast path for it.
+def _floats(v: Any) -> list[float]:
+    if type(v) is np.ndarray and v.dtype.type is np.float64 and v.ndim == 1:
+        return v.tolist()  # type: ignore[no-any-return]
+    return [float(x) for x in v]
+
+
+def _vec(v: Any) -> list[float]:
+    """The first three components (a longer vector is cut, as the frame always did)."""
+    if type(v) is np.ndarray and v.shape == (3,) and v.dtype.type is np.float64:
+        return v.tolist()  # type: ignore[no-any-return]
+    return [float(v[0]), float(v[1]), float(v[2])]
+
+
+def _quat(v: Any) -> list[float] | None:
+    return None if v is None else [float(x) for x in v]
+
+
+def _points(a: Any) -> list[list[float]]:
+    if type(a) is np.ndarray and a.dtype.type is np.float64 and a.ndim == 2 and a.shape[1] == 3:
+        return a.tolist()  # type: ignore[no-any-return]
+    return [_vec(p) for p in a]
+
+
+def _poses(a: Any) -> list[list[float]]:
+    if type(a) is np.ndarray and a.dtype.type is np.float64 and a.ndim == 2:
+        return a.tolist()  # type: ignore[no-any-return]
+    return [_floats(p) for p in a]
+
+
+def _validate(raw: dict[str, Any]) -> StateFrame:
+    try:
+        return StateFrame.model_validate(raw)
+    except ValidationError as exc:
+        raise MessageError(format_validation_error(exc, "tick")) from None
 
 
 def frame_from_tick(
@@ -172,72 +320,88 @@ def frame_from_tick(
     t_ns: int,
     seq: int,
     trial_state: TrialState = "running",
-    timing: TickTiming | None = None,
+    timing: TickTiming | TimingValues | None = None,
 ) -> StateFrame:
     """The validated StateFrame of one tick record (data/timeseries.py). Raises MessageError
     naming the invalid field (e.g. a non-finite power)."""
-    head = {"t_ns": t_ns, "seq": seq}
-    links = [] if record.links is None else [_vec(p) for p in record.links]
-    link_poses = [] if record.link_poses is None else record.link_poses.tolist()
-    raw = {
-        **head,
-        "t": record.t,
-        "cycle": int(record.cycle),
-        "phase": record.phase,
-        "trial_state": trial_state,
-        "holding": bool(record.holding),
-        "robot": {
-            **head,
-            "q": [float(x) for x in record.q],
-            "dq": [float(x) for x in record.dq],
-            "dq_cmd": [float(x) for x in record.dq_cmd],
-            "links": links,
-            "link_poses": link_poses,
-        },
-        "wrench": {
-            **head,
-            "f_raw": _vec(record.f_raw),
-            "tau_raw": _vec(record.tau_raw),
-            "f": _vec(record.f),
-        },
-        "poses": {
-            **head,
-            "p_r": _vec(record.p_r),
-            "v_r": _vec(record.v_r),
-            "p_d": _vec(record.p_d),
-            "v_d": _vec(record.v_d),
-            "quat_r": record.quat_r,
-            "quat_d": record.quat_d,
-        },
-        "ee": {**head, "p": _vec(record.p), "quat": record.quat, "error": record.error},
-        "gains": {
-            **head,
-            "K": _vec(record.K),
-            "D": _vec(record.D),
-            "Kdot": _vec(record.Kdot),
-            "K_t": _vec(record.K_t),
-            "t_comp": record.t_comp,
-        },
-        "interpretation": {
-            **head,
-            "cos_theta": min(1.0, max(-1.0, float(record.cos_theta))),
-            "f_n": _vec(record.f_n),
-            "mode": "assist" if record.assist else "resist",
-        },
-        "power": {
-            **head,
-            "p_in": record.p_in,
-            "p_store": record.p_store,
-            "p_diss": record.p_diss,
-            "p_out": record.p_out,
-            "storage": record.storage,
-        },
-        "timing": timing,
-    }
-    try:
-        return StateFrame.model_validate(raw)
-    except ValidationError as exc:
-        raise MessageError(format_validation_error(exc, "tick")) from None
+    return _validate(_tick_raw(record, t_ns, seq, trial_state, timing))
+
+
+def encode_tick(
+    record: TickRecord,
+    *,
+    t_ns: int,
+    seq: int,
+    trial_state: TrialState = "running",
+    timing: TimingValues | None = None,
+) -> bytes:
+    """``frame_from_tick(...).to_json()``, byte for byte, at a fraction of its cost (the
+    controller sends one every tick): the plain values are checked against the frame's
+    constraints directly and serialized by pydantic's own encoder without building the model.
+    Whatever that check does not pass goes through the validated model, so the same tick
+    raises the same MessageError. timing: TickTiming's fields but t_ns and seq, which are the
+    frame's."""
+    return frame_payload(record, t_ns=t_ns, seq=seq, trial_state=trial_state, timing=timing)()
+
+
+def frame_payload(
+    record: TickRecord,
+    *,
+    t_ns: int,
+    seq: int,
+    trial_state: TrialState = "running",
+    timing: TimingValues | None = None,
+) -> Callable[[], bytes]:
+    """encode_tick in two steps: the check now (MessageError as encode_tick), the JSON by the
+    call, which may run on another thread (the values are the function's own)."""
+    raw = _tick_raw(record, t_ns, seq, trial_state, timing)
+    if _plainly_valid(raw):
+        return functools.partial(to_json, raw)
+    return _validate(raw).to_json
+
+
+def _plainly_valid(raw: dict[str, Any]) -> bool:
+    """Whether `raw` (from _tick_raw) certainly validates as a StateFrame to itself: every
+    number finite, the bounded ones within bounds, every vector of its length (_vec and
+    _points make the 3-vectors so). False sends it through the model, which names what is
+    wrong (or accepts what this is too strict for)."""
+    robot, wrench, poses, ee = raw["robot"], raw["wrench"], raw["poses"], raw["ee"]
+    gains, interp, power, timing = raw["gains"], raw["interpretation"], raw["power"], raw["timing"]
+    q, dq, dq_cmd, poses7 = robot["q"], robot["dq"], robot["dq_cmd"], robot["link_poses"]
+    quats = [x for x in (poses["quat_r"], poses["quat_d"], ee["quat"]) if x is not None]
+    if (
+        not len(q) == len(dq) == len(dq_cmd) == N_JOINTS
+        or not set(map(len, quats)) <= {4}
+        or not set(map(len, poses7)) <= {7}
+        or type(raw["t_ns"]) is not int
+        or type(raw["seq"]) is not int
+        or type(raw["phase"]) is not str
+        or raw["trial_state"] not in _TRIAL_STATES
+        or raw["cycle"] < -1
+        or min(raw["t_ns"], raw["seq"], ee["error"], gains["t_comp"]) < 0
+    ):
+        return False
+    scalars = [raw["t"], ee["error"], gains["t_comp"], interp["cos_theta"]]
+    scalars += [power[k] for k in _POWER_FIELDS]
+    if timing is not None:
+        if not isinstance(timing, dict):
+            return False  # a TickTiming: the model path takes it as it is
+        if (
+            list(timing) != _TIMING_FIELDS
+            or not all(type(timing[k]) is int and timing[k] >= 0 for k in ("overruns", "missed"))
+            or not all(type(timing[k]) is float for k in ("period", "jitter", "duration"))
+            or min(timing["period"], timing["duration"]) < 0
+        ):
+            return False
+        scalars += [timing["period"], timing["jitter"], timing["duration"]]
+    vectors = (
+        q, dq, dq_cmd, wrench["f_raw"], wrench["tau_raw"], wrench["f"], poses["p_r"],
+        poses["v_r"], poses["p_d"], poses["v_d"], ee["p"], gains["K"], gains["D"],
+        gains["Kdot"], gains["K_t"], interp["f_n"], *quats, *robot["links"], *poses7,
+    )  # fmt: skip
+    # A sum of floats is finite only if every term is (an inf or a NaN carries through); one
+    # that overflows with finite terms only takes the model path, which accepts it.
+    return math.isfinite(sum(scalars) + sum(map(sum, vectors)))
 
 
 def to_row(frame: StateFrame, *, with_meta: bool = False) -> dict[str, Any]:
