@@ -5,7 +5,8 @@ Threads. The loop thread owns the ControlLoop and the plant: it waits for each a
 polls the latest-value keys (RingChannel(1)), runs the safety watchdogs, ticks the loop, steps the
 plant, checks the tick against the limits and checks the StateFrame. A sender thread makes the
 frame's JSON and puts it, and the periodic Status, half a period after the tick's deadline
-(periodic.Sender). Zenoh's threads only validate requests and hand them on (queryables), or set
+(periodic.Sender); an event is put on the loop thread after the frames still waiting, in their
+order. Zenoh's threads only validate requests and hand them on (queryables), or set
 a flag (liveliness). Commands other than stop and status pass, in order, through one preparation
 thread that builds what they need (a strategy and its solver, a path table, a virtual subject),
 so they reach the loop thread as prepared objects it only swaps in. Nothing in the loop thread
@@ -156,7 +157,8 @@ class ControllerNode(CommandHandlers, PeriodicService):
         self._last_status_at = 0.0
         self.frames_published = 0
         #: The state and status puts go out from this thread; events and replies stay on the
-        #: loop thread, so a safety event is never queued behind a frame.
+        #: loop thread, which first puts the frames still waiting (_put_event), so an event
+        #: never waits half a period and never overtakes the frames before it.
         self._sender = Sender("phri-send")
         self.error: BaseException | None = None
 
@@ -387,7 +389,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
             passive=loop.passive_only,
         )
         log.warning("safety %s: %s", trip.kind, trip.reason)
-        self._safety_pub.put(ev.to_json())
+        self._put_event(self._safety_pub, ev.to_json())
 
     def _poll_mouse(self) -> None:
         sample = self._mouse_sub.try_recv()
@@ -428,6 +430,13 @@ class ControllerNode(CommandHandlers, PeriodicService):
         if self._sender.put(self._state_pub, payload):
             self.frames_published += 1
 
+    def _put_event(self, publisher: Any, payload: str) -> None:
+        """Put an event after the frames handed to the sender before it: the console ends a
+        trial's recording on its trial event, and a frame that overtook it (a safety hold's
+        first frame) would be lost from the file."""
+        self._sender.flush()
+        publisher.put(payload)
+
     def _events(self) -> None:
         self._trial_event()
         self._phase_event()
@@ -448,7 +457,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
                 strategy=self.strategy_name,
                 protocol=loop.protocol.name,
             )
-            self._trial_pub.put(ev.to_json())
+            self._put_event(self._trial_pub, ev.to_json())
             self._last_state = state
             self._cause = ""
             self._sender.put(self._status_pub, self._status_payload())
@@ -473,7 +482,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
                 mode=mode,
                 time_left=max(0.0, loop.protocol.duration - loop.t),
             )
-            self._phase_pub.put(ev2.to_json())
+            self._put_event(self._phase_pub, ev2.to_json())
 
     def _make_status(self) -> Status:
         return self._status_job()()

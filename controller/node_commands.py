@@ -100,6 +100,9 @@ class CommandHandlers:
     def _console_alive(self, now: float) -> bool:
         raise NotImplementedError  # the node's
 
+    def _put_event(self, publisher: Any, payload: str) -> None:
+        raise NotImplementedError  # the node's
+
     def prepare_configure(self, pending: Pending) -> None:
         req = pending.request
         assert isinstance(req, ConfigureRequest)
@@ -276,7 +279,7 @@ class CommandHandlers:
             holding=True,
             passive=loop.passive_only,
         )
-        self._safety_pub.put(ev.to_json())
+        self._put_event(self._safety_pub, ev.to_json())
         if was == "holding":
             return "already holding; release it from the dashboard"
         return f"holding ({reason}, trial was {was}); release it from the dashboard"
@@ -314,7 +317,7 @@ class CommandHandlers:
             holding=False,
             passive=loop.passive_only,
         )
-        self._safety_pub.put(ev.to_json())
+        self._put_event(self._safety_pub, ev.to_json())
         return "hold released; the arm idles"
 
 

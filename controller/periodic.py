@@ -339,6 +339,9 @@ class Sender:
         self.limit = limit
         self.dropped = 0
         self._waiting: deque[tuple[Any, Payload]] = deque()
+        #: Held while payloads are put: a flush from the caller's thread and the sender's own
+        #: round never interleave, so the puts keep the order of the hand-overs.
+        self._putting = threading.Lock()
         self._error: Exception | None = None
         self._quit = threading.Event()
         self._thread: threading.Thread | None = None
@@ -362,6 +365,12 @@ class Sender:
             return False
         self._waiting.append((publisher, payload))  # deque appends are atomic
         return True
+
+    def flush(self) -> None:
+        """Put what waits now, from the caller's thread, before the caller puts something that
+        must not overtake it (an event after the frames it follows). Waits for a put the
+        sender's thread has under way (one Zenoh put, tens of microseconds)."""
+        self._send()
 
     def close(self, timeout: float = 1.0) -> None:
         """Put what waits, then end the thread (before its publishers are undeclared)."""
@@ -388,12 +397,13 @@ class Sender:
 
     def _send(self) -> None:
         waiting = self._waiting
-        while waiting:
-            publisher, payload = waiting.popleft()
-            try:
-                publisher.put(payload() if callable(payload) else payload)
-            except Exception as exc:
-                self._error = exc
+        with self._putting:
+            while waiting:
+                publisher, payload = waiting.popleft()
+                try:
+                    publisher.put(payload() if callable(payload) else payload)
+                except Exception as exc:
+                    self._error = exc
 
 
 def normal_priority() -> None:

@@ -27,9 +27,9 @@ def test_series_equal_the_golden_ones(protocol, strategy):
     # golden series had scipy's quaternion route, a Cholesky solve of the damped pseudo-inverse's
     # action on one vector where they had numpy's inverse, another CPU's paths in MuJoCo and
     # BLAS) is carried along by the closed loop: it stays near 1e-11 of each column's peak for
-    # FLA, FHA and FVA, and MPVA's interior-point solve (Clarabel stops at 1e-6 on order-one variables)
-    # carries it to about 1e-8 of the peak. 1e-7 of the peak is ten times that, and ten
-    # thousand times below the 0.1 % a changed formula or weight moves a column by.
+    # FLA, FHA and FVA, and MPVA's interior-point solve (Clarabel stops at 1e-6 on order-one
+    # variables) carries it to about 1e-8 of the peak. 1e-7 of the peak is ten times that, and
+    # ten thousand times below the 0.1 % a changed formula or weight moves a column by.
     peak = golden[numeric].abs().max()
     off = (now[numeric] - golden[numeric]).abs().max()
     allowed = ABS_TOL + PEAK_TOL * peak

@@ -143,3 +143,28 @@ def test_sender_puts_half_a_period_after_the_tickers_deadlines() -> None:
     # Each put lies half a period (10 ms) after a deadline: ticker.next plus whole periods.
     phases = [((t - ticker.next) / 0.02) % 1.0 for t in times]
     assert all(0.5 <= p < 0.95 for p in phases), phases  # a late wake-up is not early
+
+
+def test_flush_puts_what_waits_first_in_the_callers_thread():
+    """An event put after a flush follows every frame handed over before it, even though the
+    sender's own round is half a period away."""
+    sent: list[tuple[str, bytes]] = []
+
+    class Publisher:
+        def __init__(self, name: str) -> None:
+            self.name = name
+
+        def put(self, payload: bytes) -> None:
+            sent.append((self.name, payload))
+
+    frames, events = Publisher("frame"), Publisher("event")
+    sender = Sender("test-flush")
+    sender.start(Ticker(1.0))  # a round once a second: nothing is put by the thread meanwhile
+    try:
+        assert sender.put(frames, b"1")
+        assert sender.put(frames, lambda: b"2")
+        sender.flush()
+        events.put(b"done")
+        assert sent == [("frame", b"1"), ("frame", b"2"), ("event", b"done")]
+    finally:
+        sender.close()
