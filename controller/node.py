@@ -430,7 +430,7 @@ class ControllerNode(CommandHandlers, PeriodicService):
         if self._sender.put(self._state_pub, payload):
             self.frames_published += 1
 
-    def _put_event(self, publisher: Any, payload: str) -> None:
+    def _put_event(self, publisher: Any, payload: bytes) -> None:
         """Put an event after the frames handed to the sender before it: the console ends a
         trial's recording on its trial event, and a frame that overtook it (a safety hold's
         first frame) would be lost from the file."""

@@ -100,7 +100,7 @@ class CommandHandlers:
     def _console_alive(self, now: float) -> bool:
         raise NotImplementedError  # the node's
 
-    def _put_event(self, publisher: Any, payload: str) -> None:
+    def _put_event(self, publisher: Any, payload: bytes) -> None:
         raise NotImplementedError  # the node's
 
     def prepare_configure(self, pending: Pending) -> None:
