@@ -111,7 +111,13 @@ def main() -> int:
     config = LoopConfig()
     strategy = make_strategy(strategy_config(args.strategy))
     loop = ControlLoop(
-        plant, kin, strategy, protocol, config, force_source=VirtualSubject(subject, protocol)
+        plant,
+        kin,
+        strategy,
+        protocol,
+        config,
+        force_source=VirtualSubject(subject, protocol),
+        link_frames=arm.geometry(kin).link_names,  # the link poses `phri controller` publishes
     )
     loop.reset()
     limits = SafetyLimits(console_watchdog=False)
