@@ -146,7 +146,8 @@ class CompiledQP:
             values[par.id] = v
             self._theta[self._slices[name]] = v.ravel(order="F")
         pr = self._probe(values)
-        p_vals, q, a_vals, b = self._data()
+        vals = self._data()
+        p_vals, q, a_vals, b = (vals[part] for part in self._parts)
         ref_p = sp.csc_array((pr[2], (pr[0], pr[1])), shape=(self.n_x, self.n_x))
         ref_a = sp.csc_array((pr[6], (pr[4], pr[5])), shape=(self.n_b, self.n_x))
         mine_p = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
@@ -160,28 +161,34 @@ class CompiledQP:
             )
         )
 
-    def set(self, name: str, value: np.ndarray) -> None:
-        """Set one parameter's value (no validation: the caller passes finite arrays of the
-        declared shape)."""
-        self._theta[self._slices[name]] = np.asarray(value, dtype=float).ravel(order="F")
+    def set_vector(self, theta: np.ndarray) -> None:
+        """Set every parameter's value at once: ``theta`` concatenates them in the order of
+        ``parameters``, each flattened in Fortran order (no validation: the caller passes a
+        finite array of that size)."""
+        self._theta[:-1] = theta
 
-    def _data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        vals = self._map @ self._theta
-        p_vals, q, a_vals, b = (vals[part] for part in self._parts)
-        return p_vals, q, a_vals, b
+    def _data(self) -> np.ndarray:
+        """Clarabel's data at the current parameter values, stacked: triu(P), q, A, b."""
+        return self._map @ self._theta
 
     def solve(self) -> dict[str, np.ndarray]:
         """Solve at the current parameter values; the variables' values by name.
 
         Raises SolveError when Clarabel ends without a solution ("Solved" or "AlmostSolved").
         """
-        p_vals, q, a_vals, b = self._data()
+        vals = self._data()
         t0 = time.perf_counter()
         if self._solver is None:
+            p_vals, q, a_vals, b = (vals[part] for part in self._parts)
             P = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
             A = sp.csc_array((a_vals, self._a_rows, self._a_ptr), shape=(self.n_b, self.n_x))
             self._solver = clarabel.DefaultSolver(P, q, A, b, self.cones, self.settings)
         else:
+            # Lists, not arrays: Clarabel's Python binding first tries its argument as a sparse
+            # matrix (an ndarray's ``data`` buffer passes that test element by element) and
+            # then reads it as a sequence; Python floats are the fastest sequence it reads.
+            lists = vals.tolist()
+            p_vals, q, a_vals, b = (lists[part] for part in self._parts)
             self._solver.update(P=p_vals, q=q, A=a_vals, b=b)
         sol = self._solver.solve()
         self.last_solve_time = time.perf_counter() - t0

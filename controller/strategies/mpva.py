@@ -195,6 +195,10 @@ class MPVAStrategy(Strategy):
         self.params = params
         self.backend = backend
         self.horizon = params.horizon
+        n = params.horizon
+        # Row a of _shifted: the plan's step each nominal step takes when the plan is a ticks
+        # old (the last step held), for every age 0..N.
+        self._shifted = np.minimum(np.arange(n)[None, :] + np.arange(n + 1)[:, None], n - 1)
         self.damping_cap = self.formulation.damping_cap
         self.problem = self.formulation.problem
         self.solver_settings = dict(SOLVER_SETTINGS)
@@ -248,8 +252,7 @@ class MPVAStrategy(Strategy):
         """Linearize at the previous plan shifted by its age, condense and load the parameters;
         returns the nominal states and the condensed prediction (see
         :meth:`MPVAProblem.parameter_values`)."""
-        n = self.horizon
-        idx = np.minimum(np.arange(n) + self._plan_age, n - 1)
+        idx = self._shifted[self._plan_age]
         values, delta, w, jac = self.formulation.parameter_values(
             deviation,
             rate,
@@ -262,8 +265,7 @@ class MPVAStrategy(Strategy):
             k_applied=self._k_applied,
         )
         if self.compiled is not None:
-            for name, value in values.items():
-                self.compiled.set(name, value)
+            self.compiled.set_vector(self.formulation.theta)
         else:
             for name, value in values.items():
                 self.formulation.parameters[name].value = value

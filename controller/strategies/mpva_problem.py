@@ -11,10 +11,9 @@ every parameter; the caller loads them into cvxpy's parameters or a
 
 from __future__ import annotations
 
-from typing import cast
-
 import cvxpy as cp
 import numpy as np
+from scipy.linalg.lapack import dgeqrf
 
 from data.config import DEFAULT_VIRTUAL_MASS, MPVAParams
 
@@ -55,10 +54,12 @@ class MPVAProblem:
         self.block_of = np.arange(self.horizon) // self.block_size
         self.blocking = (self.block_of[:, None] == np.arange(self.n_blocks)[None, :]).astype(float)
         self.starts = np.arange(self.n_blocks) * self.block_size
+        self._start_steps = slice(0, self.horizon, self.block_size)
         #: √Q/e_s on δ_2..δ_{N-1}, √Q_n/e_s on δ_N.
         self.track_weights = np.full(self.horizon - 1, np.sqrt(params.q)) / params.error_scale
         self.track_weights[-1] = np.sqrt(params.q_n) / params.error_scale
         self._build()
+        self._allocate()
 
     @property
     def variables(self) -> dict[str, cp.Variable]:
@@ -110,6 +111,92 @@ class MPVAProblem:
         self.problem = cp.Problem(cp.Minimize(cost), constraints)
         assert self.problem.is_dpp(), "MPVA problem must be DPP (no products of parameters)"
 
+    def _allocate(self) -> None:
+        """Preallocate the condensing's work arrays once and set their constant entries.
+
+        Every array keeps its shape from tick to tick and most entries never change (the
+        state-transition structure, the impulses, the unit weights of the target, proximal and
+        rate rows, the zeros), so a tick writes only the entries that depend on its inputs.
+        """
+        p = self.params
+        n, nb = self.horizon, self.n_blocks
+        nu = 2 * nb
+        #: Every parameter's value, in the order of ``parameters``, each flattened in Fortran
+        #: order (cvxpy's order, the θ of :meth:`CompiledQP.set_vector`).
+        self.theta = np.zeros(sum(par.size for par in self.parameters.values()))
+        #: The parameters' values by name: views into ``theta``.
+        self.values: dict[str, np.ndarray] = {}
+        col = 0
+        for name, par in self.parameters.items():
+            view = self.theta[col : col + par.size].reshape(par.shape, order="F")
+            self.values[name] = view
+            col += par.size
+        # Per axis the augmented state [δ, w, 1] and its transition [[1, dt, 0], [−hK̄, 1 − hD̄,
+        # hf], [0, 0, 1]] per step.
+        self._transition = np.zeros((3, n, 3, 3))
+        self._transition[:, :, 0, 0] = 1.0
+        self._transition[:, :, 2, 2] = 1.0
+        # traj[:, j, :, 0] is the nominal augmented state at step j; traj[:, j, :, m] for m >= 1
+        # the response at step j to a unit impulse added to w_m.
+        self._traj = np.zeros((3, n + 1, 3, n + 1))
+        self._traj[:, 0, 2, 0] = 1.0
+        self._steps = [
+            (
+                self._transition[:, k],
+                self._traj[:, k],
+                self._traj[:, k + 1],
+                self._traj[:, k + 1, 1, k + 1],
+            )
+            for k in range(n)
+        ]
+        # Linearized input per step and gain (the last column: the constant term).
+        self._forcing = np.zeros((3, n, nu + 1))
+        self._k_entries = (slice(None), np.arange(n), self.block_of)
+        self._d_entries = (slice(None), np.arange(n), nb + self.block_of)
+        #: dδ_j/d[u, 1].
+        self._jac = np.zeros((3, n + 1, nu + 1))
+        n_track = n - 1
+        self._n_track = n_track
+        n_rows = n_track + 2 * nb + (nu if self.proximal > 0 else 0) + (nb if p.r_rate > 0 else 0)
+        # The least-squares rows (3, rows, nu + 1), stored so that each axis' matrix is in
+        # Fortran order: LAPACK's QR then takes it without a transposing copy.
+        rows_f = np.zeros((3, nu + 1, n_rows))
+        self._rows = rows_f.transpose(0, 2, 1)
+        self._rows_f = rows_f
+        self._qr = np.zeros_like(rows_f)
+        blocks = np.arange(nb)
+        rows = self._rows
+        rows[:, n_track + blocks, blocks] = np.sqrt(p.r_k * self.block_size)
+        rows[:, n_track + nb + blocks, nb + blocks] = np.sqrt(p.r_d * self.block_size)
+        self._d_target_k = (slice(None), n_track + nb + blocks, blocks)
+        first = n_track + 2 * nb
+        if self.proximal > 0:
+            rows[:, first + np.arange(nu), np.arange(nu)] = np.sqrt(self.proximal * self.block_size)
+            first += nu
+        self._rate_row = first
+        if p.r_rate > 0:
+            rr = np.sqrt(p.r_rate)
+            rows[:, first + blocks, blocks] = rr
+            rows[:, first + blocks[1:], blocks[:-1]] = -rr
+        # Where R's entries go in θ: L_i's upper triangle and l_i; L_i's strictly lower
+        # triangle stays zero in θ (never written).
+        src, dst = [], []
+        starts = {}
+        col = 0
+        for name, par in self.parameters.items():
+            starts[name] = col
+            col += par.size
+        for i in range(3):
+            base = i * (nu + 1) * n_rows  # axis i of _qr, (nu + 1, rows) C = (rows, nu + 1) F
+            for c in range(nu):
+                for r in range(c + 1):
+                    src.append(base + c * n_rows + r)
+                    dst.append(starts[f"L{i}"] + c * nu + r)
+            for r in range(nu):
+                src.append(base + nu * n_rows + r)
+                dst.append(starts[f"l{i}"] + r)
+        self._r_src, self._r_dst = np.array(src), np.array(dst)
+
     def parameter_values(
         self,
         deviation: np.ndarray,
@@ -128,100 +215,85 @@ class MPVAProblem:
         k_bar, d_bar: the nominal gains K̄_k, D̄_k (3, N) the products are linearized at (the
         previous plan shifted); k_applied: K_{−1}, the stiffness applied now (3,).
 
-        Returns every parameter's value by name, the nominal states δ̄ and w̄ (3, N + 1) and
-        the condensed prediction J (3, N + 1, 2 nb + 1): δ_j ≈ δ̄_j + J[:, j, :-1] u + J[:, j, -1]
-        for the scaled gains u = [K_b/k_max, D_b/d_s].
+        Returns every parameter's value by name (``values``; also flat in ``theta``), the
+        nominal states δ̄ and w̄ (3, N + 1) and the condensed prediction J (3, N + 1, 2 nb + 1):
+        δ_j ≈ δ̄_j + J[:, j, :-1] u + J[:, j, -1] for the scaled gains u = [K_b/k_max, D_b/d_s].
+        All are views into arrays the next call overwrites.
         """
         p = self.params
-        n, nb = self.horizon, self.n_blocks
+        nb = self.n_blocks
         nu = 2 * nb
+        n_track = self._n_track
         h = dt / mass
-        # Augmented state [δ, w, 1] per axis; column 0 of S carries the nominal trajectory,
-        # column k + 1 the response to a unit impulse added to w_{k+1}. One batched 3x3 product
-        # per step instead of a dozen small numpy operations.
-        a_aug = np.zeros((3, n, 3, 3))
-        a_aug[:, :, 0, 0] = 1.0
-        a_aug[:, :, 0, 1] = dt
-        a_aug[:, :, 1, 0] = -h * k_bar
-        a_aug[:, :, 1, 1] = 1.0 - h * d_bar
-        a_aug[:, :, 1, 2] = (h * force)[:, None]
-        a_aug[:, :, 2, 2] = 1.0
-        s_mat = np.zeros((3, 3, n + 1))
-        s_mat[:, 0, 0] = deviation
-        s_mat[:, 1, 0] = rate
-        s_mat[:, 2, 0] = 1.0
-        traj = np.empty((3, n + 1, 2, n + 1))
-        traj[:, 0] = s_mat[:, :2]
-        for k in range(n):
-            s_mat = a_aug[:, k] @ s_mat
-            s_mat[:, 1, k + 1] += 1.0
-            traj[:, k + 1] = s_mat[:, :2]
+        tr = self._transition
+        tr[:, :, 0, 1] = dt
+        tr[:, :, 1, 0] = -h * k_bar
+        tr[:, :, 1, 1] = 1.0 - h * d_bar
+        tr[:, :, 1, 2] = (h * force)[:, None]
+        traj = self._traj
+        traj[:, 0, 0, 0] = deviation
+        traj[:, 0, 1, 0] = rate
+        # One batched product per step, written in place, then the step's impulse (the
+        # product leaves its column at zero). The full 3x3 by 3x(N + 1) product on every step,
+        # though columns not yet excited stay zero: BLAS picks its kernel by shape, and a
+        # narrower product rounds differently in the last bit.
+        for transition, state, out, impulse in self._steps:
+            np.matmul(transition, state, out=out)
+            impulse.fill(1.0)
         delta = traj[:, :, 0, 0]
         w = traj[:, :, 1, 0]
-        impulse = traj[:, :, 0, 1:]  # (3, N + 1, N): dδ_j / d(impulse into w_{k+1})
+        n = self.horizon
         # Linearized input at step k: −h (δ̄_k ΔK_k + w̄_k ΔD_k), ΔK_k = k_max u_K,b(k) − K̄_k.
-        forcing = np.zeros((3, n, nu + 1))
-        steps = np.arange(n)
-        forcing[:, steps, self.block_of] = -h * p.k_max * delta[:, :n]
-        forcing[:, steps, nb + self.block_of] = -h * self.d_scale * w[:, :n]
+        forcing = self._forcing
+        forcing[self._k_entries] = -h * p.k_max * delta[:, :n]
+        forcing[self._d_entries] = -h * self.d_scale * w[:, :n]
         forcing[:, :, nu] = h * (delta[:, :n] * k_bar + w[:, :n] * d_bar)
-        jac = impulse @ forcing  # (3, N + 1, nu + 1)
+        jac = self._jac
+        np.matmul(traj[:, :, 0, 1:], forcing, out=jac)
         # Least-squares residual rows: tracking of δ_2..δ_N (δ_0, δ_1 do not depend on u),
         # stiffness target and damping target (critical damping's tangent at the nominal K).
-        k_blk = np.maximum(k_bar @ self.blocking / self.block_size, p.k_min)
+        k_sum = k_bar @ self.blocking
+        k_blk = np.maximum(k_sum / self.block_size, p.k_min)
         sq = np.sqrt(mass * k_blk)
-        c0 = sq / self.d_scale
-        c1 = (mass / sq) * p.k_max / self.d_scale
-        n_track = n - 1
-        rows = np.zeros((3, n_track + 2 * nb + nu, nu + 1))
-        rows[:, :n_track] = jac[:, 2:]
-        rows[:, :n_track, nu] += delta[:, 2:]
-        rows[:, :n_track] *= self.track_weights[None, :, None]
-        blocks = np.arange(nb)
+        values = self.values
+        c0, c1 = values["c0"], values["c1"]
+        np.divide(sq, self.d_scale, out=c0)
+        np.divide((mass / sq) * p.k_max, self.d_scale, out=c1)
+        rows = self._rows
+        track = rows[:, :n_track]
+        track[...] = jac[:, 2:]
+        track[:, :, nu] += delta[:, 2:]
+        track *= self.track_weights[None, :, None]
         rk, rd = np.sqrt(p.r_k * self.block_size), np.sqrt(p.r_d * self.block_size)
-        rows[:, n_track + blocks, blocks] = rk
         rows[:, n_track : n_track + nb, nu] = -rk * (k_target / p.k_max)[:, None]
-        rows[:, n_track + nb + blocks, nb + blocks] = rd
-        rows[:, n_track + nb + blocks, blocks] = -rd * c1
+        rows[self._d_target_k] = -rd * c1
         rows[:, n_track + nb : n_track + 2 * nb, nu] = -rd * c0
         # Proximal rows √(ρ bs) (u − ū): keep the solution near the linearization point.
         if self.proximal > 0:
             rp = np.sqrt(self.proximal * self.block_size)
-            u_bar = np.concatenate(
-                [
-                    k_bar @ self.blocking / (self.block_size * p.k_max),
-                    d_bar @ self.blocking / (self.block_size * self.d_scale),
-                ],
-                axis=1,
-            )
             first = n_track + 2 * nb
-            rows[:, first + np.arange(nu), np.arange(nu)] = rp
-            rows[:, first:, nu] = -rp * u_bar
+            rows[:, first : first + nb, nu] = -rp * (k_sum / (self.block_size * p.k_max))
+            rows[:, first + nb : first + nu, nu] = -rp * (
+                d_bar @ self.blocking / (self.block_size * self.d_scale)
+            )
         # Stiffness-rate rows √r_rate (u_K,b − u_K,b−1), u_K,−1 the applied stiffness: K̇ costs
         # directly, referenced to what is applied rather than to the linearization point.
         if p.r_rate > 0:
-            rr = np.sqrt(p.r_rate)
-            rate = np.zeros((3, nb, nu + 1))
-            rate[:, blocks, blocks] = rr
-            rate[:, blocks[1:], blocks[:-1]] = -rr
-            rate[:, 0, nu] = -rr * k_applied / p.k_max
-            rows = np.concatenate([rows, rate], axis=1)
-        # (3, nu + 1, nu + 1): rows >= nu + 1 always. mode="r" returns R alone (numpy's stub
-        # types every mode as the (Q, R) pair).
-        r_fac = cast(np.ndarray, np.linalg.qr(rows, mode="r"))
-        values: dict[str, np.ndarray] = {}
+            rows[:, self._rate_row, nu] = -np.sqrt(p.r_rate) * k_applied / p.k_max
+        # R of each axis' rows (rows >= nu + 1 always), by LAPACK's Householder QR in place
+        # on a copy: numpy's batched qr costs twice as much here in argument handling.
+        qr = self._qr
+        np.copyto(qr, self._rows_f)
         for i in range(3):
-            values[f"L{i}"] = r_fac[i, :nu, :nu]
-            values[f"l{i}"] = r_fac[i, :nu, nu]
-        values["c0"] = c0
-        values["c1"] = c1
-        values["d_cap"] = np.full(
-            (3, nb), self.damping_cap * float(critical_damping(p.k_max, mass)) / self.d_scale
+            dgeqrf(qr[i].T, overwrite_a=True)
+        self.theta[self._r_dst] = qr.reshape(-1)[self._r_src]
+        values["d_cap"].fill(
+            self.damping_cap * float(critical_damping(p.k_max, mass)) / self.d_scale
         )
-        ds = delta[:, self.starts]
-        ws = w[:, self.starts]
-        alpha = 0.5 * ds * ds * p.k_max / (dt * p.power_scale)
-        values["alpha"] = alpha
-        values["alpha_k_prev"] = (alpha[:, 0] * k_applied / p.k_max)[:, None]
-        values["gamma"] = self.d_scale * ws * ws / p.power_scale
+        ds = delta[:, self._start_steps]
+        ws = w[:, self._start_steps]
+        alpha = values["alpha"]
+        alpha[...] = 0.5 * ds * ds * p.k_max / (dt * p.power_scale)
+        values["alpha_k_prev"][:, 0] = alpha[:, 0] * k_applied / p.k_max
+        values["gamma"][...] = self.d_scale * ws * ws / p.power_scale
         return values, delta, w, jac
