@@ -128,6 +128,14 @@ SOLVER_SETTINGS: dict[str, object] = {
 
 Backend = Literal["direct", "cvxpy"]
 
+#: No allowance beyond the dissipated power (a plan step played out between solves).
+_NO_ALLOWANCE = [0.0, 0.0, 0.0]
+
+
+def _critical(stiffness: float, mass: float) -> float:
+    """:func:`critical_damping` of one float, the same operations without numpy's call cost."""
+    return 2.0 * math.sqrt(mass * max(stiffness, 0.0))
+
 
 @dataclass(frozen=True)
 class MPVAPlan:
@@ -336,10 +344,11 @@ class MPVAStrategy(Strategy):
         rate = np.asarray(observation.deviation_rate, dtype=float)
         force = np.asarray(observation.force, dtype=float)
         mass, dt = float(observation.mass), float(observation.dt)
-        finite = bool(
-            np.isfinite(dev).all()
-            and np.isfinite(rate).all()
-            and np.isfinite(force).all()
+        dev_f, rate_f = dev.tolist(), rate.tolist()
+        finite = (
+            all(map(math.isfinite, dev_f))
+            and all(map(math.isfinite, rate_f))
+            and all(map(math.isfinite, force.tolist()))
             and math.isfinite(mass)
             and mass > 0
             and math.isfinite(dt)
@@ -352,11 +361,13 @@ class MPVAStrategy(Strategy):
             self.last_error = "non-finite observation (deviation, rate, force, mass or dt)"
             k, d = self._hold(mass if np.isfinite(mass) and mass > 0 else REFERENCE_MASS)
         elif self._solve_due or self._plan_age + 1 >= self.params.solve_every:
-            k, d = self._solve_tick(dev, rate, force, observation, mass, dt, t0)
+            k, d = self._solve_tick(dev, rate, force, dev_f, rate_f, mass, dt, t0)
         else:
             self._plan_age += 1
             j = min(self._plan_age, self.horizon - 1)
-            k, d = self._safe(self._plan_k[:, j], self._plan_d[:, j], dev, rate, mass, dt, 0.0)
+            k, d = self._safe(
+                self._plan_k[:, j], self._plan_d[:, j], dev_f, rate_f, mass, dt, _NO_ALLOWANCE
+            )
         self._k_applied, self._d_applied = k, d
         self.stats.updates += 1
         elapsed = time.perf_counter() - t0
@@ -368,12 +379,14 @@ class MPVAStrategy(Strategy):
         dev: np.ndarray,
         rate: np.ndarray,
         force: np.ndarray,
-        observation: Observation,
+        dev_f: list[float],
+        rate_f: list[float],
         mass: float,
         dt: float,
         t0: float,
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Run one RTI solve and return the gains to apply (or the safe hold)."""
+        """Run one RTI solve and return the gains to apply (or the safe hold). dev_f, rate_f:
+        dev and rate as lists of floats."""
         p = self.params
         # Ticks since the plan the nominal trajectory is shifted from was solved.
         self._plan_age = 1 if self._solve_due else min(self._plan_age + 1, self.horizon)
@@ -387,7 +400,8 @@ class MPVAStrategy(Strategy):
             self.last_error = f"{type(exc).__name__}: {exc}"
             return self._hold(mass)
         wall = time.perf_counter() - t0
-        if not (np.isfinite(ks).all() and np.isfinite(ds).all() and np.isfinite(ss).all()):
+        u = np.concatenate([ks, ds], axis=1)
+        if not (np.isfinite(u).all() and np.isfinite(ss).all()):
             self.stats.failures += 1
             self.last_error = "solver returned non-finite values"
             return self._hold(mass)
@@ -397,20 +411,22 @@ class MPVAStrategy(Strategy):
             if self.enforce_deadline:
                 return self._hold(mass)
         self.inaccurate += int(inaccurate)
-        u = np.concatenate([ks, ds], axis=1)
         qp = self.formulation
-        k_plan = (ks * p.k_max) @ qp.blocking.T
-        d_plan = (ds * qp.d_scale) @ qp.blocking.T
-        slack = np.maximum(ss, 0.0) * p.power_scale
         k_blocks = ks * p.k_max
-        k_before = np.hstack([self._k_applied[:, None], k_blocks[:, :-1]])
+        d_blocks = ds * qp.d_scale
+        # Each block's gains over its steps: the product with the 0/1 blocking matrix, which
+        # has one unit term per step, so the repeat is exact.
+        k_plan = k_blocks.repeat(qp.block_size, axis=1)
+        d_plan = d_blocks.repeat(qp.block_size, axis=1)
+        slack = np.maximum(ss, 0.0) * p.power_scale
+        k_before = np.concatenate([self._k_applied[:, None], k_blocks[:, :-1]], axis=1)
         dstart, wstart = delta[:, qp.starts], w[:, qp.starts]
         self.last_plan = MPVAPlan(
             stiffness=k_plan,
             damping=d_plan,
             slack=slack,
             storage=0.5 * dstart * dstart * (k_blocks - k_before) / dt,
-            dissipation=ds * qp.d_scale * wstart * wstart,
+            dissipation=d_blocks * wstart * wstart,
             deviation=delta + jac[:, :, -1] + (jac[:, :, :-1] @ u[:, :, None])[:, :, 0],
             target=k_target,
             inaccurate=inaccurate,
@@ -420,7 +436,7 @@ class MPVAStrategy(Strategy):
         self._plan_k, self._plan_d = k_plan, d_plan
         self._plan_age = 0
         self._solve_due = False
-        k, d = self._safe(k_plan[:, 0], d_plan[:, 0], dev, rate, mass, dt, slack[:, 0])
+        k, d = self._safe(k_plan[:, 0], d_plan[:, 0], dev_f, rate_f, mass, dt, slack[:, 0].tolist())
         self._plan_k[:, 0], self._plan_d[:, 0] = k, d
         return k, d
 
@@ -428,28 +444,38 @@ class MPVAStrategy(Strategy):
         self,
         k: np.ndarray,
         d: np.ndarray,
-        dev: np.ndarray,
-        rate: np.ndarray,
+        dev: list[float],
+        rate: list[float],
         mass: float,
         dt: float,
-        allowance: np.ndarray | float,
+        allowance: list[float],
     ) -> tuple[np.ndarray, np.ndarray]:
         """Clip to the bounds, raise damping to critical, cap it, and limit a stiffness increase
         so that ½ δ² ΔK/dt ≤ D w² + allowance per axis at the measured state."""
+        # Per axis on Python floats, the same IEEE operations numpy's clip, where and sqrt do
+        # on three-element arrays, without their per-call cost.
         p = self.params
-        k = np.clip(np.where(np.isfinite(k), k, self._k_applied), p.k_min, p.k_max)
-        cap = self.damping_cap * float(critical_damping(p.k_max, mass))
-        d = np.clip(np.where(np.isfinite(d), d, cap), critical_damping(k, mass), cap)
-        budget = d * rate * rate + np.maximum(allowance, 0.0)
-        storage = 0.5 * dev * dev * (k - self._k_applied) / dt
-        over = storage > budget * (1.0 + 1e-6) + 1e-9
-        if np.any(over):
-            self.guarded += 1
-            dk_max = 2.0 * dt * budget / np.maximum(dev * dev, 1e-300)
-            k = np.where(over, np.minimum(k, self._k_applied + dk_max), k)
-            k = np.clip(k, p.k_min, p.k_max)
-            d = np.clip(d, critical_damping(k, mass), cap)
-        return k, d
+        k_min, k_max = p.k_min, p.k_max
+        cap = self.damping_cap * _critical(k_max, mass)
+        k_out, d_out = [], []
+        guarded = False
+        axes = zip(
+            k.tolist(), d.tolist(), dev, rate, self._k_applied.tolist(), allowance, strict=True
+        )
+        for k_i, d_i, x, v, k_now, extra in axes:
+            k_i = min(max(k_i if math.isfinite(k_i) else k_now, k_min), k_max)
+            d_i = min(max(d_i if math.isfinite(d_i) else cap, _critical(k_i, mass)), cap)
+            budget = d_i * v * v + max(extra, 0.0)
+            storage = 0.5 * x * x * (k_i - k_now) / dt
+            if storage > budget * (1.0 + 1e-6) + 1e-9:
+                guarded = True
+                dk_max = 2.0 * dt * budget / max(x * x, 1e-300)
+                k_i = min(max(min(k_i, k_now + dk_max), k_min), k_max)
+                d_i = min(max(d_i, _critical(k_i, mass)), cap)
+            k_out.append(k_i)
+            d_out.append(d_i)
+        self.guarded += guarded
+        return np.array(k_out), np.array(d_out)
 
     def _hold(self, mass: float) -> tuple[np.ndarray, np.ndarray]:
         """The safe passive gain: stiffness held (K̇ = 0), damping at least critical."""
