@@ -3,15 +3,17 @@ the Strategy contract, and refusal of bad parameters."""
 
 from __future__ import annotations
 
+import cvxpy as cp
 import numpy as np
 import pytest
 from pydantic import ValidationError
 
 from controller.strategies import make_strategy
 from controller.strategies.base import Gains, Interpretation, Observation, Strategy
+from controller.strategies.compiled_qp import CompiledQP
 from controller.strategies.fixed import FixedGains
 from controller.strategies.fuzzy import FuzzyStrategy
-from controller.strategies.mpva import MPVAStrategy, SolveError
+from controller.strategies.mpva import SOLVER_SETTINGS, MPVAStrategy, SolveError
 from controller.strategies.mpva_problem import DAMPING_CAP
 from controller.strategies.target import critical_damping, output_power, target_stiffness
 from data.config import (
@@ -155,6 +157,18 @@ def test_problem_is_dpp_and_compiled_map_matches_cvxpy(mpva: MPVAStrategy) -> No
     assert mpva.compiled is not None
     # The recorded parameter -> data map reproduces cvxpy's own canonicalization.
     assert mpva.compiled.check(np.random.default_rng(0)) < 1e-9
+
+
+def test_compiled_map_sums_entries_that_depend_on_several_parameters() -> None:
+    # b = a + c: each entry of the constraint's right-hand side depends on two parameter
+    # entries, which the map sums (MPVA's own entries depend on one each).
+    x = cp.Variable(2, name="x")
+    a, c = cp.Parameter(2, name="a"), cp.Parameter(2, name="c")
+    problem = cp.Problem(cp.Minimize(cp.sum_squares(x - a)), [x <= a + c])
+    qp = CompiledQP(problem, {"a": a, "c": c}, {"x": x}, SOLVER_SETTINGS)
+    assert qp.check(np.random.default_rng(1)) < 1e-9
+    qp.set_vector(np.array([1.0, 2.0, -0.5, 0.5]))  # a = (1, 2), c = (-0.5, 0.5)
+    np.testing.assert_allclose(qp.solve()["x"], [0.5, 2.0], atol=1e-5)
 
 
 def test_compiled_path_matches_problem_solve(recorded: list[Observation]) -> None:

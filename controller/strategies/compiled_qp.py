@@ -26,9 +26,10 @@ class CompiledQP:
 
     DPP makes Clarabel's data (P, q, A, b) an affine function of the parameter values. At
     build the map is recorded column by column with cvxpy's own ``apply_parameters`` (one probe
-    per scalar parameter) on a fixed sparsity pattern; each solve is then one sparse product and
-    an in-place update of a persistent Clarabel solver, skipping cvxpy's per-call Python work
-    (re-stuffing matrices, inverting the reduction chain, computing the objective value).
+    per scalar parameter) on a fixed sparsity pattern; each solve is then a gather of the
+    parameter values into that pattern and an in-place update of a persistent Clarabel solver,
+    skipping cvxpy's per-call Python work (re-stuffing matrices, inverting the reduction chain,
+    computing the objective value).
     """
 
     def __init__(
@@ -133,8 +134,18 @@ class CompiledQP:
 
         base = stacked(probes[0])
         cols = [stacked(pr) - base for pr in probes[1:]] + [base]
-        self._map = sp.csr_array(np.column_stack(cols))
-        self._map.eliminate_zeros()
+        dense = np.column_stack(cols)
+        # Each stacked entry is Σ_r coef[r] θ[index[r]] over its nonzero map entries (one for
+        # most problems: a parameter entry times a constant, or a constant), padded with
+        # zero terms on θ's constant 1. A gather per term costs a fraction of a sparse
+        # matrix-vector product's Python-level dispatch, in the same order of summation.
+        n_terms = max(int((dense != 0).sum(axis=1).max()), 1)
+        self._index = np.full((n_terms, dense.shape[0]), self.n_theta)
+        self._coef = np.zeros((n_terms, dense.shape[0]))
+        for row, entries in enumerate(dense):
+            (cols_nz,) = np.nonzero(entries)
+            self._index[: len(cols_nz), row] = cols_nz
+            self._coef[: len(cols_nz), row] = entries[cols_nz]
 
     def check(self, rng: np.random.Generator) -> float:
         """Largest difference between the recorded map and cvxpy's own data at random
@@ -169,7 +180,10 @@ class CompiledQP:
 
     def _data(self) -> np.ndarray:
         """Clarabel's data at the current parameter values, stacked: triu(P), q, A, b."""
-        return self._map @ self._theta
+        vals = self._coef[0] * self._theta[self._index[0]]
+        for coef, index in zip(self._coef[1:], self._index[1:], strict=True):
+            vals += coef * self._theta[index]
+        return vals
 
     def solve(self) -> dict[str, np.ndarray]:
         """Solve at the current parameter values; the variables' values by name.

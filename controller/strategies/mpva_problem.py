@@ -11,8 +11,11 @@ every parameter; the caller loads them into cvxpy's parameters or a
 
 from __future__ import annotations
 
+import math
+
 import cvxpy as cp
 import numpy as np
+from numpy.lib.stride_tricks import as_strided
 from scipy.linalg.lapack import dgeqrf
 
 from data.config import DEFAULT_VIRTUAL_MASS, MPVAParams
@@ -115,22 +118,30 @@ class MPVAProblem:
         """Preallocate the condensing's work arrays once and set their constant entries.
 
         Every array keeps its shape from tick to tick and most entries never change (the
-        state-transition structure, the impulses, the unit weights of the target, proximal and
-        rate rows, the zeros), so a tick writes only the entries that depend on its inputs.
+        transition's structure, the unit weights of the target, proximal and rate rows, the
+        zeros), so a tick writes only the entries that depend on its inputs, mostly through
+        ufuncs' ``out=`` on views: on arrays this small numpy's per-call cost is the cost.
         """
         p = self.params
-        n, nb = self.horizon, self.n_blocks
+        n, nb, bs = self.horizon, self.n_blocks, self.block_size
         nu = 2 * nb
         #: Every parameter's value, in the order of ``parameters``, each flattened in Fortran
         #: order (cvxpy's order, the θ of :meth:`CompiledQP.set_vector`).
         self.theta = np.zeros(sum(par.size for par in self.parameters.values()))
         #: The parameters' values by name: views into ``theta``.
         self.values: dict[str, np.ndarray] = {}
+        offset: dict[str, int] = {}
         col = 0
         for name, par in self.parameters.items():
-            view = self.theta[col : col + par.size].reshape(par.shape, order="F")
-            self.values[name] = view
+            self.values[name] = self.theta[col : col + par.size].reshape(par.shape, order="F")
+            offset[name] = col
             col += par.size
+        # (dt, mass) the dt-dependent transition entries and the damping cap were set for.
+        self._dt = self._mass = math.nan
+        self._rk = np.sqrt(p.r_k * bs)
+        self._rd = np.sqrt(p.r_d * bs)
+        self._rp = np.sqrt(self.proximal * bs)
+        self._rr = np.sqrt(p.r_rate)
         # Per axis the augmented state [δ, w, 1] and its transition [[1, dt, 0], [−hK̄, 1 − hD̄,
         # hf], [0, 0, 1]] per step.
         self._transition = np.zeros((3, n, 3, 3))
@@ -149,10 +160,20 @@ class MPVAProblem:
             )
             for k in range(n)
         ]
-        # Linearized input per step and gain (the last column: the constant term).
+        self._delta = self._traj[:, :, 0, 0]
+        self._w = self._traj[:, :, 1, 0]
+        # Linearized input per step and gain (the last column: the constant term), and views of
+        # the entries a step's own block owns: forcing[:, b bs + s, b] (stiffness) and
+        # forcing[:, b bs + s, nb + b] (damping) as (3, nb, bs).
         self._forcing = np.zeros((3, n, nu + 1))
-        self._k_entries = (slice(None), np.arange(n), self.block_of)
-        self._d_entries = (slice(None), np.arange(n), nb + self.block_of)
+        s_axis, s_step, s_col = self._forcing.strides
+        own = ((3, nb, bs), (s_axis, bs * s_step + s_col, s_step))
+        self._forcing_k = as_strided(self._forcing, *own)
+        self._forcing_d = as_strided(self._forcing[:, :, nb:], *own)
+        self._delta_steps = self._delta[:, :n].reshape(3, nb, bs)
+        self._w_steps = self._w[:, :n].reshape(3, nb, bs)
+        self._delta_starts = self._delta[:, :n:bs]
+        self._w_starts = self._w[:, :n:bs]
         #: dδ_j/d[u, 1].
         self._jac = np.zeros((3, n + 1, nu + 1))
         n_track = n - 1
@@ -161,40 +182,37 @@ class MPVAProblem:
         # The least-squares rows (3, rows, nu + 1), stored so that each axis' matrix is in
         # Fortran order: LAPACK's QR then takes it without a transposing copy.
         rows_f = np.zeros((3, nu + 1, n_rows))
-        self._rows = rows_f.transpose(0, 2, 1)
         self._rows_f = rows_f
+        self._rows = rows_f.transpose(0, 2, 1)
+        self._rows_const = rows_f[:, nu]  # (3, rows): each row's constant term
         self._qr = np.zeros_like(rows_f)
         blocks = np.arange(nb)
         rows = self._rows
-        rows[:, n_track + blocks, blocks] = np.sqrt(p.r_k * self.block_size)
-        rows[:, n_track + nb + blocks, nb + blocks] = np.sqrt(p.r_d * self.block_size)
-        self._d_target_k = (slice(None), n_track + nb + blocks, blocks)
+        rows[:, n_track + blocks, blocks] = self._rk
+        rows[:, n_track + nb + blocks, nb + blocks] = self._rd
+        # Damping-target row b's stiffness entry, rows[:, n_track + nb + b, b], as (3, nb).
+        first = n_track + nb
+        self._d_target_k = rows_f.reshape(3, -1)[:, first :: n_rows + 1][:, :nb]
         first = n_track + 2 * nb
         if self.proximal > 0:
-            rows[:, first + np.arange(nu), np.arange(nu)] = np.sqrt(self.proximal * self.block_size)
+            rows[:, first + np.arange(nu), np.arange(nu)] = self._rp
             first += nu
         self._rate_row = first
         if p.r_rate > 0:
-            rr = np.sqrt(p.r_rate)
-            rows[:, first + blocks, blocks] = rr
-            rows[:, first + blocks[1:], blocks[:-1]] = -rr
+            rows[:, first + blocks, blocks] = self._rr
+            rows[:, first + blocks[1:], blocks[:-1]] = -self._rr
         # Where R's entries go in θ: L_i's upper triangle and l_i; L_i's strictly lower
         # triangle stays zero in θ (never written).
         src, dst = [], []
-        starts = {}
-        col = 0
-        for name, par in self.parameters.items():
-            starts[name] = col
-            col += par.size
         for i in range(3):
             base = i * (nu + 1) * n_rows  # axis i of _qr, (nu + 1, rows) C = (rows, nu + 1) F
             for c in range(nu):
                 for r in range(c + 1):
                     src.append(base + c * n_rows + r)
-                    dst.append(starts[f"L{i}"] + c * nu + r)
+                    dst.append(offset[f"L{i}"] + c * nu + r)
             for r in range(nu):
                 src.append(base + nu * n_rows + r)
-                dst.append(starts[f"l{i}"] + r)
+                dst.append(offset[f"l{i}"] + r)
         self._r_src, self._r_dst = np.array(src), np.array(dst)
 
     def parameter_values(
@@ -218,18 +236,28 @@ class MPVAProblem:
         Returns every parameter's value by name (``values``; also flat in ``theta``), the
         nominal states δ̄ and w̄ (3, N + 1) and the condensed prediction J (3, N + 1, 2 nb + 1):
         δ_j ≈ δ̄_j + J[:, j, :-1] u + J[:, j, -1] for the scaled gains u = [K_b/k_max, D_b/d_s].
-        All are views into arrays the next call overwrites.
+        All are views into arrays the next call overwrites. Each operation is the one the
+        formulas name, in their order, so the values do not depend on how they are batched.
         """
         p = self.params
-        nb = self.n_blocks
+        nb, bs = self.n_blocks, self.block_size
         nu = 2 * nb
         n_track = self._n_track
+        values = self.values
         h = dt / mass
         tr = self._transition
-        tr[:, :, 0, 1] = dt
-        tr[:, :, 1, 0] = -h * k_bar
-        tr[:, :, 1, 1] = 1.0 - h * d_bar
-        tr[:, :, 1, 2] = (h * force)[:, None]
+        if dt != self._dt:
+            tr[:, :, 0, 1] = dt
+            self._dt = dt
+        if mass != self._mass:
+            values["d_cap"].fill(
+                self.damping_cap * float(critical_damping(p.k_max, mass)) / self.d_scale
+            )
+            self._mass = mass
+        np.multiply(k_bar, -h, out=tr[:, :, 1, 0])
+        np.multiply(d_bar, h, out=tr[:, :, 1, 1])
+        np.subtract(1.0, tr[:, :, 1, 1], out=tr[:, :, 1, 1])
+        np.multiply(force[:, None], h, out=tr[:, :, 1, 2])
         traj = self._traj
         traj[:, 0, 0, 0] = deviation
         traj[:, 0, 1, 0] = rate
@@ -240,46 +268,49 @@ class MPVAProblem:
         for transition, state, out, impulse in self._steps:
             np.matmul(transition, state, out=out)
             impulse.fill(1.0)
-        delta = traj[:, :, 0, 0]
-        w = traj[:, :, 1, 0]
+        delta, w = self._delta, self._w
         n = self.horizon
         # Linearized input at step k: −h (δ̄_k ΔK_k + w̄_k ΔD_k), ΔK_k = k_max u_K,b(k) − K̄_k.
         forcing = self._forcing
-        forcing[self._k_entries] = -h * p.k_max * delta[:, :n]
-        forcing[self._d_entries] = -h * self.d_scale * w[:, :n]
-        forcing[:, :, nu] = h * (delta[:, :n] * k_bar + w[:, :n] * d_bar)
+        np.multiply(self._delta_steps, -h * p.k_max, out=self._forcing_k)
+        np.multiply(self._w_steps, -h * self.d_scale, out=self._forcing_d)
+        constant = forcing[:, :, nu]
+        np.multiply(delta[:, :n], k_bar, out=constant)
+        constant += w[:, :n] * d_bar
+        constant *= h
         jac = self._jac
         np.matmul(traj[:, :, 0, 1:], forcing, out=jac)
         # Least-squares residual rows: tracking of δ_2..δ_N (δ_0, δ_1 do not depend on u),
         # stiffness target and damping target (critical damping's tangent at the nominal K).
         k_sum = k_bar @ self.blocking
-        k_blk = np.maximum(k_sum / self.block_size, p.k_min)
+        k_blk = np.maximum(k_sum / bs, p.k_min)
         sq = np.sqrt(mass * k_blk)
-        values = self.values
         c0, c1 = values["c0"], values["c1"]
         np.divide(sq, self.d_scale, out=c0)
         np.divide((mass / sq) * p.k_max, self.d_scale, out=c1)
-        rows = self._rows
-        track = rows[:, :n_track]
+        track = self._rows[:, :n_track]
         track[...] = jac[:, 2:]
         track[:, :, nu] += delta[:, 2:]
         track *= self.track_weights[None, :, None]
-        rk, rd = np.sqrt(p.r_k * self.block_size), np.sqrt(p.r_d * self.block_size)
-        rows[:, n_track : n_track + nb, nu] = -rk * (k_target / p.k_max)[:, None]
-        rows[self._d_target_k] = -rd * c1
-        rows[:, n_track + nb : n_track + 2 * nb, nu] = -rd * c0
+        const = self._rows_const
+        np.multiply((k_target / p.k_max)[:, None], -self._rk, out=const[:, n_track : n_track + nb])
+        np.multiply(c1, -self._rd, out=self._d_target_k)
+        np.multiply(c0, -self._rd, out=const[:, n_track + nb : n_track + 2 * nb])
         # Proximal rows √(ρ bs) (u − ū): keep the solution near the linearization point.
         if self.proximal > 0:
-            rp = np.sqrt(self.proximal * self.block_size)
             first = n_track + 2 * nb
-            rows[:, first : first + nb, nu] = -rp * (k_sum / (self.block_size * p.k_max))
-            rows[:, first + nb : first + nu, nu] = -rp * (
-                d_bar @ self.blocking / (self.block_size * self.d_scale)
-            )
+            u_k = const[:, first : first + nb]
+            np.divide(k_sum, bs * p.k_max, out=u_k)
+            u_k *= -self._rp
+            u_d = const[:, first + nb : first + nu]
+            np.divide(d_bar @ self.blocking, bs * self.d_scale, out=u_d)
+            u_d *= -self._rp
         # Stiffness-rate rows √r_rate (u_K,b − u_K,b−1), u_K,−1 the applied stiffness: K̇ costs
         # directly, referenced to what is applied rather than to the linearization point.
         if p.r_rate > 0:
-            rows[:, self._rate_row, nu] = -np.sqrt(p.r_rate) * k_applied / p.k_max
+            first = const[:, self._rate_row]
+            np.multiply(k_applied, -self._rr, out=first)
+            first /= p.k_max
         # R of each axis' rows (rows >= nu + 1 always), by LAPACK's Householder QR in place
         # on a copy: numpy's batched qr costs twice as much here in argument handling.
         qr = self._qr
@@ -287,13 +318,18 @@ class MPVAProblem:
         for i in range(3):
             dgeqrf(qr[i].T, overwrite_a=True)
         self.theta[self._r_dst] = qr.reshape(-1)[self._r_src]
-        values["d_cap"].fill(
-            self.damping_cap * float(critical_damping(p.k_max, mass)) / self.d_scale
-        )
-        ds = delta[:, self._start_steps]
-        ws = w[:, self._start_steps]
         alpha = values["alpha"]
-        alpha[...] = 0.5 * ds * ds * p.k_max / (dt * p.power_scale)
-        values["alpha_k_prev"][:, 0] = alpha[:, 0] * k_applied / p.k_max
-        values["gamma"][...] = self.d_scale * ws * ws / p.power_scale
+        ds = self._delta_starts
+        np.multiply(ds, 0.5, out=alpha)
+        alpha *= ds
+        alpha *= p.k_max
+        alpha /= dt * p.power_scale
+        prev = values["alpha_k_prev"][:, 0]
+        np.multiply(alpha[:, 0], k_applied, out=prev)
+        prev /= p.k_max
+        gamma = values["gamma"]
+        ws = self._w_starts
+        np.multiply(ws, self.d_scale, out=gamma)
+        gamma *= ws
+        gamma /= p.power_scale
         return values, delta, w, jac
