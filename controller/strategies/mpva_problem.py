@@ -143,25 +143,23 @@ class MPVAProblem:
         self._rp = np.sqrt(self.proximal * bs)
         self._rr = np.sqrt(p.r_rate)
         # Per axis the augmented state [δ, w, 1] and its transition [[1, dt, 0], [−hK̄, 1 − hD̄,
-        # hf], [0, 0, 1]] per step.
-        self._transition = np.zeros((3, n, 3, 3))
+        # hf], [0, 0, 1]] per step, step-major: each step's operands are then disjoint blocks,
+        # which numpy's overlap check of the in-place product clears at once.
+        self._transition = np.zeros((n, 3, 3, 3))
         self._transition[:, :, 0, 0] = 1.0
         self._transition[:, :, 2, 2] = 1.0
-        # traj[:, j, :, 0] is the nominal augmented state at step j; traj[:, j, :, m] for m >= 1
+        # traj[j, :, :, 0] is the nominal augmented state at step j; traj[j, :, :, m] for m >= 1
         # the response at step j to a unit impulse added to w_m.
-        self._traj = np.zeros((3, n + 1, 3, n + 1))
-        self._traj[:, 0, 2, 0] = 1.0
+        self._traj = np.zeros((n + 1, 3, 3, n + 1))
+        self._traj[0, :, 2, 0] = 1.0
         self._steps = [
-            (
-                self._transition[:, k],
-                self._traj[:, k],
-                self._traj[:, k + 1],
-                self._traj[:, k + 1, 1, k + 1],
-            )
+            (self._transition[k], self._traj[k], self._traj[k + 1], self._traj[k + 1, :, 1, k + 1])
             for k in range(n)
         ]
-        self._delta = self._traj[:, :, 0, 0]
-        self._w = self._traj[:, :, 1, 0]
+        self._delta = self._traj[:, :, 0, 0].T
+        self._w = self._traj[:, :, 1, 0].T
+        #: dδ_j/d(impulse into w_{k+1}), (3, N + 1, N).
+        self._impulse = self._traj[:, :, 0, 1:].transpose(1, 0, 2)
         # Linearized input per step and gain (the last column: the constant term), and views of
         # the entries a step's own block owns: forcing[:, b bs + s, b] (stiffness) and
         # forcing[:, b bs + s, nb + b] (damping) as (3, nb, bs).
@@ -254,13 +252,13 @@ class MPVAProblem:
                 self.damping_cap * float(critical_damping(p.k_max, mass)) / self.d_scale
             )
             self._mass = mass
-        np.multiply(k_bar, -h, out=tr[:, :, 1, 0])
-        np.multiply(d_bar, h, out=tr[:, :, 1, 1])
+        np.multiply(k_bar.T, -h, out=tr[:, :, 1, 0])
+        np.multiply(d_bar.T, h, out=tr[:, :, 1, 1])
         np.subtract(1.0, tr[:, :, 1, 1], out=tr[:, :, 1, 1])
-        np.multiply(force[:, None], h, out=tr[:, :, 1, 2])
+        np.multiply(force, h, out=tr[:, :, 1, 2])
         traj = self._traj
-        traj[:, 0, 0, 0] = deviation
-        traj[:, 0, 1, 0] = rate
+        traj[0, :, 0, 0] = deviation
+        traj[0, :, 1, 0] = rate
         # One batched product per step, written in place, then the step's impulse (the
         # product leaves its column at zero). The full 3x3 by 3x(N + 1) product on every step,
         # though columns not yet excited stay zero: BLAS picks its kernel by shape, and a
@@ -279,7 +277,7 @@ class MPVAProblem:
         constant += w[:, :n] * d_bar
         constant *= h
         jac = self._jac
-        np.matmul(traj[:, :, 0, 1:], forcing, out=jac)
+        np.matmul(self._impulse, forcing, out=jac)
         # Least-squares residual rows: tracking of δ_2..δ_N (δ_0, δ_1 do not depend on u),
         # stiffness target and damping target (critical damping's tangent at the nominal K).
         k_sum = k_bar @ self.blocking
