@@ -74,6 +74,17 @@ class CompiledQP:
             setattr(st, key, value)
         self.settings = st
         self._solver: clarabel.DefaultSolver | None = None
+        #: Keyword arguments of the solver's in-place updates after the first one: the data
+        #: that depend on a parameter. Clarabel stores each update equilibrated with the
+        #: scaling of its first set-up, so the constant parts (for MPVA: P and q) are passed
+        #: once, with the first update, and then already hold what passing them again gives.
+        self._all_parts = list(zip("PqAb", self._parts, strict=True))
+        self._varying = [
+            (key, part)
+            for key, part in self._all_parts
+            if np.any(self._index[:, part] != self.n_theta)
+        ]
+        self._updated = False
         #: Wall time of the last in-place data update plus Clarabel's solve [s]. (Clarabel's
         #: own ``solve_time`` also counts the setup of the solver's first construction.)
         self.last_solve_time = 0.0
@@ -201,9 +212,9 @@ class CompiledQP:
             # Lists, not arrays: Clarabel's Python binding first tries its argument as a sparse
             # matrix (an ndarray's ``data`` buffer passes that test element by element) and
             # then reads it as a sequence; Python floats are the fastest sequence it reads.
-            lists = vals.tolist()
-            p_vals, q, a_vals, b = (lists[part] for part in self._parts)
-            self._solver.update(P=p_vals, q=q, A=a_vals, b=b)
+            parts = self._varying if self._updated else self._all_parts
+            self._solver.update(**{key: vals[part].tolist() for key, part in parts})
+            self._updated = True
         sol = self._solver.solve()
         self.last_solve_time = time.perf_counter() - t0
         self.last_iterations = int(sol.iterations)
