@@ -74,10 +74,10 @@ class CompiledQP:
             setattr(st, key, value)
         self.settings = st
         self._solver: clarabel.DefaultSolver | None = None
-        #: Keyword arguments of the solver's in-place updates after the first one: the data
-        #: that depend on a parameter. Clarabel stores each update equilibrated with the
-        #: scaling of its first set-up, so the constant parts (for MPVA: P and q) are passed
-        #: once, with the first update, and then already hold what passing them again gives.
+        # The parts of the data (name, slice of the stacked values) an in-place update passes:
+        # all on the first update, then only those that depend on a parameter. Clarabel
+        # rescales what it is given by the equilibration of its set-up, so after the first
+        # update the constant parts (MPVA's P and q) hold what passing them again would give.
         self._all_parts = list(zip("PqAb", self._parts, strict=True))
         self._varying = [
             (key, part)

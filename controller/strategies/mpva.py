@@ -96,6 +96,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal, cast
 
@@ -129,7 +130,7 @@ SOLVER_SETTINGS: dict[str, object] = {
 Backend = Literal["direct", "cvxpy"]
 
 #: No allowance beyond the dissipated power (a plan step played out between solves).
-_NO_ALLOWANCE = [0.0, 0.0, 0.0]
+_NO_ALLOWANCE = (0.0, 0.0, 0.0)
 
 
 def _critical(stiffness: float, mass: float) -> float:
@@ -420,7 +421,8 @@ class MPVAStrategy(Strategy):
         d_plan = d_blocks.repeat(qp.block_size, axis=1)
         slack = np.maximum(ss, 0.0) * p.power_scale
         k_before = np.concatenate([self._k_applied[:, None], k_blocks[:, :-1]], axis=1)
-        dstart, wstart = delta[:, qp.starts], w[:, qp.starts]
+        starts = slice(0, qp.horizon, qp.block_size)  # qp.starts, as a view
+        dstart, wstart = delta[:, starts], w[:, starts]
         self.last_plan = MPVAPlan(
             stiffness=k_plan,
             damping=d_plan,
@@ -444,11 +446,11 @@ class MPVAStrategy(Strategy):
         self,
         k: np.ndarray,
         d: np.ndarray,
-        dev: list[float],
-        rate: list[float],
+        dev: Sequence[float],
+        rate: Sequence[float],
         mass: float,
         dt: float,
-        allowance: list[float],
+        allowance: Sequence[float],
     ) -> tuple[np.ndarray, np.ndarray]:
         """Clip to the bounds, raise damping to critical, cap it, and limit a stiffness increase
         so that ½ δ² ΔK/dt ≤ D w² + allowance per axis at the measured state."""

@@ -38,7 +38,8 @@ class MPVAProblem:
     a multiple of critical damping at k_max. Variables (scaled): ``ks`` K_b/k_max, ``ds``
     D_b/d_s, ``slack`` s_b/p_s, each (3, nb); ``parameters`` the cvxpy parameters by name;
     ``problem`` the cvxpy problem. Move blocking: ``block_of`` step -> block index, ``blocking``
-    the 0/1 matrix (N, nb), ``starts`` each block's first step.
+    the 0/1 matrix (N, nb), ``starts`` each block's first step. ``theta`` and ``values``: the
+    parameter values of the last :meth:`parameter_values` call, flat and by name.
     """
 
     def __init__(self, params: MPVAParams, proximal: float, damping_cap: float) -> None:
@@ -184,6 +185,10 @@ class MPVAProblem:
         self._rows = rows_f.transpose(0, 2, 1)
         self._rows_const = rows_f[:, nu]  # (3, rows): each row's constant term
         self._qr = np.zeros_like(rows_f)
+        # parameter_values reads R from _qr itself: f2py hands LAPACK a Fortran-ordered float64
+        # array as it is when asked to overwrite it.
+        if not np.shares_memory(dgeqrf(self._qr[0].T, overwrite_a=True)[0], self._qr):
+            raise RuntimeError("scipy's dgeqrf did not factorize in place")
         blocks = np.arange(nb)
         rows = self._rows
         rows[:, n_track + blocks, blocks] = self._rk
@@ -306,9 +311,9 @@ class MPVAProblem:
         # Stiffness-rate rows √r_rate (u_K,b − u_K,b−1), u_K,−1 the applied stiffness: K̇ costs
         # directly, referenced to what is applied rather than to the linearization point.
         if p.r_rate > 0:
-            first = const[:, self._rate_row]
-            np.multiply(k_applied, -self._rr, out=first)
-            first /= p.k_max
+            rate_const = const[:, self._rate_row]
+            np.multiply(k_applied, -self._rr, out=rate_const)
+            rate_const /= p.k_max
         # R of each axis' rows (rows >= nu + 1 always), by LAPACK's Householder QR in place
         # on a copy: numpy's batched qr costs twice as much here in argument handling.
         qr = self._qr
