@@ -143,24 +143,29 @@ class MPVAProblem:
         self._rd = np.sqrt(p.r_d * bs)
         self._rp = np.sqrt(self.proximal * bs)
         self._rr = np.sqrt(p.r_rate)
-        # Per axis the augmented state [δ, w, 1] and its transition [[1, dt, 0], [−hK̄, 1 − hD̄,
-        # hf], [0, 0, 1]] per step, step-major: each step's operands are then disjoint blocks,
-        # which numpy's overlap check of the in-place product clears at once.
-        self._transition = np.zeros((n, 3, 3, 3))
-        self._transition[:, :, 0, 0] = 1.0
-        self._transition[:, :, 2, 2] = 1.0
-        # traj[j, :, :, 0] is the nominal augmented state at step j; traj[j, :, :, m] for m >= 1
-        # the response at step j to a unit impulse added to w_m.
-        self._traj = np.zeros((n + 1, 3, 3, n + 1))
-        self._traj[0, :, 2, 0] = 1.0
+        # The augmented states [δ, w, 1] of the three axes stacked (row 3 i + r: axis i, entry
+        # r) and their block-diagonal transition, per axis [[1, dt, 0], [−hK̄, 1 − hD̄, hf],
+        # [0, 0, 1]]: one 9x9 product per step instead of three 3x3 ones. The off-diagonal zero
+        # terms add exact zeros to each dot product, so the values are those of the per-axis
+        # products; step-major, so each step's operands are disjoint blocks, which numpy's
+        # overlap check of the in-place product clears at once.
+        self._transition = np.zeros((n, 9, 9))
+        flat = self._transition.reshape(n, 81)  # entry (3 i + r, 3 i + c) at 30 i + 9 r + c
+        flat[:, 0::30] = 1.0
+        flat[:, 20::30] = 1.0
+        self._tr_dt, self._tr_k, self._tr_d, self._tr_f = (flat[:, c::30] for c in (1, 9, 10, 11))
+        # traj[j, :, 0] holds the nominal augmented states at step j; traj[j, :, m] for m >= 1
+        # the responses at step j to a unit impulse added to w_m.
+        self._traj = np.zeros((n + 1, 9, n + 1))
+        self._traj[0, 2::3, 0] = 1.0
         self._steps = [
-            (self._transition[k], self._traj[k], self._traj[k + 1], self._traj[k + 1, :, 1, k + 1])
+            (self._transition[k], self._traj[k], self._traj[k + 1], self._traj[k + 1, 1::3, k + 1])
             for k in range(n)
         ]
-        self._delta = self._traj[:, :, 0, 0].T
-        self._w = self._traj[:, :, 1, 0].T
+        self._delta = self._traj[:, 0::3, 0].T
+        self._w = self._traj[:, 1::3, 0].T
         #: dδ_j/d(impulse into w_{k+1}), (3, N + 1, N).
-        self._impulse = self._traj[:, :, 0, 1:].transpose(1, 0, 2)
+        self._impulse = self._traj[:, 0::3, 1:].transpose(1, 0, 2)
         # Linearized input per step and gain (the last column: the constant term), and views of
         # the entries a step's own block owns: forcing[:, b bs + s, b] (stiffness) and
         # forcing[:, b bs + s, nb + b] (damping) as (3, nb, bs).
@@ -248,24 +253,23 @@ class MPVAProblem:
         n_track = self._n_track
         values = self.values
         h = dt / mass
-        tr = self._transition
         if dt != self._dt:
-            tr[:, :, 0, 1] = dt
+            self._tr_dt[...] = dt
             self._dt = dt
         if mass != self._mass:
             values["d_cap"].fill(
                 self.damping_cap * float(critical_damping(p.k_max, mass)) / self.d_scale
             )
             self._mass = mass
-        np.multiply(k_bar.T, -h, out=tr[:, :, 1, 0])
-        np.multiply(d_bar.T, h, out=tr[:, :, 1, 1])
-        np.subtract(1.0, tr[:, :, 1, 1], out=tr[:, :, 1, 1])
-        np.multiply(force, h, out=tr[:, :, 1, 2])
+        np.multiply(k_bar.T, -h, out=self._tr_k)
+        np.multiply(d_bar.T, h, out=self._tr_d)
+        np.subtract(1.0, self._tr_d, out=self._tr_d)
+        np.multiply(force, h, out=self._tr_f)
         traj = self._traj
-        traj[0, :, 0, 0] = deviation
-        traj[0, :, 1, 0] = rate
-        # One batched product per step, written in place, then the step's impulse (the
-        # product leaves its column at zero). The full 3x3 by 3x(N + 1) product on every step,
+        traj[0, 0::3, 0] = deviation
+        traj[0, 1::3, 0] = rate
+        # One product per step, written in place, then the step's impulses (the product
+        # leaves their column at zero). The full product over all N + 1 columns on every step,
         # though columns not yet excited stay zero: BLAS picks its kernel by shape, and a
         # narrower product rounds differently in the last bit.
         for transition, state, out, impulse in self._steps:
