@@ -191,7 +191,7 @@ class CompiledQP:
 
     def _data(self) -> np.ndarray:
         """Clarabel's data at the current parameter values, stacked: triu(P), q, A, b."""
-        vals = self._coef[0] * self._theta[self._index[0]]
+        vals: np.ndarray = self._coef[0] * self._theta[self._index[0]]
         for coef, index in zip(self._coef[1:], self._index[1:], strict=True):
             vals += coef * self._theta[index]
         return vals
