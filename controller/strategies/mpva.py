@@ -345,6 +345,7 @@ class MPVAStrategy(Strategy):
         rate = np.asarray(observation.deviation_rate, dtype=float)
         force = np.asarray(observation.force, dtype=float)
         mass, dt = float(observation.mass), float(observation.dt)
+        # On floats: for three values numpy's isfinite().all() costs more than the check.
         dev_f, rate_f = dev.tolist(), rate.tolist()
         finite = (
             all(map(math.isfinite, dev_f))
