@@ -26,9 +26,10 @@ class CompiledQP:
 
     DPP makes Clarabel's data (P, q, A, b) an affine function of the parameter values. At
     build the map is recorded column by column with cvxpy's own ``apply_parameters`` (one probe
-    per scalar parameter) on a fixed sparsity pattern; each solve is then one sparse product and
-    an in-place update of a persistent Clarabel solver, skipping cvxpy's per-call Python work
-    (re-stuffing matrices, inverting the reduction chain, computing the objective value).
+    per scalar parameter) on a fixed sparsity pattern; each solve is then a gather of the
+    parameter values into that pattern and an in-place update of a persistent Clarabel solver,
+    skipping cvxpy's per-call Python work (re-stuffing matrices, inverting the reduction chain,
+    computing the objective value).
     """
 
     def __init__(
@@ -73,6 +74,17 @@ class CompiledQP:
             setattr(st, key, value)
         self.settings = st
         self._solver: clarabel.DefaultSolver | None = None
+        # The parts of the data (name, slice of the stacked values) an in-place update passes:
+        # all on the first update, then only those that depend on a parameter. Clarabel
+        # rescales what it is given by the equilibration of its set-up, so after the first
+        # update the constant parts (MPVA's P and q) hold what passing them again would give.
+        self._all_parts = list(zip("PqAb", self._parts, strict=True))
+        self._varying = [
+            (key, part)
+            for key, part in self._all_parts
+            if np.any(self._index[:, part] != self.n_theta)
+        ]
+        self._updated = False
         #: Wall time of the last in-place data update plus Clarabel's solve [s]. (Clarabel's
         #: own ``solve_time`` also counts the setup of the solver's first construction.)
         self.last_solve_time = 0.0
@@ -133,8 +145,18 @@ class CompiledQP:
 
         base = stacked(probes[0])
         cols = [stacked(pr) - base for pr in probes[1:]] + [base]
-        self._map = sp.csr_array(np.column_stack(cols))
-        self._map.eliminate_zeros()
+        dense = np.column_stack(cols)
+        # Each stacked entry is Σ_r coef[r] θ[index[r]] over its nonzero map entries (one for
+        # most problems: a parameter entry times a constant, or a constant), padded with
+        # zero terms on θ's constant 1. A gather per term costs a fraction of a sparse
+        # matrix-vector product's Python-level dispatch, in the same order of summation.
+        n_terms = max(int((dense != 0).sum(axis=1).max()), 1)
+        self._index = np.full((n_terms, dense.shape[0]), self.n_theta)
+        self._coef = np.zeros((n_terms, dense.shape[0]))
+        for row, entries in enumerate(dense):
+            (cols_nz,) = np.nonzero(entries)
+            self._index[: len(cols_nz), row] = cols_nz
+            self._coef[: len(cols_nz), row] = entries[cols_nz]
 
     def check(self, rng: np.random.Generator) -> float:
         """Largest difference between the recorded map and cvxpy's own data at random
@@ -146,7 +168,8 @@ class CompiledQP:
             values[par.id] = v
             self._theta[self._slices[name]] = v.ravel(order="F")
         pr = self._probe(values)
-        p_vals, q, a_vals, b = self._data()
+        vals = self._data()
+        p_vals, q, a_vals, b = (vals[part] for part in self._parts)
         ref_p = sp.csc_array((pr[2], (pr[0], pr[1])), shape=(self.n_x, self.n_x))
         ref_a = sp.csc_array((pr[6], (pr[4], pr[5])), shape=(self.n_b, self.n_x))
         mine_p = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
@@ -160,29 +183,38 @@ class CompiledQP:
             )
         )
 
-    def set(self, name: str, value: np.ndarray) -> None:
-        """Set one parameter's value (no validation: the caller passes finite arrays of the
-        declared shape)."""
-        self._theta[self._slices[name]] = np.asarray(value, dtype=float).ravel(order="F")
+    def set_vector(self, theta: np.ndarray) -> None:
+        """Set every parameter's value at once: ``theta`` concatenates them in the order of
+        ``parameters``, each flattened in Fortran order (no validation: the caller passes a
+        finite array of that size)."""
+        self._theta[:-1] = theta
 
-    def _data(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        vals = self._map @ self._theta
-        p_vals, q, a_vals, b = (vals[part] for part in self._parts)
-        return p_vals, q, a_vals, b
+    def _data(self) -> np.ndarray:
+        """Clarabel's data at the current parameter values, stacked: triu(P), q, A, b."""
+        vals: np.ndarray = self._coef[0] * self._theta[self._index[0]]
+        for coef, index in zip(self._coef[1:], self._index[1:], strict=True):
+            vals += coef * self._theta[index]
+        return vals
 
     def solve(self) -> dict[str, np.ndarray]:
         """Solve at the current parameter values; the variables' values by name.
 
         Raises SolveError when Clarabel ends without a solution ("Solved" or "AlmostSolved").
         """
-        p_vals, q, a_vals, b = self._data()
+        vals = self._data()
         t0 = time.perf_counter()
         if self._solver is None:
+            p_vals, q, a_vals, b = (vals[part] for part in self._parts)
             P = sp.csc_array((p_vals, self._p_rows, self._p_ptr), shape=(self.n_x, self.n_x))
             A = sp.csc_array((a_vals, self._a_rows, self._a_ptr), shape=(self.n_b, self.n_x))
             self._solver = clarabel.DefaultSolver(P, q, A, b, self.cones, self.settings)
         else:
-            self._solver.update(P=p_vals, q=q, A=a_vals, b=b)
+            # Lists, not arrays: Clarabel's Python binding first tries its argument as a sparse
+            # matrix (an ndarray's ``data`` buffer passes that test element by element) and
+            # then reads it as a sequence; Python floats are the fastest sequence it reads.
+            parts = self._varying if self._updated else self._all_parts
+            self._solver.update(**{key: vals[part].tolist() for key, part in parts})
+            self._updated = True
         sol = self._solver.solve()
         self.last_solve_time = time.perf_counter() - t0
         self.last_iterations = int(sol.iterations)
