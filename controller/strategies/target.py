@@ -26,13 +26,24 @@ def target_stiffness(interp: Interpretation, k_min: float, k_max: float) -> np.n
     compliant (k_min); a strong force opposing it (resist, φ → 1) keeps it stiff (k_max); a
     force across the motion (φ → 0) moves the target halfway in proportion to f_n.
     """
-    f_n: NDArray[np.float64] = np.clip(np.asarray(interp.force_norm, dtype=float), 0.0, 1.0)
-    phi = float(np.clip(interp.phi, 0.0, 1.0))
+    f_n: NDArray[np.float64] = _unit(interp.force_norm)
+    phi = _unit_float(interp.phi)
     delta1 = k_max - k_min
     shift = 0.5 * delta1 * (1.0 - phi) * f_n
     if interp.mode == "assist":
         return k_min + shift
     return k_max - shift
+
+
+def _unit(x: np.ndarray) -> NDArray[np.float64]:
+    """x clipped to [0, 1] (np.clip's arithmetic without its Python wrappers: once a tick)."""
+    clipped: NDArray[np.float64] = np.minimum(np.maximum(np.asarray(x, dtype=float), 0.0), 1.0)
+    return clipped
+
+
+def _unit_float(x: float) -> float:
+    """x clipped to [0, 1] on floats (NaN stays NaN, as with np.clip)."""
+    return min(max(float(x), 0.0), 1.0)
 
 
 class TargetStiffness:
@@ -49,15 +60,15 @@ class TargetStiffness:
 
     def reset(self, interp: Interpretation) -> np.ndarray:
         """Start from this interpretation (no filter history); its target [N/m]."""
-        self._phi = float(np.clip(interp.phi, 0.0, 1.0))
-        self._f_n = np.clip(np.asarray(interp.force_norm, dtype=float), 0.0, 1.0)
+        self._phi = _unit_float(interp.phi)
+        self._f_n = _unit(interp.force_norm)
         return self._target(interp)
 
     def update(self, interp: Interpretation, dt: float) -> np.ndarray:
         """The target for this tick's interpretation, dt [s] after the previous one [N/m]."""
         a = 1.0 if self.time_constant <= 0 else dt / (self.time_constant + dt)
-        self._phi += a * (float(np.clip(interp.phi, 0.0, 1.0)) - self._phi)
-        f_n = np.clip(np.asarray(interp.force_norm, dtype=float), 0.0, 1.0)
+        self._phi += a * (_unit_float(interp.phi) - self._phi)
+        f_n = _unit(interp.force_norm)
         self._f_n = self._f_n + a * (f_n - self._f_n)
         return self._target(interp)
 
