@@ -31,6 +31,12 @@ from data.config import ProtocolConfig, StrategyConfig, SubjectParams
 #: Times a trial is run again after its worker died before the run gives up.
 DEFAULT_RETRIES = 2
 
+#: CPU time of a trial per second of protocol, relative to the fixed gains: measured on the
+#: straight-line protocol (fla/fha 1.1 s, fva 1.4 s, mpva 4.7 s per trial). Only the order
+#: matters: the longest trials are dispatched first, so no long trial is left to run alone on
+#: one core while the others are idle.
+RELATIVE_COST = {"fla": 1.0, "fha": 1.0, "fva": 1.3, "mpva": 4.3}
+
 
 def software_version() -> str:
     """This package's version, part of every trial key."""
@@ -68,6 +74,10 @@ class TrialSpec:
             doc["robot"] = self.robot
         text = json.dumps(doc, sort_keys=True, separators=(",", ":"))
         return f"trial-{hashlib.sha256(text.encode()).hexdigest()[:20]}"
+
+    def expected_cost(self) -> float:
+        """Expected CPU time of the trial in arbitrary units, for ordering the work."""
+        return self.protocol.duration * RELATIVE_COST.get(self.strategy.name, 1.0)
 
 
 @dataclass
@@ -137,7 +147,7 @@ def run_trials(
 ) -> list[TrialOutcome]:
     """Run every spec on the engine; `on_result` is called in this process as each trial
     finishes (in completion order). Returns the outcomes in the order of `specs`. Specs with
-    equal keys run once."""
+    equal keys run once, the longest expected first."""
     engine = engine or Engine()
     specs = list(specs)
     unique: dict[str, TrialSpec] = {}
@@ -146,6 +156,7 @@ def run_trials(
         key = spec.key()
         order.append(key)
         unique.setdefault(key, spec)
+    unique = dict(sorted(unique.items(), key=lambda item: -item[1].expected_cost()))
     done: dict[str, TrialOutcome] = {}
     source = _dask(unique, engine) if engine.kind == "dask" else _local(unique, engine)
     for outcome in source:

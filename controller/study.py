@@ -20,11 +20,14 @@ def run_study(
     progress: Callable[[str], None] | None = None,
     engine: Engine | None = None,
     robot: str = "jaco2",
+    on_trial: Callable[[tuple[str, str, int], pd.DataFrame], None] | None = None,
 ) -> tuple[dict[tuple[str, str, int], pd.DataFrame], dict[tuple[str, str], tuple[int, int]]]:
     """Simulate each (subject, strategy) once; returns the time series keyed (subject, strategy,
     run=1) and the strategy fallback counters (failed, late) per (subject, strategy).
-    `progress(label)` is called as each trial finishes. Runs on `engine` (default: a local pool
-    of `workers` processes, all cores when None), on `robot` (a name or description file)."""
+    `progress(label)` and `on_trial(key, frame)` are called in this process as each trial
+    finishes (so its output can be written while the others still run). Runs on `engine`
+    (default: a local pool of `workers` processes, all cores when None), on `robot` (a name or
+    description file)."""
     engine = engine or Engine(workers=workers or 0)
     specs = [
         TrialSpec(protocol, s, subj, ft_noise_std, robot=robot)
@@ -33,6 +36,8 @@ def run_study(
     ]
 
     def report(outcome: TrialOutcome) -> None:
+        if on_trial is not None:
+            on_trial((outcome.spec.subject.name, outcome.spec.strategy.name, 1), outcome.frame)
         if progress is not None:
             progress(f"{outcome.spec.subject.name} {outcome.spec.strategy.name}")
 

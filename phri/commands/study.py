@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from data.config import STRATEGY_NAMES, ConfigError, SubjectSet
 
@@ -17,6 +18,9 @@ from .common import (
     robot_from_args,
     strategy_from_args,
 )
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 def parse_subjects(spec: str, subject_set: SubjectSet) -> list[str]:
@@ -98,6 +102,19 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
 
     out = Path(args.out)
+    series = out / "series"
+    series.mkdir(parents=True, exist_ok=True)
+
+    def finished(key: tuple[str, str, int], frame: pd.DataFrame) -> None:
+        # Written as each trial finishes, while the pool runs the others, not all at the end.
+        subject, strategy, _ = key
+        frame.to_csv(series / f"{protocol.name}_{strategy}_{subject}.csv", index=False)
+        # The report's modules (scipy.signal, matplotlib, pingouin: seconds of imports) load
+        # while the pool runs the other trials: imported before the first trial, they would
+        # hold up the workers' start (forked from this process), after the last, the report.
+        import data.analysis.publication  # noqa: F401
+        import data.analysis.report  # noqa: F401
+
     total = len(subjects) * len(strategies)
     with tqdm(total=total, desc="trials", unit="trial") as bar:
         trials, fallbacks = run_study(
@@ -108,13 +125,8 @@ def run(args: argparse.Namespace) -> int:
             engine=engine,
             robot=args.robot,
             progress=lambda label: (bar.set_postfix_str(label), bar.update(1)),
+            on_trial=finished,
         )
-    series = out / "series"
-    series.mkdir(parents=True, exist_ok=True)
-    for (subject, strategy, _), frame in trials.items():
-        frame.to_csv(series / f"{protocol.name}_{strategy}_{subject}.csv", index=False)
-    # The report's modules (pandas' plotting, scipy.signal, matplotlib) are imported only now:
-    # imported before the trials, they would hold up the worker pool's start by seconds.
     from data.analysis.metrics import to_markdown
     from data.analysis.publication import StudyDesign, write_publication
     from data.analysis.report import write_report
