@@ -42,6 +42,7 @@ def run(args: argparse.Namespace) -> int:
     from controller.simulation import run_trial
     from controller.subject import load_subjects
     from data.analysis.metrics import cycle_metrics, trial_metrics
+    from data.timeseries import write_csv
 
     try:
         strategy = strategy_from_args(args.strategy, args.set)
@@ -72,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     stem = f"{protocol.name}_{strategy.name}_{subject.name}"
     series = out / f"{stem}.csv"
-    result.frame.to_csv(series, index=False)
+    write_csv(result.frame, series)
     (out / f"{stem}_metrics.json").write_text(
         json.dumps(
             {

@@ -84,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.study import run_study
     from controller.subject import load_subjects
+    from data.timeseries import write_csv
 
     try:
         protocol = protocol_from_args(args)
@@ -108,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
     def finished(key: tuple[str, str, int], frame: pd.DataFrame) -> None:
         # Written as each trial finishes, while the pool runs the others, not all at the end.
         subject, strategy, _ = key
-        frame.to_csv(series / f"{protocol.name}_{strategy}_{subject}.csv", index=False)
+        write_csv(frame, series / f"{protocol.name}_{strategy}_{subject}.csv")
         # The report's modules (scipy.signal, matplotlib, pingouin: seconds of imports) load
         # while the pool runs the other trials: imported before the first trial, they would
         # hold up the workers' start (forked from this process), after the last, the report.
