@@ -41,14 +41,27 @@ class Report:
     table1_subject: str
 
 
-def metrics_tables(trials: Mapping[TrialKey, pd.DataFrame]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Per-trial metrics and the per-cycle (assist/resist) split, one row per trial (and mode)."""
+#: a trial's metrics (data.analysis.metrics.trial_metrics) and its assist/resist split
+TrialTables = tuple[dict[str, float], pd.DataFrame]
+
+
+def trial_tables(frame: pd.DataFrame) -> TrialTables:
+    """One trial's metrics and its per-cycle split, as metrics_tables gathers them."""
+    return trial_metrics(frame), cycle_metrics(frame)
+
+
+def metrics_tables(
+    trials: Mapping[TrialKey, pd.DataFrame],
+    computed: Mapping[TrialKey, TrialTables] | None = None,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Per-trial metrics and the per-cycle (assist/resist) split, one row per trial (and mode);
+    `computed` holds trial_tables already computed (e.g. while the other trials ran)."""
     per_trial, per_cycle = [], []
     for (subject, strategy, run), frame in trials.items():
-        per_trial.append(
-            {"subject": subject, "strategy": strategy, "run": run, **trial_metrics(frame)}
-        )
-        split = cycle_metrics(frame).reset_index()
+        key = (subject, strategy, run)
+        metrics, split = computed[key] if computed and key in computed else trial_tables(frame)
+        per_trial.append({"subject": subject, "strategy": strategy, "run": run, **metrics})
+        split = split.reset_index()
         split.insert(0, "run", run)
         split.insert(0, "strategy", strategy)
         split.insert(0, "subject", subject)
@@ -73,11 +86,13 @@ def write_report(
     out_dir: str | Path,
     table1_subject: str | None = None,
     label: str = "",
+    computed: Mapping[TrialKey, TrialTables] | None = None,
 ) -> Report:
-    """Write per_trial/per_cycle/table1/table2 as CSV and Markdown and fig3/fig4 as PNG."""
+    """Write per_trial/per_cycle/table1/table2 as CSV and Markdown and fig3/fig4 as PNG;
+    `computed`: trial_tables of some of the trials, already computed."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    per_trial, per_cycle = metrics_tables(trials)
+    per_trial, per_cycle = metrics_tables(trials, computed)
     subjects = list(dict.fromkeys(per_trial["subject"]))
     subject = table1_subject or subjects[0]
     if subject not in subjects:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,6 +22,11 @@ from .common import (
 
 if TYPE_CHECKING:
     import pandas as pd
+
+    from data.analysis.report import TrialTables
+
+#: What the report imports, statistics' lazy pingouin included.
+REPORT_MODULES = ("data.analysis.publication", "data.trialfiles.layout", "pingouin")
 
 
 def parse_subjects(spec: str, subject_set: SubjectSet) -> list[str]:
@@ -106,15 +112,21 @@ def run(args: argparse.Namespace) -> int:
     series = out / "series"
     series.mkdir(parents=True, exist_ok=True)
 
+    computed: dict[tuple[str, str, int], TrialTables] = {}
+
     def finished(key: tuple[str, str, int], frame: pd.DataFrame) -> None:
-        # Written as each trial finishes, while the pool runs the others, not all at the end.
+        # Each trial's series CSV and metrics are made as it finishes, while the pool runs the
+        # others, rather than all after the last trial (on one core, the other idle).
         subject, strategy, _ = key
         write_csv(frame, series / f"{protocol.name}_{strategy}_{subject}.csv")
-        # The report's modules (scipy.signal, matplotlib, pingouin: seconds of imports) load
-        # while the pool runs the other trials: imported before the first trial, they would
-        # hold up the workers' start (forked from this process), after the last, the report.
-        import data.analysis.publication  # noqa: F401
-        import data.analysis.report  # noqa: F401
+        # The report's modules (scipy.signal, matplotlib, pingouin: ~1 s of imports) are
+        # imported here, not at the start: imported before the trials, they would hold up the
+        # workers' start (forked from this process).
+        from data.analysis.report import trial_tables
+
+        computed[key] = trial_tables(frame)
+        for module in REPORT_MODULES:
+            importlib.import_module(module)
 
     total = len(subjects) * len(strategies)
     with tqdm(total=total, desc="trials", unit="trial") as bar:
@@ -134,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     from data.trialfiles.layout import software_versions
 
     label = protocol.name if arm.is_default else f"{protocol.name}, {arm.name}"
-    report = write_report(trials, out, args.table1_subject, label=label)
+    report = write_report(trials, out, args.table1_subject, label=label, computed=computed)
     design = StudyDesign(
         source=f"simulated trials (virtual subjects, {arm.description.description})",
         protocols=[protocol.name],
