@@ -11,7 +11,11 @@ Table II the mean of the subjects' means, and ``table2_by_repetition`` Table II 
 
 from __future__ import annotations
 
+import multiprocessing
+import sys
 from collections.abc import Mapping
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -92,46 +96,55 @@ def write_report(
     `computed`: trial_tables of some of the trials, already computed."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    per_trial, per_cycle = metrics_tables(trials, computed)
-    subjects = list(dict.fromkeys(per_trial["subject"]))
+    subjects = list(dict.fromkeys(subj for subj, _, _ in trials))
     subject = table1_subject or subjects[0]
     if subject not in subjects:
         raise ValueError(f"no trials of subject {subject!r} for Table I; have {subjects}")
-    per_subject = per_subject_table(per_trial)
-    means = per_subject.drop(columns=["runs"]).reset_index()
-    table1 = summary_table(means[means["subject"] == subject], ["strategy"])
-    table2 = summary_table(means, ["strategy"])
-    split = per_cycle.groupby(["strategy", "phase"], sort=False).mean(numeric_only=True)
-    split = split.drop(columns=["run"], errors="ignore")
-    tables = [
-        ("per_trial", per_trial.set_index(["subject", "strategy", "run"])),
-        ("per_cycle", per_cycle.set_index(["subject", "strategy", "run", "phase"])),
-        ("table1", table1),
-        ("table2", table2),
-        ("assist_resist", split),
-    ]
-    if per_trial["repetition"].max() > 1:
-        tables.append(("table2_by_repetition", repetition_table(per_trial)))
-    files = []
-    for name, table in tables:
-        csv = out / f"{name}.csv"
-        table.to_csv(csv)
-        md = out / f"{name}.md"
-        md.write_text(to_markdown(table))
-        files += [csv, md]
     latest: dict[str, tuple[int, pd.DataFrame]] = {}
     for (subj, strategy, run), frame in trials.items():
         if subj == subject and run >= latest.get(strategy, (-1, None))[0]:
             latest[strategy] = (run, frame)
-    files.append(
-        figure_3(
-            {s: f for s, (_, f) in latest.items()},
-            out / f"fig3_{subject}.png",
-            title=f"{label} subject {subject}: deviation, force, stiffness, damping".strip(),
-        )
-    )
-    files.append(figure_4(means, out / "fig4.png", title=f"{label} per subject".strip()))
+    fig3_args = ({s: f for s, (_, f) in latest.items()}, out / f"fig3_{subject}.png")
+    fig3_title = f"{label} subject {subject}: deviation, force, stiffness, damping".strip()
+    with _figure_process() as aside:
+        # Fig. 3 renders in a second process while this one makes the tables and Fig. 4.
+        fig3 = aside.submit(figure_3, *fig3_args, title=fig3_title) if aside else None
+        per_trial, per_cycle = metrics_tables(trials, computed)
+        per_subject = per_subject_table(per_trial)
+        means = per_subject.drop(columns=["runs"]).reset_index()
+        table1 = summary_table(means[means["subject"] == subject], ["strategy"])
+        table2 = summary_table(means, ["strategy"])
+        split = per_cycle.groupby(["strategy", "phase"], sort=False).mean(numeric_only=True)
+        split = split.drop(columns=["run"], errors="ignore")
+        tables = [
+            ("per_trial", per_trial.set_index(["subject", "strategy", "run"])),
+            ("per_cycle", per_cycle.set_index(["subject", "strategy", "run", "phase"])),
+            ("table1", table1),
+            ("table2", table2),
+            ("assist_resist", split),
+        ]
+        if per_trial["repetition"].max() > 1:
+            tables.append(("table2_by_repetition", repetition_table(per_trial)))
+        files = []
+        for name, table in tables:
+            csv = out / f"{name}.csv"
+            table.to_csv(csv)
+            md = out / f"{name}.md"
+            md.write_text(to_markdown(table))
+            files += [csv, md]
+        fig4 = figure_4(means, out / "fig4.png", title=f"{label} per subject".strip())
+        files.append(fig3.result() if fig3 else figure_3(*fig3_args, title=fig3_title))
+        files.append(fig4)
     return Report(per_trial, per_cycle, table1, table2, files, per_subject, split, subject)
+
+
+def _figure_process() -> AbstractContextManager[ProcessPoolExecutor | None]:
+    """A process to render a figure in, forked so that it starts with this process's imports
+    (matplotlib included) at once; None where processes are not forked (a spawned process
+    would import matplotlib first, for longer than the figure takes)."""
+    if sys.platform != "linux":
+        return nullcontext()
+    return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
 
 
 def repetition_table(per_trial: pd.DataFrame) -> pd.DataFrame:
