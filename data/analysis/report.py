@@ -91,9 +91,12 @@ def write_report(
     table1_subject: str | None = None,
     label: str = "",
     computed: Mapping[TrialKey, TrialTables] | None = None,
+    fork_figure: bool = False,
 ) -> Report:
     """Write per_trial/per_cycle/table1/table2 as CSV and Markdown and fig3/fig4 as PNG;
-    `computed`: trial_tables of some of the trials, already computed."""
+    `computed`: trial_tables of some of the trials, already computed. `fork_figure`: render
+    Fig. 3 in a forked process meanwhile (for a command-line process of its own: forking a
+    process whose other threads may hold locks, such as the console server, is not safe)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     subjects = list(dict.fromkeys(subj for subj, _, _ in trials))
@@ -106,7 +109,7 @@ def write_report(
             latest[strategy] = (run, frame)
     fig3_args = ({s: f for s, (_, f) in latest.items()}, out / f"fig3_{subject}.png")
     fig3_title = f"{label} subject {subject}: deviation, force, stiffness, damping".strip()
-    with _figure_process() as aside:
+    with _figure_process(fork_figure) as aside:
         # Fig. 3 renders in a second process while this one makes the tables and Fig. 4.
         fig3 = aside.submit(figure_3, *fig3_args, title=fig3_title) if aside else None
         per_trial, per_cycle = metrics_tables(trials, computed)
@@ -138,11 +141,11 @@ def write_report(
     return Report(per_trial, per_cycle, table1, table2, files, per_subject, split, subject)
 
 
-def _figure_process() -> AbstractContextManager[ProcessPoolExecutor | None]:
+def _figure_process(fork: bool) -> AbstractContextManager[ProcessPoolExecutor | None]:
     """A process to render a figure in, forked so that it starts with this process's imports
-    (matplotlib included) at once; None where processes are not forked (a spawned process
-    would import matplotlib first, for longer than the figure takes)."""
-    if sys.platform != "linux":
+    (matplotlib included) at once; None unless `fork` on Linux (a spawned process would
+    import matplotlib first, for longer than the figure takes)."""
+    if not fork or sys.platform != "linux":
         return nullcontext()
     return ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("fork"))
 

@@ -146,7 +146,9 @@ def run(args: argparse.Namespace) -> int:
     from data.trialfiles.layout import software_versions
 
     label = protocol.name if arm.is_default else f"{protocol.name}, {arm.name}"
-    report = write_report(trials, out, args.table1_subject, label=label, computed=computed)
+    report = write_report(
+        trials, out, args.table1_subject, label=label, computed=computed, fork_figure=True
+    )
     design = StudyDesign(
         source=f"simulated trials (virtual subjects, {arm.description.description})",
         protocols=[protocol.name],
