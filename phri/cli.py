@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import sys
 
@@ -38,13 +39,23 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     return parser
 
 
+#: Commands that simulate and write files, then end: nothing of theirs is left to finalize.
+BATCH_COMMANDS = {"simulate", "study", "sweep"}
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `phri`; returns the exit code (2 for bad input, with a clear message)."""
+    own_process = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(argv)
     args = parser.parse_args(argv)
     module = importlib.import_module(f"phri.commands.{COMMANDS[args.command][0]}")
-    return int(module.run(args) or 0)
+    code = int(module.run(args) or 0)
+    if own_process and args.command in BATCH_COMMANDS:
+        # The process ends next: without this, the interpreter's final garbage collections
+        # over everything scipy, matplotlib, pandas and MuJoCo hold take ~0.7 s after a study.
+        gc.freeze()
+    return code
 
 
 if __name__ == "__main__":
