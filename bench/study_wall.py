@@ -144,6 +144,14 @@ def main() -> None:
     wall = statistics.median(w for w, _ in whole)
     cpu = statistics.median(c for _, c in whole)
     print(f"{'phri study':>12} {wall:6.2f} (all processes {cpu:.1f} CPU-s)")
+    # What the wall time would be with the cores to itself: this process's CPU time before and
+    # after the trials is on one core (Fig. 3's process runs beside it); the trials' CPU time
+    # (workers and this process) spreads over all cores.
+    cores = os.cpu_count() or 1
+    serial = sum(statistics.median(r[1] for r in phases[p]) for p in PHASES if p != "trials")
+    trials = statistics.median(r[1] + r[2] for r in phases["trials"])
+    estimate = serial + trials / cores
+    print(f"{'idle cores':>12} {estimate:6.2f} (estimate from the CPU times, {cores} cores)")
 
 
 if __name__ == "__main__":
