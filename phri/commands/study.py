@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from data.config import STRATEGY_NAMES, ConfigError, SubjectSet
 
@@ -17,6 +19,14 @@ from .common import (
     robot_from_args,
     strategy_from_args,
 )
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from data.analysis.report import TrialTables
+
+#: What the report imports, statistics' lazy pingouin included.
+REPORT_MODULES = ("data.analysis.publication", "data.trialfiles.layout", "pingouin")
 
 
 def parse_subjects(spec: str, subject_set: SubjectSet) -> list[str]:
@@ -80,6 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
     from controller.study import run_study
     from controller.subject import load_subjects
+    from data.timeseries import write_csv
 
     try:
         protocol = protocol_from_args(args)
@@ -98,6 +109,25 @@ def run(args: argparse.Namespace) -> int:
         return fail(str(exc))
 
     out = Path(args.out)
+    series = out / "series"
+    series.mkdir(parents=True, exist_ok=True)
+
+    computed: dict[tuple[str, str, int], TrialTables] = {}
+
+    def finished(key: tuple[str, str, int], frame: pd.DataFrame) -> None:
+        # Each trial's series CSV and metrics are made as it finishes, while the pool runs the
+        # others, rather than all after the last trial (on one core, the other idle).
+        subject, strategy, _ = key
+        write_csv(frame, series / f"{protocol.name}_{strategy}_{subject}.csv")
+        # The report's modules (scipy.signal, matplotlib, pingouin: ~1 s of imports) are
+        # imported here, not at the start: imported before the trials, they would hold up the
+        # workers' start (forked from this process).
+        from data.analysis.report import trial_tables
+
+        computed[key] = trial_tables(frame)
+        for module in REPORT_MODULES:
+            importlib.import_module(module)
+
     total = len(subjects) * len(strategies)
     with tqdm(total=total, desc="trials", unit="trial") as bar:
         trials, fallbacks = run_study(
@@ -108,20 +138,17 @@ def run(args: argparse.Namespace) -> int:
             engine=engine,
             robot=args.robot,
             progress=lambda label: (bar.set_postfix_str(label), bar.update(1)),
+            on_trial=finished,
         )
-    series = out / "series"
-    series.mkdir(parents=True, exist_ok=True)
-    for (subject, strategy, _), frame in trials.items():
-        frame.to_csv(series / f"{protocol.name}_{strategy}_{subject}.csv", index=False)
-    # The report's modules (pandas' plotting, scipy.signal, matplotlib) are imported only now:
-    # imported before the trials, they would hold up the worker pool's start by seconds.
     from data.analysis.metrics import to_markdown
     from data.analysis.publication import StudyDesign, write_publication
     from data.analysis.report import write_report
     from data.trialfiles.layout import software_versions
 
     label = protocol.name if arm.is_default else f"{protocol.name}, {arm.name}"
-    report = write_report(trials, out, args.table1_subject, label=label)
+    report = write_report(
+        trials, out, args.table1_subject, label=label, computed=computed, fork_figure=True
+    )
     design = StudyDesign(
         source=f"simulated trials (virtual subjects, {arm.description.description})",
         protocols=[protocol.name],
