@@ -12,11 +12,13 @@ fast-simplification).
 
 from __future__ import annotations
 
-from typing import Any, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import mujoco
 import numpy as np
-import trimesh
+
+if TYPE_CHECKING:
+    import trimesh
 
 from data.wire.geometry import ROOT_FRAME, LinkGeometry, LinkMesh, RobotGeometry
 from data.wire.records import now_ns
@@ -45,6 +47,8 @@ def _model_name(model: mujoco.MjModel) -> str:
 
 def _primitive(model: mujoco.MjModel, g: int) -> trimesh.Trimesh | None:
     """The geom as a mesh in its own frame (None for planes, height fields and unknown types)."""
+    import trimesh  # here: a simulated trial never draws the arm
+
     kind = int(model.geom_type[g])
     size = np.asarray(model.geom_size[g], dtype=float)
     G = mujoco.mjtGeom
@@ -95,6 +99,8 @@ def _visual_geoms(model: mujoco.MjModel, group: int | None) -> list[int]:
 
 
 def _decimated(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
+    import trimesh  # here: a simulated trial never draws the arm
+
     if len(mesh.faces) <= max_faces:
         return mesh
     out = mesh.simplify_quadric_decimation(face_count=max_faces)
@@ -116,6 +122,8 @@ def _decimated(mesh: trimesh.Trimesh, max_faces: int) -> trimesh.Trimesh:
 def _link_mesh(
     part_meshes: list[trimesh.Trimesh], rgba: tuple[float, ...], max_faces: int
 ) -> LinkMesh:
+    import trimesh  # here: a simulated trial never draws the arm
+
     mesh = _decimated(cast(trimesh.Trimesh, trimesh.util.concatenate(part_meshes)), max_faces)
     vertices = np.round(np.asarray(mesh.vertices, dtype=float), DECIMALS)
     return LinkMesh(

@@ -11,7 +11,6 @@ from typing import Annotated, Literal
 import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
-from scipy.spatial.transform import Rotation
 
 from data.config import format_validation_error
 
@@ -112,6 +111,8 @@ class CameraTransform(BaseModel):
         cls, xyz: Sequence[float], rpy: Sequence[float], *, degrees: bool = False
     ) -> CameraTransform:
         """From the camera position [m] and fixed-axis roll, pitch, yaw [rad, or deg]."""
+        from scipy.spatial.transform import Rotation  # here: loading a protocol needs none
+
         xyz_a, rpy_a = _vec3(xyz, "xyz"), _vec3(rpy, "rpy")
         R = Rotation.from_euler("xyz", rpy_a, degrees=degrees).as_matrix()
         return cls._make(R, xyz_a)
@@ -119,6 +120,8 @@ class CameraTransform(BaseModel):
     @classmethod
     def from_xyz_quat(cls, xyz: Sequence[float], quat_xyzw: Sequence[float]) -> CameraTransform:
         """From the camera position [m] and a unit quaternion ``(x, y, z, w)``."""
+        from scipy.spatial.transform import Rotation  # here: loading a protocol needs none
+
         xyz_a = _vec3(xyz, "xyz")
         try:
             q = np.asarray(quat_xyzw, dtype=float).reshape(4)
@@ -262,6 +265,8 @@ class CameraTransform(BaseModel):
 
     def describe(self) -> dict[str, list[float]]:
         """Human-readable form for provenance: xyz [m], rpy_deg and the 4x4 matrix."""
+        from scipy.spatial.transform import Rotation  # here: loading a protocol needs none
+
         rpy = Rotation.from_matrix(self.R).as_euler("xyz", degrees=True)
         return {
             "xyz": [round(float(v), 6) for v in self.t],
