@@ -18,6 +18,8 @@ from scipy.linalg import lapack
 
 from data.config import ClikConfig
 
+from .vectors import clip
+
 
 class KinematicModel(Protocol):
     """What the loop and the CLIK need of a robot model (controller.kinematics.Kinematics
@@ -125,7 +127,7 @@ class Clik:
         x = damped_solve(J, twist - J @ y, c.damping, c.manipulability_threshold, self._eye_task)
         dq_d = self._cap(J.T @ x + y)
         q_next = self.q_d + dt * dq_d
-        clamped = np.minimum(np.maximum(q_next, self._lo), self._hi)
+        clamped = clip(q_next, self._lo, self._hi)
         dq_d = (clamped - self.q_d) / dt
         self.q_d = clamped
         return self._cap(dq_d + c.k_jc * (self.q_d - q))

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from data.config import InterpretationConfig
 
 from .strategies.base import Interpretation, Mode
+from .vectors import clip, norm
 
 #: Reference speed [m/s] below which the path gives no direction at all (cos θ is 0).
 REST_SPEED = 1e-6
@@ -49,12 +48,10 @@ class Interpreter:
         lagging or leading arm still moves, and while it starts off, the path near a lagging arm
         is still slow."""
         c = self.config
-        # Norms as √(x·x), which is what np.linalg.norm computes for a vector, without its
-        # overhead.
         v_now = v_ref if v_now is None else v_now
-        v_now_abs = math.sqrt(v_now.dot(v_now))
-        f_abs = math.sqrt(force.dot(force))
-        v_abs = math.sqrt(v_ref.dot(v_ref))
+        v_now_abs = norm(v_now)
+        f_abs = norm(force)
+        v_abs = norm(v_ref)
         if f_abs <= c.force_deadband or v_abs < REST_SPEED:
             return Interpretation(0.0, 0.0, np.zeros(3), self.mode, False)
         along = float(force.dot(v_ref)) / v_abs  # force along the path [N]
@@ -68,6 +65,5 @@ class Interpreter:
                 self._pending += self.dt
                 if self._pending >= c.mode_dwell - 1e-9:
                     self.mode, self._pending = candidate, 0.0
-        # np.minimum(np.maximum(·)) is np.clip's arithmetic without its Python wrappers.
-        f_n = np.minimum(np.maximum((np.abs(force) - c.f_min) / (c.f_max - c.f_min), 0.0), 1.0)
+        f_n = clip((np.abs(force) - c.f_min) / (c.f_max - c.f_min), 0.0, 1.0)
         return Interpretation(cos_theta, abs(cos_theta), f_n, self.mode, True)

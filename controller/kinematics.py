@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 
 from controller.robot import Jaco2Params, jaco2_mjcf
+from controller.vectors import all_finite
 
 CONTINUOUS_LIMIT = 6.28319  # limits given to continuous (unbounded) joints [rad], as Kinova's
 
@@ -193,8 +194,7 @@ class Kinematics:
         arr = np.asarray(q, dtype=float)
         if arr.shape != (self.nq,):
             raise ValueError(f"{what}: expected shape ({self.nq},), got {arr.shape}")
-        # A sum is NaN or infinite when any element is: one reduction, not a test per element.
-        if not math.isfinite(np.add.reduce(arr)):
+        if not all_finite(arr):
             raise ValueError(f"{what}: contains NaN or inf: {arr}")
         return arr
 

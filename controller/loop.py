@@ -13,7 +13,6 @@ frozen at their last values, so no stiffness change stores energy.
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -33,6 +32,7 @@ from .plant import Plant, PlantReading
 from .reference import ReferenceGenerator, ReferenceSample
 from .strategies.base import Gains, Interpretation, Observation, Strategy
 from .strategies.target import critical_damping
+from .vectors import all_finite, norm
 
 TrialState = Literal["idle", "running", "paused", "done", "holding"]
 
@@ -284,7 +284,7 @@ class ControlLoop:
             f_n=np.asarray(interp.force_norm, dtype=float).copy(),
             cos_theta=interp.cos_theta,
             assist=interp.mode == "assist",
-            error=math.sqrt(error.dot(error)),  # np.linalg.norm's formula, without its wrapper
+            error=norm(error),
             p_in=power.p_in,
             p_store=power.p_store,
             p_diss=power.p_diss,
@@ -385,10 +385,7 @@ class ControlLoop:
         K, D = gains.stiffness, gains.damping
         if K.shape != (3,) or D.shape != (3,):
             return self._gains
-        # The smallest gain is NaN if any is, and a sum is infinite or NaN if any gain is
-        # not finite: four reductions instead of eight tests with numpy's wrappers.
-        smallest = min(np.minimum.reduce(K), np.minimum.reduce(D))
-        if not (smallest > 0 and math.isfinite(np.add.reduce(K) + np.add.reduce(D))):
+        if not all_finite(K, D) or min(np.minimum.reduce(K), np.minimum.reduce(D)) <= 0:
             return self._gains
         return gains
 

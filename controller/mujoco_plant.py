@@ -26,7 +26,6 @@ in the sensor frame.
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 
@@ -37,6 +36,7 @@ except ImportError as exc:  # pragma: no cover - mujoco is a declared dependency
 
 from controller.plant import Plant, PlantReading
 from controller.robot import EE_FRAME, FT_SITE, HANDLE_BODY, Jaco2Params, jaco2_mjcf
+from controller.vectors import all_finite, clip
 
 
 class MujocoPlantError(ValueError):
@@ -191,8 +191,7 @@ class MujocoPlant(Plant):
 
     def command(self, dq: np.ndarray) -> None:
         """Joint velocity command [rad/s], clipped to ±v_max, held until the next command."""
-        # np.minimum(np.maximum(·)) is what np.clip computes, without its Python wrappers.
-        self._cmd = np.minimum(np.maximum(self._vector(dq, "dq"), -self.v_max), self.v_max)
+        self._cmd = clip(self._vector(dq, "dq"), -self.v_max, self.v_max)
 
     def step(self, dt: float) -> None:
         """Integrate dt [s] (a whole number of physics steps) and take a new sample."""
@@ -204,7 +203,7 @@ class MujocoPlant(Plant):
         d = self.data
         ref = d.act[self._act_at]
         # Keep the integrated reference inside the joint range over this period.
-        u = np.minimum(np.maximum(self._cmd, (self.q_lower - ref) / dt), (self.q_upper - ref) / dt)
+        u = clip(self._cmd, (self.q_lower - ref) / dt, (self.q_upper - ref) / dt)
         d.ctrl[self._pos_ctrl_at] = u
         d.ctrl[self._vel_ctrl_at] = u
         self._apply_force()
@@ -218,9 +217,7 @@ class MujocoPlant(Plant):
         # mj_step leaves derived quantities (poses, sensors) at the start of its last substep:
         # recompute them so that q, the pose and the wrench of a sample are of one instant.
         mujoco.mj_forward(self.model, d)
-        # A NaN or an infinity anywhere makes the sum so (and a finite sum of this size is a
-        # divergence too): one reduction per array instead of a test per element.
-        if not math.isfinite(np.add.reduce(d.qpos) + np.add.reduce(d.qvel)):
+        if not all_finite(d.qpos, d.qvel):
             raise FloatingPointError("MuJoCo state is not finite (simulation diverged)")
         self._seq += 1
         self._sample()
@@ -229,7 +226,7 @@ class MujocoPlant(Plant):
         """The human's force [N] on the handle at the ee point, base frame; held until changed
         (it acts from the next step on)."""
         f = np.array(force, dtype=float)  # a copy
-        if f.shape != (3,) or not math.isfinite(np.add.reduce(f)):
+        if f.shape != (3,) or not all_finite(f):
             raise MujocoPlantError(f"force must be 3 finite numbers [N], got {force}")
         self._f_human = f
 
@@ -290,7 +287,7 @@ class MujocoPlant(Plant):
         arr = np.array(x, dtype=float)  # a copy
         if arr.shape != (self.dof,):
             raise MujocoPlantError(f"{what}: expected shape ({self.dof},), got {arr.shape}")
-        if not math.isfinite(np.add.reduce(arr)):
+        if not all_finite(arr):
             raise MujocoPlantError(f"{what}: contains NaN or inf: {arr}")
         return arr
 

@@ -28,6 +28,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from data.config import Workspace
 from data.timeseries import TickRecord
 
+from .vectors import all_finite, norm
+
 
 class SafetyLimits(BaseModel):
     """Thresholds of the safety monitor (SI units)."""
@@ -82,12 +84,6 @@ class SafetyTrip:
 
 
 TRIAL_STATES = ("running", "paused")
-
-
-def _norm(v: np.ndarray) -> float:
-    """np.linalg.norm of a 1-D float vector, as it computes it (sqrt of the dot product),
-    without its few µs of argument handling."""
-    return math.sqrt(v.dot(v))
 
 
 class SafetyMonitor:
@@ -204,17 +200,13 @@ class SafetyMonitor:
         f = np.asarray(f, dtype=float)
         q = np.asarray(q, dtype=float)[: self.q_lower.size]
         p_out = float(p_out)
-        # A sum is finite when every term is, which is nearly always so: one cheap test a tick;
-        # the element-wise one only when the sum is not (a NaN, an inf, or an overflow).
-        finite = math.isfinite(sum(p.tolist()) + sum(f.tolist()) + sum(q.tolist())) or bool(
-            np.isfinite(p).all() and np.isfinite(f).all() and np.isfinite(q).all()
-        )
+        finite = all_finite(p, f, q)
         if self._edge("invalid_state", not finite or not math.isfinite(p_out)):
             trips.append(SafetyTrip("invalid_state", "non-finite position, force or joint state"))
         if not finite:
             return trips
 
-        fmag = _norm(f)
+        fmag = norm(f)
         if self._edge("force_limit", fmag > lim.max_force):
             trips.append(
                 SafetyTrip(
@@ -229,7 +221,7 @@ class SafetyMonitor:
         speed = 0.0
         if len(self._positions) > 1:
             n = len(self._positions) - 1
-            speed = _norm(self._positions[-1] - self._positions[0]) / (n * self.dt)
+            speed = norm(self._positions[-1] - self._positions[0]) / (n * self.dt)
         if self._edge("speed_limit", speed > lim.max_speed):
             trips.append(
                 SafetyTrip(
@@ -275,7 +267,7 @@ class SafetyMonitor:
         ws = self.workspace
         if ws is not self._center_of:  # the centre as an array, once per workspace
             self._center, self._center_of = np.asarray(ws.center, dtype=float), ws
-        r = _norm(p - self._center)
+        r = norm(p - self._center)
         dist = max(ws.min_radius - r, r - ws.max_radius, ws.min_z - float(p[2]), 0.0)
         return dist > self.limits.workspace_margin, dist
 

@@ -12,7 +12,6 @@ on, so a tare done before the grasp does not remove it.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +20,7 @@ from data.config import ProtocolConfig, SubjectParams, SubjectSet, load_model
 
 from .force import ForceSource
 from .reference import ReferenceGenerator, minimum_jerk
+from .vectors import norm
 
 
 def load_subjects(path: str | Path) -> SubjectSet:
@@ -96,5 +96,5 @@ class VirtualSubject(ForceSource):
             if sp.tremor_amplitude > 0:
                 w = 2 * np.pi * sp.tremor_frequency
                 f = f + sp.tremor_amplitude * np.sin(w * t + self._tremor_phase) * self._tremor_dir
-        n = math.sqrt(f.dot(f))  # np.linalg.norm's formula for a vector, without its wrapper
+        n = norm(f)
         return f * (sp.force_limit / n) if n > sp.force_limit else f

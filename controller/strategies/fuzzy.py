@@ -73,6 +73,7 @@ import numpy as np
 
 from data.config import DEFAULT_VIRTUAL_MASS, FuzzyParams
 
+from ..vectors import all_finite, clip
 from .base import Gains, Observation, Strategy, StrategyStats
 from .target import critical_damping
 
@@ -93,9 +94,8 @@ def triangles(x: np.ndarray, peak: float | np.ndarray) -> np.ndarray:
     """Memberships of x ≥ 0 in Low/Medium/High triangles peaking at 0, peak/2 and peak
     (High saturates beyond peak; ``peak`` a number, or one per element of x); shape
     x.shape + (3,), rows sum to 1."""
-    # np.minimum(np.maximum(·)) is np.clip's arithmetic without its Python wrappers (this runs
-    # twice a tick); with u in [0, 2] each of 1 - u and u - 1 needs one bound only.
-    u = np.minimum(np.maximum(np.asarray(x, dtype=float) / (0.5 * peak), 0.0), 2.0)  # 0 .. 2
+    # With u in [0, 2] each of 1 - u and u - 1 needs one bound only.
+    u = clip(np.asarray(x, dtype=float) / (0.5 * peak), 0.0, 2.0)  # 0 .. 2
     low = np.maximum(1.0 - u, 0.0)
     high = np.maximum(u - 1.0, 0.0)
     out = np.empty(u.shape + (3,))
@@ -157,7 +157,7 @@ class FuzzyStrategy(Strategy):
         # midpoint is a guard for the impossible case.
         mid = 0.5 * (self.params.k_min + self.params.k_max)
         k = np.where(area > 0, centroid, mid)
-        return np.minimum(np.maximum(k, self.params.k_min), self.params.k_max)
+        return clip(k, self.params.k_min, self.params.k_max)
 
     def _gains(self, observation: Observation) -> Gains | None:
         """Gains from the rules, or None when the observation is not finite."""
@@ -165,10 +165,7 @@ class FuzzyStrategy(Strategy):
         force = np.asarray(observation.force, dtype=float)
         cos_theta = float(observation.interpretation.cos_theta)
         mass = float(observation.mass)
-        # A sum is NaN or infinite when any element is: one reduction per vector.
-        if not (
-            math.isfinite(np.add.reduce(dev) + np.add.reduce(force) + cos_theta + mass) and mass > 0
-        ):
+        if not (all_finite(dev, force) and math.isfinite(cos_theta + mass) and mass > 0):
             return None
         k = self.stiffness(dev, force, cos_theta)
         return Gains(k, critical_damping(k, mass))

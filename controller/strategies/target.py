@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..admittance import power_terms
+from ..vectors import clip
 from .base import Interpretation
 
 
@@ -37,7 +38,7 @@ def target_stiffness(interp: Interpretation, k_min: float, k_max: float) -> np.n
 
 def _unit(x: np.ndarray) -> NDArray[np.float64]:
     """x clipped to [0, 1] (np.clip's arithmetic without its Python wrappers: once a tick)."""
-    clipped: NDArray[np.float64] = np.minimum(np.maximum(np.asarray(x, dtype=float), 0.0), 1.0)
+    clipped: NDArray[np.float64] = clip(np.asarray(x, dtype=float), 0.0, 1.0)
     return clipped
 
 
