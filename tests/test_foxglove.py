@@ -5,20 +5,16 @@ the arm, the path and the force, with every message valid against Foxglove's own
 from __future__ import annotations
 
 import json
-import time
 
 import jsonschema
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from controller.loop import ControlLoop
-from controller.mujoco_plant import MujocoPlant
 from controller.robot import jaco2_mjcf
 from controller.robot_geometry import geometry_from_mjcf
-from controller.strategies import make_strategy
 from controller.subject import VirtualSubject
-from data.config import ProtocolConfig, strategy_config
+from data.config import ProtocolConfig
 from data.trialfiles.foxglove import (
     GEOMETRY_ATTACHMENT,
     TOPIC_SCENE,
@@ -31,8 +27,7 @@ from data.trialfiles.foxglove import (
 from data.trialfiles.layout import trial_metadata
 from data.trialfiles.reader import read_trial
 from data.trialfiles.writer import TrialRecorder
-from data.wire.frames import frame_from_tick
-from tests.protocol_support import jaco2_protocol
+from tests.protocol_support import fla_frames, jaco2_protocol
 
 TICKS = 250
 
@@ -45,28 +40,13 @@ def recorded(tmp_path_factory, kin, shipped_subjects):
     data.update(cycles=["assist"], period=4.0, settle=0.5)
     protocol = ProtocolConfig.model_validate(data)
     geometry = geometry_from_mjcf(jaco2_mjcf(), kin.ee_frame)
-    plant = MujocoPlant(seed=2)
-    loop = ControlLoop(
-        plant,
-        kin,
-        make_strategy(strategy_config("fla")),
-        protocol,
-        force_source=VirtualSubject(shipped_subjects.get("V01"), protocol),
-        link_frames=geometry.link_names,
-    )
-    loop.reset()
-    loop.start()
+    subject = VirtualSubject(shipped_subjects.get("V01"), protocol)
+    frames = fla_frames(kin, protocol, geometry.link_names, TICKS, seed=2, force_source=subject)
     path = tmp_path_factory.mktemp("fox") / "trial.mcap"
-    t0 = time.time_ns()
-    frames = []
     attachments = [(GEOMETRY_ATTACHMENT, "application/json", geometry.model_dump_json().encode())]
     md = trial_metadata("sub-01", "ses-01", 1, "fla", protocol)
     with TrialRecorder(path, md, attachments) as rec:
-        for i in range(TICKS):
-            record = loop.tick()
-            plant.step(loop.dt)
-            frame = frame_from_tick(record, t_ns=t0 + i * 10_000_000, seq=i)
-            frames.append(frame)
+        for frame in frames:
             rec.write_frame(frame)
     return path, frames, geometry
 

@@ -13,40 +13,19 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
-from controller.loop import ControlLoop
-from controller.mujoco_plant import MujocoPlant
 from controller.robot import jaco2_mjcf
 from controller.robot_geometry import geometry_from_mjcf
-from controller.strategies import make_strategy
-from data.config import strategy_config
 from data.trialfiles.foxglove import FoxgloveScene, foxglove_schema
 from data.trialfiles.layout import FRAME_TOPICS
-from data.wire.frames import frame_from_tick
 from server.foxglove_live import FoxgloveError, FoxgloveLive
-from tests.protocol_support import jaco2_protocol
+from tests.protocol_support import fla_frames, jaco2_protocol
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 
 
 def _frames(kin, geometry, n: int):
     protocol = jaco2_protocol("straight_line")
-    plant = MujocoPlant(seed=3)
-    loop = ControlLoop(
-        plant,
-        kin,
-        make_strategy(strategy_config("fla")),
-        protocol,
-        link_frames=geometry.link_names,
-    )
-    loop.reset()
-    loop.start()
-    t0 = time.time_ns()
-    out = []
-    for i in range(n):
-        record = loop.tick()
-        plant.step(loop.dt)
-        out.append(frame_from_tick(record, t_ns=t0 + i * 10_000_000, seq=i))
-    return out, protocol
+    return fla_frames(kin, protocol, geometry.link_names, n, seed=3), protocol
 
 
 def _recv_json(ws, op: str, timeout: float = 10.0) -> dict:
