@@ -32,9 +32,9 @@ from data.wire.frames import (
     FRAME_PARTS,
     StateFrame,
     TickTiming,
-    encode_tick,
     frame_from_tick,
     frame_parts,
+    frame_payload,
     frames_to_dataframe,
     to_row,
 )
@@ -135,17 +135,17 @@ def _model_json(record: TickRecord, **kw: object) -> bytes:
     return frame_from_tick(record, t_ns=7, seq=3, timing=stamped, **kw).to_json()
 
 
-def test_encode_tick_is_the_frames_json_byte_for_byte(loop_rows: list[TickRecord]) -> None:
+def test_frame_payload_is_the_frames_json_byte_for_byte(loop_rows: list[TickRecord]) -> None:
     poses = np.tile([0.1, -0.2, 0.3, 1.0, 0.0, 0.0, 0.0], (4, 1))
     for record in loop_rows:
         for rec in (record, dataclasses.replace(record, links=None, link_poses=poses)):
             for state in ("running", "holding"):
-                fast = encode_tick(rec, t_ns=7, seq=3, trial_state=state, timing=TIMING)
+                fast = frame_payload(rec, t_ns=7, seq=3, trial_state=state, timing=TIMING)()
                 assert fast == _model_json(rec, trial_state=state, timing=TIMING)
-        assert encode_tick(record, t_ns=7, seq=3) == _model_json(record)
+        assert frame_payload(record, t_ns=7, seq=3)() == _model_json(record)
 
 
-def test_encode_tick_takes_odd_values_as_the_model_does(loop_rows: list[TickRecord]) -> None:
+def test_frame_payload_takes_odd_values_as_the_model_does(loop_rows: list[TickRecord]) -> None:
     record = loop_rows[-1]
     odd = [
         dataclasses.replace(record, K=np.array([100, 200, 300])),  # integers: floats in the frame
@@ -155,7 +155,7 @@ def test_encode_tick_takes_odd_values_as_the_model_does(loop_rows: list[TickReco
         dataclasses.replace(record, cos_theta=1.5, t_comp=np.float64(1e-4)),
     ]
     for rec in odd:
-        assert encode_tick(rec, t_ns=7, seq=3, timing=TIMING) == _model_json(rec, timing=TIMING)
+        assert frame_payload(rec, t_ns=7, seq=3, timing=TIMING)() == _model_json(rec, timing=TIMING)
 
 
 @pytest.mark.parametrize(
@@ -169,17 +169,17 @@ def test_encode_tick_takes_odd_values_as_the_model_does(loop_rows: list[TickReco
         ({"cycle": -2}, "cycle"),
     ],
 )
-def test_encode_tick_refuses_what_the_frame_refuses(
+def test_frame_payload_refuses_what_the_frame_refuses(
     loop_rows: list[TickRecord], change: dict[str, object], field: str
 ) -> None:
     record = dataclasses.replace(loop_rows[-1], **change)
     with pytest.raises(MessageError, match=field) as fast:
-        encode_tick(record, t_ns=1, seq=0, timing=TIMING)
+        frame_payload(record, t_ns=1, seq=0, timing=TIMING)()
     with pytest.raises(MessageError) as model:
         frame_from_tick(record, t_ns=1, seq=0, timing=TIMING)
     assert str(fast.value) == str(model.value)
     with pytest.raises(MessageError, match="timing.duration"):
-        encode_tick(loop_rows[-1], t_ns=1, seq=0, timing={**TIMING, "duration": -1.0})
+        frame_payload(loop_rows[-1], t_ns=1, seq=0, timing={**TIMING, "duration": -1.0})()
 
 
 def test_decode_rejects_bad_payloads_naming_the_field() -> None:

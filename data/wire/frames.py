@@ -169,7 +169,7 @@ def frame_parts(frame: StateFrame) -> dict[str, Record]:
 #: Trial states a StateFrame accepts (records.TrialState).
 _TRIAL_STATES = frozenset(get_args(TrialState))
 
-#: A tick's deadline accounting as `encode_tick` takes it: TickTiming's fields but the stamp.
+#: A tick's deadline accounting as `frame_payload` takes it: TickTiming's fields but the stamp.
 TimingValues = Mapping[str, float | int]
 _TIMING_FIELDS = list(TickTiming.model_fields)
 _POWER_FIELDS = ("p_in", "p_store", "p_diss", "p_out", "storage")
@@ -327,23 +327,6 @@ def frame_from_tick(
     return _validate(_tick_raw(record, t_ns, seq, trial_state, timing))
 
 
-def encode_tick(
-    record: TickRecord,
-    *,
-    t_ns: int,
-    seq: int,
-    trial_state: TrialState = "running",
-    timing: TimingValues | None = None,
-) -> bytes:
-    """``frame_from_tick(...).to_json()``, byte for byte, at a fraction of its cost (the
-    controller sends one every tick): the plain values are checked against the frame's
-    constraints directly and serialized by pydantic's own encoder without building the model.
-    Whatever that check does not pass goes through the validated model, so the same tick
-    raises the same MessageError. timing: TickTiming's fields but t_ns and seq, which are the
-    frame's."""
-    return frame_payload(record, t_ns=t_ns, seq=seq, trial_state=trial_state, timing=timing)()
-
-
 def frame_payload(
     record: TickRecord,
     *,
@@ -352,8 +335,13 @@ def frame_payload(
     trial_state: TrialState = "running",
     timing: TimingValues | None = None,
 ) -> Callable[[], bytes]:
-    """encode_tick in two steps: the check now (MessageError as encode_tick), the JSON by the
-    call, which may run on another thread (the values are the function's own)."""
+    """``frame_from_tick(...).to_json`` at a fraction of its cost (the controller sends a frame
+    every tick), in two steps: the check now, the JSON (byte for byte the model's) by the call,
+    which may run on another thread (the values are the function's own). The plain values are
+    checked against the frame's constraints directly and serialized by pydantic's own encoder
+    without building the model; whatever that check does not pass goes through the validated
+    model, so the same tick raises the same MessageError. timing: TickTiming's fields but t_ns
+    and seq, which are the frame's."""
     raw = _tick_raw(record, t_ns, seq, trial_state, timing)
     if _plainly_valid(raw):
         return functools.partial(to_json, raw)
