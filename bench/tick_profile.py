@@ -22,13 +22,16 @@ from data.config import strategy_config
 from phri.commands.common import SUBJECTS_FILE
 from protocols.loader import load_protocol
 
-#: (label, file suffix, function name) of the parts reported, inner parts indented.
+#: The strategies' own modules (not target.py, whose update runs inside MPVA's).
+STRATEGY_FILES = tuple(f"controller/strategies/{m}.py" for m in ("fixed", "fuzzy", "mpva"))
+#: (label, file or files, function name) of the parts reported, inner parts indented; no file:
+#: a builtin, matched by its profiler label.
 PARTS = [
     ("loop tick (all but the plant's step)", "controller/loop.py", "tick"),
     ("  reference (nearest-point search)", "controller/reference.py", "sample"),
     ("  CLIK", "controller/clik.py", "step"),
     ("  kinematics (the loop's and the CLIK's)", "controller/kinematics.py", "fk_jacobian"),
-    ("  strategy update", "", "update"),
+    ("  strategy update", STRATEGY_FILES, "update"),
     ("    MPVA condensing", "controller/strategies/mpva_problem.py", "parameter_values"),
     ("    Clarabel solve", "", "solve' of 'builtins.DefaultSolver"),
     ("  virtual subject", "controller/subject.py", "force"),
@@ -41,18 +44,17 @@ PARTS = [
 ]
 
 
-def _cumulative(stats: pstats.Stats, suffix: str, name: str) -> float:
-    """Cumulative time [s] of the functions matching (file suffix, name); a name with "|"
-    sums the alternatives (for builtins the name is matched inside the profiler's label)."""
+def _cumulative(stats: pstats.Stats, where: str | tuple[str, ...], name: str) -> float:
+    """Cumulative time [s] of the functions named `name` in files whose path ends with `where`
+    (one of them, for a tuple); with `where` empty, of the builtins whose profiler label
+    contains `name` or one of its "|"-separated alternatives."""
     total = 0.0
     table = stats.stats  # type: ignore[attr-defined]  # pstats keeps its table untyped
     for (filename, _, function), (_, _, _, cumtime, _) in table.items():
-        if suffix:
-            if filename.endswith(suffix) and function == name:
+        if not where:
+            if any(alt in function for alt in name.split("|")):
                 total += cumtime
-        elif any(alt in function for alt in name.split("|")):
-            if name == "update" and not filename.endswith(("fixed.py", "fuzzy.py", "mpva.py")):
-                continue
+        elif function == name and filename.endswith(where):
             total += cumtime
     return total
 
