@@ -26,7 +26,7 @@ from protocols.loader import load_protocol
 STRATEGY_FILES = tuple(f"controller/strategies/{m}.py" for m in ("fixed", "fuzzy", "mpva"))
 #: (label, file or files, function name) of the parts reported, inner parts indented; no file:
 #: a builtin, matched by its profiler label.
-PARTS = [
+PARTS: list[tuple[str, str | tuple[str, ...], str]] = [
     ("loop tick (all but the plant's step)", "controller/loop.py", "tick"),
     ("  reference (nearest-point search)", "controller/reference.py", "sample"),
     ("  CLIK", "controller/clik.py", "step"),
