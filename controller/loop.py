@@ -26,12 +26,16 @@ import numpy as np
 import pinocchio as pin
 
 from data.config import LoopConfig, ProtocolConfig
+from data.dry_run import DryRunResult
 from data.payload import PayloadFit
 from data.timeseries import TickRecord
 
 from .admittance import Admittance, power_terms
 from .clik import Clik, KinematicModel
+from .dry_run import MAX_FORCE as DRY_RUN_MAX_FORCE
+from .dry_run import PathRehearsal
 from .force import ForceSource, NoForce
+from .ft_filter import WrenchFilter
 from .interpretation import Interpreter
 from .payload import PayloadExcursion, payload_wrench
 from .plant import Plant, PlantReading
@@ -46,6 +50,9 @@ TARE_SAMPLES = 20  # F/T readings averaged by a tare
 HOLD_STIFFNESS = 400.0  # N/m to the hold point
 HOLD_DAMPING = 2000.0  # N s/m reached by the end of the hold ramp
 HOLD_RAMP = 0.1  # s to ramp the damping up to HOLD_DAMPING
+#: Ticks with no simulated hand on the handle before a dry run's tare (the plant's reading
+#: lags its force by a tick or two).
+DRY_RUN_QUIET_TICKS = 10
 ZERO3 = np.zeros(3)
 ZERO3.flags.writeable = False  # shared: the torque the admittance takes outside a running trial
 
@@ -110,6 +117,13 @@ class ControlLoop:
         self.payload_message = ""
         #: Called with each new fit (e.g. to store it with the rig).
         self.on_payload: Callable[[PayloadFit], None] | None = None
+        #: The low-pass filter on the tared wrench (controller/ft_filter.py).
+        self.ft_filter = WrenchFilter(self.config.ft_cutoff_hz, self.config.rate_hz)
+        #: The dry run of the path while it runs (idle only), its last result and message.
+        self.rehearsal: PathRehearsal | None = None
+        self.dry_run: DryRunResult | None = None
+        self.dry_run_message = ""
+        self._dry_run_quiet = 0
 
     # ----------------------------------------------------------------------------------------
     # Commands (call between ticks, from the loop's own thread)
@@ -117,8 +131,11 @@ class ControlLoop:
 
     def reset(self) -> None:
         """Put the plant at home, tare on the next samples and idle there."""
+        if self.rehearsal is not None:
+            self._end_dry_run(self.rehearsal.result("stopped (reset)"))
         reading = self.plant.reset(self.q_home)
         self._reading = reading
+        self.ft_filter.reset()
         self.clik.reset(reading.q)
         self.admittance.reset()
         self.interpreter.reset()
@@ -142,6 +159,8 @@ class ControlLoop:
         """Start the protocol from the current pose (idle or done only)."""
         if self.trial_state not in ("idle", "done"):
             raise RuntimeError(f"cannot start a trial while {self.trial_state}")
+        if self.rehearsal is not None or self.excursion is not None:
+            raise RuntimeError("cannot start a trial while the rig check moves the arm")
         reading = self.plant.read()
         p, _ = self.kinematics.fk(reading.q)
         p_d = self._hold_point + self.admittance.deviation
@@ -227,7 +246,7 @@ class ControlLoop:
         raw = np.asarray(reading.wrench, dtype=float)
         loaded = raw if self.payload is None else raw - payload_wrench(self.payload, R)
         self._update_tare(loaded)
-        wrench = loaded - self._tare
+        wrench = self.ft_filter.apply(loaded - self._tare)
         force = R @ wrench[:3]
         torque = R @ wrench[3:]
 
@@ -240,6 +259,8 @@ class ControlLoop:
         if not running:
             self.force_source.let_go()
         ref = self._reference_sample(p, v_ee)
+        if self.rehearsal is not None:
+            ref = self._rehearsal_sample(self.rehearsal, q, p, force) or ref
         interp = self.interpreter.interpret(force, ref.v_nearest, ref.v)
 
         t_comp = 0.0
@@ -279,7 +300,8 @@ class ControlLoop:
         self.plant.command(dq_cmd)
         # A simulated hand may rest on the handle between trials (as a person's does, and the
         # tare then sees it); the admittance above takes no part of it outside `running`.
-        f_human = self.force_source.force(self.t, p, v_ee)
+        # Nobody holds the handle in a dry run (the simulated hand too lets go).
+        f_human = ZERO3 if self.rehearsal is not None else self.force_source.force(self.t, p, v_ee)
         self.plant.apply_human_force(f_human)
         self.ticks += 1
 
@@ -338,6 +360,11 @@ class ControlLoop:
         return self._reading
 
     @property
+    def hold_point(self) -> np.ndarray:
+        """Where the arm rests outside a trial (the desired position) [m]."""
+        return self._hold_point + self.admittance.deviation
+
+    @property
     def gains(self) -> Gains:
         """Gains applied at the last tick."""
         return self._gains
@@ -352,6 +379,8 @@ class ControlLoop:
             raise RuntimeError(
                 f"the payload is identified only when idle (trial is {self.trial_state})"
             )
+        if self.rehearsal is not None:
+            raise RuntimeError("the dry run of the path is moving the arm")
         self.excursion = excursion
         self.payload_message = f"identifying the payload: {excursion.progress}"
 
@@ -384,6 +413,75 @@ class ControlLoop:
             self.tare()
         return cmd
 
+    def set_ft_cutoff(self, cutoff_hz: float | None) -> None:
+        """Set the F/T filter's cut-off [Hz] (None: unfiltered); not while a trial runs."""
+        self._require_not_running("change the F/T filter")
+        self.ft_filter = WrenchFilter(cutoff_hz, self.config.rate_hz)
+
+    def start_dry_run(self, rehearsal: PathRehearsal) -> None:
+        """Start the dry run of the path (idle only; nobody holding the handle): a moment with
+        no hand on the handle, a tare, then the path."""
+        if self.trial_state != "idle":
+            raise RuntimeError(f"the dry run starts only when idle (trial is {self.trial_state})")
+        if self.excursion is not None:
+            raise RuntimeError("the payload identification is moving the arm")
+        self.rehearsal = rehearsal
+        self._dry_run_quiet = DRY_RUN_QUIET_TICKS
+        self.dry_run_message = "dry run: taring (hands off the handle)"
+
+    def _rehearsal_sample(
+        self, rh: PathRehearsal, q: np.ndarray, p: np.ndarray, force: np.ndarray
+    ) -> ReferenceSample | None:
+        """This tick's reference in a dry run: the path's, then the hold point where it ended
+        (the path start, or where a touch held the arm); None when a hold ended it between
+        ticks (the hold's own reference stands)."""
+        zero = np.zeros(3)
+        if self.trial_state != "idle":  # a hold (a STOP, a safety limit) ends it at once
+            reason = self.hold_reason or self.trial_state
+            self._end_dry_run(rh.result(f"stopped ({reason})"))
+            return None
+        if self._dry_run_quiet > 0 or self._tare_pending:
+            if self._dry_run_quiet > 0:
+                self._dry_run_quiet -= 1
+                if self._dry_run_quiet == 0:
+                    self.tare()
+            return ReferenceSample(rh.p_start.copy(), zero, zero, zero, -1, "hold")
+        p_r, v_r = rh.step(self.dt, p, force, q)
+        sample = ReferenceSample(p_r, v_r, zero, zero, -1, "hold")
+        self._last_ref: ReferenceSample = (
+            sample  # a hold from here freezes the arm where the dry run is
+        )
+        if rh.touched:
+            reason = (
+                f"{rh.max_force:.1f} N on the handle at {rh.t:.1f} s (limit "
+                f"{DRY_RUN_MAX_FORCE:g} N): someone or something touched it"
+            )
+            self._end_dry_run(rh.result(reason))
+            self.hold(f"dry_run_touch: {reason}")  # frozen where the dry run is
+        elif rh.done:
+            self._end_dry_run(rh.result())
+            self._freeze_reference()  # idle at the path start, v_d continuous
+            self.tare()  # a simulated hand rests on the handle again
+        if self.rehearsal is None:
+            sample = ReferenceSample(self._hold_point.copy(), zero, zero, zero, -1, "hold")
+            self._last_ref = sample
+            return sample
+        self.dry_run_message = f"dry run: {rh.progress}"
+        return sample
+
+    def _end_dry_run(self, result: DryRunResult) -> None:
+        self.rehearsal = None
+        self.dry_run = result
+        if result.completed:
+            self.dry_run_message = (
+                f"dry run done: {result.duration:.0f} s, error up to "
+                f"{result.max_error * 1000:.1f} mm, force up to {result.max_force:.2f} N, "
+                f"joint {result.closest_joint} within {result.min_joint_margin:.2f} rad of "
+                "its limit"
+            )
+        else:
+            self.dry_run_message = f"dry run stopped: {result.reason}"
+
     def _update_tare(self, raw: np.ndarray) -> None:
         if not self._tare_pending:
             return
@@ -391,6 +489,7 @@ class ControlLoop:
         if len(self._tare_buffer) >= TARE_SAMPLES:
             self._tare = np.mean(self._tare_buffer, axis=0)
             self._tare_pending = False
+            self.ft_filter.reset()  # the tared wrench jumped: no transient from the old tare
 
     @property
     def tare_pending(self) -> bool:
@@ -417,7 +516,7 @@ class ControlLoop:
         else:
             cycle = -1 if self.trial_state == "idle" else len(self.protocol.cycles)
             ref = ReferenceSample(self._hold_point.copy(), zero, zero, zero, cycle, "hold")
-        self._last_ref: ReferenceSample = ref
+        self._last_ref = ref
         return ref
 
     def _observation(

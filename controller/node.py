@@ -532,6 +532,11 @@ class ControllerNode(CommandHandlers, PeriodicService):
             "home_point": self.placement.home_point if self.placement is not None else None,
             "payload": loop.payload,
             "payload_message": loop.payload_message,
+            "ft_cutoff_hz": loop.ft_filter.cutoff_hz,
+            "ft_filter": loop.ft_filter.describe(),
+            "ft_filter_delay": loop.ft_filter.delay,
+            "dry_run": loop.dry_run,
+            "dry_run_message": loop.dry_run_message,
             "driver": self.plant.driver_stats(),
         }
         stats = self.ticker.snapshot()

@@ -20,7 +20,9 @@ import zenoh
 from data.config import ConfigError, ProtocolConfig, SubjectParams, SubjectSet, strategy_config
 from data.wire.commands import (
     ConfigureRequest,
+    DryRunRequest,
     ForceSourceRequest,
+    FtFilterRequest,
     HoldRequest,
     IdentifyPayloadRequest,
     LoadProtocolRequest,
@@ -29,6 +31,7 @@ from data.wire.events import SafetyEvent
 from data.wire.keys import Keys
 from data.wire.records import Request, now_ns
 
+from .dry_run import PathRehearsal
 from .force import ForceSource, NoForce, SpringForce
 from .loop import ControlLoop
 from .payload import MAX_SPEED, WRIST_POSES, PayloadExcursion, excursion_poses
@@ -304,6 +307,8 @@ class CommandHandlers:
         loop = self.loop
         if loop.excursion is not None:
             return loop.payload_message
+        if loop.rehearsal is not None:
+            raise CommandError("the dry run of the path is moving the arm")
         if loop.trial_state != "idle":
             raise CommandError(
                 f"the payload is identified only when idle (trial is {loop.trial_state})"
@@ -324,6 +329,37 @@ class CommandHandlers:
             raise CommandError(f"not started: {plan}; send identify_payload with confirm: true")
         loop.identify_payload(excursion)
         return f"identifying the payload: {plan}"
+
+    def apply_dry_run(self, p: Pending) -> str:
+        req = p.request
+        assert isinstance(req, DryRunRequest)
+        loop = self.loop
+        if loop.rehearsal is not None:
+            return loop.dry_run_message
+        if loop.excursion is not None:
+            raise CommandError("the payload identification is moving the arm")
+        if loop.trial_state != "idle":
+            raise CommandError(
+                f"the dry run starts only when idle (trial is {loop.trial_state}); "
+                "a finished trial is left with reset"
+            )
+        if not loop.protocol.name:
+            raise CommandError("no protocol loaded")
+        kin = loop.kinematics
+        start = loop.hold_point
+        rehearsal = PathRehearsal(loop.protocol, start, kin.q_lower, kin.q_upper)
+        plan = rehearsal.plan()
+        if not req.confirm:
+            raise CommandError(f"not started: {plan}; send dry_run with confirm: true")
+        loop.start_dry_run(rehearsal)
+        return f"dry run started: {plan}"
+
+    def apply_ft_filter(self, p: Pending) -> str:
+        req = p.request
+        assert isinstance(req, FtFilterRequest)
+        self.not_in_trial("change the F/T filter")
+        self.loop.set_ft_cutoff(req.cutoff_hz)
+        return f"F/T filter: {self.loop.ft_filter.describe()}"
 
     def apply_release(self, p: Pending) -> str:
         loop = self.loop
@@ -370,4 +406,6 @@ APPLY: dict[str, Callable[[CommandHandlers, Pending], str]] = {
     "reset": CommandHandlers.apply_reset,
     "release": CommandHandlers.apply_release,
     "identify_payload": CommandHandlers.apply_identify_payload,
+    "dry_run": CommandHandlers.apply_dry_run,
+    "ft_filter": CommandHandlers.apply_ft_filter,
 }

@@ -111,6 +111,20 @@ class LoopConfig(Strict):
     admittance: AdmittanceConfig = AdmittanceConfig()
     interpretation: InterpretationConfig = InterpretationConfig()
     clik: ClikConfig = ClikConfig()
+    ft_cutoff_hz: Positive | None = Field(
+        None,
+        description="cut-off of the low-pass filter on the tared F/T wrench [Hz] (2nd-order "
+        "Butterworth; None: unfiltered, as in the paper's rig, whose sensor filters itself)",
+    )
+
+    @model_validator(mode="after")
+    def _cutoff_below_nyquist(self) -> LoopConfig:
+        if self.ft_cutoff_hz is not None and self.ft_cutoff_hz >= self.rate_hz / 2:
+            raise ValueError(
+                f"ft_cutoff_hz ({self.ft_cutoff_hz:g}) must be below half the loop rate "
+                f"({self.rate_hz / 2:g} Hz)"
+            )
+        return self
 
     @property
     def dt(self) -> float:

@@ -18,9 +18,10 @@ from typing import Any
 
 import numpy as np
 import viser
+from scipy.spatial.transform import Rotation
 
 from data.study.ledger import Ledger
-from data.wire.commands import IdentifyPayloadRequest
+from data.wire.commands import DryRunRequest, FtFilterRequest, IdentifyPayloadRequest
 from data.wire.events import Status
 from data.wire.frames import StateFrame
 from ui.rig_check_panel import CheckItem, RigCheckPanel
@@ -35,7 +36,43 @@ MAX_NOISE = 0.3  # N: largest std of a raw force axis with nobody touching
 MAX_FROZEN = 0.1  # share of ticks whose raw force repeats the previous one exactly
 MAX_TARED = 0.5  # N: mean |f| after the tare (and the payload compensation)
 MAX_PAYLOAD_RESIDUAL = 0.3  # N left by the payload fit over its orientations
-PAYLOAD_WATCH = 180.0  # s: the longest the tab follows an identification's progress
+MAX_FILTER_DELAY = 0.05  # s: the F/T filter's delay (below it, a 4.5 Hz 2nd-order cut-off)
+MAX_DRY_RUN_ERROR = 0.01  # m from the reference along the dry run
+MIN_DRY_RUN_MARGIN = 0.05  # rad from every joint limit along the dry run
+MOTION_WATCH = 180.0  # s: the longest the tab follows a rig motion's progress
+FILTER_PLOT_PERIOD = 0.5  # s between redraws of the filter's before/after plot
+#: The rig motions the tab starts on a confirmed request: command, its request, the status
+#: field of its progress, the prefix of its running messages and of its success.
+PAYLOAD_MOTION = (
+    "identify_payload",
+    IdentifyPayloadRequest,
+    "payload_message",
+    "identifying",
+    "payload:",
+)
+DRY_RUN_MOTION = ("dry_run", DryRunRequest, "dry_run_message", "dry run: ", "dry run done")
+Motion = tuple[str, type[IdentifyPayloadRequest] | type[DryRunRequest], str, str, str]
+
+
+def filter_traces(frames: list[StateFrame]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The force before and after the controller's F/T filter, in the base frame, about their
+    means, on the axis where the raw force is noisiest: times [s, to the last frame], before,
+    after [N], and that axis (0-2). "Before" is the raw reading turned into the base frame
+    (with nobody touching and the arm at rest, the payload and the tare only shift it)."""
+    if len(frames) < 2:
+        empty = np.zeros(0)
+        return empty, empty, empty, 2
+    t = np.array([f.t_ns for f in frames], dtype=np.float64)
+    t = (t - t[-1]) * 1e-9
+    raw = np.array([f.wrench.f_raw for f in frames])
+    quats = [f.ee.quat or (1.0, 0.0, 0.0, 0.0) for f in frames]
+    rot = Rotation.from_quat([(x, y, z, w) for w, x, y, z in quats])
+    before = rot.apply(raw)
+    after = np.array([f.wrench.f for f in frames])
+    before -= before.mean(axis=0)
+    after -= after.mean(axis=0)
+    axis = int(before.std(axis=0).argmax())
+    return t, before[:, axis], after[:, axis], axis
 
 
 def check_rig(frames: list[StateFrame], status: Status | None) -> list[CheckItem]:
@@ -81,6 +118,17 @@ def check_rig(frames: list[StateFrame], status: Status | None) -> list[CheckItem
             ),
             CheckItem("tare", tared <= MAX_TARED, f"{tared:.3f} N mean |f|", f"<= {MAX_TARED:g} N"),
         ]
+        _, before, after, _ = filter_traces(frames)
+        delay = status.ft_filter_delay if status is not None else 0.0
+        items.append(
+            CheckItem(
+                "F/T filter",
+                status is not None and delay <= MAX_FILTER_DELAY,
+                f"{status.ft_filter if status is not None else 'unknown'}: "
+                f"{before.std():.3f} -> {after.std():.3f} N std",
+                f"delay <= {MAX_FILTER_DELAY * 1e3:g} ms",
+            )
+        )
     else:
         items.append(CheckItem("F/T readings", False, f"{len(frames)} ticks", ">= 10 ticks"))
     payload = status.payload if status is not None else None
@@ -103,6 +151,7 @@ def check_rig(frames: list[StateFrame], status: Status | None) -> list[CheckItem
             "loaded (the controller checks reach, workspace, joint margins)",
         )
     )
+    items.append(dry_run_item(status))
     holding = status is None or status.holding
     items.append(
         CheckItem(
@@ -113,6 +162,28 @@ def check_rig(frames: list[StateFrame], status: Status | None) -> list[CheckItem
         )
     )
     return items
+
+
+def dry_run_item(status: Status | None) -> CheckItem:
+    """The dry run of the loaded protocol's path, as the controller's status last reported it."""
+    limit = (
+        f"run, completed, <= {MAX_DRY_RUN_ERROR * 1e3:g} mm from the path, "
+        f">= {MIN_DRY_RUN_MARGIN:g} rad from joint limits"
+    )
+    protocol = status.protocol if status is not None else ""
+    dry = status.dry_run if status is not None else None
+    if dry is None or dry.protocol != protocol:
+        return CheckItem(
+            "dry run of the path", False, f"not run for {protocol or 'no protocol'}", limit
+        )
+    if not dry.completed:
+        return CheckItem("dry run of the path", False, f"stopped: {dry.reason}", limit)
+    passed = dry.max_error <= MAX_DRY_RUN_ERROR and dry.min_joint_margin >= MIN_DRY_RUN_MARGIN
+    value = (
+        f"{dry.max_error * 1e3:.1f} mm from the path, joint {dry.closest_joint} "
+        f"{dry.min_joint_margin:.3f} rad from its limit, {dry.max_force:.2f} N on the handle"
+    )
+    return CheckItem("dry run of the path", passed, value, limit)
 
 
 class RigCheckSessions:
@@ -148,8 +219,9 @@ class RigCheckService:
     metadata: every trial recorded after it) and to `sessions`, which keeps it with the open
     session. :meth:`on_snapshot` (a trial manager listener) offers the check for a session that
     has none and keeps the trials' metadata to the session's own check. With `command` (the
-    controller client's `call`), the tab also identifies the handle's payload on a confirmed
-    request and follows its progress."""
+    controller client's `call`), the tab also sets the F/T filter (its before/after plot
+    redrawn every FILTER_PLOT_PERIOD), and identifies the handle's payload and dry-runs the
+    protocol's path on confirmed requests, following their progress."""
 
     def __init__(
         self,
@@ -166,59 +238,101 @@ class RigCheckService:
         self._metadata = metadata
         self._sessions = sessions
         self._command = command
+        self._closed = threading.Event()
         with tabs.add_tab("Rig check", viser.Icon.CHECKLIST):
-            self.panel = RigCheckPanel(
-                gui,
-                self.run,
-                self.payload_plan if command is not None else None,
-                self.identify_payload if command is not None else None,
-            )
+            if command is None:
+                self.panel = RigCheckPanel(gui, self.run)
+            else:
+                self.panel = RigCheckPanel(
+                    gui,
+                    self.run,
+                    payload=(
+                        lambda: self.motion_plan(PAYLOAD_MOTION),
+                        lambda client: self.start_motion(PAYLOAD_MOTION),
+                    ),
+                    dry_run=(
+                        lambda: self.motion_plan(DRY_RUN_MOTION),
+                        lambda client: self.start_motion(DRY_RUN_MOTION),
+                    ),
+                    on_filter=self.set_filter,
+                )
+                threading.Thread(
+                    target=self._plot_filter, name="phri-console-ft-filter", daemon=True
+                ).start()
 
-    def payload_plan(self) -> str:
-        """What the payload identification will do, as the controller says it; ValueError with
-        the controller's reason when it cannot start (a trial, a hold, one running)."""
+    def close(self) -> None:
+        """Stop redrawing the filter's plot."""
+        self._closed.set()
+
+    def motion_plan(self, motion: Motion) -> str:
+        """What a rig motion will do, as the controller says it; ValueError with the
+        controller's reason when it cannot start (a trial, a hold, another motion)."""
         assert self._command is not None
+        name, request, *_ = motion
         try:
-            rep = self._command("identify_payload", IdentifyPayloadRequest(confirm=False))
+            rep = self._command(name, request(confirm=False))
         except Exception as exc:  # ControllerError: refused, or no controller
             said = str(exc)
-            plan = re.search(r"not started: (.*); send identify_payload", said)
+            plan = re.search(rf"not started: (.*); send {name}", said)
             if plan is None:
                 raise ValueError(said) from None
             return plan.group(1)
         raise ValueError(f"already running ({rep.message})")
 
-    def identify_payload(self, client: Any = None) -> None:
-        """Start the confirmed identification and follow it on the tab until it ends."""
+    def start_motion(self, motion: Motion) -> None:
+        """Start a confirmed rig motion and follow it on the tab until it ends."""
         assert self._command is not None
+        name, request, *_ = motion
+        say = self.panel.say_payload if motion is PAYLOAD_MOTION else self.panel.say_dry_run
         try:
-            rep = self._command("identify_payload", IdentifyPayloadRequest(confirm=True))
+            rep = self._command(name, request(confirm=True))
         except Exception as exc:
-            self.panel.say_payload(f"Payload identification not started: {exc}", error=True)
+            say(f"Not started: {exc}", error=True)
             return
-        log.info("payload identification started from the dashboard: %s", rep.message)
-        self.panel.say_payload(rep.message)
+        log.info("%s started from the dashboard: %s", name, rep.message)
+        say(rep.message)
         threading.Thread(
-            target=self._follow_payload, name="phri-console-payload", daemon=True
+            target=self._follow, args=(motion, say), name=f"phri-console-{name}", daemon=True
         ).start()
 
-    def _follow_payload(self) -> None:
-        end = time.monotonic() + PAYLOAD_WATCH
+    def _follow(self, motion: Motion, say: Callable[..., None]) -> None:
+        _, _, field, running, success = motion
+        end = time.monotonic() + MOTION_WATCH
         said = ""
         while time.monotonic() < end:
             time.sleep(0.5)
             status = self._status()
-            text = status.payload_message if status is not None else ""
+            text = str(getattr(status, field)) if status is not None else ""
             if text and text != said:
                 said = text
-                ended = not text.startswith("identifying")
-                self.panel.say_payload(text, error=ended and not text.startswith("payload:"))
-            if said and not said.startswith("identifying"):
+                ended = not text.startswith(running)
+                say(text, error=ended and not text.startswith(success))
+            if said and not said.startswith(running):
                 return
-        self.panel.say_payload(
-            f"no end of the payload identification seen within {PAYLOAD_WATCH:g} s: {said}",
-            error=True,
-        )
+        say(f"no end seen within {MOTION_WATCH:g} s: {said}", error=True)
+
+    def set_filter(self, cutoff_hz: float) -> None:
+        """Set the controller's F/T filter (0: off) and say what it answered."""
+        assert self._command is not None
+        request = FtFilterRequest(cutoff_hz=cutoff_hz if cutoff_hz > 0 else None)
+        try:
+            rep = self._command("ft_filter", request)
+        except Exception as exc:
+            self.panel.say_filter(f"Not set: {exc}", error=True)
+            return
+        log.info("%s", rep.message)
+        self.panel.say_filter(rep.message)
+
+    def _plot_filter(self) -> None:
+        while not self._closed.wait(FILTER_PLOT_PERIOD):
+            with self._lock:
+                frames = list(self._frames)
+            t, before, after, axis = filter_traces(frames)
+            if t.size >= 2:
+                status = self._status()
+                self.panel.plot_filter(t, before, after, "xyz"[axis])
+                if status is not None:
+                    self.panel.show_filter_setting(status.ft_cutoff_hz, status.ft_filter)
 
     def append(self, frame: StateFrame) -> None:
         """One state frame (any thread; cheap)."""

@@ -238,8 +238,8 @@ class TrialSteps:
 
     def _robot_metadata(self) -> dict[str, Any]:
         """The arm the controller drives, where it placed a protocol given relative to the home
-        pose, its payload and its driver's report (from its status; empty for a controller
-        that does not say)."""
+        pose, its payload, its F/T filter and its driver's report (from its status; empty for a
+        controller that does not say)."""
         status = self.controller.status
         if status is None or not status.robot:
             return {}
@@ -247,7 +247,14 @@ class TrialSteps:
         # A robot driver's report as the trial starts (each frame's timing then records how
         # old the controller's sample was and its robot stamp to arrival).
         driver = {"driver": status.driver.model_dump()} if status.driver is not None else {}
-        return {"robot": status.robot, "home_point": status.home_point, **payload, **driver}
+        ft_filter = {"cutoff_hz": status.ft_cutoff_hz, "filter": status.ft_filter}
+        return {
+            "robot": status.robot,
+            "home_point": status.home_point,
+            "ft_filter": ft_filter,
+            **payload,
+            **driver,
+        }
 
     def _robot_text(self, command: str) -> str:
         """What the controller's read-only `command` answers (robot_model: its MJCF,

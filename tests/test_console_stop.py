@@ -272,9 +272,6 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
     assert 0 <= latency < LIMIT, latency
 
 
-#: Whether the pinned STOP lies wholly in the window and is the topmost element at its centre
-
-
 def test_the_payload_moves_the_wrist_only_when_confirmed_and_stop_ends_it(stack, watch) -> None:
     """The Rig check tab's payload identification: the dialog says what the arm will do, a
     cancel starts nothing, a confirmation starts the motion and the tab follows it, STOP ends
@@ -305,6 +302,7 @@ def test_the_payload_moves_the_wrist_only_when_confirmed_and_stop_ends_it(stack,
         release(page, stack)
 
 
+#: Whether the pinned STOP lies wholly in the window and is the topmost element at its centre
 #: (no panel, overlay or dialog over it).
 STOP_ON_TOP = """() => {
   const b = document.getElementById('phri-stop');

@@ -14,12 +14,13 @@ from controller.arms import load_robot
 from controller.force import ForceSource
 from controller.loop import ControlLoop
 from controller.strategies import make_strategy
-from data.config import StrategyConfig
+from data.config import LoopConfig, StrategyConfig
+from data.dry_run import DryRunResult
 from data.payload import PayloadFit
 from data.wire.events import LoopStats, Status
 from data.wire.frames import StateFrame, frame_from_tick
 from protocols.loader import load_protocol
-from server.rig_check import RigCheckService, check_rig
+from server.rig_check import RigCheckService, check_rig, dry_run_item, filter_traces
 from tests.helpers_zenoh import free_ports
 
 FIT = PayloadFit(
@@ -30,6 +31,18 @@ FIT = PayloadFit(
     residual_force=0.01,
     residual_torque=0.001,
     orientations=8,
+)
+
+DRY_RUN = DryRunResult(
+    protocol="straight_line",
+    completed=True,
+    duration=33.0,
+    speed_scale=0.4,
+    max_speed=0.05,
+    max_error=0.002,
+    max_force=0.3,
+    min_joint_margin=0.8,
+    closest_joint=6,
 )
 
 
@@ -43,8 +56,11 @@ class Push(ForceSource):
         return np.array([0.0, 3.0 + 2.0 * np.sin(self.k * 0.05), 0.0])
 
 
-def idle_frames(push: bool, noise: float = 0.05) -> list[StateFrame]:
-    """Two seconds of state frames of the idle loop after its tare."""
+def idle_frames(
+    push: bool, noise: float = 0.05, cutoff_hz: float | None = None
+) -> list[StateFrame]:
+    """Two seconds of state frames of the idle loop after its tare (its F/T filter at
+    `cutoff_hz`)."""
     arm = load_robot("jaco2")
     kin = arm.kinematics()
     plant = arm.plant(ft_noise_std=noise, seed=3)
@@ -54,6 +70,7 @@ def idle_frames(push: bool, noise: float = 0.05) -> list[StateFrame]:
         kin,
         make_strategy(StrategyConfig(name="fla"), realtime=False),
         protocol,
+        LoopConfig(ft_cutoff_hz=cutoff_hz),
         draw_links=False,
     )
     loop.reset()
@@ -99,6 +116,7 @@ def status(**changes: Any) -> Status:
         "console_watchdog": True,
         "loop": stats,
         "payload": FIT,
+        "dry_run": DRY_RUN,
     }
     return Status.model_validate({**fields, **changes})
 
@@ -136,6 +154,42 @@ def test_status_items_fail_with_their_reason(at_rest: list[StateFrame]) -> None:
     assert not v["state stream"]
     v = verdicts(check_rig(at_rest, None))  # no controller status at all
     assert not v["F/T and joint states arriving"] and not v["no safety hold"]
+
+
+def test_the_filter_item_and_plot_show_the_noise_before_and_after_the_filter(
+    at_rest: list[StateFrame],
+) -> None:
+    """Off, "before" and "after" are the same signal (the raw reading turned into the base
+    frame is the tared force but for a constant); at 5 Hz the force the controller uses is
+    several times quieter than the raw one; a filter slower than the limit fails."""
+    t, before, after, _ = filter_traces(at_rest)
+    assert t[-1] == 0.0 and t[0] == pytest.approx(-1.99)
+    np.testing.assert_allclose(after, before, atol=1e-9)
+    filtered = idle_frames(push=False, cutoff_hz=5.0)
+    _, before, after, _ = filter_traces(filtered)
+    assert after.std() < 0.5 * before.std(), (before.std(), after.std())
+    five = status(ft_cutoff_hz=5.0, ft_filter="5 Hz Butterworth", ft_filter_delay=0.045)
+    (item,) = [i for i in check_rig(filtered, five) if i.name == "F/T filter"]
+    assert item.passed and item.value.startswith("5 Hz Butterworth: ") and "->" in item.value
+    slow = status(ft_cutoff_hz=2.0, ft_filter="2 Hz Butterworth", ft_filter_delay=0.11)
+    (item,) = [i for i in check_rig(filtered, slow) if i.name == "F/T filter"]
+    assert not item.passed and item.limit == "delay <= 50 ms"
+
+
+def test_the_dry_run_item_holds_the_run_to_its_limits() -> None:
+    assert dry_run_item(status()).passed
+    assert "2.0 mm from the path, joint 6 0.800 rad" in dry_run_item(status()).value
+    missing = dry_run_item(status(dry_run=None))
+    assert not missing.passed and missing.value == "not run for straight_line"
+    other = dry_run_item(status(protocol="pnf_d2"))  # run for another protocol than loaded
+    assert not other.passed and other.value == "not run for pnf_d2"
+    near = DRY_RUN.model_copy(update={"min_joint_margin": 0.049})
+    assert not dry_run_item(status(dry_run=near)).passed
+    astray = DRY_RUN.model_copy(update={"max_error": 0.0117})
+    assert not dry_run_item(status(dry_run=astray)).passed
+    touched = DRY_RUN.model_copy(update={"completed": False, "reason": "12.0 N on the handle"})
+    item = dry_run_item(status(dry_run=touched))
+    assert not item.passed and item.value == "stopped: 12.0 N on the handle"
 
 
 def test_a_frozen_sensor_fails_the_repeat_item(at_rest: list[StateFrame]) -> None:

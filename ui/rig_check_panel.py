@@ -1,6 +1,8 @@
 """The dashboard's Rig check tab: one button runs the check (nobody touching the handle), a table
-shows each item passed or failed with the measured value and the limit it is held to; another
-identifies the handle's payload, after the experimenter confirmed the wrist motion it takes.
+shows each item passed or failed with the measured value and the limit it is held to. Two more
+move the arm, each after the experimenter confirmed what it will do: the payload
+identification (the wrist) and the dry run of the protocol's path. A folder sets the F/T
+filter's cut-off and plots the force before and after it, live.
 
 The console fills the rows (server/rig_check.py); nothing here measures or decides anything.
 """
@@ -12,6 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import viser
 
 
@@ -51,33 +54,103 @@ def rig_check_table(items: list[CheckItem] | None, when: str = "") -> str:
     return f"{title}<table><tr>{head}</tr>{''.join(rows)}</table>"
 
 
+#: A rig motion the tab offers: what the arm will do (ValueError: why it cannot start), and
+#: the start once the experimenter confirmed (called with the client).
+MotionControls = tuple[Callable[[], str], Callable[[Any], None]]
+
+FILTER_COLORS = ("#adb5bd", "#1971c2")  # before, after
+
+
 class RigCheckPanel:
-    """The tab's controls. `on_run(client)` is called by the check's button; `payload_plan()`
-    says what the payload identification will do (or raises ValueError with why it cannot
-    start), and `on_identify(client)` starts it once the experimenter confirmed."""
+    """The tab's controls. `on_run(client)` is called by the check's button. `payload` and
+    `dry_run` (optional) are the two rig motions, each started only after a dialog showed
+    what the arm will do and the experimenter confirmed; `on_filter(cutoff_hz)` (optional)
+    sets the F/T filter (0: off), whose before/after plot :meth:`plot_filter` redraws."""
 
     def __init__(
         self,
         gui: viser.GuiApi,
         on_run: Callable[[Any], object],
-        payload_plan: Callable[[], str] | None = None,
-        on_identify: Callable[[Any], None] | None = None,
+        payload: MotionControls | None = None,
+        dry_run: MotionControls | None = None,
+        on_filter: Callable[[float], None] | None = None,
     ) -> None:
         gui.add_markdown(
             "Run before a session, with nobody touching the handle: the F/T stream, its noise "
-            "floor, the tare and the payload fit, the protocol's placement on the arm."
+            "floor and filter, the tare and the payload fit, the protocol's placement on the "
+            "arm and a dry run of its path."
         )
         self.run = gui.add_button("Run rig check (hands off the handle)", color="blue")
         self.run.on_click(lambda e: on_run(e.client))
         self._table = gui.add_html(rig_check_table(None))
         self._session = gui.add_html("")
-        self._payload_plan = payload_plan
-        self._on_identify = on_identify
         self.identify: viser.GuiButtonHandle | None = None
+        self.dry_run: viser.GuiButtonHandle | None = None
         self._payload = gui.add_html("")
-        if payload_plan is not None and on_identify is not None:
+        if payload is not None:
             self.identify = gui.add_button("Identify the handle's payload...", color="orange")
-            self.identify.on_click(lambda e: self._confirm_identify(e.client))
+            self.identify.on_click(
+                lambda e: self._confirm(
+                    e.client,
+                    "Move the wrist to identify the payload?",
+                    "Move the wrist (hands off)",
+                    "the wrist is back",
+                    payload,
+                    self.say_payload,
+                )
+            )
+        self._dry_run = gui.add_html("")
+        if dry_run is not None:
+            self.dry_run = gui.add_button("Dry run of the path...", color="orange")
+            self.dry_run.on_click(
+                lambda e: self._confirm(
+                    e.client,
+                    "Travel the protocol's path with nobody holding the handle?",
+                    "Travel the path (hands off)",
+                    "the arm rests at the path's start",
+                    dry_run,
+                    self.say_dry_run,
+                )
+            )
+        self.cutoff: viser.GuiInputHandle[float] | None = None
+        self._filter_line = gui.add_html("")
+        self._filter_now = ""
+        self._filter_plot: viser.GuiUplotHandle | None = None
+        if on_filter is not None:
+            with gui.add_folder("F/T filter"):
+                self.cutoff = gui.add_number(
+                    "Cut-off [Hz] (0: off)", initial_value=0.0, min=0.0, max=45.0, step=0.5
+                )
+                apply = gui.add_button("Apply cut-off")
+                cutoff = self.cutoff
+                apply.on_click(lambda _: on_filter(float(cutoff.value)))
+                self._filter_state = gui.add_html("")
+                empty = np.zeros(0)
+                self._filter_plot = gui.add_uplot(
+                    data=(empty, empty, empty),
+                    series=(
+                        {"label": "t [s]"},
+                        {"label": "before", "stroke": FILTER_COLORS[0], "width": 1.5},
+                        {"label": "after", "stroke": FILTER_COLORS[1], "width": 1.5},
+                    ),
+                    title="F/T force about its mean [N]",
+                    # A fixed x range (see ui/plots.py: live charts on relative time).
+                    scales={
+                        "x": {"time": False, "auto": False, "range": (-2.0, 0.0)},
+                        "y": {
+                            "auto": True,
+                            "range": {
+                                "min": {"pad": 0.1, "soft": -0.1, "mode": 2},
+                                "max": {"pad": 0.1, "soft": 0.1, "mode": 2},
+                            },
+                        },
+                    },
+                    axes=({"label": "time before now [s]", "labelSize": 14, "size": 34}, {}),
+                    legend={"show": True, "live": False},
+                    cursor={"show": False},
+                    height=160,
+                    aspect=2.0,
+                )
 
     def show(self, items: list[CheckItem], when: str, note: str = "") -> None:
         """Show a result (`note`: where it was recorded)."""
@@ -95,35 +168,67 @@ class RigCheckPanel:
 
     def say_payload(self, text: str, error: bool = False) -> None:
         """The payload identification's line: its progress, its fit or why it did not run."""
-        color = "#c62828" if error else "#495057"
-        self._payload.content = (
-            f'<p data-testid="rig-check-payload" style="color:{color}">{html.escape(text)}</p>'
-            if text
-            else ""
-        )
+        self._payload.content = _line("rig-check-payload", text, error)
 
-    def _confirm_identify(self, client: Any) -> None:
+    def say_dry_run(self, text: str, error: bool = False) -> None:
+        """The dry run's line: its progress, what it measured or why it stopped."""
+        self._dry_run.content = _line("rig-check-dry-run", text, error)
+
+    def say_filter(self, text: str, error: bool = False) -> None:
+        """What setting the filter answered."""
+        self._filter_line.content = _line("rig-check-filter", text, error)
+
+    def show_filter_setting(self, cutoff_hz: float | None, described: str) -> None:
+        """The controller's filter as its status says (shown when it changes)."""
+        text = f"The controller filters now: {described}"
+        if text != self._filter_now and self._filter_plot is not None:
+            self._filter_now = text
+            self._filter_state.content = _line("rig-check-filter-now", text, False)
+
+    def plot_filter(self, t: np.ndarray, before: np.ndarray, after: np.ndarray, axis: str) -> None:
+        """Redraw the before/after plot: times [s, to now] and the force on `axis` [N]."""
+        if self._filter_plot is None:
+            return
+        self._filter_plot.data = (t, before, after)
+        self._filter_plot.title = f"F/T force {axis} about its mean [N]"
+
+    def _confirm(
+        self,
+        client: Any,
+        title: str,
+        confirm_label: str,
+        until: str,
+        controls: MotionControls,
+        say: Callable[..., None],
+    ) -> None:
         """Say what the arm will do and start only on the experimenter's confirmation."""
-        if client is None or self._payload_plan is None or self._on_identify is None:
+        if client is None:
             return
+        plan_of, start = controls
         try:
-            plan = self._payload_plan()
+            plan = plan_of()
         except ValueError as exc:
-            self.say_payload(f"Payload identification not started: {exc}", error=True)
+            say(f"Not started: {exc}", error=True)
             return
-        on_identify = self._on_identify
-        with client.gui.add_modal("Move the wrist to identify the payload?") as modal:
+        with client.gui.add_modal(title) as modal:
             client.gui.add_markdown(
                 f"The arm moves: {html.escape(plan)}.\n\n"
-                "Keep your hands off until the wrist is back. **STOP** (or the S key) ends "
-                "the motion at once and keeps the previous fit."
+                f"Keep your hands off until {until}. **STOP** (or the S key) ends "
+                "the motion at once."
             )
-            confirm = client.gui.add_button("Move the wrist (hands off)", color="orange")
+            confirm = client.gui.add_button(confirm_label, color="orange")
             cancel = client.gui.add_button("Cancel", color="gray")
 
-            def start(_: viser.GuiEvent) -> None:
+            def go(_: viser.GuiEvent) -> None:
                 modal.close()
-                on_identify(client)
+                start(client)
 
-            confirm.on_click(start)
+            confirm.on_click(go)
             cancel.on_click(lambda _: modal.close())
+
+
+def _line(testid: str, text: str, error: bool) -> str:
+    color = "#c62828" if error else "#495057"
+    return (
+        f'<p data-testid="{testid}" style="color:{color}">{html.escape(text)}</p>' if text else ""
+    )

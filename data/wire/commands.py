@@ -92,6 +92,23 @@ class IdentifyPayloadRequest(Request):
     confirm: bool = False
 
 
+class DryRunRequest(Request):
+    """Travel the loaded protocol's path slowly with nobody holding the handle
+    (controller/dry_run.py): without `confirm` the reply says what the arm will do; with it,
+    the arm moves (idle only)."""
+
+    confirm: bool = False
+
+
+class FtFilterRequest(Request):
+    """Set the cut-off of the low-pass filter on the F/T wrench (controller/ft_filter.py);
+    None turns it off. Not while a trial runs."""
+
+    cutoff_hz: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = Field(
+        description="cut-off [Hz], below half the loop rate; null: unfiltered"
+    )
+
+
 class MouseTarget(Record):
     """Where the mouse holds the spring's end [m, base frame]; None lets go (put on mouse)."""
 
@@ -112,6 +129,8 @@ COMMAND_REQUESTS: dict[str, type[Request]] = {
     "reset": EmptyRequest,
     "release": EmptyRequest,
     "identify_payload": IdentifyPayloadRequest,
+    "dry_run": DryRunRequest,
+    "ft_filter": FtFilterRequest,
     "status": EmptyRequest,
     "robot_model": EmptyRequest,
     "robot_description": EmptyRequest,

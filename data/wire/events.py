@@ -8,6 +8,7 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from data.config import format_validation_error
+from data.dry_run import DryRunResult
 from data.payload import PayloadFit
 
 from .driver import DriverStats
@@ -152,6 +153,15 @@ class Status(Record):
         None, description="the handle's identified payload, subtracted before the tare"
     )
     payload_message: str = Field("", description="the payload identification's progress")
+    ft_cutoff_hz: float | None = Field(
+        None, description="the F/T filter's cut-off [Hz]; None: unfiltered"
+    )
+    ft_filter: str = Field("off", description="the F/T filter in words (kind, order, delay)")
+    ft_filter_delay: NonNegative = Field(
+        0.0, description="the F/T filter's group delay at low frequencies [s]"
+    )
+    dry_run: DryRunResult | None = Field(None, description="the last dry run of the path")
+    dry_run_message: str = Field("", description="the dry run's progress or outcome")
     driver: DriverStats | None = Field(
         None,
         description="a robot driver's latest report (rates, latency, refusals): a plant fed "

@@ -68,6 +68,8 @@ COMMANDS = (
     "reset",
     "release",
     "identify_payload",
+    "dry_run",
+    "ft_filter",
     "status",
     "robot_model",
     "robot_description",

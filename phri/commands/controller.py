@@ -14,7 +14,7 @@ from functools import partial
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from data.config import STRATEGY_NAMES, ConfigError, load_model
+from data.config import STRATEGY_NAMES, ConfigError, load_model, validate_model
 
 if TYPE_CHECKING:
     from data.payload import PayloadFit
@@ -83,6 +83,14 @@ def add_controller_arguments(p: argparse.ArgumentParser) -> None:
         help="the handle's payload fit stored with the rig (JSON): loaded when it exists, "
         "written by the identify_payload command (docs/sensors.md)",
     )
+    p.add_argument(
+        "--ft-cutoff",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="low-pass the F/T wrench at this cut-off (2nd-order Butterworth; default: "
+        "unfiltered); the dashboard's Rig check tab sets it too",
+    )
     add_process_options(p, "loop thread")
     add_trial_options(p)
     add_zenoh_arguments(p)
@@ -132,6 +140,7 @@ def run(args: argparse.Namespace) -> int:
         payload = (
             load_payload(args.payload) if args.payload and Path(args.payload).exists() else None
         )
+        config = validate_model(LoopConfig, {"ft_cutoff_hz": args.ft_cutoff}, "--ft-cutoff")
     except (ConfigError, ValueError, ValidationError) as exc:
         return fail(str(exc))
 
@@ -170,7 +179,6 @@ def run(args: argparse.Namespace) -> int:
         else:
             plant = arm.plant(ft_noise_std=args.ft_noise)
         source = VirtualSubject(subject, protocol) if subject is not None else None
-        config = LoopConfig()
         geometry = arm.geometry(kin)
         loop = ControlLoop(
             plant,
