@@ -333,9 +333,11 @@ class Stack:
         host: str = "127.0.0.1",
         scheme: str = "http",
         line: tuple[Sequence[float], Sequence[float]] | None = None,
+        controller_args: tuple[str, ...] = (),
     ) -> None:
         """`period`, `cycles`, `settle` and `line` (start, end [m]) shape the short_line
-        protocol the console offers; the rest, the processes."""
+        protocol the console offers; the rest, the processes (`controller_args`: more options
+        of `phri controller`)."""
         self.root = Path(root)
         self.console_args = tuple(console_args)
         self.host, self.scheme = host, scheme  # where the pages are opened
@@ -347,7 +349,12 @@ class Stack:
         self.zenoh_port, self.port, self.subject_port = free_ports(3)
         self.rig = f"t{os.getpid()}x{self.zenoh_port}"
         self.controller = start_controller(
-            self.zenoh_port, self.rig, self.root / "controller.log", nice=nice, realtime=realtime
+            self.zenoh_port,
+            self.rig,
+            self.root / "controller.log",
+            *controller_args,
+            nice=nice,
+            realtime=realtime,
         )
         try:
             self.console = self.start_console()

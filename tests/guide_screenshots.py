@@ -48,6 +48,14 @@ GUIDE_SCREENSHOTS: dict[str, tuple[str, str]] = {
         "test_console_stop.py",
         "test_the_payload_moves_the_wrist_only_when_confirmed_and_stop_ends_it",
     ),
+    "rig_check_filter": (
+        "test_console_stop.py",
+        "test_the_filter_and_the_dry_run_from_the_rig_check_tab",
+    ),
+    "rig_check_dry_run_confirm": (
+        "test_console_stop.py",
+        "test_the_filter_and_the_dry_run_from_the_rig_check_tab",
+    ),
     "integrity_subject_screen_closed": (
         "test_console_integrity.py",
         "test_one_subject_per_trial_practice_apart_and_the_buttons_through_a_session",

@@ -104,7 +104,8 @@ def stack(tmp_path_factory):
     root = tmp_path_factory.mktemp("stop")
     (root / "data" / "protocols").mkdir(parents=True)
     (root / "data" / "protocols" / "tablet_line.yaml").write_text(TABLET_PROTOCOL, "utf-8")
-    s = Stack(root, period=2.0, settle=0.5)
+    # A sensor with noise, as a real one: the rig check's filter plot has something to show.
+    s = Stack(root, period=2.0, settle=0.5, controller_args=("--ft-noise", "0.05"))
     yield s
     rc = s.close()
     assert rc[0] == 0, (s.root / "console.log").read_text()[-3000:]
@@ -300,6 +301,52 @@ def test_the_payload_moves_the_wrist_only_when_confirmed_and_stop_ends_it(stack,
         wait_for_text(page, "payload identification stopped (holding)")
         assert stack.status().payload is None  # a motion cut short fits nothing
         release(page, stack)
+
+
+def test_the_filter_and_the_dry_run_from_the_rig_check_tab(stack, watch) -> None:
+    """The Rig check tab sets the controller's F/T filter and redraws its before/after plot
+    from the live force; its dry run says what the arm will do, moves only once confirmed,
+    is followed to its end, and the next rig check holds it (and the filter) to their limits."""
+    with browser(1280, 900) as ctx:
+        page = open_page(ctx, stack.dashboard_url, "controller connected")
+        if stack.status().holding:  # left by a test before it on this module's stack
+            release(page, stack)
+        page.get_by_role("tab", name="Rig check").last.click()
+        fill_text(page, "Cut-off [Hz] (0: off)", "60")  # refused: above half the loop rate
+        button(page, "Apply cut-off").click()
+        wait_for_text(page, re.compile("Not set: .*half the loop rate"))
+        assert stack.status().ft_cutoff_hz is None
+        fill_text(page, "Cut-off [Hz] (0: off)", "10")
+        button(page, "Apply cut-off").click()
+        wait_until(lambda: stack.status().ft_cutoff_hz == 10.0, 10)
+        wait_for_text(page, "The controller filters now: 10 Hz Butterworth (order 2), 22 ms delay")
+        wait_for_text(page, re.compile(r"F/T force [xyz] about its mean \[N\]"))  # redrawn
+        time.sleep(2.5)  # the plot's whole window filtered
+        screenshot(page, "rig_check_filter")
+
+        protocol = stack.status().protocol
+        button(page, "Dry run of the path...").click()
+        wait_for_text(page, f"the arm travels to the start of {protocol}'s path")
+        screenshot(page, "rig_check_dry_run_confirm")
+        button(page, "Cancel").click()
+        time.sleep(1.0)
+        status = stack.status()
+        assert status.dry_run_message == "" and status.trial_state == "idle", status
+        button(page, "Dry run of the path...").click()
+        button(page, "Travel the path (hands off)").click()
+        wait_until(lambda: stack.status().dry_run_message.startswith("dry run: "), 10)
+        wait_until(lambda: stack.status().dry_run is not None, 150)
+        dry = stack.status().dry_run
+        assert dry.completed and dry.protocol == protocol, dry
+        wait_for_text(page, "dry run done: ")
+        button(page, "Run rig check (hands off the handle)").click()
+        wait_for_text(page, re.compile(r"mm from the path, joint \d 0\.\d+ rad from its limit"))
+        wait_for_text(page, re.compile(r"10 Hz Butterworth .* -> .* N std"))
+        ledger_check = stack.status()  # the check's own record is the ledger's (test_ledger)
+        assert ledger_check.trial_state == "idle"
+        fill_text(page, "Cut-off [Hz] (0: off)", "0")  # off again for the tests after
+        button(page, "Apply cut-off").click()
+        wait_until(lambda: stack.status().ft_cutoff_hz is None, 10)
 
 
 #: Whether the pinned STOP lies wholly in the window and is the topmost element at its centre

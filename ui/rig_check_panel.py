@@ -113,17 +113,18 @@ class RigCheckPanel:
                 )
             )
         self.cutoff: viser.GuiInputHandle[float] | None = None
-        self._filter_line = gui.add_html("")
+        self._filter_line: viser.GuiHtmlHandle | None = None
         self._filter_now = ""
         self._filter_plot: viser.GuiUplotHandle | None = None
         if on_filter is not None:
             with gui.add_folder("F/T filter"):
                 self.cutoff = gui.add_number(
-                    "Cut-off [Hz] (0: off)", initial_value=0.0, min=0.0, max=45.0, step=0.5
+                    "Cut-off [Hz] (0: off)", initial_value=0.0, min=0.0, step=0.5
                 )
                 apply = gui.add_button("Apply cut-off")
                 cutoff = self.cutoff
                 apply.on_click(lambda _: on_filter(float(cutoff.value)))
+                self._filter_line = gui.add_html("")
                 self._filter_state = gui.add_html("")
                 empty = np.zeros(0)
                 self._filter_plot = gui.add_uplot(
@@ -176,7 +177,8 @@ class RigCheckPanel:
 
     def say_filter(self, text: str, error: bool = False) -> None:
         """What setting the filter answered."""
-        self._filter_line.content = _line("rig-check-filter", text, error)
+        if self._filter_line is not None:
+            self._filter_line.content = _line("rig-check-filter", text, error)
 
     def show_filter_setting(self, cutoff_hz: float | None, described: str) -> None:
         """The controller's filter as its status says (shown when it changes)."""
@@ -212,7 +214,7 @@ class RigCheckPanel:
             return
         with client.gui.add_modal(title) as modal:
             client.gui.add_markdown(
-                f"The arm moves: {html.escape(plan)}.\n\n"
+                f"{html.escape(plan[:1].upper() + plan[1:])}.\n\n"
                 f"Keep your hands off until {until}. **STOP** (or the S key) ends "
                 "the motion at once."
             )
