@@ -100,12 +100,9 @@ class CommandHandlers:
     _seq: dict[str, int]
     _safety_pub: Any
     _cause: str
-
-    def _console_alive(self, now: float) -> bool:
-        raise NotImplementedError  # the node's
-
-    def _put_event(self, publisher: Any, payload: bytes) -> None:
-        raise NotImplementedError  # the node's
+    # The node's own (annotations only: a stub here would shadow them in the node's MRO).
+    _console_alive: Callable[[float], bool]
+    _put_event: Callable[[Any, bytes], None]
 
     def prepare_configure(self, pending: Pending) -> None:
         req = pending.request

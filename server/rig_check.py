@@ -14,6 +14,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -37,21 +38,32 @@ MAX_FROZEN = 0.1  # share of ticks whose raw force repeats the previous one exac
 MAX_TARED = 0.5  # N: mean |f| after the tare (and the payload compensation)
 MAX_PAYLOAD_RESIDUAL = 0.3  # N left by the payload fit over its orientations
 MAX_FILTER_DELAY = 0.05  # s: the F/T filter's delay (below it, a 4.5 Hz 2nd-order cut-off)
-MAX_DRY_RUN_ERROR = 0.01  # m from the reference along the dry run
-MIN_DRY_RUN_MARGIN = 0.05  # rad from every joint limit along the dry run
+#: What a dry run is held to: the reach check's own criteria (controller/reach.py), here met in
+#: motion: within 1 cm of the path, and every joint 0.02 rad (twice the distance at which the
+#: safety monitor holds the arm) inside its limits.
+MAX_DRY_RUN_ERROR = 0.01  # m
+MIN_DRY_RUN_MARGIN = 0.02  # rad
 MOTION_WATCH = 180.0  # s: the longest the tab follows a rig motion's progress
 FILTER_PLOT_PERIOD = 0.5  # s between redraws of the filter's before/after plot
-#: The rig motions the tab starts on a confirmed request: command, its request, the status
-#: field of its progress, the prefix of its running messages and of its success.
-PAYLOAD_MOTION = (
-    "identify_payload",
-    IdentifyPayloadRequest,
-    "payload_message",
-    "identifying",
-    "payload:",
+
+
+@dataclass(frozen=True)
+class RigMotion:
+    """A motion the tab starts on a confirmed request: the controller's command and its
+    request, the status field that tells its progress, and how that field's messages start
+    while it runs and once it succeeded."""
+
+    command: str
+    request: type[IdentifyPayloadRequest] | type[DryRunRequest]
+    progress: str
+    running: str
+    success: str
+
+
+PAYLOAD_MOTION = RigMotion(
+    "identify_payload", IdentifyPayloadRequest, "payload_message", "identifying", "payload:"
 )
-DRY_RUN_MOTION = ("dry_run", DryRunRequest, "dry_run_message", "dry run: ", "dry run done")
-Motion = tuple[str, type[IdentifyPayloadRequest] | type[DryRunRequest], str, str, str]
+DRY_RUN_MOTION = RigMotion("dry_run", DryRunRequest, "dry_run_message", "dry run: ", "dry run done")
 
 
 def filter_traces(frames: list[StateFrame]) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -264,13 +276,13 @@ class RigCheckService:
         """Stop redrawing the filter's plot."""
         self._closed.set()
 
-    def motion_plan(self, motion: Motion) -> str:
+    def motion_plan(self, motion: RigMotion) -> str:
         """What a rig motion will do, as the controller says it; ValueError with the
         controller's reason when it cannot start (a trial, a hold, another motion)."""
         assert self._command is not None
-        name, request, *_ = motion
+        name = motion.command
         try:
-            rep = self._command(name, request(confirm=False))
+            rep = self._command(name, motion.request(confirm=False))
         except Exception as exc:  # ControllerError: refused, or no controller
             said = str(exc)
             plan = re.search(rf"not started: (.*); send {name}", said)
@@ -279,13 +291,13 @@ class RigCheckService:
             return plan.group(1)
         raise ValueError(f"already running ({rep.message})")
 
-    def start_motion(self, motion: Motion) -> None:
+    def start_motion(self, motion: RigMotion) -> None:
         """Start a confirmed rig motion and follow it on the tab until it ends."""
         assert self._command is not None
-        name, request, *_ = motion
+        name = motion.command
         say = self.panel.say_payload if motion is PAYLOAD_MOTION else self.panel.say_dry_run
         try:
-            rep = self._command(name, request(confirm=True))
+            rep = self._command(name, motion.request(confirm=True))
         except Exception as exc:
             say(f"Not started: {exc}", error=True)
             return
@@ -295,8 +307,8 @@ class RigCheckService:
             target=self._follow, args=(motion, say), name=f"phri-console-{name}", daemon=True
         ).start()
 
-    def _follow(self, motion: Motion, say: Callable[..., None]) -> None:
-        _, _, field, running, success = motion
+    def _follow(self, motion: RigMotion, say: Callable[..., None]) -> None:
+        field, running, success = motion.progress, motion.running, motion.success
         end = time.monotonic() + MOTION_WATCH
         said = ""
         while time.monotonic() < end:
@@ -321,18 +333,24 @@ class RigCheckService:
             self.panel.say_filter(f"Not set: {exc}", error=True)
             return
         log.info("%s", rep.message)
-        self.panel.say_filter(rep.message)
+        self.panel.say_filter("")  # the new setting shows from the next status on
 
     def _plot_filter(self) -> None:
+        failed = ""
         while not self._closed.wait(FILTER_PLOT_PERIOD):
             with self._lock:
                 frames = list(self._frames)
-            t, before, after, axis = filter_traces(frames)
-            if t.size >= 2:
+            try:
+                t, before, after, axis = filter_traces(frames)
+                if t.size >= 2:
+                    self.panel.plot_filter(t, before, after, "xyz"[axis])
                 status = self._status()
-                self.panel.plot_filter(t, before, after, "xyz"[axis])
                 if status is not None:
-                    self.panel.show_filter_setting(status.ft_cutoff_hz, status.ft_filter)
+                    self.panel.show_filter_setting(status.ft_filter)
+            except Exception as exc:  # a redraw must not end the thread (said once a cause)
+                if repr(exc) != failed:
+                    failed = repr(exc)
+                    log.warning("the F/T filter plot was not redrawn: %s", exc)
 
     def append(self, frame: StateFrame) -> None:
         """One state frame (any thread; cheap)."""

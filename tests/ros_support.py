@@ -264,14 +264,34 @@ def run_strategies(
                 time.sleep(0.5)
                 page.click(page.find("Run practice trial"))
 
-                def done(s: str = strategy) -> list:
+                def ended(s: str = strategy) -> list:
                     return [
                         t
                         for t in ledger.trials("sub-01")
-                        if t.practice and t.strategy == s and t.status == "complete"
+                        if t.practice and t.strategy == s and t.status not in ("planned", "running")
                     ]
 
-                wait_until(lambda: bool(done()), 90)
+                def why(s: str = strategy) -> str:
+                    """What the practice trials are and what the processes said last."""
+                    trials = [
+                        (t.status, t.note) for t in ledger.trials("sub-01") if t.strategy == s
+                    ]
+                    logs = {
+                        name: (c.tmp / f"{name}.log").read_text()[-1500:]
+                        for name in ("console", "controller", "driver")
+                        if (c.tmp / f"{name}.log").exists()
+                    }
+                    return f"{s} practice trials {trials}; logs: {logs}"
+
+                deadline = time.monotonic() + 90
+                while not ended():
+                    assert time.monotonic() < deadline, f"no end within 90 s: {why()}"
+                    time.sleep(0.2)
+
+                def done(s: str = strategy) -> list:
+                    return [t for t in ended(s) if t.status == "complete"]
+
+                assert done(), f"the practice trial did not complete: {why()}"
                 td = read_trial(ledger.mcap_file(done()[0]))
                 assert td.trial["virtual_subject"]["name"] == "V02", strategy
                 assert td.trial["driver"]["middleware"] in ("ros2", "kinova-ros"), td.trial

@@ -273,26 +273,46 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
     assert 0 <= latency < LIMIT, latency
 
 
+def open_rig_check(ctx, stack):
+    """The dashboard on its Rig check tab, with no hold left by a test before it on this
+    module's stack."""
+    page = open_page(ctx, stack.dashboard_url, "controller connected")
+    if stack.status().holding:
+        release(page, stack)
+    page.get_by_role("tab", name="Rig check").last.click()
+    return page
+
+
+def cancel_then_confirm(page, stack, buttons, progress) -> None:
+    """A rig motion's open dialog (`buttons`: the one that opens it, its confirmation): Cancel
+    moves nothing; opened again, the confirmation starts it: the status field `progress[0]`
+    then starts with `progress[1]`."""
+    opener, confirm = buttons
+    field, running = progress
+    button(page, "Cancel").click()
+    time.sleep(1.0)
+    status = stack.status()
+    assert getattr(status, field) == "" and status.trial_state == "idle", status
+    button(page, opener).click()
+    button(page, confirm).click()
+    wait_until(lambda: getattr(stack.status(), field).startswith(running), 10)
+
+
 def test_the_payload_moves_the_wrist_only_when_confirmed_and_stop_ends_it(stack, watch) -> None:
     """The Rig check tab's payload identification: the dialog says what the arm will do, a
     cancel starts nothing, a confirmation starts the motion and the tab follows it, STOP ends
     it at once (the previous fit kept), and the tab says so."""
     with browser(1280, 720) as ctx:
-        page = open_page(ctx, stack.dashboard_url, "controller connected")
-        if stack.status().holding:  # left by a test before it on this module's stack
-            release(page, stack)
-        page.get_by_role("tab", name="Rig check").last.click()
+        page = open_rig_check(ctx, stack)
         button(page, "Identify the handle's payload...").click()
         wait_for_text(page, "the wrist's last 3 joints move through")
         screenshot(page, "rig_check_payload_confirm")
-        button(page, "Cancel").click()
-        time.sleep(1.0)
-        status = stack.status()
-        assert status.payload_message == "" and status.trial_state == "idle", status
-
-        button(page, "Identify the handle's payload...").click()
-        button(page, "Move the wrist (hands off)").click()
-        wait_until(lambda: stack.status().payload_message.startswith("identifying"), 10)
+        cancel_then_confirm(
+            page,
+            stack,
+            ("Identify the handle's payload...", "Move the wrist (hands off)"),
+            ("payload_message", "identifying"),
+        )
         wait_for_text(page, "identifying the payload")
         time.sleep(1.0)
         clicked = time.time_ns()
@@ -308,10 +328,7 @@ def test_the_filter_and_the_dry_run_from_the_rig_check_tab(stack, watch) -> None
     from the live force; its dry run says what the arm will do, moves only once confirmed,
     is followed to its end, and the next rig check holds it (and the filter) to their limits."""
     with browser(1280, 900) as ctx:
-        page = open_page(ctx, stack.dashboard_url, "controller connected")
-        if stack.status().holding:  # left by a test before it on this module's stack
-            release(page, stack)
-        page.get_by_role("tab", name="Rig check").last.click()
+        page = open_rig_check(ctx, stack)
         fill_text(page, "Cut-off [Hz] (0: off)", "60")  # refused: above half the loop rate
         button(page, "Apply cut-off").click()
         wait_for_text(page, re.compile("Not set: .*half the loop rate"))
@@ -328,13 +345,12 @@ def test_the_filter_and_the_dry_run_from_the_rig_check_tab(stack, watch) -> None
         button(page, "Dry run of the path...").click()
         wait_for_text(page, f"the arm travels to the start of {protocol}'s path")
         screenshot(page, "rig_check_dry_run_confirm")
-        button(page, "Cancel").click()
-        time.sleep(1.0)
-        status = stack.status()
-        assert status.dry_run_message == "" and status.trial_state == "idle", status
-        button(page, "Dry run of the path...").click()
-        button(page, "Travel the path (hands off)").click()
-        wait_until(lambda: stack.status().dry_run_message.startswith("dry run: "), 10)
+        cancel_then_confirm(
+            page,
+            stack,
+            ("Dry run of the path...", "Travel the path (hands off)"),
+            ("dry_run_message", "dry run: "),
+        )
         wait_until(lambda: stack.status().dry_run is not None, 150)
         dry = stack.status().dry_run
         assert dry.completed and dry.protocol == protocol, dry

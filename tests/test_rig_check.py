@@ -183,7 +183,7 @@ def test_the_dry_run_item_holds_the_run_to_its_limits() -> None:
     assert not missing.passed and missing.value == "not run for straight_line"
     other = dry_run_item(status(protocol="pnf_d2"))  # run for another protocol than loaded
     assert not other.passed and other.value == "not run for pnf_d2"
-    near = DRY_RUN.model_copy(update={"min_joint_margin": 0.049})
+    near = DRY_RUN.model_copy(update={"min_joint_margin": 0.015})
     assert not dry_run_item(status(dry_run=near)).passed
     astray = DRY_RUN.model_copy(update={"max_error": 0.0117})
     assert not dry_run_item(status(dry_run=astray)).passed

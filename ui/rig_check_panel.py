@@ -84,34 +84,27 @@ class RigCheckPanel:
         self.run.on_click(lambda e: on_run(e.client))
         self._table = gui.add_html(rig_check_table(None))
         self._session = gui.add_html("")
-        self.identify: viser.GuiButtonHandle | None = None
-        self.dry_run: viser.GuiButtonHandle | None = None
         self._payload = gui.add_html("")
-        if payload is not None:
-            self.identify = gui.add_button("Identify the handle's payload...", color="orange")
-            self.identify.on_click(
-                lambda e: self._confirm(
-                    e.client,
-                    "Move the wrist to identify the payload?",
-                    "Move the wrist (hands off)",
-                    "the wrist is back",
-                    payload,
-                    self.say_payload,
-                )
-            )
+        self.identify = self._motion_button(
+            gui,
+            payload,
+            "Identify the handle's payload...",
+            ("Move the wrist to identify the payload?", "Move the wrist (hands off)"),
+            "the wrist is back",
+            self.say_payload,
+        )
         self._dry_run = gui.add_html("")
-        if dry_run is not None:
-            self.dry_run = gui.add_button("Dry run of the path...", color="orange")
-            self.dry_run.on_click(
-                lambda e: self._confirm(
-                    e.client,
-                    "Travel the protocol's path with nobody holding the handle?",
-                    "Travel the path (hands off)",
-                    "the arm rests at the path's start",
-                    dry_run,
-                    self.say_dry_run,
-                )
-            )
+        self.dry_run = self._motion_button(
+            gui,
+            dry_run,
+            "Dry run of the path...",
+            (
+                "Travel the protocol's path with nobody holding the handle?",
+                "Travel the path (hands off)",
+            ),
+            "the arm rests at the path's start",
+            self.say_dry_run,
+        )
         self.cutoff: viser.GuiInputHandle[float] | None = None
         self._filter_line: viser.GuiHtmlHandle | None = None
         self._filter_now = ""
@@ -176,11 +169,11 @@ class RigCheckPanel:
         self._dry_run.content = _line("rig-check-dry-run", text, error)
 
     def say_filter(self, text: str, error: bool = False) -> None:
-        """What setting the filter answered."""
+        """Why setting the filter failed ("": clear it; the setting itself shows below)."""
         if self._filter_line is not None:
             self._filter_line.content = _line("rig-check-filter", text, error)
 
-    def show_filter_setting(self, cutoff_hz: float | None, described: str) -> None:
+    def show_filter_setting(self, described: str) -> None:
         """The controller's filter as its status says (shown when it changes)."""
         text = f"The controller filters now: {described}"
         if text != self._filter_now and self._filter_plot is not None:
@@ -192,7 +185,27 @@ class RigCheckPanel:
         if self._filter_plot is None:
             return
         self._filter_plot.data = (t, before, after)
-        self._filter_plot.title = f"F/T force {axis} about its mean [N]"
+        title = f"F/T force {axis} about its mean [N]"
+        if self._filter_plot.title != title:
+            self._filter_plot.title = title
+
+    def _motion_button(
+        self,
+        gui: viser.GuiApi,
+        controls: MotionControls | None,
+        label: str,
+        dialog: tuple[str, str],
+        until: str,
+        say: Callable[..., None],
+    ) -> viser.GuiButtonHandle | None:
+        """The button of a rig motion (None without `controls`): it opens the confirmation
+        `dialog` (its title, its confirm button); `say` is the motion's line."""
+        if controls is None:
+            return None
+        button = gui.add_button(label, color="orange")
+        title, confirm = dialog
+        button.on_click(lambda e: self._confirm(e.client, title, confirm, until, controls, say))
+        return button
 
     def _confirm(
         self,

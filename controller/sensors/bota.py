@@ -26,7 +26,7 @@ from functools import partial
 import fastcrc
 import numpy as np
 
-from .common import FrameError, FrameScanner, FtSample, SensorConfigError, read_through
+from .common import FrameError, FrameScanner, FtSample, SerialLink, read_through
 
 BAUD = 460800
 HEADER = 0xAA
@@ -99,31 +99,21 @@ def configuration_commands(sinc_length: int = SINC_LENGTH) -> list[bytes]:
     ]
 
 
-class BotaSerialLink:
-    """A Bota serial sensor on `port` (a tty; pyserial): configures it, then yields its samples.
+class BotaSerialLink(SerialLink):
+    """A Bota serial sensor on `port` (a tty; pyserial): configures it, then yields its samples;
+    closing it puts it back in CONFIG mode (it stops streaming).
 
     A port that does not open or a sensor that does not answer its configuration raises
     SensorConfigError naming the port and the command.
     """
 
     kind = "bota"
+    stop_stream = b"C"
 
     def __init__(self, port: str, *, sinc_length: int = SINC_LENGTH, timeout: float = 2.0) -> None:
-        import serial  # pyserial
-
-        self.port = port
         self.sinc_length = sinc_length
         self.period = SAMPLE_PERIOD_PER_SINC * sinc_length
-        try:
-            self._ser = serial.Serial(port, BAUD, timeout=0.05)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise SensorConfigError(f"bota: cannot open {port}: {exc}") from None
-        self._scanner = frame_scanner()
-        try:
-            self._configure(timeout)
-        except Exception:
-            self._ser.close()
-            raise
+        self._open(port, BAUD, frame_scanner(), partial(self._configure, timeout))
 
     def _configure(self, timeout: float) -> None:
         self._ser.reset_input_buffer()
@@ -138,17 +128,3 @@ class BotaSerialLink:
             # Bytes after the answer to R are the stream's first frames.
             if cmd == b"R" and rest:
                 self._scanner.feed(rest)
-
-    def read(self) -> list[FtSample | FrameError]:
-        """What arrived since the last call (waits up to 50 ms for a first byte)."""
-        n = max(1, self._ser.in_waiting)
-        return self._scanner.feed(self._ser.read(n))
-
-    def close(self) -> None:
-        """Back to CONFIG mode (the sensor stops streaming), then close the port."""
-        try:
-            self._ser.write(b"C")
-            self._ser.flush()
-        except Exception:
-            pass
-        self._ser.close()

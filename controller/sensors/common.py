@@ -44,6 +44,47 @@ def read_through(ser: Any, want: bytes, timeout: float, describe: Callable[[byte
     return bytes(got[got.index(want) + len(want) :])
 
 
+class SerialLink:
+    """What the two serial sensors' links share: the port opened 8N1 at its baud rate (pyserial;
+    SensorConfigError naming the port when it does not open), the frames scanned as they
+    arrive, and the port closed after the bytes that stop the sensor's stream. A subclass sets
+    `kind` and `stop_stream` and calls :meth:`_open` with its start-up."""
+
+    kind = ""
+    stop_stream = b""
+
+    def _open(self, port: str, baud: int, scanner: FrameScanner, start: Callable[[], None]) -> None:
+        """Open `port`, then run `start` (configure the sensor, start its stream); the port is
+        closed again when `start` raises."""
+        import serial  # pyserial
+
+        self.port = port
+        try:
+            self._ser = serial.Serial(port, baud, bytesize=8, parity="N", stopbits=1, timeout=0.05)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise SensorConfigError(f"{self.kind}: cannot open {port}: {exc}") from None
+        self._scanner = scanner
+        try:
+            start()
+        except Exception:
+            self._ser.close()
+            raise
+
+    def read(self) -> list[FtSample | FrameError]:
+        """What arrived since the last call (waits up to 50 ms for a first byte)."""
+        n = max(1, self._ser.in_waiting)
+        return self._scanner.feed(self._ser.read(n))
+
+    def close(self) -> None:
+        """Stop the stream (`stop_stream`), then close the port."""
+        try:
+            self._ser.write(self.stop_stream)
+            self._ser.flush()
+        except Exception:
+            pass
+        self._ser.close()
+
+
 class FrameScanner:
     """Finds fixed-length frames that start with `header` in a byte stream and parses each
     with `parse`; a refused frame is reported, and where `resync(refusal)` says so (a header

@@ -26,7 +26,7 @@ import time
 import fastcrc
 import numpy as np
 
-from .common import FrameError, FrameScanner, FtSample, SensorConfigError, read_through
+from .common import FrameError, FrameScanner, FtSample, SerialLink, read_through
 
 BAUD = 19200
 SLAVE = 9
@@ -99,28 +99,17 @@ def frame_scanner() -> FrameScanner:
     return FrameScanner(HEADER, FRAME_LEN, parse_frame, lambda exc: True)
 
 
-class RobotiqLink:
+class RobotiqLink(SerialLink):
     """A Robotiq FT 300 on `port` (a tty; pyserial): stops any stream, starts it again with the
-    Modbus request, then yields its samples. SensorConfigError when the port does not open or
-    the sensor does not echo the request."""
+    Modbus request, then yields its samples; closing it stops the stream (the jam signal).
+    SensorConfigError when the port does not open or the sensor does not echo the request."""
 
     kind = "robotiq"
+    stop_stream = JAM_SIGNAL
 
     def __init__(self, port: str, *, timeout: float = 2.0) -> None:
-        import serial  # pyserial
-
-        self.port = port
         self.period = 0.01  # the FT 300 streams at 100 Hz
-        try:
-            self._ser = serial.Serial(port, BAUD, bytesize=8, parity="N", stopbits=1, timeout=0.05)
-        except (serial.SerialException, OSError, ValueError) as exc:
-            raise SensorConfigError(f"robotiq: cannot open {port}: {exc}") from None
-        self._scanner = frame_scanner()
-        try:
-            self._start(timeout)
-        except Exception:
-            self._ser.close()
-            raise
+        self._open(port, BAUD, frame_scanner(), lambda: self._start(timeout))
 
     def _start(self, timeout: float) -> None:
         self._ser.write(JAM_SIGNAL)  # a sensor still streaming from before goes back to Modbus
@@ -139,17 +128,3 @@ class RobotiqLink:
         )
         if rest:
             self._scanner.feed(rest)
-
-    def read(self) -> list[FtSample | FrameError]:
-        """What arrived since the last call (waits up to 50 ms for a first byte)."""
-        n = max(1, self._ser.in_waiting)
-        return self._scanner.feed(self._ser.read(n))
-
-    def close(self) -> None:
-        """Stop the stream (the jam signal), then close the port."""
-        try:
-            self._ser.write(JAM_SIGNAL)
-            self._ser.flush()
-        except Exception:
-            pass
-        self._ser.close()

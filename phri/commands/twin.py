@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from .common import add_engine_options, engine_from_args, fail
 
 if TYPE_CHECKING:
     from controller.runner import Engine
+    from controller.twin import TwinFit
     from data.analysis.recorded import LoadedTrials
 
 
@@ -134,18 +135,40 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"{exc.filename or 'output'}: cannot write: {exc.strerror or exc}")
 
 
+def _write_report(
+    folder: Path,
+    title: str,
+    fits: list[TwinFit],
+    read: list[str],
+    left_out: list[str],
+    notes: list[str],
+    **parts: Any,
+) -> list[Path]:
+    """The twin report in `folder`: the fits' estimates and twins, what was read and left out,
+    the notes and the versions, with `parts` (the fit's quality and overlays, or a check's
+    tables); the files written."""
+    from controller.twin import estimates_table
+    from data.analysis.twin_report import TwinReportContent, write_twin_report
+    from data.trialfiles.layout import software_versions
+
+    content = TwinReportContent(
+        title=title,
+        estimates=estimates_table(fits),
+        read=read,
+        left_out=left_out,
+        notes=notes,
+        twins=[f.params for f in fits],
+        software=software_versions(),
+        **parts,
+    )
+    return write_twin_report(content, folder)
+
+
 def _fit(
     args: argparse.Namespace, loaded: LoadedTrials, read: list[str], engine: Engine, software: str
 ) -> int:
-    from controller.twin import (
-        estimates_table,
-        model_choice_table,
-        quality_table,
-        write_twins_file,
-    )
+    from controller.twin import model_choice_table, quality_table, write_twins_file
     from controller.twin_check import fit_recorded, parse_trials, select_trials
-    from data.analysis.twin_report import TwinReportContent, write_twin_report
-    from data.trialfiles.layout import software_versions
 
     selection = select_trials(loaded, _subjects(args), parse_trials(args.trials), args.robot)
     result = fit_recorded(
@@ -161,20 +184,18 @@ def _fit(
         return fail(f"no twin could be fitted ({why})")
     out = write_twins_file([f.params for f in result.fits], args.out)
     folder = Path(args.report) if args.report else out.parent
-    content = TwinReportContent(
-        title="Twins of recorded subjects",
-        estimates=estimates_table(result.fits),
+    files = _write_report(
+        folder,
+        "Twins of recorded subjects",
+        result.fits,
+        read,
+        result.left_out,
+        result.notes,
         quality=quality_table(result.fits),
         model_choice=model_choice_table(result.fits),
         recovery=result.recovery,
         overlays=result.overlays,
-        read=read,
-        left_out=result.left_out,
-        notes=result.notes,
-        twins=[f.params for f in result.fits],
-        software=software_versions(),
     )
-    files = write_twin_report(content, folder)
     for fit in result.fits:
         unknown = fit.not_identified
         print(
@@ -197,10 +218,7 @@ def _fit(
 def _check(
     args: argparse.Namespace, loaded: LoadedTrials, read: list[str], engine: Engine, software: str
 ) -> int:
-    from controller.twin import estimates_table
     from controller.twin_check import cross_validate, select_trials
-    from data.analysis.twin_report import TwinReportContent, write_twin_report
-    from data.trialfiles.layout import software_versions
 
     fit_on, held_out = args.fit_on, args.held_out
     selection = select_trials(
@@ -217,20 +235,17 @@ def _check(
     )
     if result.table.empty:
         return fail("nothing to check (" + ("; ".join(result.notes[-3:]) or "no subject") + ")")
-    out = Path(args.out)
-    content = TwinReportContent(
-        title=f"Twins cross-validated: fitted on {'+'.join(s.upper() for s in fit_on)}, "
+    files = _write_report(
+        Path(args.out),
+        f"Twins cross-validated: fitted on {'+'.join(s.upper() for s in fit_on)}, "
         f"predicting {held_out.upper()}",
-        estimates=estimates_table(result.fits),
+        result.fits,
+        read,
+        selection.left_out,
+        result.notes,
         check=result.table,
         check_summary=result.summary,
-        read=read,
-        left_out=selection.left_out,
-        notes=result.notes,
-        twins=[f.params for f in result.fits],
-        software=software_versions(),
     )
-    files = write_twin_report(content, out)
     print(result.table.to_markdown(index=False, floatfmt=".4g"))
     print()
     print(result.summary.to_markdown(floatfmt=".4g"))
