@@ -142,6 +142,15 @@ def stream_rate(frames: list[StateFrame]) -> float:
     return (frames[-1].seq - frames[0].seq) / span if span > 0 else 0.0
 
 
+def assert_full_rate(frames: list[StateFrame], rate: float = 99.0) -> None:
+    """The controller published at `rate` Hz or more; a miss names the loop's own overrun
+    count (a machine too loaded to run the loop on time: the suite reruns it once)."""
+    last = frames[-1].timing
+    overruns = last.overruns if last is not None else None
+    measured = stream_rate(frames)
+    assert measured >= rate, f"{measured:.2f} Hz, overruns={overruns}"
+
+
 def seq_gaps(frames: list[StateFrame]) -> int:
     """Frames missing from a run of consecutive sequence numbers."""
     return sum(b.seq - a.seq - 1 for a, b in zip(frames, frames[1:], strict=False))

@@ -203,7 +203,12 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
             )
             assert tablet.get_by_test_id("floating-panel-handle").first.is_hidden()
             prompt = tablet.get_by_test_id("subject-prompt").bounding_box()
-            assert prompt is not None and prompt["width"] > 0.8 * tablet.viewport_size["width"]
+            width = tablet.viewport_size["width"]
+            assert prompt is not None and prompt["width"] > 0.8 * width
+            # In the middle of the screen: no blank strip at the right (viser's dock keeps one
+            # for its canvas).
+            right = width - prompt["x"] - prompt["width"]
+            assert abs(prompt["x"] - right) <= 8, (prompt, width)
             stop = button(tablet, "STOP the robot")
             stop.wait_for(timeout=15000)  # the protocol offers the subject a STOP
 

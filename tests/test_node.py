@@ -23,6 +23,7 @@ from protocols.loader import load_protocol
 from tests.helpers_zenoh import (
     ControllerRig,
     Proc,
+    assert_full_rate,
     call,
     console_args,
     controller_args,
@@ -30,7 +31,6 @@ from tests.helpers_zenoh import (
     free_ports,
     open_client,
     seq_gaps,
-    stream_rate,
     unique_rig,
     wait_alive,
 )
@@ -99,7 +99,7 @@ def test_configure_start_stream_stop(rig: ControllerRig, console: Proc) -> None:
 
     frames = [f for f in frames_between(rig, t0, t1) if f.trial_state == "running"]
     assert len(frames) >= 0.9 * STREAM_SECONDS * 100
-    assert stream_rate(frames) >= 99.0, f"{stream_rate(frames):.2f} Hz"
+    assert_full_rate(frames)
     assert seq_gaps(frames) <= 0.01 * len(frames)  # DROP under congestion, never block
     # The trial clock runs and the gains are FHA's.
     assert frames[-1].t > frames[0].t + 0.9 * STREAM_SECONDS
@@ -154,7 +154,7 @@ def test_bad_commands_get_errors_and_the_rate_holds(rig: ControllerRig, console:
     status = call(s, k, "status").status
     assert status is not None and status.trial_state == "running"
     frames = frames_between(rig, t0, t1)
-    assert stream_rate(frames) >= 99.0, f"{stream_rate(frames):.2f} Hz"
+    assert_full_rate(frames)
     assert seq_gaps(frames) <= 0.01 * len(frames)  # DROP under congestion, never block
     assert call(s, k, "stop").ok
 

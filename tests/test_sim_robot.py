@@ -174,7 +174,7 @@ def test_controller_drives_the_sim_robot(remote: tuple) -> None:
     tm0, tm1 = frames[0].timing, frames[-1].timing
     assert stream_rate(frames) >= 99.0, (
         f"{stream_rate(frames):.2f} Hz, {seq_gaps(frames)} lost, "
-        f"{tm1.missed - tm0.missed} missed, {tm1.overruns - tm0.overruns} overruns"
+        f"{tm1.missed - tm0.missed} missed, overruns={tm1.overruns - tm0.overruns}"
     )
     assert seq_gaps(frames) <= 0.01 * len(frames)  # DROP under congestion, never block
     running = [f for f in frames if f.trial_state == "running"]

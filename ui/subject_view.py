@@ -47,26 +47,33 @@ PROMPTS: dict[str, tuple[str, str, str]] = {
 #: The page's own style: viser's canvas, panel controls and notifications are hidden; text,
 #: buttons and sliders are sized for a tablet at arm's length. (Forcing the panel's own size
 #: with CSS fights viser's dock layout and kept the browser busy: the panel's width is set
-#: through viser instead, see PANEL_WIDTH.)
-PAGE_CSS = """
+#: through viser instead, see PANEL_WIDTH.) Viser's dock always leaves CANVAS_STRIP px of
+#: canvas beside the widest panel (its MIN_CANVAS_PX guard, client/src/dock/types.ts); with the
+#: canvas hidden that is a blank strip at the right, so the panel's dock region is moved by half
+#: of it to the middle of the screen: a transform moves it without a new layout, which the dock
+#: would answer.
+CANVAS_STRIP = 120
+PAGE_CSS = f"""
 <style>
 canvas, [data-testid="floating-panel-handle"], [aria-label^="Collapse panel"],
-[aria-label^="Expand panel"], .mantine-Notifications-root { display: none !important; }
-[data-testid="floating-panel"] { font-size: 1.3rem; }
-[data-testid="floating-panel"] * { max-width: none; }
-[data-testid="floating-panel"] .mantine-Button-root { min-height: 3.6rem; }
-[data-testid="floating-panel"] .mantine-Button-label { font-size: 1.35rem !important; }
-[data-testid="floating-panel"] .mantine-Slider-root {
-  --slider-size: 0.9rem !important; padding: 1.2rem 0.8rem 3rem !important; }
-[data-testid="floating-panel"] .mantine-Slider-mark { display: none !important; }
-[data-testid="floating-panel"] .mantine-Slider-thumb {
+[aria-label^="Expand panel"], .mantine-Notifications-root {{ display: none !important; }}
+[data-dock-region] {{ transform: translateX({CANVAS_STRIP // 2}px); }}
+[data-testid="floating-panel"] {{ font-size: 1.3rem; box-shadow: none !important;
+  border: none !important; }}
+[data-testid="floating-panel"] * {{ max-width: none; }}
+[data-testid="floating-panel"] .mantine-Button-root {{ min-height: 3.6rem; }}
+[data-testid="floating-panel"] .mantine-Button-label {{ font-size: 1.35rem !important; }}
+[data-testid="floating-panel"] .mantine-Slider-root {{
+  --slider-size: 0.9rem !important; padding: 1.2rem 0.8rem 3rem !important; }}
+[data-testid="floating-panel"] .mantine-Slider-mark {{ display: none !important; }}
+[data-testid="floating-panel"] .mantine-Slider-thumb {{
   width: 2.4rem !important; height: 2.4rem !important; border-radius: 50% !important;
-  border: 4px solid white !important; box-shadow: 0 1px 4px rgba(0,0,0,0.4); }
-[data-testid="floating-panel"] .mantine-Slider-markLabel {
-  font-size: 1rem !important; margin-top: 0.9rem; }
-[data-testid="floating-panel"] input { font-size: 1.2rem !important; min-height: 2.4rem; }
-[data-testid="floating-panel"] label { font-size: 1.1rem !important; }
-[data-testid="floating-panel"] p, [data-testid="floating-panel"] td { font-size: 1.25rem; }
+  border: 4px solid white !important; box-shadow: 0 1px 4px rgba(0,0,0,0.4); }}
+[data-testid="floating-panel"] .mantine-Slider-markLabel {{
+  font-size: 1rem !important; margin-top: 0.9rem; }}
+[data-testid="floating-panel"] input {{ font-size: 1.2rem !important; min-height: 2.4rem; }}
+[data-testid="floating-panel"] label {{ font-size: 1.1rem !important; }}
+[data-testid="floating-panel"] p, [data-testid="floating-panel"] td {{ font-size: 1.25rem; }}
 </style>
 """
 
