@@ -13,6 +13,7 @@ from data.config import (
     ConfigError,
     ProtocolConfig,
     parse_text,
+    read_text_file,
     resolve_shipped,
     shipped_files,
     validate_model,
@@ -37,13 +38,7 @@ def resolve_protocol(name_or_path: str | Path) -> Path:
 def load_protocol(path: str | Path) -> ProtocolConfig:
     """Read a protocol file (a shipped name or a path); errors name the file and the field."""
     path = resolve_protocol(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: not a UTF-8 text file") from None
-    raw = parse_text(text, str(path))
+    raw = parse_text(read_text_file(path), str(path))
     if (
         isinstance(raw, dict)
         and isinstance(raw.get("path"), dict)

@@ -17,6 +17,8 @@ from pathlib import Path
 
 import pytest
 
+from data.trialfiles.file_state import check_file
+from data.trialfiles.reader import TrialData, read_trial
 from tests.guide_screenshots import guide_copy
 from tests.helpers_zenoh import free_ports  # n distinct free ports; also imported from here
 
@@ -190,6 +192,14 @@ def wait_until(predicate: object, timeout: float = 30.0, interval: float = 0.1) 
             return
         time.sleep(interval)
     raise AssertionError(f"condition not met within {timeout} s: {predicate}")
+
+
+def read_closed_trial(path: Path, timeout: float = 30.0, validate: bool = False) -> TrialData:
+    """Read a trial file once the console has finished it. The ledger marks a trial ended
+    before the console closes its file (a file stays open while its TLX is owed), so a test
+    that saw the ledger's status waits here for the footer."""
+    wait_until(lambda: check_file(path) == "finished", timeout)
+    return read_trial(path, validate=validate)
 
 
 # --------------------------------------------------------------------------------------------

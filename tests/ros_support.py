@@ -20,7 +20,13 @@ from data.analysis.metrics import trial_metrics
 from data.config import ProtocolConfig
 from data.wire.keys import Keys
 from protocols.loader import load_protocol
-from tests.console_support import RawViserClient, start_process, stop_process, wait_until
+from tests.console_support import (
+    RawViserClient,
+    read_closed_trial,
+    start_process,
+    stop_process,
+    wait_until,
+)
 from tests.helpers_zenoh import (
     ROOT,
     Collector,
@@ -244,7 +250,6 @@ def run_strategies(
     driver's report."""
     from data.study.ledger import Ledger
     from data.trialfiles.layout import PART_TOPICS
-    from data.trialfiles.reader import read_trial
 
     ready(c)
     out: dict[str, dict[str, float]] = {}
@@ -292,7 +297,7 @@ def run_strategies(
                     return [t for t in ended(s) if t.status == "complete"]
 
                 assert done(), f"the practice trial did not complete: {why()}"
-                td = read_trial(ledger.mcap_file(done()[0]))
+                td = read_closed_trial(ledger.mcap_file(done()[0]))
                 assert td.trial["virtual_subject"]["name"] == "V02", strategy
                 assert td.trial["driver"]["middleware"] in ("ros2", "kinova-ros"), td.trial
                 ts = td.timeseries

@@ -14,7 +14,6 @@ import pytest
 from data.analysis.metrics import trial_metrics
 from data.study.export import export_subject
 from data.study.ledger import Ledger
-from data.trialfiles.reader import read_trial
 from phri.cli import main
 from tests.console_support import (
     START,
@@ -24,6 +23,7 @@ from tests.console_support import (
     fill_text,
     need_browser,
     open_page,
+    read_closed_trial,
     row_of,
     screenshot,
     select_option,
@@ -91,9 +91,7 @@ def test_a_trial_paused_three_times_is_recorded_analysed_exported_and_reviewed(
             with Ledger(stack.data) as led:
                 wait_until(lambda: [t.status for t in led.trials("sub-01")] == ["complete"], 30)
                 path = led.mcap_file(led.trials("sub-01")[0])
-            wait_until(lambda: _finished(path), 30)
-
-            td = read_trial(path, validate=True)
+            td = read_closed_trial(path, validate=True)
             spans = td.pauses
             assert len(spans) == 3
             # Each recorded pause lasts at least as long as the test slept in it and no longer
@@ -124,9 +122,3 @@ def test_a_trial_paused_three_times_is_recorded_analysed_exported_and_reviewed(
             screenshot(page, "review_three_pauses")
     finally:
         stack.close()
-
-
-def _finished(path) -> bool:
-    from data.trialfiles.file_state import check_file
-
-    return check_file(path) == "finished"

@@ -17,7 +17,6 @@ import pytest
 from data.config import SubjectSet, load_model
 from data.study.ledger import Ledger
 from data.study.tlx import PAIRS, SUBSCALES, TITLES
-from data.trialfiles.reader import read_trial
 from tests.console_support import (
     START,
     Stack,
@@ -27,6 +26,7 @@ from tests.console_support import (
     need_browser,
     nudge_slider,
     open_page,
+    read_closed_trial,
     screenshot,
     select_option,
     wait_for_text,
@@ -126,7 +126,7 @@ def first_trial(stack, ctx, dash) -> None:
         assert len(q) == 1 and q[0]["trial_id"] == done[0].trial_id
         assert set(q[0]["answers"]["touched"]) == set(SUBSCALES)
         path = ledger.mcap_file(done[0])
-    td = read_trial(path)
+    td = read_closed_trial(path)
     assert len(td.timeseries) >= 300  # 3.5 s at 100 Hz
     assert "console_questionnaire" in set(td.events["trial_type"])
     assert "console_prompt" in set(td.events["trial_type"])
@@ -216,7 +216,7 @@ def test_a_twin_of_the_recorded_subject_drives_a_practice_trial(stack, dash, fir
             return ledger.mcap_file(done[-1]) if done else None
 
     wait_until(lambda: practice_file() is not None, 30)  # the file closed, then the ledger
-    recorded = read_trial(practice_file()).trial["virtual_subject"]
+    recorded = read_closed_trial(practice_file()).trial["virtual_subject"]
     assert recorded["name"] == "twin-sub-01", recorded
     assert recorded["hand_stiffness"] == pytest.approx(twin.hand_stiffness)
     select_option(page, "Force source", "virtual subject V01")  # as the next tests expect
@@ -310,6 +310,6 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
     with Ledger(stack.data) as ledger:
         pnf = [t for t in ledger.trials("sub-01") if t.protocol == "pnf_d2_wrist"]
         assert len(pnf) == 1 and pnf[0].status == "complete" and pnf[0].order_index is None
-        td = read_trial(ledger.mcap_file(pnf[0]))
+        td = read_closed_trial(ledger.mcap_file(pnf[0]))
     assert any(name.startswith("path/") for name in td.attachments)
     assert len(td.timeseries) >= 600  # 6.5 s at 100 Hz

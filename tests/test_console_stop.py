@@ -19,7 +19,6 @@ import pytest
 import zenoh
 
 from data.study.ledger import Ledger
-from data.trialfiles.reader import read_trial
 from data.wire.keys import Keys, ZenohSettings
 from tests.console_support import (
     START,
@@ -30,6 +29,7 @@ from tests.console_support import (
     fill_text,
     need_browser,
     open_page,
+    read_closed_trial,
     row_of,
     screenshot,
     select_option,
@@ -248,7 +248,7 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
         with Ledger(stack.data) as led:
             (aborted,) = [t for t in led.trials("sub-01") if t.status == "aborted"]
             path = led.mcap_file(aborted)
-        td = read_trial(path)
+        td = read_closed_trial(path)
         assert td.trial["subject_screen"] == {"feedback": "path", "stop": True}
         ev = td.events
         stops = ev[ev["value"] == "operator_stop"]

@@ -89,16 +89,20 @@ def parse_text(text: str, source: str) -> object:
 def load_model(model: type[M], path: str | Path) -> M:
     """Read a YAML/JSON file into `model`; every error names the file and the field."""
     path = Path(path)
+    raw = parse_text(read_text_file(path), str(path))
+    return validate_model(model, raw, str(path))
+
+
+def read_text_file(path: Path) -> str:
+    """A config file's UTF-8 text; an unreadable file raises a ConfigError naming it."""
     try:
-        text = path.read_text(encoding="utf-8")
+        return path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise ConfigError(f"{path}: not a UTF-8 text file") from None
     except ValueError as exc:  # e.g. a NUL character in the name
         raise ConfigError(f"{path!r}: cannot read: {exc}") from None
-    raw = parse_text(text, str(path))
-    return validate_model(model, raw, str(path))
 
 
 def validate_model(model: type[M], raw: object, source: str) -> M:
