@@ -546,9 +546,11 @@ class ConsoleApp(ConsoleActions):
                         self.reviews.tick(now)
                     else:
                         # Every tick, new samples or not: the x axis is relative to now, so a
-                        # stream that stops slides away and is marked as silent.
+                        # stream that stops slides away and is marked as silent, in a trial
+                        # or not (the controller streams every tick; one lost in a trial
+                        # interrupts it, and the charts must still say they are not live).
                         self.dashboard.plots.update(
-                            self.live.window(), self.live.now(), self._silent_in_trial()
+                            self.live.window(), self.live.now(), self.live.silent_for()
                         )
                 if now >= next_scene:
                     next_scene = now + scene_dt
@@ -566,14 +568,6 @@ class ConsoleApp(ConsoleActions):
             except Exception:
                 log.exception("UI refresh failed")
             self._quit.wait(0.01)
-
-    def _silent_in_trial(self) -> float | None:
-        """Seconds without a state frame while a trial runs or is paused; None otherwise."""
-        snap = self.manager.snapshot() if self.manager else None
-        if snap is None or snap.state not in ("running", "paused"):
-            return None
-        silent = self.live.silent_for()
-        return float("inf") if silent is None else silent
 
     def _refresh_status(self) -> None:
         c = self.client

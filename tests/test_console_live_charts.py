@@ -1,6 +1,7 @@
 """The live charts draw whatever the moment the dashboard was opened: at once, after 30 s,
 after trials have run, and on a console that has run for a while, each with y tick labels that
-differ; a chart whose stream stops during a trial says so."""
+differ; a chart whose stream stops during a trial says so, and goes on saying so once the
+console has taken the silent controller for lost and interrupted the trial."""
 
 from __future__ import annotations
 
@@ -62,13 +63,23 @@ def practice_trials(stack: Stack, status: str) -> int:
 
 
 def run_practice_and_check(stack: Stack, pages: list) -> None:
-    """Run a practice trial; while it runs, every page's charts draw its last second. The
-    trial is followed in the ledger (a read of a local file), not by asking the controller: on
-    a loaded machine each ask opens a Zenoh session and can outlast the whole trial."""
+    """Run a practice trial; once it has started, every page's charts draw the last second
+    (the controller streams every tick, so this holds whether or not the trial still runs:
+    with three pages rendering on two cores, a check can come after a 6 s trial is over).
+    The trial is followed in the ledger (a read of a local file), not by asking the
+    controller: on a loaded machine each ask opens a Zenoh session and can outlast the trial."""
     main = pages[0]
     done = practice_trials(stack, "complete")
-    button(main, "Run practice trial").click()
-    wait_until(lambda: practice_trials(stack, "running") == 1, 60)
+    # no_wait_after: once the click is done, Playwright's wait for "scheduled navigations"
+    # needs a turn of the page's main thread, which three pages of software WebGL on two
+    # cores can hold for longer than its 30 s timeout; a viser button never navigates.
+    button(main, "Run practice trial").click(no_wait_after=True)
+    wait_until(
+        lambda: (
+            practice_trials(stack, "running") == 1 or practice_trials(stack, "complete") == done + 1
+        ),
+        60,
+    )
     for page in pages:
         wait_until(lambda p=page: charts_draw_the_last_second(p), 10)
     wait_until(lambda: practice_trials(stack, "complete") == done + 1, 60)
@@ -91,14 +102,22 @@ def test_charts_draw_whenever_the_dashboard_was_opened(tmp_path) -> None:
             run_practice_and_check(stack, [at_once, after_30s])
             after_trials = open_page(ctx, stack.dashboard_url, "Create subject")
             run_practice_and_check(stack, [after_trials, at_once, after_30s])
-            # The stream stops in a trial (the controller frozen): the charts say so.
-            button(at_once, "Run practice trial").click()
+            # The stream stops in a trial (the controller frozen): the charts say so. The two
+            # later pages are closed first, so that the click is not slowed past the trial.
+            after_trials.close()
+            after_30s.close()
+            button(at_once, "Run practice trial").click(no_wait_after=True)
             wait_until(lambda: stack.status().trial_state == "running", 60)
             wait_until(lambda: charts_draw_the_last_second(at_once), 10)
             stack.controller.send_signal(19)  # SIGSTOP: no more frames, nothing else changes
             try:
-                at_once.get_by_test_id("charts-silent").wait_for(timeout=10000)
-                text = at_once.get_by_test_id("charts-silent").inner_text()
+                silent = at_once.get_by_test_id("charts-silent")
+                silent.wait_for(timeout=10000)
+                # The console takes the frozen controller for lost and interrupts the trial;
+                # the charts still say that they are not live.
+                wait_until(lambda: practice_trials(stack, "interrupted") == 1, 30)
+                wait_until(lambda: "no data for" in (silent.text_content(timeout=2000) or ""), 5)
+                text = silent.inner_text()
                 assert text.startswith("no data for ") and "not live" in text
                 assert not charts_draw_the_last_second(at_once)
             finally:

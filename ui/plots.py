@@ -18,7 +18,6 @@ series and data of different lengths.
 from __future__ import annotations
 
 import contextlib
-import math
 import threading
 from dataclasses import dataclass
 from typing import Any
@@ -229,8 +228,8 @@ class TrialPlots:
     ) -> None:
         """Replace every chart's samples; `data` has "t" and every key of SERIES_KEYS (the
         live window: a recorded trial shown before gives way to it), drawn at t - `now` [s].
-        `silent_for`: seconds without a sample while a trial runs (None: not asked), marked
-        on the charts from SILENT_AFTER_S on."""
+        `silent_for`: seconds since the latest sample (None: none yet), marked on the charts
+        from SILENT_AFTER_S on."""
         self.mark_silence(silent_for)
         t = np.asarray(data["t"], dtype=np.float64) - now
         if t.size < 2:
@@ -252,8 +251,7 @@ class TrialPlots:
             text = (
                 '<div data-testid="charts-silent" style="color:#fff;background:#c92a2a;'
                 'padding:2px 8px;border-radius:4px;font-weight:600">'
-                + (f"no data for {silent_for:.0f} s" if math.isfinite(silent_for) else "no data")
-                + ": the charts below are not live</div>"
+                + f"no data for {silent_for:.0f} s: the charts below are not live</div>"
             )
         if text != self._silence_text:
             self._silence_text = text
