@@ -70,9 +70,6 @@ def run_practice_and_check(stack: Stack, pages: list) -> None:
     controller: on a loaded machine each ask opens a Zenoh session and can outlast the trial."""
     main = pages[0]
     done = practice_trials(stack, "complete")
-    # no_wait_after: once the click is done, Playwright's wait for "scheduled navigations"
-    # needs a turn of the page's main thread, which three pages of software WebGL on two
-    # cores can hold for longer than its 30 s timeout; a viser button never navigates.
     button(main, "Run practice trial").click(no_wait_after=True)
     wait_until(
         lambda: (

@@ -169,7 +169,7 @@ def fresh_view(page) -> None:
 
 
 def start_practice(page, stack: Stack) -> None:
-    button(page, "Run practice trial").click()
+    button(page, "Run practice trial").click(no_wait_after=True)
     wait_until(lambda: stack.status().trial_state == "running", 60)
 
 
@@ -222,18 +222,18 @@ def test_the_mouse_moves_the_arm_only_in_a_mouse_trial(tmp_path) -> None:
             start_practice(page, stack)
             time.sleep(3.0)
             drag_up(page, ee.get(), "mouse_before_abort")
-            button(page, "Abort trial...").click()
-            button(page, "Abort the trial").click()
+            button(page, "Abort trial...").click(no_wait_after=True)
+            button(page, "Abort the trial").click(no_wait_after=True)
             wait_until(lambda: stack.status().trial_state != "running", 30)
             time.sleep(1.5)
             moves_nothing(page, ee, "mouse_after_abort")
 
             # After a hold and its release.
-            page.locator("#phri-stop").click()
+            page.locator("#phri-stop").click(no_wait_after=True)
             wait_until(lambda: stack.status().holding, 10)
             rel = button(page, "Release safety hold")
             wait_until(lambda: rel.is_enabled(), 10)
-            rel.click()
+            rel.click(no_wait_after=True)
             wait_until(lambda: stack.status().trial_state == "idle", 10)
             moves_nothing(page, ee, "mouse_after_release")
 
