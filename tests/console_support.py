@@ -2,12 +2,6 @@
 
 Debian's chromium (``/usr/bin/chromium``) is driven by Playwright for Python; Playwright's own
 browser download is not used. Each browser gets a fresh profile folder.
-
-Clicks pass ``no_wait_after=True``: a viser page never navigates, and Playwright's wait after a
-click for the navigations it might have scheduled needs a turn of the page's main thread, which
-software WebGL on a loaded 2-core machine can hold for longer than a trial (a click once took
-24 s to return, and another hit the 30 s timeout, its click long done). What a click does is
-waited for by the text or state the test expects next.
 """
 
 from __future__ import annotations
@@ -148,8 +142,8 @@ def fill_text(page: object, label: str, value: str) -> None:
 def select_option(page: object, label: str, option: str) -> None:
     """Pick an option of the viser dropdown labelled `label`."""
     box = row_of(page, label).locator("input").first
-    box.click(no_wait_after=True)
-    page.get_by_role("option", name=option, exact=True).first.click(no_wait_after=True)  # type: ignore[attr-defined]
+    box.click()
+    page.get_by_role("option", name=option, exact=True).first.click()  # type: ignore[attr-defined]
 
 
 #: The study panel's primary button while it starts a trial ("Start trial 2 of 4: MPVA",
@@ -183,10 +177,10 @@ def screenshot(page: object, name: str) -> Path:
 def create_subject_and_plan(page: object, subject: str = "sub-01", protocol: str = "short_line"):
     """On the Study tab: create `subject` and plan its ses-01 on `protocol`."""
     fill_text(page, "New subject ID", subject)
-    button(page, "Create subject").click(no_wait_after=True)
+    button(page, "Create subject").click()
     wait_for_text(page, f"subject {subject} created")
     select_option(page, "Protocol", protocol)
-    button(page, "Plan session").click(no_wait_after=True)
+    button(page, "Plan session").click()
     wait_for_text(page, f"{subject} ses-01 planned on {protocol}")
 
 

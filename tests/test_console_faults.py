@@ -85,7 +85,7 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
             page.bring_to_front()
             create_subject_and_plan(page)
             wait_for_text(page, "subject screen: connected")
-            button(page, START).click(no_wait_after=True)
+            button(page, START).click()
             wait_for_text(page, "state: running", 60)
             collector.wait_for(
                 lambda: any(f.t > 2.0 for f in running(collector.snapshot()[0])),
@@ -144,9 +144,9 @@ def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
             lost_1 = [f for f in published_1 if f.seq not in kept_1]
 
             # ---- release the hold; the rerun of the slot gets run 2
-            button(page, "Release safety hold").click(no_wait_after=True)
+            button(page, "Release safety hold").click()
             wait_until(lambda: alert.get_attribute("data-kind") == "ok", 10)
-            button(page, START).click(no_wait_after=True)
+            button(page, START).click()
             wait_for_text(page, re.compile(r"trial 1 of \d running: FLA on short_line, run 2"), 60)
             collector.wait_for(
                 lambda: any(f.t > 2.0 for f in running(collector.snapshot()[0], hold.t_ns)),

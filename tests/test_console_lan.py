@@ -363,7 +363,7 @@ def test_a_browser_without_the_token_shows_only_the_prompt(stack: Stack, certs: 
         assert page.locator(".uplot").count() == 0 and page.get_by_role("tab").count() == 0
         # With the token: the whole dashboard arrives over wss://.
         fill_text(page, "Access token", stack.token)
-        button(page, "Unlock").click(no_wait_after=True)
+        button(page, "Unlock").click()
         # The dashboard only starts to arrive now (as a page load does on loopback).
         page.get_by_text("Access token required").wait_for(state="hidden", timeout=60000)
         wait_for_text(page, re.compile(rf"{SUBJECT} {SESSION}"), 60)

@@ -70,7 +70,11 @@ def run_practice_and_check(stack: Stack, pages: list) -> None:
     controller: on a loaded machine each ask opens a Zenoh session and can outlast the trial."""
     main = pages[0]
     done = practice_trials(stack, "complete")
-    button(main, "Run practice trial").click(no_wait_after=True)
+    # Once the click is done, Playwright's wait for "scheduled navigations" needs a turn of
+    # the page's main thread, which three pages of software WebGL on two cores can hold for
+    # longer than the default 30 s (the click itself long done): 90 s. (no_wait_after would
+    # skip that wait, and with it Playwright's check that the click hit the button.)
+    button(main, "Run practice trial").click(timeout=90_000)
     wait_until(
         lambda: (
             practice_trials(stack, "running") == 1 or practice_trials(stack, "complete") == done + 1
@@ -103,7 +107,7 @@ def test_charts_draw_whenever_the_dashboard_was_opened(tmp_path) -> None:
             # later pages are closed first, so that the click is not slowed past the trial.
             after_trials.close()
             after_30s.close()
-            button(at_once, "Run practice trial").click(no_wait_after=True)
+            button(at_once, "Run practice trial").click(timeout=90_000)
             wait_until(lambda: stack.status().trial_state == "running", 60)
             wait_until(lambda: charts_draw_the_last_second(at_once), 10)
             stack.controller.send_signal(19)  # SIGSTOP: no more frames, nothing else changes

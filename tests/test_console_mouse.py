@@ -169,7 +169,7 @@ def fresh_view(page) -> None:
 
 
 def start_practice(page, stack: Stack) -> None:
-    button(page, "Run practice trial").click(no_wait_after=True)
+    button(page, "Run practice trial").click()
     wait_until(lambda: stack.status().trial_state == "running", 60)
 
 
@@ -177,12 +177,13 @@ def test_the_mouse_moves_the_arm_only_in_a_mouse_trial(tmp_path) -> None:
     need_browser()
     # The line starts where the arm rests at home, so a trial's 8 s of settling hold the end
     # effector (and the handle on it) still: the drags in a trial happen there (a drag takes
-    # seconds on a loaded machine, and the handle's grip is a few pixels wide). Two slow cycles
-    # follow, time enough to abort one where a click takes seconds (software WebGL).
+    # seconds on a loaded machine, and the handle's grip is a few pixels wide). Three slow
+    # cycles follow, time enough to abort one where a click takes seconds (software WebGL:
+    # two were not, once, in a full run).
     stack = Stack(
         tmp_path,
         period=12.0,
-        cycles="assist, assist",
+        cycles="assist, assist, assist",
         settle=8.0,
         line=(HOME_EE, HOME_EE + np.array([0.0, 0.15, 0.0])),
     )
@@ -222,18 +223,18 @@ def test_the_mouse_moves_the_arm_only_in_a_mouse_trial(tmp_path) -> None:
             start_practice(page, stack)
             time.sleep(3.0)
             drag_up(page, ee.get(), "mouse_before_abort")
-            button(page, "Abort trial...").click(no_wait_after=True)
-            button(page, "Abort the trial").click(no_wait_after=True)
+            button(page, "Abort trial...").click()
+            button(page, "Abort the trial").click()
             wait_until(lambda: stack.status().trial_state != "running", 30)
             time.sleep(1.5)
             moves_nothing(page, ee, "mouse_after_abort")
 
             # After a hold and its release.
-            page.locator("#phri-stop").click(no_wait_after=True)
+            page.locator("#phri-stop").click()
             wait_until(lambda: stack.status().holding, 10)
             rel = button(page, "Release safety hold")
             wait_until(lambda: rel.is_enabled(), 10)
-            rel.click(no_wait_after=True)
+            rel.click()
             wait_until(lambda: stack.status().trial_state == "idle", 10)
             moves_nothing(page, ee, "mouse_after_release")
 

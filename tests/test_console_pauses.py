@@ -63,32 +63,30 @@ def test_a_trial_paused_three_times_is_recorded_analysed_exported_and_reviewed(
         with browser(1280, 720) as ctx:
             page = open_page(ctx, stack.dashboard_url, "controller connected")
             fill_text(page, "New subject ID", "sub-01")
-            button(page, "Create subject").click(no_wait_after=True)
+            button(page, "Create subject").click()
             wait_for_text(page, "subject sub-01 created")
             for name in ("FHA", "FVA", "MPVA"):  # FLA only: one trial
-                row_of(page, name).locator("input").first.click(no_wait_after=True)
+                row_of(page, name).locator("input").first.click()
             select_option(page, "Subject", "sub-01")
             select_option(page, "Protocol", "pause_line")
-            button(page, "Plan session").click(no_wait_after=True)
+            button(page, "Plan session").click()
             wait_for_text(page, "sub-01 ses-01 planned on pause_line")
-            button(page, START).click(no_wait_after=True)
+            button(page, START).click()
             wait_until(lambda: stack.status().trial_state == "running", 60)
             held: list[float] = []  # from paused seen to running seen again, here
             for pause in PAUSES_S:
                 time.sleep(1.5)
-                button(page, "Pause").click(no_wait_after=True)
+                button(page, "Pause").click()
                 wait_until(lambda: stack.status().trial_state == "paused", 15)
                 since = time.monotonic()
                 time.sleep(pause)
-                button(page, "Resume").click(
-                    no_wait_after=True
-                )  # may take seconds on a loaded machine
+                button(page, "Resume").click()  # may take seconds on a loaded machine
                 wait_until(lambda: stack.status().trial_state == "running", 15)
                 held.append(time.monotonic() - since)
             wait_for_text(page, "waiting for the subject's questionnaire", 60)
             fill_text(page, "Skip reason", "pause test: no subject")
-            button(page, "Skip questionnaire...").click(no_wait_after=True)
-            button(page, "Skip the TLX").click(no_wait_after=True)
+            button(page, "Skip questionnaire...").click()
+            button(page, "Skip the TLX").click()
 
             with Ledger(stack.data) as led:
                 wait_until(lambda: [t.status for t in led.trials("sub-01")] == ["complete"], 30)
@@ -116,9 +114,9 @@ def test_a_trial_paused_three_times_is_recorded_analysed_exported_and_reviewed(
             per_trial = pd.read_csv(tmp_path / "report" / "per_trial.csv")
             assert list(per_trial["strategy"]) == ["fla"]
 
-            page.get_by_role("tab", name="Review").click(no_wait_after=True)
+            page.get_by_role("tab", name="Review").click()
             select_option(page, "Recorded trial", "sub-01 ses-01 run-01 FLA pause_line (complete)")
-            button(page, "Open trial").click(no_wait_after=True)
+            button(page, "Open trial").click()
             wait_for_text(page, "RECORDED")
             wait_until(lambda: page.evaluate(PAUSE_BANDS) == [3] * 5, 20)
             screenshot(page, "review_three_pauses")

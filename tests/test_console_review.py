@@ -42,7 +42,7 @@ def click_option(page, group: str, option: str) -> None:
     """Press one button of the viser button group labelled `group`."""
     row = page.locator("label", has_text=re.compile(rf"^{re.escape(group)}$")).first
     row = row.locator("xpath=ancestor::div[contains(@class,'mantine-Flex-root')][1]")
-    row.get_by_role("button", name=option, exact=True).click(no_wait_after=True)
+    row.get_by_role("button", name=option, exact=True).click()
 
 
 def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None:
@@ -52,26 +52,24 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
         with browser(1500, 950) as ctx:
             page = open_page(ctx, stack.dashboard_url, "controller connected")
             create_subject_and_plan(page)
-            page.get_by_role("tab", name="Review").click(no_wait_after=True)
+            page.get_by_role("tab", name="Review").click()
             wait_for_text(page, "LIVE")
-            page.get_by_role("tab", name="Study").click(no_wait_after=True)
-            button(page, "Run practice trial").click(
-                no_wait_after=True
-            )  # no TLX: its file closes at its end
+            page.get_by_role("tab", name="Study").click()
+            button(page, "Run practice trial").click()  # no TLX: its file closes at its end
             wait_for_text(page, "state: running", 60)
             wait_for_text(page, "cycle 1 of 1: assist", 30)
-            button(page, "Pause").click(no_wait_after=True)
+            button(page, "Pause").click()
             wait_for_text(page, "state: paused", 30)
             time.sleep(0.5)
-            button(page, "Resume").click(no_wait_after=True)
+            button(page, "Resume").click()
             wait_for_text(page, re.compile("trial complete: FLA"), 40)
 
             # Listed without a refresh; opened at its start.
-            page.get_by_role("tab", name="Review").click(no_wait_after=True)
+            page.get_by_role("tab", name="Review").click()
             select_option(
                 page, "Recorded trial", "PRACTICE sub-01 ses-01 run-01 FLA short_line (complete)"
             )
-            button(page, "Open trial").click(no_wait_after=True)
+            button(page, "Open trial").click()
             wait_for_text(page, "Reviewing")
             wait_for_text(page, "RECORDED")
             assert "LIVE" not in page.get_by_test_id("showing").first.inner_text()
@@ -118,17 +116,17 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
                 wait_until(lambda: slider_value(page) < 0.05, 10)
                 click_option(page, "Speed", speed)
                 begin = slider_value(page)
-                play.click(no_wait_after=True)
+                play.click()
                 t0 = time.monotonic()
                 time.sleep(0.6)
                 moved = slider_value(page) - begin
                 rates[speed] = moved / (time.monotonic() - t0)
-                play.click(no_wait_after=True)
+                play.click()
             # 1x: about one second a second; 4x: clearly faster (a loaded machine lags a bit)
             assert 0.5 < rates["1x"] < 1.6 and rates["4x"] > 2.0, rates
             print(f"playback rates: {rates}")
 
-            button(page, "Back to live view").click(no_wait_after=True)
+            button(page, "Back to live view").click()
             wait_for_text(page, "LIVE")
     finally:
         stack.close()

@@ -116,7 +116,7 @@ def unlock(page, token: str) -> None:
     if not page.get_by_text("Access token required").is_visible():
         return
     fill_text(page, "Access token", token)
-    button(page, "Unlock").click(no_wait_after=True)
+    button(page, "Unlock").click()
     page.get_by_text("Access token required").wait_for(state="hidden", timeout=60000)
     page.get_by_text("Create subject").first.wait_for(timeout=60000)
 
@@ -237,11 +237,11 @@ def test_dashboard_asks_for_the_token_subject_page_has_no_controls(stack, ctx, d
     time.sleep(0.3)
     assert page.get_by_text("Access token required").is_visible()
     fill_text(page, "Access token", token[:-1] + ("x" if token[-1] != "x" else "y"))
-    button(page, "Unlock").click(no_wait_after=True)
+    button(page, "Unlock").click()
     wait_for_text(page, "wrong token")
     unlock(page, token)
     fill_text(page, "New subject ID", "sub-01")
-    button(page, "Create subject").click(no_wait_after=True)
+    button(page, "Create subject").click()
     wait_for_text(page, "subject sub-01 created")
     assert token not in page.url
     # The token is printed once (the start banner) and written nowhere else.
@@ -361,7 +361,7 @@ def test_subject_ids_never_reach_the_file_system(stack, dash) -> None:
     msg = page.get_by_test_id("study-message")
     for bad in BAD_SUBJECTS:
         fill_text(page, "New subject ID", bad)
-        button(page, "Create subject").click(no_wait_after=True)
+        button(page, "Create subject").click()
         # The refusal names the value as typed (its repr) and says which rule it breaks.
         wait_until(lambda b=bad: f"subject id {b!r}" in msg.inner_text(), 10)
         assert msg.evaluate("e => getComputedStyle(e).color") == "rgb(201, 42, 42)", bad
@@ -371,7 +371,7 @@ def test_subject_ids_never_reach_the_file_system(stack, dash) -> None:
     select_option(page, "Subject", "sub-01")
     select_option(page, "Protocol", "short_line")
     fill_text(page, "Session ID", "ses-01/../../x")
-    button(page, "Plan session").click(no_wait_after=True)
+    button(page, "Plan session").click()
     wait_for_text(page, re.compile(r"session id .* is not of the form ses-"))
     # An export of a subject that is a path (a value no dropdown offers, sent raw) is refused.
     raw = RawViserClient(f"ws://127.0.0.1:{stack.port}")
@@ -382,9 +382,9 @@ def test_subject_ids_never_reach_the_file_system(stack, dash) -> None:
         wait_until(lambda: not raw.modals, 15)
         raw.set(raw.find("Export subject"), "../../x")
         raw.click(raw.find("Download export (zip)"))
-        page.get_by_role("tab", name="Export").click(no_wait_after=True)
+        page.get_by_role("tab", name="Export").click()
         wait_for_text(page, re.compile(r"subject id '\.\./\.\./x' is not of the form"))
-        page.get_by_role("tab", name="Study").click(no_wait_after=True)
+        page.get_by_role("tab", name="Study").click()
     finally:
         raw.close()
     with Ledger(stack.data) as led:
@@ -400,7 +400,7 @@ def test_subject_page_cannot_run_trials_export_is_pseudonymous(stack, dash) -> N
     select_option(page, "Subject", "sub-01")
     select_option(page, "Protocol", "short_line")
     fill_text(page, "Session ID", "ses-01")
-    button(page, "Plan session").click(no_wait_after=True)
+    button(page, "Plan session").click()
     wait_for_text(page, "sub-01 ses-01 planned on short_line")
     raw = RawViserClient(f"ws://127.0.0.1:{stack.subject_port}")
     try:
@@ -410,7 +410,7 @@ def test_subject_page_cannot_run_trials_export_is_pseudonymous(stack, dash) -> N
         assert not raw.modals  # no token on the subject page
         # A practice trial (no questionnaire after it) on the 6.5 s protocol.
         select_option(page, "Protocol", "short_pnf")
-        button(page, "Run practice trial").click(no_wait_after=True)
+        button(page, "Run practice trial").click()
         wait_until(lambda: stack.status().trial_state == "running", 60)
         # While it runs, a client of the subject page sends everything it can.
         for _ in range(3):
@@ -426,12 +426,12 @@ def test_subject_page_cannot_run_trials_export_is_pseudonymous(stack, dash) -> N
         assert led.questionnaires("sub-01") == []
 
     # The archive carries the pseudonym only.
-    page.get_by_role("tab", name="Export").click(no_wait_after=True)
+    page.get_by_role("tab", name="Export").click()
     select_option(page, "Export subject", "sub-01")
     with page.expect_download(timeout=60000) as dl:
-        button(page, "Download export (zip)").click(no_wait_after=True)
+        button(page, "Download export (zip)").click()
     data = Path(dl.value.path()).read_bytes()
-    page.get_by_role("tab", name="Study").click(no_wait_after=True)
+    page.get_by_role("tab", name="Study").click()
     zf = zipfile.ZipFile(io.BytesIO(data))
     names = zf.namelist()
     assert any(n.endswith(".mcap") for n in names), names

@@ -64,12 +64,12 @@ def answer_tlx(page) -> None:
     wait_for_text(page, "Continue to the comparisons", 30)
     for i, key in enumerate(SUBSCALES):
         nudge_slider(page, TITLES[key], (i % 3) + 1)
-    button(page, "Continue to the comparisons").click(no_wait_after=True)
+    button(page, "Continue to the comparisons").click()
     titles = re.compile("^(" + "|".join(re.escape(TITLES[k]) for k in SUBSCALES) + ")$")
     for k in range(len(PAIRS)):
         wait_for_text(page, f"Comparison {k + 1} of {len(PAIRS)}")
-        page.get_by_role("button", name=titles).nth(k % 2).click(no_wait_after=True)
-    button(page, "Submit questionnaire").click(no_wait_after=True)
+        page.get_by_role("button", name=titles).nth(k % 2).click()
+    button(page, "Submit questionnaire").click()
     wait_for_text(page, "Your answers are saved.")
 
 
@@ -83,21 +83,21 @@ def first_trial(stack, ctx, dash) -> None:
     screenshot(page, "dashboard_start")
     # A name is refused in the page; a pseudonym is created.
     fill_text(page, "New subject ID", "Anna Smith")
-    button(page, "Create subject").click(no_wait_after=True)
+    button(page, "Create subject").click()
     wait_for_text(page, "is not of the form sub-<label>")
     fill_text(page, "New subject ID", "sub-01")
-    button(page, "Create subject").click(no_wait_after=True)
+    button(page, "Create subject").click()
     wait_for_text(page, "subject sub-01 created")
 
     select_option(page, "Protocol", "short_line")
-    button(page, "Plan session").click(no_wait_after=True)
+    button(page, "Plan session").click()
     wait_for_text(page, "sub-01 ses-01 planned on short_line")
     # Subject #1 gets row 1 of the balanced Latin square of 4: FLA, FHA, MPVA, FVA.
     wait_for_text(page, "FLA -> FHA -> MPVA -> FVA")
 
     subject = open_page(ctx, stack.subject_url, "Get ready")
     before = chart_png(page, "Tracking error [m]")
-    button(page, START).click(no_wait_after=True)
+    button(page, START).click()
     wait_for_text(page, "state: running", 60)
     wait_for_text(page, re.compile(r"settling - t|cycle 1 of 1: assist"), 10)
     wait_for_text(subject, re.compile("Move with the robot|Hold the handle"), 20)
@@ -141,9 +141,9 @@ def test_full_session_with_tlx(first_trial, dash) -> None:
 
 def test_review_and_export(stack, dash, first_trial) -> None:
     page = dash
-    page.get_by_role("tab", name="Review").click(no_wait_after=True)
+    page.get_by_role("tab", name="Review").click()
     select_option(page, "Recorded trial", re.compile(r"sub-01 ses-01 run-01 FLA short_line"))
-    button(page, "Open trial").click(no_wait_after=True)
+    button(page, "Open trial").click()
     wait_for_text(page, "Reviewing")
     wait_for_text(page, "RECORDED")  # the charts rebuilt for the whole trial
     time.sleep(1.0)
@@ -160,12 +160,12 @@ def test_review_and_export(stack, dash, first_trial) -> None:
     second = chart_png(page, "Interaction force [N]")
     assert first != second  # the charts follow the slider
     screenshot(page, "dashboard_review")
-    button(page, "Back to live view").click(no_wait_after=True)
+    button(page, "Back to live view").click()
 
-    page.get_by_role("tab", name="Export").click(no_wait_after=True)
+    page.get_by_role("tab", name="Export").click()
     select_option(page, "Export subject", "sub-01")
     with page.expect_download(timeout=60000) as dl:
-        button(page, "Download export (zip)").click(no_wait_after=True)
+        button(page, "Download export (zip)").click()
     data = Path(dl.value.path()).read_bytes()
     names = zipfile.ZipFile(io.BytesIO(data)).namelist()
     assert any(n.startswith("sourcedata/") and n.endswith(".mcap") for n in names), names
@@ -173,7 +173,7 @@ def test_review_and_export(stack, dash, first_trial) -> None:
     # The whole study: one archive and its report, analysed as `phri analyze` would.
     downloads: list = []
     page.on("download", downloads.append)
-    button(page, "Download the whole study (zip + report)").click(no_wait_after=True)
+    button(page, "Download the whole study (zip + report)").click()
     wait_for_text(page, "report.html sent", 120)
     wait_until(lambda: len(downloads) == 2, 30)
     assert sorted(d.suggested_filename for d in downloads) == ["report.html", "study.zip"]
@@ -181,17 +181,17 @@ def test_review_and_export(stack, dash, first_trial) -> None:
     text = Path(report.path()).read_text()
     assert "Fig. 5: NASA TLX" in text and "data:image/png;base64," in text
     assert "sub-01" in text
-    page.get_by_role("tab", name="Study").click(no_wait_after=True)
+    page.get_by_role("tab", name="Study").click()
 
 
 def test_a_twin_of_the_recorded_subject_drives_a_practice_trial(stack, dash, first_trial) -> None:
     """Export tab: fit a twin of sub-01 on its recorded trial; its fit quality shows, its
     report comes down, and the twin is a force source a practice trial runs with."""
     page = dash
-    page.get_by_role("tab", name="Export").click(no_wait_after=True)
+    page.get_by_role("tab", name="Export").click()
     select_option(page, "Export subject", "sub-01")
     with page.expect_download(timeout=240000) as dl:
-        button(page, "Fit a twin of this subject").click(no_wait_after=True)
+        button(page, "Fit a twin of this subject").click()
     assert dl.value.suggested_filename == "twin_report_sub-01.html"
     assert "Twins of recorded subjects" in Path(dl.value.path()).read_text()
     wait_for_text(page, re.compile(r"twin-sub-01 fitted on 1 trial \(assist: force R² -?\d"), 30)
@@ -203,9 +203,9 @@ def test_a_twin_of_the_recorded_subject_drives_a_practice_trial(stack, dash, fir
     assert twin.name == "twin-sub-01" and twin.provenance is not None
     assert twin.provenance.subject == "sub-01" and twin.provenance.trials == ["fla run 1"]
 
-    page.get_by_role("tab", name="Study").click(no_wait_after=True)
+    page.get_by_role("tab", name="Study").click()
     select_option(page, "Force source", "virtual subject twin-sub-01")
-    button(page, "Run practice trial").click(no_wait_after=True)
+    button(page, "Run practice trial").click()
     wait_until(lambda: stack.status().force_source == "subject:twin-sub-01", 60)
     wait_until(lambda: stack.status().trial_state == "done", 60)
 
@@ -253,7 +253,7 @@ def upload(page, tmp: Path, name: str, text: str | bytes) -> None:
 
 def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
     page = dash
-    page.get_by_role("tab", name="PNF path").click(no_wait_after=True)
+    page.get_by_role("tab", name="PNF path").click()
     wait_for_text(page, "Upload wrist CSV")
     protocols_before = sorted(p.name for p in (stack.data / "protocols").glob("*.yaml"))
     status_before = stack.status()
@@ -291,19 +291,19 @@ def test_pnf_bad_files_then_sample_trial(stack, dash, tmp_path) -> None:
     wait_for_text(page, "savgol window 41 order 3")
     select_option(page, "Timing from", "short_pnf")
     screenshot(page, "pnf_preview")
-    button(page, "Validate and send to controller").click(no_wait_after=True)
+    button(page, "Validate and send to controller").click()
     wait_for_text(page, "Sent to the controller.", 30)
     wait_until(lambda: stack.status().protocol == "pnf_d2_wrist", 10)
 
     # A PNF practice trial on that path runs to its end (for sub-01, created here when this
     # test runs alone).
-    page.get_by_role("tab", name="Study").click(no_wait_after=True)
+    page.get_by_role("tab", name="Study").click()
     with Ledger(stack.data) as ledger:
         known = ledger.subjects()
     if "sub-01" not in known:
         create_subject_and_plan(page)
     select_option(page, "Protocol", "pnf_d2_wrist")
-    button(page, "Run practice trial").click(no_wait_after=True)
+    button(page, "Run practice trial").click()
     wait_for_text(page, "state: running", 60)
     screenshot(page, "dashboard_pnf_running")
     wait_for_text(page, re.compile("trial complete: FLA"), 40)

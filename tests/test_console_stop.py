@@ -135,7 +135,7 @@ def release(page, stack) -> None:
     """Release the hold from the dashboard's Live panel; the controller idles again."""
     rel = button(page, "Release safety hold")
     wait_until(lambda: rel.is_enabled(), 10)
-    rel.click(no_wait_after=True)
+    rel.click()
     wait_until(lambda: stack.status().trial_state == "idle", 10)
 
 
@@ -146,20 +146,20 @@ def test_dashboard_stop_on_every_tab_holds_out_of_a_trial(stack, watch) -> None:
         other = open_page(ctx, stack.subject_url, "Please wait")  # another tab open
         page.bring_to_front()
         for tab in ("PNF path", "Review", "Export", "Study"):
-            page.get_by_role("tab", name=tab).last.click(no_wait_after=True)
+            page.get_by_role("tab", name=tab).last.click()
             wait_until(lambda: stop_on_screen(page), 10)
         screenshot(page, "stop_dashboard_1280x720")
         assert stack.status().trial_state == "idle"
 
         clicked = time.time_ns()
-        button(page, STOP_LABEL).click(no_wait_after=True)
+        button(page, STOP_LABEL).click()
         latencies.append(watch.held_after(clicked))
         status = stack.status()
         assert status.holding and "STOP pressed on the dashboard" in status.hold_reason
         release(page, stack)
 
         # The key S does the same (the page focused, not a text field).
-        page.get_by_role("tab", name="Export").last.click(no_wait_after=True)
+        page.get_by_role("tab", name="Export").last.click()
         page.locator("body").click(position={"x": 700, "y": 400})  # the 3D view
         pressed = time.time_ns()
         page.keyboard.press("s")
@@ -167,7 +167,7 @@ def test_dashboard_stop_on_every_tab_holds_out_of_a_trial(stack, watch) -> None:
         wait_until(lambda: stack.status().holding, 10)
         # Typing an "s" into a text field is typing, not a STOP.
         release(page, stack)
-        page.get_by_role("tab", name="Study").last.click(no_wait_after=True)
+        page.get_by_role("tab", name="Study").last.click()
         fill_text(page, "New subject ID", "sub-ss")
         time.sleep(0.5)
         assert stack.status().trial_state == "idle"
@@ -182,13 +182,13 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
     with browser(1280, 800) as ctx:
         page = open_page(ctx, stack.dashboard_url, "controller connected")
         fill_text(page, "New subject ID", "sub-01")
-        button(page, "Create subject").click(no_wait_after=True)
+        button(page, "Create subject").click()
         wait_for_text(page, "subject sub-01 created")
         for name in ("FHA", "FVA", "MPVA"):  # one strategy: one trial, then the TLX
-            row_of(page, name).locator("input").first.click(no_wait_after=True)
+            row_of(page, name).locator("input").first.click()
         select_option(page, "Subject", "sub-01")
         select_option(page, "Protocol", "tablet_line")
-        button(page, "Plan session").click(no_wait_after=True)
+        button(page, "Plan session").click()
         wait_for_text(page, "sub-01 ses-01 planned on tablet_line")
 
         wide = open_page(ctx, stack.subject_url, "Get ready")
@@ -212,7 +212,7 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
             stop = button(tablet, "STOP the robot")
             stop.wait_for(timeout=15000)  # the protocol offers the subject a STOP
 
-        button(page, START).click(no_wait_after=True)
+        button(page, START).click()
         wait_for_text(page, "state: running", 60)
         for tablet, name in ((wide, "subject_tablet_1024x768"), (tall, "subject_tablet_768x1024")):
             wait_for_text(tablet, re.compile("Move with the robot|Hold the handle"), 20)
@@ -230,7 +230,7 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
         stop = button(wide, "STOP the robot")
         stop.hover()
         clicked = time.time_ns()
-        stop.click(no_wait_after=True)
+        stop.click()
         latency = watch.held_after(clicked)
 
         def aborted() -> list:
@@ -257,7 +257,7 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
         assert "STOP pressed on the subject page" in stack.console_log.read_text()
 
         # The trial again, to its end: the TLX fills the tablet.
-        button(page, START).click(no_wait_after=True)
+        button(page, START).click()
         wait_for_text(page, "waiting for the subject's questionnaire", 60)
         for tablet, name in ((wide, "subject_tlx_1024x768"), (tall, "subject_tlx_768x1024")):
             wait_for_text(tablet, "Part 1 of 1 done", 20)
@@ -266,7 +266,7 @@ def test_subject_screen_on_a_tablet_stop_during_a_trial_and_the_tlx(stack, watch
             assert box is not None and box["width"] >= 30 and box["height"] >= 30  # a finger's
             screenshot(tablet, name)
         # A STOP during the TLX: the hold shows over it; after the release the TLX is back.
-        page.locator("#phri-stop").click(no_wait_after=True)
+        page.locator("#phri-stop").click()
         wait_until(lambda: stack.status().holding, 10)
         wait_for_text(wide, "Robot stopped", 15)
         wait_until(lambda: wide.get_by_role("slider").first.is_hidden(), 10)
@@ -284,7 +284,7 @@ def open_rig_check(ctx, stack):
     page = open_page(ctx, stack.dashboard_url, "controller connected")
     if stack.status().holding:
         release(page, stack)
-    page.get_by_role("tab", name="Rig check").last.click(no_wait_after=True)
+    page.get_by_role("tab", name="Rig check").last.click()
     return page
 
 
@@ -294,12 +294,12 @@ def cancel_then_confirm(page, stack, buttons, progress) -> None:
     then starts with `progress[1]`."""
     opener, confirm = buttons
     field, running = progress
-    button(page, "Cancel").click(no_wait_after=True)
+    button(page, "Cancel").click()
     time.sleep(1.0)
     status = stack.status()
     assert getattr(status, field) == "" and status.trial_state == "idle", status
-    button(page, opener).click(no_wait_after=True)
-    button(page, confirm).click(no_wait_after=True)
+    button(page, opener).click()
+    button(page, confirm).click()
     wait_until(lambda: getattr(stack.status(), field).startswith(running), 10)
 
 
@@ -309,7 +309,7 @@ def test_the_payload_moves_the_wrist_only_when_confirmed_and_stop_ends_it(stack,
     it at once (the previous fit kept), and the tab says so."""
     with browser(1280, 720) as ctx:
         page = open_rig_check(ctx, stack)
-        button(page, "Identify the handle's payload...").click(no_wait_after=True)
+        button(page, "Identify the handle's payload...").click()
         wait_for_text(page, "the wrist's last 3 joints move through")
         screenshot(page, "rig_check_payload_confirm")
         cancel_then_confirm(
@@ -321,7 +321,7 @@ def test_the_payload_moves_the_wrist_only_when_confirmed_and_stop_ends_it(stack,
         wait_for_text(page, "identifying the payload")
         time.sleep(1.0)
         clicked = time.time_ns()
-        page.locator("#phri-stop").click(no_wait_after=True)
+        page.locator("#phri-stop").click()
         watch.held_after(clicked)
         wait_for_text(page, "payload identification stopped (holding)")
         assert stack.status().payload is None  # a motion cut short fits nothing
@@ -335,11 +335,11 @@ def test_the_filter_and_the_dry_run_from_the_rig_check_tab(stack, watch) -> None
     with browser(1280, 900) as ctx:
         page = open_rig_check(ctx, stack)
         fill_text(page, "Cut-off [Hz] (0: off)", "60")  # refused: above half the loop rate
-        button(page, "Apply cut-off").click(no_wait_after=True)
+        button(page, "Apply cut-off").click()
         wait_for_text(page, re.compile("Not set: .*half the loop rate"))
         assert stack.status().ft_cutoff_hz is None
         fill_text(page, "Cut-off [Hz] (0: off)", "10")
-        button(page, "Apply cut-off").click(no_wait_after=True)
+        button(page, "Apply cut-off").click()
         wait_until(lambda: stack.status().ft_cutoff_hz == 10.0, 10)
         wait_for_text(page, "The controller filters now: 10 Hz Butterworth (order 2), 22 ms delay")
         wait_for_text(page, re.compile(r"F/T force [xyz] about its mean \[N\]"))  # redrawn
@@ -347,7 +347,7 @@ def test_the_filter_and_the_dry_run_from_the_rig_check_tab(stack, watch) -> None
         screenshot(page, "rig_check_filter")
 
         protocol = stack.status().protocol
-        button(page, "Dry run of the path...").click(no_wait_after=True)
+        button(page, "Dry run of the path...").click()
         wait_for_text(page, f"the arm travels to the start of {protocol}'s path")
         screenshot(page, "rig_check_dry_run_confirm")
         cancel_then_confirm(
@@ -360,13 +360,13 @@ def test_the_filter_and_the_dry_run_from_the_rig_check_tab(stack, watch) -> None
         dry = stack.status().dry_run
         assert dry.completed and dry.protocol == protocol, dry
         wait_for_text(page, "dry run done: ")
-        button(page, "Run rig check (hands off the handle)").click(no_wait_after=True)
+        button(page, "Run rig check (hands off the handle)").click()
         wait_for_text(page, re.compile(r"mm from the path, joint \d 0\.\d+ rad from its limit"))
         wait_for_text(page, re.compile(r"10 Hz Butterworth .* -> .* N std"))
         ledger_check = stack.status()  # the check's own record is the ledger's (test_ledger)
         assert ledger_check.trial_state == "idle"
         fill_text(page, "Cut-off [Hz] (0: off)", "0")  # off again for the tests after
-        button(page, "Apply cut-off").click(no_wait_after=True)
+        button(page, "Apply cut-off").click()
         wait_until(lambda: stack.status().ft_cutoff_hz is None, 10)
 
 
@@ -395,7 +395,7 @@ def stop_pinned_and_clickable(page, stack, watch, name: str) -> None:
     the click: a screenshot of software WebGL can take seconds, which a trial may not have)."""
     wait_until(lambda: page.evaluate(STOP_ON_TOP), 10)
     clicked = time.time_ns()
-    page.locator("#phri-stop").click(no_wait_after=True)
+    page.locator("#phri-stop").click()
     watch.held_after(clicked)
     wait_until(lambda: stack.status().holding, 10)
     screenshot(page, name)
@@ -423,7 +423,7 @@ def test_stop_is_pinned_above_every_panel_and_dialog_at_every_size(own_stack) ->
         page = open_page(ctx, stack.dashboard_url, "controller connected")
         for width, height in ((1280, 720), (1366, 768), (1920, 1080)):
             page.set_viewport_size({"width": width, "height": height})
-            page.get_by_role("tab", name="Study").last.click(no_wait_after=True)
+            page.get_by_role("tab", name="Study").last.click()
             page.evaluate(SCROLL_DOWN)
             stop_pinned_and_clickable(page, stack, watch, f"stop_pinned_{width}x{height}")
             release(page, stack)
@@ -432,33 +432,33 @@ def test_stop_is_pinned_above_every_panel_and_dialog_at_every_size(own_stack) ->
         # plan is the new subject's (not "sub-07 already has a plan").
         create_subject_and_plan(page, "sub-07", "tablet_line")
         fill_text(page, "New subject ID", "sub-08")
-        button(page, "Create subject").click(no_wait_after=True)
+        button(page, "Create subject").click()
         wait_for_text(page, "subject sub-08 created")
         wait_for_text(page, "sub-08 chosen")
         for name in ("FHA", "FVA", "MPVA"):  # one strategy: one trial, then the TLX
-            row_of(page, name).locator("input").first.click(no_wait_after=True)
+            row_of(page, name).locator("input").first.click()
         select_option(page, "Protocol", "tablet_line")
-        button(page, "Plan session").click(no_wait_after=True)
+        button(page, "Plan session").click()
         wait_for_text(page, "sub-08 ses-01 planned on tablet_line")
 
         # The abort's confirmation open over a running trial: STOP is above it and holds.
-        button(page, START).click(no_wait_after=True)
+        button(page, START).click()
         wait_for_text(page, "state: running", 60)
-        button(page, "Abort trial...").click(no_wait_after=True)
+        button(page, "Abort trial...").click()
         page.get_by_text("Abort this trial?").first.wait_for(timeout=10000)
         stop_pinned_and_clickable(page, stack, watch, "stop_over_abort_dialog")
-        page.get_by_role("button", name="Keep the trial running").click(no_wait_after=True)
+        page.get_by_role("button", name="Keep the trial running").click()
         page.get_by_text("Abort this trial?").first.wait_for(state="hidden", timeout=15000)
         release(page, stack)
 
         # The TLX skip's confirmation: after a complete trial, the TLX owed.
-        button(page, re.compile(r"^Repeat trial 1")).click(no_wait_after=True)
+        button(page, re.compile(r"^Repeat trial 1")).click()
         wait_for_text(page, "state: running", 60)
         wait_for_text(page, "waiting for the subject's questionnaire", 60)
         fill_text(page, "Skip reason", "subject had to leave")
-        button(page, "Skip questionnaire...").click(no_wait_after=True)
+        button(page, "Skip questionnaire...").click()
         page.get_by_text("Skip the NASA TLX?").first.wait_for(timeout=10000)
         stop_pinned_and_clickable(page, stack, watch, "stop_over_skip_dialog")
-        page.get_by_role("button", name="Keep waiting for the subject").click(no_wait_after=True)
+        page.get_by_role("button", name="Keep waiting for the subject").click()
         page.get_by_text("Skip the NASA TLX?").first.wait_for(state="hidden", timeout=15000)
         release(page, stack)

@@ -34,17 +34,17 @@ def test_three_dashboards_two_subject_views_follow_one_trial(tmp_path) -> None:
             dashes = [open_page(ctx, stack.dashboard_url, "Create subject")]
             main = dashes[0]
             fill_text(main, "New subject ID", "sub-07")
-            button(main, "Create subject").click(no_wait_after=True)
+            button(main, "Create subject").click()
             wait_for_text(main, "subject sub-07 created")
             select_option(main, "Protocol", "short_line")
-            button(main, "Plan session").click(no_wait_after=True)
+            button(main, "Plan session").click()
             wait_for_text(main, "planned on short_line")
             dashes += [open_page(ctx, stack.dashboard_url, "Create subject") for _ in range(2)]
             subjects = [open_page(ctx, stack.subject_url, "Get ready") for _ in range(2)]
             for d in dashes[1:]:  # the other dashboards show the same study
                 wait_for_text(d, "sub-07 ses-01")
             time.sleep(2.0)  # let every tab finish loading
-            button(dashes[2], START).click(no_wait_after=True)  # any dashboard can run it
+            button(dashes[2], START).click()  # any dashboard can run it
             for d in dashes:
                 wait_for_text(d, "state: running", 60)
             for s in subjects:

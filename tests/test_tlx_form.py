@@ -72,7 +72,7 @@ def test_tlx_refuses_untouched_scales_then_stores_answers(subject_page) -> None:
     screenshot(page, "tlx_scales")
 
     # Nothing touched: the form refuses and names every scale.
-    button(page, "Continue to the comparisons").click(no_wait_after=True)
+    button(page, "Continue to the comparisons").click()
     wait_for_text(page, "Please rate every scale first")
     assert page.get_by_text("Mental Demand, Physical Demand").count() >= 1
     # The message shows where the subject looks: just below the button just pressed.
@@ -86,15 +86,13 @@ def test_tlx_refuses_untouched_scales_then_stores_answers(subject_page) -> None:
     for key, steps in targets.items():
         nudge_slider(page, TITLES[key], steps)
     wait_until(lambda: view.tlx.untouched == ["frustration"])
-    button(page, "Continue to the comparisons").click(no_wait_after=True)
+    button(page, "Continue to the comparisons").click()
     wait_for_text(page, "Frustration not rated yet")
 
     # Frustration left at 50 on purpose (a slider moved away and back between two of the
     # page's updates never reaches the server): the subject says so with its own button.
     assert slider_thumb(page, TITLES["performance"]).get_attribute("aria-valuenow") == "20"
-    button(page, "Keep Frustration at 50").click(
-        no_wait_after=True
-    )  # rated, and on to the comparisons
+    button(page, "Keep Frustration at 50").click()  # rated, and on to the comparisons
     wait_until(lambda: view.tlx.untouched == [])
 
     # 15 comparisons; always pick the left button and remember what it said.
@@ -108,14 +106,14 @@ def test_tlx_refuses_untouched_scales_then_stores_answers(subject_page) -> None:
         assert left.count() == 2
         first = left.first
         picked.append(first.inner_text().strip())
-        first.click(no_wait_after=True)
+        first.click()
     wait_for_text(page, "Ready to submit")
 
     # The first submission fails in storage: the error shows, nothing is lost, retry works.
-    button(page, "Submit questionnaire").click(no_wait_after=True)
+    button(page, "Submit questionnaire").click()
     wait_for_text(page, "the ledger is not writable")
     assert received == []
-    button(page, "Submit questionnaire").click(no_wait_after=True)
+    button(page, "Submit questionnaire").click()
     wait_for_text(page, "Your answers are saved.")
     screenshot(page, "tlx_done")
 
