@@ -175,17 +175,18 @@ def start_practice(page, stack: Stack) -> None:
 
 def test_the_mouse_moves_the_arm_only_in_a_mouse_trial(tmp_path) -> None:
     need_browser()
-    # The line starts where the arm rests at home, so a trial's 8 s of settling hold the end
-    # effector (and the handle on it) still: the drags in a trial happen there (a drag takes
-    # seconds on a loaded machine, and the handle's grip is a few pixels wide). Three slow
-    # cycles follow, time enough to abort one where a click takes seconds (software WebGL:
-    # two were not, once, in a full run).
+    # The line starts where the arm rests at home and is 2 cm long (the shortest a line may
+    # be), so the end effector (and the handle on it) stays within 2 cm of it: a drag in a
+    # trial lands on the handle's grip (a few pixels wide) however late it comes (a drag with
+    # its screenshot took 20 s on a loaded machine; on a 15 cm line the arm had moved off from
+    # under it). 10 s of settling, then three slow cycles: time enough to abort one where a
+    # click takes seconds.
     stack = Stack(
         tmp_path,
         period=12.0,
         cycles="assist, assist, assist",
-        settle=8.0,
-        line=(HOME_EE, HOME_EE + np.array([0.0, 0.15, 0.0])),
+        settle=10.0,
+        line=(HOME_EE, HOME_EE + np.array([0.0, 0.02, 0.0])),
     )
     ee = EePosition(stack)
     try:
