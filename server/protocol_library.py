@@ -4,11 +4,13 @@ Shipped protocols come from ``protocols/*.yaml`` (:func:`protocols.loader.shippe
 The data folder's ``protocols/`` holds the lab's own protocol files and the PNF protocols the
 dashboard makes from an uploaded wrist recording (the protocol file plus its path file with
 provenance), so a session planned on them can be resumed after a restart. A file that does
-not validate is listed with its error instead of being loaded.
+not validate is not offered: its error, naming the file and the field, goes to the console's
+log as a warning (once per file and error) and stays in ``ProtocolLibrary.errors``.
 """
 
 from __future__ import annotations
 
+import logging
 import re
 import threading
 from dataclasses import dataclass
@@ -18,6 +20,8 @@ import yaml
 
 from data.config import ConfigError, PointsPath, ProtocolConfig
 from protocols.loader import load_protocol, shipped_protocols
+
+log = logging.getLogger("phri.console.protocols")
 
 PROTOCOL_SUBDIR = "protocols"
 _NAME_OK = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -74,6 +78,9 @@ class ProtocolLibrary:
                     origin = "pnf"
             entries[cfg.name] = ProtocolEntry(cfg, path, text, path_text, origin)
         with self._lock:
+            for path, error in errors.items():
+                if self.errors.get(path) != error:
+                    log.warning("protocol file not offered: %s", error)
             self._entries = entries
             self.errors = errors
 
