@@ -157,8 +157,9 @@ def button(page: object, name: str | re.Pattern) -> object:
 
 
 def wait_for_text(page: object, text: str | re.Pattern, timeout: float = 30.0) -> None:
-    """Wait until `text` is visible on the page."""
-    page.get_by_text(text).first.wait_for(state="visible", timeout=timeout * 1000)  # type: ignore[attr-defined]
+    """Wait until `text` is visible on the page. Hidden matches are passed over: a tab that is
+    not shown can hold the same words (get_by_text matches substrings, in any case)."""
+    page.get_by_text(text).filter(visible=True).first.wait_for(timeout=timeout * 1000)  # type: ignore[attr-defined]
 
 
 def screenshot(page: object, name: str) -> Path:

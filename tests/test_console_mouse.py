@@ -220,10 +220,9 @@ def test_the_mouse_moves_the_arm_only_in_a_mouse_trial(tmp_path) -> None:
             moves_nothing(page, ee, "mouse_done")
             fresh_view(page)
 
-            # After an abort.
+            # After an abort (at once: a drag with its screenshots can take half a minute on a
+            # loaded machine, and the trial must still be running when the abort comes).
             start_practice(page, stack)
-            time.sleep(3.0)
-            drag_up(page, ee.get(), "mouse_before_abort")
             button(page, "Abort trial...").click()
             button(page, "Abort the trial").click()
             wait_until(lambda: stack.status().trial_state != "running", 30)

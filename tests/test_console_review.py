@@ -47,7 +47,9 @@ def click_option(page, group: str, option: str) -> None:
 
 def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None:
     need_browser()
-    stack = Stack(tmp_path, period=4.0, settle=0.5)
+    # An 8 s cycle: a Pause that takes seconds to click on a loaded machine still finds the
+    # trial running, and 4x playback has seconds of trial to run through.
+    stack = Stack(tmp_path, period=8.0, settle=0.5)
     try:
         with browser(1500, 950) as ctx:
             page = open_page(ctx, stack.dashboard_url, "controller connected")
@@ -115,10 +117,11 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
                 thumb.press("Home")
                 wait_until(lambda: slider_value(page) < 0.05, 10)
                 click_option(page, "Speed", speed)
-                begin = slider_value(page)
                 play.click()
-                t0 = time.monotonic()
-                time.sleep(0.6)
+                # The rate between two readings once playing (a click can return late).
+                time.sleep(0.3)
+                t0, begin = time.monotonic(), slider_value(page)
+                time.sleep(1.0)
                 moved = slider_value(page) - begin
                 rates[speed] = moved / (time.monotonic() - t0)
                 play.click()

@@ -145,7 +145,13 @@ def remote(
 
 
 def ready(s: zenoh.Session, keys: Keys) -> Status:
-    """Status once the driver's state arrives, with any hold from a slow start released."""
+    """Status once the driver's state arrives, with any hold from a slow start released and
+    any trial a failed test before this one left running stopped (so a rerun starts clean)."""
+    if (first := call(s, keys, "status").status) is not None and first.trial_state in (
+        "running",
+        "paused",
+    ):
+        assert call(s, keys, "stop").ok
     deadline = time.monotonic() + 30
     while True:
         status = call(s, keys, "status").status
@@ -257,7 +263,9 @@ def test_controller_refuses_a_driver_of_another_joint_count(tmp_path: Path, mism
     info_q = session.declare_queryable(keys.driver_info, serve_info)
     thread = threading.Thread(target=publish, daemon=True)
     thread.start()
-    args = ["--plant", "zenoh", "--plant-wait", "5", "--no-console-watchdog"]
+    # The refused joint states run the wait out: 15 s, so that on a loaded machine the first
+    # message (this session connects only once the controller listens) arrives within it.
+    args = ["--plant", "zenoh", "--plant-wait", "15", "--no-console-watchdog"]
     ctl = Proc(controller_args(keys.rig, port, *args), tmp_path / "controller.log")
     try:
         code = ctl.popen.wait(timeout=120)
