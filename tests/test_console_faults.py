@@ -70,7 +70,8 @@ def running(frames, since_ns: int = 0) -> list:
 
 def test_console_then_controller_sigkill_mid_trial(tmp_path) -> None:
     need_browser()
-    stack = Stack(tmp_path, period=4.0, settle=0.5)
+    # Both kills come mid-trial however slow the clicks before them (no trial runs to its end).
+    stack = Stack(tmp_path, period=10.0, settle=0.5)
     session = open_client(stack.zenoh_port)
     collector = Collector(session, Keys(stack.rig))
     try:

@@ -36,7 +36,8 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 def stack(tmp_path_factory):
     """A fresh console for each attempt (the test walks one session from its start)."""
     need_browser()
-    s = Stack(tmp_path_factory.mktemp("integrity"), period=5.0, settle=0.5)
+    # 9.5 s trials: a Pause after a slow Start click and two waits still finds one running.
+    s = Stack(tmp_path_factory.mktemp("integrity"), period=9.0, settle=0.5)
     yield s
     rc = s.close()
     assert rc[0] == 0, (s.root / "console.log").read_text()[-3000:]

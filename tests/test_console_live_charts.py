@@ -65,7 +65,7 @@ def practice_trials(stack: Stack, status: str) -> int:
 def run_practice_and_check(stack: Stack, pages: list) -> None:
     """Run a practice trial; once it has started, every page's charts draw the last second
     (the controller streams every tick, so this holds whether or not the trial still runs:
-    with three pages rendering on two cores, a check can come after a 6 s trial is over).
+    with three pages rendering on two cores, a check can come after a trial is over).
     The trial is followed in the ledger (a read of a local file), not by asking the
     controller: on a loaded machine each ask opens a Zenoh session and can outlast the trial."""
     main = pages[0]
@@ -89,9 +89,10 @@ def run_practice_and_check(stack: Stack, pages: list) -> None:
 
 def test_charts_draw_whenever_the_dashboard_was_opened(tmp_path) -> None:
     need_browser()
-    # 6 s practice trials: long enough to see running and check three pages while it runs,
-    # on a loaded machine where a click takes seconds.
-    stack = Stack(tmp_path, period=6.0, settle=0.5)
+    # 9.5 s practice trials, on a loaded machine where a click takes seconds: long enough to
+    # check three pages while one runs, and for the last to still run when the controller is
+    # frozen.
+    stack = Stack(tmp_path, period=9.0, settle=0.5)
     started = time.monotonic()
     try:
         with browser(1280, 720) as ctx:

@@ -56,8 +56,8 @@ def test_a_trial_paused_three_times_is_recorded_analysed_exported_and_reviewed(
     need_browser()
     # Written before the console starts, which lists the protocols it finds then.
     write_short_protocol(
-        tmp_path / "data", name="pause_line", period=4.0, cycles="assist, resist, assist"
-    )
+        tmp_path / "data", name="pause_line", period=6.0, cycles="assist, resist, assist"
+    )  # 18 s of motion: three pauses, each with two clicks that can take seconds, fit in it
     stack = Stack(tmp_path, period=3.0, settle=0.5)
     try:
         with browser(1280, 720) as ctx:

@@ -42,7 +42,8 @@ SAMPLE_PRESET = "sample D2 camera (protocols/paths)"
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     need_browser()
-    s = Stack(tmp_path_factory.mktemp("console"), period=3.0, settle=0.5)
+    # 5.5 s trials: the first is seen running (three waits after a slow click).
+    s = Stack(tmp_path_factory.mktemp("console"), period=5.0, settle=0.5)
     yield s
     rc = s.close()
     assert rc[0] == 0, (s.root / "console.log").read_text()[-3000:]
