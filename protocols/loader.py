@@ -38,7 +38,13 @@ def resolve_protocol(name_or_path: str | Path) -> Path:
 def load_protocol(path: str | Path) -> ProtocolConfig:
     """Read a protocol file (a shipped name or a path); errors name the file and the field."""
     path = resolve_protocol(path)
-    raw = parse_text(read_text_file(path), str(path))
+    return protocol_from_text(read_text_file(path), path)
+
+
+def protocol_from_text(text: str, path: Path) -> ProtocolConfig:
+    """The protocol in `text`, read from the file `path` (which names it in errors and places
+    a `path: {kind: file}` reference next to it)."""
+    raw = parse_text(text, str(path))
     if (
         isinstance(raw, dict)
         and isinstance(raw.get("path"), dict)

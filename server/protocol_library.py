@@ -18,8 +18,8 @@ from pathlib import Path
 
 import yaml
 
-from data.config import ConfigError, PointsPath, ProtocolConfig
-from protocols.loader import load_protocol, shipped_protocols
+from data.config import ConfigError, PointsPath, ProtocolConfig, read_text_file
+from protocols.loader import protocol_from_text, shipped_protocols
 
 log = logging.getLogger("phri.console.protocols")
 
@@ -64,10 +64,10 @@ class ProtocolLibrary:
         if self.dir.is_dir():
             files += [(p, "data") for p in sorted(self.dir.glob("*.yaml"))]
         for path, origin in files:
-            try:
-                cfg = load_protocol(path)
-                text = path.read_text(encoding="utf-8")
-            except (ConfigError, OSError) as exc:
+            try:  # read once: the text offered is the text validated
+                text = read_text_file(path)
+                cfg = protocol_from_text(text, path)
+            except ConfigError as exc:
                 errors[str(path)] = str(exc)
                 continue
             path_text = None
@@ -78,11 +78,11 @@ class ProtocolLibrary:
                     origin = "pnf"
             entries[cfg.name] = ProtocolEntry(cfg, path, text, path_text, origin)
         with self._lock:
-            for path, error in errors.items():
-                if self.errors.get(path) != error:
-                    log.warning("protocol file not offered: %s", error)
+            new = [e for p, e in errors.items() if self.errors.get(p) != e]
             self._entries = entries
             self.errors = errors
+        for error in new:
+            log.warning("protocol file not offered: %s", error)
 
     def names(self) -> list[str]:
         """Protocol names, sorted."""
