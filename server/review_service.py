@@ -88,8 +88,12 @@ class ReviewService:
             self.dashboard.review.error("pick a recorded trial first")
             return
         rec = self.ledger.trial(tid)
+        path = self.ledger.mcap_file(rec)
         try:
-            review = TrialReview.open(self.ledger.mcap_file(rec), label)
+            # Said first: reading a few minutes of trial takes seconds (about 17 s for 3 min,
+            # 33 MB, on a busy 2-core machine).
+            self.dashboard.review.opening(label, path.stat().st_size / 1e6 if path.is_file() else 0)
+            review = TrialReview.open(path, label)
         except (TrialFileError, OSError, KeyError) as exc:
             self.dashboard.review.error(str(exc))
             return

@@ -36,6 +36,16 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 PAUSES_S = (2.0, 35.0, 120.0)
 
+#: Keeps the text of Review's "Opening ..." note whenever one is drawn (it lasts only while the
+#: file is read, which can be over before a slow click returns).
+WATCH_OPENING = """() => {
+  window.__opening = '';
+  new MutationObserver(() => {
+    const el = document.querySelector('[data-testid="review-opening"]');
+    if (el) window.__opening = el.textContent;
+  }).observe(document.body, { childList: true, subtree: true, characterData: true });
+}"""
+
 #: Per chart shown (viser's uPlot test hook): how many separate runs its "paused" series draws.
 PAUSE_BANDS = """() => Object.values(window.__viserTestpoints.uplots).map(({ chart: u }) => {
   const i = u.series.findIndex((s) => s.label === 'paused');
@@ -116,8 +126,14 @@ def test_a_trial_paused_three_times_is_recorded_analysed_exported_and_reviewed(
 
             page.get_by_role("tab", name="Review").click()
             select_option(page, "Recorded trial", "sub-01 ses-01 run-01 FLA pause_line (complete)")
+            page.evaluate(WATCH_OPENING)
             button(page, "Open trial").click()
-            wait_for_text(page, "RECORDED")
+            # Three minutes of trial (33 MB) took 17 s to read on a busy 2-core machine; the
+            # panel said so while it read.
+            wait_for_text(page, "RECORDED", 120)
+            assert "Opening sub-01 ses-01 run-01 FLA" in page.evaluate("window.__opening"), (
+                page.evaluate("window.__opening")
+            )
             wait_until(lambda: page.evaluate(PAUSE_BANDS) == [3] * 5, 20)
             screenshot(page, "review_three_pauses")
     finally:

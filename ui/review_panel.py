@@ -107,6 +107,13 @@ class ReviewPanel:
         if tuple(self.trial.options) != opts:
             self.trial.options = opts
 
+    def opening(self, label: str, megabytes: float) -> None:
+        """A trial's file is being read (a long trial's takes seconds)."""
+        self.info.content = (
+            f'<div data-testid="review-opening" style="font-size:0.85em"><b>Opening</b> '
+            f"{html.escape(label)} ({megabytes:.1f} MB)...</div>"
+        )
+
     def opened(self, label: str, start: float, end: float, summary: str) -> None:
         """A trial is open: the slider over its trial time [start, end] s."""
         low = math.floor(start / SLIDER_STEP) * SLIDER_STEP  # key steps land on 0.1 s marks
