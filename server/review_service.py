@@ -90,8 +90,8 @@ class ReviewService:
         rec = self.ledger.trial(tid)
         path = self.ledger.mcap_file(rec)
         try:
-            # Said first: reading a few minutes of trial takes seconds (about 17 s for 3 min,
-            # 33 MB, on a busy 2-core machine).
+            # Said first: reading a few minutes of trial takes a while (3 min of trial, 34 MB:
+            # 17 s alone, 42 s in the console, on a 2-core machine).
             self.dashboard.review.opening(label, path.stat().st_size / 1e6 if path.is_file() else 0)
             review = TrialReview.open(path, label)
         except (TrialFileError, OSError, KeyError) as exc:

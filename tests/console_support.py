@@ -156,6 +156,12 @@ def button(page: object, name: str | re.Pattern) -> object:
     return page.get_by_role("button", name=name, exact=True).first  # type: ignore[attr-defined]
 
 
+#: The banners over the charts (review_panel.showing_html), in their own capitals: a string
+#: given to wait_for_text matches in any case, and "Recorded trial" or "Live" would pass.
+BANNER_RECORDED = re.compile(r"RECORDED: ")
+BANNER_LIVE = re.compile(r"LIVE: ")
+
+
 def wait_for_text(page: object, text: str | re.Pattern, timeout: float = 30.0) -> None:
     """Wait until `text` is visible on the page. Hidden matches are passed over: a tab that is
     not shown can hold the same words (get_by_text matches substrings, in any case)."""

@@ -16,6 +16,7 @@ from data.study.export import export_subject
 from data.study.ledger import Ledger
 from phri.cli import main
 from tests.console_support import (
+    BANNER_RECORDED,
     START,
     Stack,
     browser,
@@ -128,9 +129,9 @@ def test_a_trial_paused_three_times_is_recorded_analysed_exported_and_reviewed(
             select_option(page, "Recorded trial", "sub-01 ses-01 run-01 FLA pause_line (complete)")
             page.evaluate(WATCH_OPENING)
             button(page, "Open trial").click()
-            # Three minutes of trial (33 MB) took 17 s to read on a busy 2-core machine; the
-            # panel said so while it read.
-            wait_for_text(page, "RECORDED", 120)
+            # Three minutes of trial (34 MB) took 42 s to open in the console on an idle 2-core
+            # machine; the panel said so while it read.
+            wait_for_text(page, BANNER_RECORDED, 180)
             assert "Opening sub-01 ses-01 run-01 FLA" in page.evaluate("window.__opening"), (
                 page.evaluate("window.__opening")
             )

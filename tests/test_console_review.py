@@ -13,6 +13,8 @@ import time
 import pytest
 
 from tests.console_support import (
+    BANNER_LIVE,
+    BANNER_RECORDED,
     Stack,
     browser,
     button,
@@ -55,7 +57,7 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
             page = open_page(ctx, stack.dashboard_url, "controller connected")
             create_subject_and_plan(page)
             page.get_by_role("tab", name="Review").click()
-            wait_for_text(page, "LIVE")
+            wait_for_text(page, BANNER_LIVE)
             page.get_by_role("tab", name="Study").click()
             button(page, "Run practice trial").click()  # no TLX: its file closes at its end
             wait_for_text(page, "state: running", 60)
@@ -73,7 +75,7 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
             )
             button(page, "Open trial").click()
             wait_for_text(page, "Reviewing")
-            wait_for_text(page, "RECORDED")
+            wait_for_text(page, BANNER_RECORDED)
             assert "LIVE" not in page.get_by_test_id("showing").first.inner_text()
             start = slider_value(page)
             time.sleep(1.0)
@@ -130,6 +132,6 @@ def test_review_cursor_follows_the_slider_over_the_whole_trial(tmp_path) -> None
             print(f"playback rates: {rates}")
 
             button(page, "Back to live view").click()
-            wait_for_text(page, "LIVE")
+            wait_for_text(page, BANNER_LIVE)
     finally:
         stack.close()

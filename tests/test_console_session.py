@@ -18,6 +18,7 @@ from data.config import SubjectSet, load_model
 from data.study.ledger import Ledger
 from data.study.tlx import PAIRS, SUBSCALES, TITLES
 from tests.console_support import (
+    BANNER_RECORDED,
     START,
     Stack,
     button,
@@ -146,7 +147,7 @@ def test_review_and_export(stack, dash, first_trial) -> None:
     select_option(page, "Recorded trial", re.compile(r"sub-01 ses-01 run-01 FLA short_line"))
     button(page, "Open trial").click()
     wait_for_text(page, "Reviewing")
-    wait_for_text(page, "RECORDED")  # the charts rebuilt for the whole trial
+    wait_for_text(page, BANNER_RECORDED)  # the charts rebuilt for the whole trial
     time.sleep(1.0)
     first = chart_png(page, "Interaction force [N]")
     from tests.console_support import slider_thumb
