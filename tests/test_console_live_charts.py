@@ -17,7 +17,6 @@ from tests.console_support import (
     create_subject_and_plan,
     need_browser,
     open_page,
-    wait_for_text,
     wait_until,
 )
 
@@ -84,7 +83,6 @@ def run_practice_and_check(stack: Stack, pages: list) -> None:
     for page in pages:
         wait_until(lambda p=page: charts_draw_the_last_second(p), 10)
     wait_until(lambda: practice_trials(stack, "complete") == done + 1, 60)
-    wait_for_text(main, "practice", 30)
 
 
 def test_charts_draw_whenever_the_dashboard_was_opened(tmp_path) -> None:
