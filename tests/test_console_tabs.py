@@ -28,8 +28,7 @@ pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
 def test_three_dashboards_two_subject_views_follow_one_trial(tmp_path) -> None:
     need_browser()
-    # 12.5 s: the running trial is seen on three dashboards and two tablets one after another.
-    stack = Stack(tmp_path, period=12.0, settle=0.5, realtime=True)
+    stack = Stack(tmp_path, period=8.0, settle=0.5, realtime=True)
     try:
         with browser(1280, 800) as ctx:
             dashes = [open_page(ctx, stack.dashboard_url, "Create subject")]
