@@ -41,10 +41,12 @@ def test_three_dashboards_two_subject_views_follow_one_trial(tmp_path) -> None:
             wait_for_text(main, "planned on short_line")
             dashes += [open_page(ctx, stack.dashboard_url, "Create subject") for _ in range(2)]
             subjects = [open_page(ctx, stack.subject_url, "Get ready") for _ in range(2)]
-            for d in dashes[1:]:  # the other dashboards show the same study
-                wait_for_text(d, "sub-07 ses-01")
+            for d in dashes[1:]:  # the other dashboards show the same study (a page opened
+                wait_for_text(d, "sub-07 ses-01", 90)  # beside three others loads slowly)
             time.sleep(2.0)  # let every tab finish loading
-            button(dashes[2], START).click()  # any dashboard can run it
+            # Any dashboard can run it; five pages drawing on two cores can take a minute to
+            # show its button.
+            button(dashes[2], START).click(timeout=90_000)
             for d in dashes:
                 wait_for_text(d, "state: running", 60)
             for s in subjects:
