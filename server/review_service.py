@@ -88,8 +88,8 @@ class ReviewService:
             self.dashboard.review.error("pick a recorded trial first")
             return
         rec = self.ledger.trial(tid)
-        path = self.ledger.mcap_file(rec)
         try:
+            path = self.ledger.mcap_file(rec)
             # Said first: reading a few minutes of trial takes a while (3 min of trial, 34 MB:
             # 17 s alone, 42 s in the console, on a 2-core machine).
             self.dashboard.review.opening(label, path.stat().st_size / 1e6 if path.is_file() else 0)
